@@ -1,0 +1,48 @@
+# Task spec for the pepper-mill task (paper Section IV-B).  See push.yaml for the format.
+task: mill
+version: 1
+
+step:
+  trigger: command
+  tolerance: 0.02
+  episode_gap: 0.5
+
+topics:
+  joint_states:      {type: sensor_msgs/msg/JointState}      # all arm and finger joints
+  desired_joint_states: {type: sensor_msgs/msg/JointState}   # finger impedance set-points
+  finger_torques:    {type: sensor_msgs/msg/JointState}      # measured finger joint torques (effort)
+  desired_hand_pose: {type: geometry_msgs/msg/PoseStamped}   # right-hand set-point (wrist yaw about the mill axis)
+  marker_pose:       {type: geometry_msgs/msg/PoseStamped}   # marker on the mill's cap
+  command:           {type: sensor_msgs/msg/JointState}
+
+# Eigengrasp (finger synergy) of the right hand: unit-norm weights over finger joints.
+# Filled in by the simulator's hand model (star_ros.sim); joint names follow
+# {left,right}_{thumb,index,middle,ring,little}_joint_{1,2,3}.
+projections:
+  eigengrasp: {}
+
+state:
+  - {name: desired_wrist_yaw, topic: desired_hand_pose,    field: yaw, unwrap: true}
+  - {name: desired_synergy,   topic: desired_joint_states, field: position, projection: eigengrasp}
+  - {name: synergy,           topic: joint_states,         field: position, projection: eigengrasp}
+  - {name: synergy_torque,    topic: finger_torques,       field: effort,   projection: eigengrasp}
+  - {name: mill_angle,        topic: marker_pose,          field: yaw, unwrap: true}
+
+action:
+  - {name: synergy_delta,  topic: command, field: position, joint: synergy_delta}
+  - {name: wrist_rotation, topic: command, field: position, joint: wrist_rotation}
+
+# Paper: the features are all recorded data except the mill angle.
+features:
+  - {state: desired_wrist_yaw}
+  - {state: desired_synergy}
+  - {state: synergy}
+  - {state: synergy_torque}
+  - bias
+
+labels: {topic: true_phase, type: std_msgs/msg/Int32}
+
+model:
+  n_phases: 3
+  dynamics: b_only
+  phase_names: [open, contact, firm_grasp]

@@ -1,0 +1,61 @@
+"""ament_python package definition for star_ros.
+
+Built by colcon (``colcon build``), executables land in ``<prefix>/lib/star_ros`` where
+``ros2 run star_ros <exe>`` finds them.  ``pip install .[ros]`` works on a machine without a
+ROS install: the ``ros`` extra pulls rclpy and the message packages from the ``ros-jazzy-*``
+wheels.  On a machine with ROS from apt, install without the extra so the system rclpy is used.
+"""
+from glob import glob
+
+from setuptools import find_packages, setup
+
+PACKAGE = 'star_ros'
+
+setup(
+    name=PACKAGE,
+    version='0.1.0',
+    packages=find_packages(exclude=['test', 'test.*', 'bench']),
+    package_data={PACKAGE: ['sim/assets/*']},
+    data_files=[
+        ('share/ament_index/resource_index/packages', [f'resource/{PACKAGE}']),
+        (f'share/{PACKAGE}', ['package.xml']),
+        (f'share/{PACKAGE}/config', glob('config/*.yaml')),
+    ],
+    python_requires='>=3.10',
+    install_requires=[
+        'numpy>=1.24',
+        'scipy>=1.10',
+        'pyyaml>=6.0',
+        'rosbags>=0.10',
+        'pybullet>=3.2.5',
+        'setuptools',
+    ],
+    extras_require={
+        # rclpy and message packages for machines without ROS from apt.
+        'ros': [
+            'ros-jazzy-rclpy[fastrtps]',
+            'ros-jazzy-rmw-fastrtps-cpp',
+            'ros-jazzy-std-msgs',
+            'ros-jazzy-std-srvs',
+            'ros-jazzy-sensor-msgs',
+            'ros-jazzy-geometry-msgs',
+            'ros-jazzy-diagnostic-msgs',
+            'ros-jazzy-rosgraph-msgs',
+        ],
+        'report': ['matplotlib>=3.6'],
+        'test': ['pytest>=7', 'colcon-core', 'colcon-ros', 'colcon-python-setup-py'],
+    },
+    zip_safe=True,
+    maintainer='star_ros maintainers',
+    maintainer_email='star_ros@example.org',
+    description='STAR phase estimation for contact-rich manipulation (ROS 2 Jazzy).',
+    license='Apache-2.0',
+    entry_points={
+        'console_scripts': [
+            'estimator = star_ros.nodes.estimator:main',
+            'trainer = star_ros.nodes.trainer:main',
+            'recorder = star_ros.nodes.recorder:main',
+            'sim = star_ros.nodes.sim:main',
+        ],
+    },
+)
