@@ -39,10 +39,12 @@ action:
   - {name: push_dx, topic: command, field: position, joint: push_dx}
   - {name: push_dy, topic: command, field: position, joint: push_dy}
 
-# Transition features phi(s): the hand relative to its desired position, plus the bias.
+# Transition features phi(s): the hand relative to its desired position (paper), the box
+# relative to the hand along the push, and the bias.
 features:
   - {diff: [hand_x, desired_x]}
   - {diff: [hand_y, desired_y]}
+  - {diff: [box_x, hand_x]}      # distance to the box: makes free -> contact predictable
   - bias
 
 # Optional ground truth (simulator only): the i-th message on this topic within an
