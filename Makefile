@@ -23,7 +23,7 @@ test: $(STAMP)
 	$(PY) -m pytest test
 
 demo: $(STAMP)
-	$(PY) -m star_ros.demo --out report
+	$(PY) -m star_ros.demo --out report --force
 
 bench: $(STAMP)
 	for b in bench/bench_*.py; do echo "== $$b"; $(PY) $$b || exit 1; done

@@ -16,10 +16,28 @@ topics:
   command:           {type: sensor_msgs/msg/JointState}
 
 # Eigengrasp (finger synergy) of the right hand: unit-norm weights over finger joints.
-# Filled in by the simulator's hand model (star_ros.sim); joint names follow
-# {left,right}_{thumb,index,middle,ring,little}_joint_{1,2,3}.
+# Filled in by the simulator's hand model (star_ros.sim.hand.eigengrasp(): the top grasp of
+# the mill cap, relative flexion 1 : 0.55 : 0.45 of joints 1, 2, 3 of every finger); joint
+# names follow {left,right}_{thumb,index,middle,ring,little}_joint_{1,2,3}.  The synergy is
+# the weighted sum of the joint angles (0 = open, straight fingers; first contact with the
+# cap near 3.3 rad), the synergy torque the same sum of the finger torques (N m).
 projections:
-  eigengrasp: {}
+  eigengrasp:
+    right_thumb_joint_1: 0.364541
+    right_thumb_joint_2: 0.200498
+    right_thumb_joint_3: 0.164044
+    right_index_joint_1: 0.364541
+    right_index_joint_2: 0.200498
+    right_index_joint_3: 0.164044
+    right_middle_joint_1: 0.364541
+    right_middle_joint_2: 0.200498
+    right_middle_joint_3: 0.164044
+    right_ring_joint_1: 0.364541
+    right_ring_joint_2: 0.200498
+    right_ring_joint_3: 0.164044
+    right_little_joint_1: 0.364541
+    right_little_joint_2: 0.200498
+    right_little_joint_3: 0.164044
 
 state:
   - {name: desired_wrist_yaw, topic: desired_hand_pose,    field: yaw, unwrap: true}

@@ -14,8 +14,8 @@ from pathlib import Path
 from typing import Any, Iterable, Iterator, Sequence
 
 __all__ = [
-    'BagError', 'BagMessage', 'BagWriter', 'STORAGE_FORMATS', 'bag_topics',
-    'read_messages', 'typestore',
+    'BagError', 'BagMessage', 'BagWriter', 'STORAGE_FORMATS', 'bag_topics', 'describe_topics',
+    'read_messages', 'read_raw', 'typestore',
 ]
 
 STORAGE_FORMATS = ('sqlite3', 'mcap')
@@ -111,8 +111,8 @@ class BagWriter:
 
 def _open_reader(paths: Sequence[Path]):
     from rosbags.highlevel import AnyReader
-    reader = AnyReader(list(paths), default_typestore=typestore())
     try:
+        reader = AnyReader(list(paths), default_typestore=typestore())
         reader.open()
     except Exception as exc:  # rosbags raises several unrelated error types here
         raise BagError(f'{", ".join(map(str, paths))}: not a readable rosbag2 bag ({exc})') from exc
@@ -175,6 +175,30 @@ def read_messages(path: str | Path, topics: Iterable[str] | None = None,
                                  int(log_time), msg, str(path))
         except BagError:
             raise
+        except Exception as exc:  # truncated sqlite/mcap files surface here
+            raise BagError(f'{path}: bag is damaged or truncated ({exc})') from exc
+    finally:
+        reader.close()
+
+
+def read_raw(path: str | Path, topics: Iterable[str] | None = None
+             ) -> Iterator[tuple[str, str, int, bytes]]:
+    """``(topic, msgtype, log_time_ns, cdr_bytes)`` of one bag in log-time order, undecoded.
+
+    For replaying a bag onto DDS exactly as recorded (rclpy publishers accept CDR bytes).
+    Topic names keep their leading slash; ``topics`` are compared without it.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise BagError(f'{path}: no such bag')
+    reader = _open_reader([path])
+    try:
+        wanted = None if topics is None else {t.lstrip('/') for t in topics}
+        connections = [c for c in reader.connections
+                       if wanted is None or c.topic.lstrip('/') in wanted]
+        try:
+            for connection, log_time, raw in reader.messages(connections=connections):
+                yield connection.topic, connection.msgtype, int(log_time), bytes(raw)
         except Exception as exc:  # truncated sqlite/mcap files surface here
             raise BagError(f'{path}: bag is damaged or truncated ({exc})') from exc
     finally:

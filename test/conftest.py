@@ -13,3 +13,69 @@ os.environ.setdefault('ROS_HOME', _ros_home)
 os.environ.setdefault('ROS_LOG_DIR', os.path.join(_ros_home, 'log'))
 os.environ.setdefault('ROS_DOMAIN_ID', str(10 + os.getpid() % 90))
 os.environ.setdefault('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')
+
+
+# -- fixtures of the ROS-side tests (recorder -> trainer -> estimator chain) ------------------
+import subprocess  # noqa: E402
+import sys  # noqa: E402
+
+import pytest  # noqa: E402
+
+
+@pytest.fixture(scope='session')
+def tiny_data(tmp_path_factory):
+    """A synthetic TINY_SPEC bag (3 episodes, sqlite3), its spec file and the true episodes."""
+    import numpy as np
+    import yaml
+    from ros_helpers import TINY_SPEC, TINY_TYPES, Factory, tiny_episode, tiny_stream, write_bag
+    d = tmp_path_factory.mktemp('tiny')
+    rng = np.random.default_rng(7)
+    eps = [tiny_episode(rng, T=40) for _ in range(4)]
+    bag = write_bag(d / 'source_bag', tiny_stream(eps, Factory('rosbags')), TINY_TYPES)
+    spec = d / 'tiny.yaml'
+    spec.write_text(yaml.safe_dump(TINY_SPEC, sort_keys=False))
+    return {'dir': d, 'bag': bag, 'spec': spec, 'episodes': eps}
+
+
+@pytest.fixture(scope='session')
+def recorded_bags(tiny_data, tmp_path_factory):
+    """The synthetic bag replayed over DDS and recorded by two recorders (sqlite3 and mcap),
+    one stopped with SIGINT, the other with SIGTERM."""
+    import signal
+    from ros_helpers import PY, REPO, ros_env, start, stop, wait_for
+    d = tmp_path_factory.mktemp('rec')
+    env = ros_env(d)
+    recs = {}
+    for storage, sig in (('sqlite3', signal.SIGINT), ('mcap', signal.SIGTERM)):
+        out = d / f'bag_{storage}'
+        recs[storage] = (start([PY, '-m', 'star_ros.nodes.recorder', '--ros-args',
+                                '-p', f'task_spec:={tiny_data["spec"]}', '-p', f'output:={out}',
+                                '-p', f'storage:={storage}'], env), out, sig)
+    try:
+        feed = subprocess.run([PY, str(REPO / 'test' / 'ros_tool.py'), '--bag', str(tiny_data['bag']),
+                               '--out', str(d / 'feed.json'), '--outputs', '', '--unwatched', '',
+                               '--min-subs', '2', '--rate', '40', '--quiet', '0.3',
+                               '--timeout', '30'],
+                              env=env, capture_output=True, text=True, timeout=45)
+        assert feed.returncode == 0, feed.stderr
+        import time
+        time.sleep(0.5)
+    finally:
+        results = {}
+        for storage, (proc, out, sig) in recs.items():
+            results[storage] = (out, *stop(proc, sig))
+    return results
+
+
+@pytest.fixture(scope='session')
+def trained_model(recorded_bags, tiny_data, tmp_path_factory):
+    """`trainer` (the CLI, as a process) on the two bags written by the recorder."""
+    from ros_helpers import PY
+    d = tmp_path_factory.mktemp('model')
+    out = d / 'tiny.npz'
+    bags = [str(recorded_bags['sqlite3'][0]), str(recorded_bags['mcap'][0])]
+    proc = subprocess.run([PY, '-m', 'star_ros.nodes.trainer', *bags, '--task',
+                           str(tiny_data['spec']), '--phases', '2', '--out', str(out),
+                           '--seed', '3', '--restarts', '2'],
+                          capture_output=True, text=True, timeout=120)
+    return {'path': out, 'proc': proc, 'bags': bags}

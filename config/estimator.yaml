@@ -1,0 +1,29 @@
+# Parameters of `ros2 run star_ros estimator` (docs/ros.md).
+#
+# Generated from the parameter table in star_ros/nodes/estimator.py:
+#   python -m star_ros.nodes.estimator --write-config config/estimator.yaml
+# `/**` applies to the node under any name or namespace.
+/**:
+  ros__parameters:
+    # Model file written by the trainer (.npz). Required. Setting it at runtime reloads the model (the old one stays if the new one cannot be loaded). (string; changeable at runtime)
+    model_file: ''
+    # Task spec YAML; empty: the spec stored in the model file metadata (task_spec) by the trainer. Setting it at runtime reloads. (string; changeable at runtime)
+    task_spec: ''
+    # Names of the K phases (phase/stamped names, diagnostics); empty: from the model metadata or the task spec model.phase_names, else phase_0..phase_K-1. (string_array; read-only)
+    phase_names: []
+    # Queue depth of the input subscriptions. (int; messages; read-only)
+    input_qos_depth: 100
+    # Reliability of the input subscriptions (sensor-data QoS is best effort; reliable needs reliable publishers). (string; one of best_effort | reliable; read-only)
+    input_reliability: best_effort
+    # Queue depth of the (reliable) outputs. (int; messages; read-only)
+    output_qos_depth: 10
+    # Publish predicted_state/covariance (n x n, row-major). (bool; read-only)
+    publish_covariance: true
+    # Publish phase/stamped (sensor_msgs/JointState: header.stamp = step stamp, name = phase names, position = posterior). (bool; read-only)
+    publish_stamped: true
+    # Period of the diagnostics message. (double; s; read-only)
+    diagnostics_period: 1.0
+    # Steps that may wait for late messages of other topics before they are resolved with what has arrived. (int; steps; read-only)
+    max_pending_steps: 8
+    # rclpy executor: events (EventsExecutor driven by spin_once, cheapest) or single_threaded. (string; one of events | single_threaded; read-only)
+    executor: events

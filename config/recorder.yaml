@@ -1,0 +1,23 @@
+# Parameters of `ros2 run star_ros recorder` (docs/ros.md).
+#
+# Generated from the parameter table in star_ros/nodes/recorder.py:
+#   python -m star_ros.nodes.recorder --write-config config/recorder.yaml
+# `/**` applies to the node under any name or namespace.
+/**:
+  ros__parameters:
+    # Topics to record, relative names (resolved in the node namespace). Each entry is NAME or NAME:pkg/msg/Type; without a type the type is taken from the ROS graph once a publisher appears. (string_array; read-only)
+    topics: []
+    # Task spec YAML: also record its input topics and its label topic, with their types. (string; read-only)
+    task_spec: ''
+    # Bag directory to create (must not exist); empty: star_ros_bag_<YYYYmmdd_HHMMSS>. (string; read-only)
+    output: ''
+    # rosbag2 storage plugin. (string; one of sqlite3 | mcap; read-only)
+    storage: sqlite3
+    # Subscription reliability; auto: reliable if every publisher offers reliable, else best effort (like ros2 bag record). (string; one of auto | reliable | best_effort; read-only)
+    qos_reliability: auto
+    # Subscription queue depth. (int; messages; read-only)
+    qos_depth: 1000
+    # How often the graph is polled for topics whose type is not known yet. (double; s; read-only)
+    discovery_period: 0.5
+    # rclpy executor driving the node. (string; one of events | single_threaded; read-only)
+    executor: events

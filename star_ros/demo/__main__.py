@@ -1,0 +1,46 @@
+"""``python -m star_ros.demo``: the paper's experiments end to end on the simulator."""
+import argparse
+import shutil
+import sys
+from pathlib import Path
+
+from .pipeline import DemoConfig, Progress, run
+
+
+def main(argv=None) -> int:
+    defaults = DemoConfig()
+    parser = argparse.ArgumentParser(
+        prog='python -m star_ros.demo',
+        description='Simulate -> bags -> train STAR and ARHMM -> evaluate -> live estimator -> report.')
+    parser.add_argument('--out', type=Path, default=Path('report'),
+                        help='report directory (must not hold an earlier run; default: report)')
+    parser.add_argument('--force', action='store_true',
+                        help='replace the report directory if it holds an earlier run')
+    parser.add_argument('--quick', action='store_true',
+                        help='reduced run (fewer trials and samples), as the test suite does')
+    parser.add_argument('--push-train', type=int, help=f'training pushing trials ({defaults.push_train})')
+    parser.add_argument('--push-test', type=int, help=f'test pushing trials ({defaults.push_test})')
+    parser.add_argument('--mill-episodes', type=int, help=f'pepper-mill episodes ({defaults.mill_episodes})')
+    parser.add_argument('--samples', type=int, dest='samples_per_trial',
+                        help=f'sampled trajectories per test trial ({defaults.samples_per_trial})')
+    parser.add_argument('--restarts', type=int, help=f'EM restarts ({defaults.restarts})')
+    parser.add_argument('--seed', type=int, help=f'random seed ({defaults.seed})')
+    parser.add_argument('--storage', choices=['sqlite3', 'mcap'], help='bag storage (sqlite3)')
+    parser.add_argument('--no-live', dest='live', action='store_false', default=None,
+                        help='skip the live estimator part (needs rclpy)')
+    args = parser.parse_args(argv)
+    overrides = {k: v for k, v in vars(args).items()
+                 if k not in ('out', 'quick', 'force') and v is not None}
+    cfg = DemoConfig.quick(**overrides) if args.quick else DemoConfig(**overrides)
+    if args.out.exists() and any(args.out.iterdir()):
+        if not args.force:
+            parser.error(f'{args.out} is not empty: choose another --out, or pass --force')
+        if not (args.out / 'report.md').exists() and not (args.out / 'bags').exists():
+            parser.error(f'{args.out} does not look like a star_ros report; not removing it')
+        shutil.rmtree(args.out)
+    run(args.out, cfg, Progress())
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

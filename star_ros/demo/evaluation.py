@@ -1,0 +1,160 @@
+"""Evaluation of learned phase models, as in the paper's experiments (Section IV).
+
+Pure functions over trajectories and fitted models (no ROS, no plotting), so the demo,
+the report and the tests share them.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from star_ros.model.selection import segmentation_accuracy
+
+__all__ = [
+    'PredictionErrors', 'prediction_errors', 'segmentation_scores', 'turning_phase_analysis',
+    'describe_dynamics', 'strongest_transition_weights',
+]
+
+
+@dataclass
+class PredictionErrors:
+    """Errors of open-loop predictions sampled from a model (paper Fig. 4 protocol).
+
+    ``errors[name]`` has shape ``(n_trials * n_samples, T + 1)``: the Euclidean distance
+    between the sampled and the recorded position ``name`` at each prediction horizon
+    (horizon 0 is the given initial state, so its error is 0).
+    """
+
+    errors: dict[str, np.ndarray]
+    n_trials: int
+    n_samples: int
+
+    def mean(self, name: str) -> np.ndarray:
+        return self.errors[name].mean(axis=0)
+
+    def std(self, name: str) -> np.ndarray:
+        return self.errors[name].std(axis=0)
+
+    def rms(self, name: str) -> np.ndarray:
+        return np.sqrt(np.mean(self.errors[name] ** 2, axis=0))
+
+    def final_rms(self, name: str) -> float:
+        return float(self.rms(name)[-1])
+
+
+def prediction_errors(model, episodes, positions: dict[str, list[int]], n_samples: int,
+                      rng: np.random.Generator) -> PredictionErrors:
+    """Sample ``n_samples`` trajectories per test episode from its initial state under its
+    recorded actions and measure the position errors against the recording.
+
+    ``positions`` maps a name (``box``, ``hand``) to the state indices of that position.
+    Episodes must all have the same length (the paper's fixed 30-step trials); shorter
+    horizons of unequal episodes are truncated to the shortest.
+    """
+    horizon = min(len(ep.actions) for ep in episodes)
+    errors = {name: [] for name in positions}
+    for ep in episodes:
+        actions = np.asarray(ep.actions)[:horizon]
+        recorded = np.asarray(ep.states)[:horizon + 1]
+        sampled, _ = model.sample(recorded[0], actions, n_samples, rng)
+        for name, idx in positions.items():
+            diff = sampled[:, :, idx] - recorded[None, :, idx]
+            errors[name].append(np.linalg.norm(diff, axis=-1))
+    return PredictionErrors({k: np.concatenate(v) for k, v in errors.items()},
+                            n_trials=len(episodes), n_samples=n_samples)
+
+
+def segmentation_scores(model, episodes) -> dict:
+    """Viterbi segmentation of labelled episodes against the ground truth.
+
+    Returns the accuracy under the best one-to-one matching of model phases to true phases
+    (pooled over all episodes, so one permutation serves the whole data set), the
+    permutation, and the per-step decoded paths.
+    """
+    true = np.concatenate([np.asarray(ep.labels) for ep in episodes])
+    paths = [np.asarray(model.predict((ep.states, ep.actions))) for ep in episodes]
+    pred = np.concatenate(paths)
+    n_phases = max(model.n_phases, int(true.max()) + 1)
+    accuracy, permutation = segmentation_accuracy(true, pred, n_phases)
+    return {'accuracy': float(accuracy), 'permutation': permutation, 'paths': paths}
+
+
+def _phase_paths(model, episodes):
+    return [np.asarray(model.predict((ep.states, ep.actions))) for ep in episodes]
+
+
+def turning_phase_analysis(model, episodes, angle_index: int, rotation_index: int,
+                           min_turn: float) -> dict:
+    """Which learned phase turns the mill (paper: the firm-grasp phase, active for 91 % of
+    the samples in which the mill turned).
+
+    The turning phase is the one whose B couples the wrist rotation to the mill angle most
+    strongly (found from the parameters, not from the labels).  A sample "turned the mill"
+    when the mill angle changed by more than ``min_turn`` radians during the step.
+    """
+    B = model.params_.B
+    coupling = B[:, angle_index, rotation_index]
+    turning_phase = int(np.argmax(coupling))
+    paths = _phase_paths(model, episodes)
+    turned, in_phase = 0, 0
+    for ep, path in zip(episodes, paths):
+        states = np.asarray(ep.states)
+        moved = np.abs(np.diff(states[:, angle_index])) > min_turn
+        turned += int(moved.sum())
+        in_phase += int(np.sum(moved & (path == turning_phase)))
+    return {
+        'turning_phase': turning_phase,
+        'coupling': coupling,
+        'turned_samples': turned,
+        'fraction_in_turning_phase': in_phase / turned if turned else float('nan'),
+        'paths': paths,
+    }
+
+
+def describe_dynamics(model, state_names, action_names, phase_names,
+                      threshold: float = 0.1) -> list[str]:
+    """Per-phase B matrices in words: which action moves which state dimension.
+
+    An entry is reported when its magnitude exceeds ``threshold`` times the largest entry
+    of its action column over all phases, so the words follow the matrices' scale.
+    """
+    B = np.asarray(model.params_.B)
+    lines = []
+    col_max = np.max(np.abs(B), axis=(0, 1))
+    col_max[col_max == 0] = 1.0
+    for k in range(B.shape[0]):
+        effects = []
+        for j, action in enumerate(action_names):
+            for i, state in enumerate(state_names):
+                if abs(B[k, i, j]) > threshold * col_max[j]:
+                    effects.append(f'{action} -> {state} ({B[k, i, j]:+.3g})')
+        lines.append(f'phase {k} ({phase_names[k]}): ' + ('; '.join(effects) or 'no action has an effect'))
+    return lines
+
+
+def strongest_transition_weights(model, feature_names, phase_names, top: int = 2) -> list[dict]:
+    """For each transition i -> j (i != j), the features with the largest weights.
+
+    Weights are taken on the standardized features relative to the weights of staying
+    (w_ij - w_ii), so they are comparable across features of different units and say what
+    pushes the phase away from i towards j.
+    """
+    W = getattr(model.params_, 'W', None)
+    if W is None:
+        return []
+    W = np.asarray(W)
+    K = W.shape[0]
+    rows = []
+    for i in range(K):
+        for j in range(K):
+            if i == j:
+                continue
+            relative = W[i, j] - W[i, i]
+            order = np.argsort(-np.abs(relative))
+            order = [f for f in order if feature_names[f] != 'bias'][:top]
+            rows.append({
+                'from': phase_names[i], 'to': phase_names[j],
+                'features': [(feature_names[f], float(relative[f])) for f in order],
+            })
+    return rows

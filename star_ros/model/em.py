@@ -1,0 +1,343 @@
+"""EM for STAR / ARHMM: convergence monitor, initialization, E- and M-steps on packed data."""
+from __future__ import annotations
+
+import math
+import time
+import warnings
+from dataclasses import dataclass, field
+from typing import Callable, List, Optional
+
+import numpy as np
+
+from .components import (GaussianDynamics, InitialSoftmax, InitialVector, TransitionsMatrix,
+                         TransitionsSoftmax, DynamicsData)
+from .data import PackedBatch
+from .inference import Posterior, _log_softmax, _softmax, emission_log_likelihoods, posterior, viterbi
+from .params import StarParams
+
+__all__ = ['ConvergenceMonitor', 'EMProblem', 'kmeans', 'feature_scaling',
+           'arhmm_params_from_star']
+
+
+@dataclass
+class ConvergenceMonitor:
+    """Per-iteration record of an EM run.
+
+    ``history[i]``: log-likelihood of the parameters after i M-steps (``history[0]`` is the
+    initialization); ``objective_history[i]``: the penalized objective (log-likelihood + log-priors
+    of the regularizers) that EM maximizes and which never decreases; convergence is declared
+    when its gain per transition falls below ``tol``.
+    """
+    tol: float
+    max_iter: int
+    history: List[float] = field(default_factory=list)
+    objective_history: List[float] = field(default_factory=list)
+    converged: bool = False
+    n_iter: int = 0
+    reseeded: List[dict] = field(default_factory=list)   # {'iteration', 'phase', 'weight'}
+    decreased: bool = False                             # safety net fired (should never)
+    elapsed: float = 0.0
+    n_samples: int = 0
+    initial_params: Optional[StarParams] = field(default=None, repr=False)
+
+    @property
+    def log_likelihood(self) -> float:
+        return self.history[-1] if self.history else float('nan')
+
+    def to_dict(self) -> dict:
+        return {'tol': self.tol, 'max_iter': self.max_iter, 'history': list(self.history),
+                'objective_history': list(self.objective_history), 'converged': self.converged,
+                'n_iter': self.n_iter, 'reseeded': list(self.reseeded),
+                'decreased': self.decreased, 'elapsed': self.elapsed}
+
+
+def feature_scaling(phi_raw: np.ndarray, bias_mask: np.ndarray):
+    """(mean, scale) standardizing the non-constant feature columns."""
+    mean = phi_raw.mean(0)
+    scale = phi_raw.std(0)
+    const = bias_mask | (scale <= 1e-12 * np.maximum(1.0, np.abs(mean)))
+    mean = np.where(const, 0.0, mean)
+    scale = np.where(const, 1.0, scale)
+    return mean, scale
+
+
+def kmeans(X: np.ndarray, K: int, rng, n_init: int = 3, n_iter: int = 25) -> np.ndarray:
+    """Plain k-means++ / Lloyd; returns labels (N,)."""
+    N = X.shape[0]
+    best, best_inertia = None, np.inf
+    for _ in range(n_init):
+        C = [X[rng.integers(N)]]
+        d2 = ((X - C[0]) ** 2).sum(1)
+        for _k in range(1, K):
+            p = d2 / d2.sum() if d2.sum() > 0 else np.full(N, 1.0 / N)
+            C.append(X[rng.choice(N, p=p)])
+            d2 = np.minimum(d2, ((X - C[-1]) ** 2).sum(1))
+        C = np.array(C)
+        for _it in range(n_iter):
+            D = (X * X).sum(1)[:, None] - 2 * X @ C.T + (C * C).sum(1)[None]
+            lab = D.argmin(1)
+            newC = np.array([X[lab == k].mean(0) if np.any(lab == k) else X[rng.integers(N)]
+                             for k in range(K)])
+            if np.allclose(newC, C):
+                break
+            C = newC
+        inertia = D[np.arange(N), lab].sum()
+        if inertia < best_inertia:
+            best, best_inertia = lab, inertia
+    return best
+
+
+def arhmm_params_from_star(star: StarParams, batch: PackedBatch) -> StarParams:
+    """ARHMM parameters with STAR's dynamics and the data-averaged STAR transition probabilities."""
+    if star.kind != 'star':
+        raise ValueError('arhmm_params_from_star: expected STAR parameters')
+    S = batch.n_seq
+    M, o = star.std_feature_map()
+    K = star.n_phases
+    phi = batch.states @ M + o
+    pi = _softmax(phi[:S] @ star.W0.T).mean(0)
+    if batch.n_samples > S:
+        P = _softmax((phi[S:] @ star.W.reshape(K * K, -1).T).reshape(-1, K, K)).mean(0)
+    else:
+        P = _softmax(star.W[..., -1]).copy()
+    return StarParams.create(kind='arhmm', A=star.A.copy(), B=star.B.copy(), c=star.c.copy(),
+                             Sigma=star.Sigma.copy(), P=P / P.sum(1, keepdims=True),
+                             pi=pi / pi.sum(), feature_matrix=star.feature_matrix,
+                             feature_offset=star.feature_offset, feature_mean=star.feature_mean,
+                             feature_scale=star.feature_scale)
+
+
+class EMProblem:
+    """Everything EM needs about one data set, computed once: design matrices, features."""
+
+    def __init__(self, batch: PackedBatch, K: int, kind: str, dynamics: GaussianDynamics,
+                 initial, transitions, feature_matrix, feature_offset, bias_mask,
+                 min_phase_weight: float = 1.0):
+        self.batch, self.K, self.kind = batch, K, kind
+        self.dyn, self.initial, self.trans = dynamics, initial, transitions
+        self.dd: DynamicsData = dynamics.prepare(batch, K)
+        self.feature_matrix = np.asarray(feature_matrix, float)
+        self.feature_offset = np.asarray(feature_offset, float)
+        self.phi_raw = batch.states @ self.feature_matrix + self.feature_offset
+        self.bias_mask = np.asarray(bias_mask, bool)
+        self.min_phase_weight = float(min_phase_weight)
+        self.Xfull = np.concatenate([batch.states, batch.actions,
+                                     np.ones((batch.n_samples, 1))], axis=1)
+        self._phi_key = None
+
+    # ------------------------------------------------------------------ model terms
+    def std_phi(self, params: StarParams) -> np.ndarray:
+        key = (params.feature_mean.tobytes(), params.feature_scale.tobytes())
+        if key != self._phi_key:
+            self._phi = (self.phi_raw - params.feature_mean) / params.feature_scale
+            self._phi_key = key
+        return self._phi
+
+    def log_emissions(self, params: StarParams) -> np.ndarray:
+        b = self.batch
+        return emission_log_likelihoods(params, b.states, b.actions, b.next_states, self.Xfull)
+
+    def initial_log(self, params: StarParams) -> np.ndarray:
+        S = self.batch.n_seq
+        if params.kind == 'arhmm':
+            return np.broadcast_to(np.log(params.pi), (S, self.K))
+        return _log_softmax(self.std_phi(params)[:S] @ params.W0.T)
+
+    def transition(self, params: StarParams) -> np.ndarray:
+        if params.kind == 'arhmm':
+            return params.P
+        S, K = self.batch.n_seq, self.K
+        z = (self.std_phi(params)[S:] @ params.W.reshape(K * K, -1).T).reshape(-1, K, K)
+        return _softmax(z)
+
+    def log_prior(self, params: StarParams) -> float:
+        return (self.dyn.log_prior(params, self.dd) + self.initial.log_prior(params)
+                + self.trans.log_prior(params))
+
+    # ------------------------------------------------------------------ E and M
+    def e_step(self, params: StarParams):
+        log_E = self.log_emissions(params)
+        post = posterior(self.batch, self.initial_log(params), self.transition(params), log_E)
+        return post, log_E
+
+    def m_step(self, params: StarParams, post: Posterior) -> StarParams:
+        S = self.batch.n_seq
+        phi = self.std_phi(params)
+        upd = self.dyn.m_step(params, self.dd, post.gamma)
+        upd.update(self.initial.m_step(params, phi[:S], post.gamma[:S]))
+        if self.batch.n_samples > S:
+            upd.update(self.trans.m_step(params, phi[S:], post.xi))
+        return params.replace(**upd)
+
+    def reseed(self, params: StarParams, post: Posterior, log_E: np.ndarray, rng):
+        """Re-seed phases whose occupancy fell below ``min_phase_weight``; returns
+        (params, gamma, list of events) -- gamma is modified so the M-step uses the seeds."""
+        occ = post.gamma.sum(0)
+        dead = np.flatnonzero(occ < self.min_phase_weight)
+        if dead.size == 0 or dead.size == self.K:
+            return post, []
+        gamma = post.gamma.copy()
+        N = gamma.shape[0]
+        p = self.dd.X.shape[1]
+        n_seed = int(min(N, max(4 * p, 0.05 * N / self.K)))
+        # worst explained samples under the current mixture
+        score = (np.log(np.maximum(gamma, 1e-300)) + log_E).max(1)
+        taken = np.zeros(N, bool)
+        events = []
+        for k in dead:
+            cand = np.argsort(np.where(taken, np.inf, score))[:n_seed]
+            taken[cand] = True
+            gamma[cand] = 0.0
+            gamma[cand, k] = 1.0
+            events.append({'phase': int(k), 'weight': float(occ[k]), 'n_seed': int(n_seed)})
+        xi = post.xi
+        if self.batch.n_samples > self.batch.n_seq:
+            # pairs ending in a seeded sample switch to the seeded phase
+            S = self.batch.n_seq
+            rows = np.flatnonzero(taken[S:])
+            if rows.size:
+                xi = xi.copy()
+                src = xi[rows].sum(2)                           # (r, K) marginal of rho_{t-1}
+                xi[rows] = 0.0
+                tgt = gamma[S + rows]                          # one-hot seeded phase
+                xi[rows] = src[:, :, None] * tgt[:, None, :]
+        return Posterior(gamma, xi, post.log_likelihood, post.alpha), events
+
+    # ------------------------------------------------------------------ the loop
+    def run(self, params: StarParams, tol: float, max_iter: int, rng,
+            callback: Optional[Callable] = None, monitor: ConvergenceMonitor | None = None):
+        mon = monitor or ConvergenceMonitor(tol, max_iter)
+        mon.n_samples = self.batch.n_samples
+        t0 = time.perf_counter()
+        N = self.batch.n_samples
+        prev_params, prev_obj = None, None
+        it = 0
+        while True:
+            post, log_E = self.e_step(params)
+            ll = float(post.log_likelihood.sum())
+            obj = ll + self.log_prior(params)
+            if not math.isfinite(obj):
+                if prev_params is None:
+                    raise FloatingPointError('EM: non-finite log-likelihood at the initial parameters')
+                params, mon.decreased = prev_params, True
+                warnings.warn('EM: non-finite objective; keeping the previous parameters')
+                break
+            reseeded_last = bool(mon.reseeded) and mon.reseeded[-1]['iteration'] == it - 1
+            if (prev_obj is not None and not reseeded_last
+                    and obj < prev_obj - 1e-9 * max(1.0, abs(prev_obj))):
+                # cannot happen for exact M-steps; keep the better parameters, report it
+                mon.decreased = True
+                warnings.warn(f'EM: objective decreased at iteration {it} '
+                              f'({prev_obj:.6g} -> {obj:.6g}); keeping the previous parameters')
+                params = prev_params
+                break
+            mon.history.append(ll)
+            mon.objective_history.append(obj)
+            if callback is not None:
+                callback(it, ll)
+            if (prev_obj is not None and not reseeded_last
+                    and obj - prev_obj < tol * N):
+                mon.converged = True
+                break
+            if it >= max_iter:
+                break
+            post, events = self.reseed(params, post, log_E, rng)
+            for e in events:
+                e['iteration'] = it
+                mon.reseeded.append(e)
+            prev_params, prev_obj = params, obj
+            params = self.m_step(params, post)
+            it += 1
+        mon.n_iter = it
+        mon.elapsed = time.perf_counter() - t0
+        self.last_posterior = post
+        return params, mon
+
+    # ------------------------------------------------------------------ initialization
+    def _stickiness(self, d: int) -> tuple:
+        """(W, W0) with a 0.9 self-transition probability through the bias feature."""
+        K = self.K
+        W = np.zeros((K, K, d))
+        W0 = np.zeros((K, d))
+        bias = np.flatnonzero(self.bias_mask & (self.feature_offset != 0))
+        if bias.size and K > 1:
+            W[np.arange(K), np.arange(K), bias[0]] = math.log(9.0 * (K - 1)) / self.feature_offset[bias[0]]
+        return W, W0
+
+    def base_params(self, mean, scale, D, Sigma, kind=None) -> StarParams:
+        kind = kind or self.kind
+        n, m = self.batch.states.shape[1], self.batch.actions.shape[1]
+        dyn = self.dyn.to_params(D, n, m)
+        d = self.feature_matrix.shape[1]
+        W, W0 = self._stickiness(d)
+        K = self.K
+        P = np.full((K, K), 0.1 / max(K - 1, 1)) if K > 1 else np.ones((1, 1))
+        np.fill_diagonal(P, 0.9 if K > 1 else 1.0)
+        return StarParams.create(kind=kind, A=dyn['A'], B=dyn['B'], c=dyn['c'], Sigma=Sigma,
+                                 W=W, W0=W0, P=P, pi=np.full(K, 1.0 / K),
+                                 feature_matrix=self.feature_matrix,
+                                 feature_offset=self.feature_offset, feature_mean=mean,
+                                 feature_scale=scale)
+
+    def init_random(self, rng, mean, scale) -> StarParams:
+        """The paper's initialization: random B (and offsets) around a global fit."""
+        dd = self.dd
+        N = dd.X.shape[0]
+        D, Sig = self.dyn.fit_phase(dd, np.ones(N))
+        n, m = self.batch.states.shape[1], self.batch.actions.shape[1]
+        ystd = dd.Y.std(0) + np.sqrt(dd.floor)
+        a_rms = np.sqrt(np.mean(self.batch.actions ** 2, 0))
+        a_rms = np.where(a_rms > 0, a_rms, 1.0)
+        Ds = np.repeat(D[None], self.K, 0)
+        bcol = n if self.dyn.mode == 'full' else 0
+        Ds[:, :, bcol:bcol + m] = rng.standard_normal((self.K, n, m)) * (ystd[:, None] / a_rms[None, :])
+        return self.base_params(mean, scale, Ds, np.repeat(Sig[None], self.K, 0))
+
+    def params_from_labels(self, labels: np.ndarray, mean, scale, rng) -> StarParams:
+        K, b = self.K, self.batch
+        S = b.n_seq
+        gamma = np.eye(K)[labels]
+        base = self.init_random(rng, mean, scale)
+        xi = gamma[b.prev_index][:, :, None] * gamma[S:][:, None, :]
+        # a little smoothing so that unseen transitions are not impossible
+        xi = 0.98 * xi + 0.02 / (K * K)
+        post = Posterior(gamma, xi, np.zeros(S), gamma)
+        occ = gamma.sum(0)
+        for k in np.flatnonzero(occ < 1):   # empty cluster: seed from random samples
+            idx = rng.choice(gamma.shape[0], size=min(gamma.shape[0], 10), replace=False)
+            gamma[idx] = 0.0
+            gamma[idx, k] = 1.0
+        return self.m_step(base, post)
+
+    def init_kmeans(self, rng, mean, scale, n_refine: int = 8) -> StarParams:
+        """Segment-and-regress: k-means on the standardized residuals of one global regression,
+        then hard EM with sticky Viterbi segmentation and per-phase regressions."""
+        dd, b, K = self.dd, self.batch, self.K
+        N = dd.X.shape[0]
+        D, _ = self.dyn.fit_phase(dd, np.ones(N))
+        R = dd.Y - dd.X @ D.T
+        R = R / (R.std(0) + np.sqrt(dd.floor))
+        labels = kmeans(R, K, rng)
+        S = b.n_seq
+        logP = np.log(np.where(np.eye(K, dtype=bool), 0.9, 0.1 / max(K - 1, 1))) if K > 1 \
+            else np.zeros((1, 1))
+        log_pi = np.full((S, K), -math.log(K))
+        for _ in range(n_refine):
+            gamma = np.eye(K)[labels]
+            occ = gamma.sum(0)
+            for k in np.flatnonzero(occ < 2):
+                idx = rng.choice(N, size=min(N, 4 * dd.X.shape[1]), replace=False)
+                gamma[idx] = 0.0
+                gamma[idx, k] = 1.0
+            logE = np.empty((N, K))
+            for k in range(K):
+                Dk, Sk = self.dyn.fit_phase(dd, gamma[:, k])
+                r = dd.Y - dd.X @ Dk.T
+                Lc = np.linalg.cholesky(Sk)
+                z = np.linalg.solve(Lc, r.T)
+                logE[:, k] = -0.5 * (z * z).sum(0) - np.log(np.diag(Lc)).sum()
+            new, _ = viterbi(b, log_pi, logP, logE)
+            if np.array_equal(new, labels):
+                break
+            labels = new
+        return self.params_from_labels(labels, mean, scale, rng)

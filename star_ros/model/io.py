@@ -1,0 +1,217 @@
+"""Model files: an ``.npz`` of the parameter arrays plus one JSON metadata document.
+
+The archive holds the arrays of :class:`StarParams` under their names and ``__metadata__``,
+a 0-d unicode array with the JSON document::
+
+    {"format": "star_ros.model", "format_version": 1, "n_phases": K, "n_state": n,
+     "n_action": m, "n_features": d, "transitions": "star"|"arhmm", "dynamics": "full"|"b_only",
+     "offset": bool, "feature_spec": {"terms": [...], "state_names": [...]},
+     "state_names": [...], "action_names": [...], "phase_names": [...],
+     "hyperparameters": {...}, "training_summary": {...}, "arrays": {name: {"shape", "sha256"}},
+     "metadata": {... user dict, e.g. "task_spec" ...}}
+
+Loading uses ``np.load(allow_pickle=False)``; any other version, a missing or mis-shaped
+array, a checksum mismatch or a truncated/corrupt file raises :class:`ModelFileError` naming
+the file and the reason.  Saving is atomic (temporary file + rename).
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+import zipfile
+from pathlib import Path
+from typing import Any, Mapping, Optional
+
+import numpy as np
+
+from .features import FeatureSpec, FeatureSpecError
+from .params import StarParams
+
+__all__ = ['FORMAT_NAME', 'FORMAT_VERSION', 'ModelFileError', 'save_model', 'load_model',
+           'read_metadata']
+
+FORMAT_NAME = 'star_ros.model'
+FORMAT_VERSION = 1
+_META_KEY = '__metadata__'
+
+
+class ModelFileError(Exception):
+    """A model file could not be written or read; ``path`` and ``reason`` say why."""
+
+    def __init__(self, path, reason: str):
+        self.path = str(path)
+        self.reason = reason
+        super().__init__(f'{path}: {reason}')
+
+
+def _sha(a: np.ndarray) -> str:
+    return hashlib.sha256(np.ascontiguousarray(a).tobytes()).hexdigest()
+
+
+def _jsonable(x: Any):
+    if isinstance(x, Mapping):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    if isinstance(x, (np.integer,)):
+        return int(x)
+    if isinstance(x, (np.floating,)):
+        return float(x)
+    if isinstance(x, (np.bool_,)):
+        return bool(x)
+    return x
+
+
+def save_model(path, model, metadata: Optional[Mapping] = None) -> Path:
+    """Write a fitted StarModel; ``metadata`` (JSON-serializable dict) comes back as
+    ``load_model(path).metadata_``."""
+    path = Path(path)
+    p: StarParams = model._check_fitted()
+    arrays = {k: np.ascontiguousarray(v, dtype=np.float64) for k, v in p.arrays().items()}
+    user = dict(getattr(model, 'metadata_', {}) or {})
+    if metadata:
+        user.update(metadata)
+    hyper = {k: model.get_params()[k] for k in ('n_restarts', 'max_iter', 'tol', 'ridge',
+                                                 'cov_floor', 'transition_l2', 'pseudocount',
+                                                 'min_phase_weight', 'init')}
+    doc = {
+        'format': FORMAT_NAME, 'format_version': FORMAT_VERSION,
+        'n_phases': p.n_phases, 'n_state': p.n_state, 'n_action': p.n_action,
+        'n_features': p.n_features, 'transitions': p.kind, 'dynamics': model.dynamics,
+        'offset': bool(model.offset), 'feature_spec': model.feature_spec_.to_dict(),
+        'state_names': list(model.state_names), 'action_names': list(model.action_names),
+        'phase_names': list(model.phase_names), 'hyperparameters': hyper,
+        'training_summary': getattr(model, 'training_summary_', {}) or {},
+        'arrays': {k: {'shape': list(v.shape), 'sha256': _sha(v)} for k, v in arrays.items()},
+        'metadata': user,
+    }
+    try:
+        text = json.dumps(_jsonable(doc), indent=1, allow_nan=True)
+    except (TypeError, ValueError) as exc:
+        raise ModelFileError(path, f'metadata is not JSON-serializable ({exc})') from None
+    arrays[_META_KEY] = np.array(text)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=path.name + '.', suffix='.tmp', dir=str(path.parent))
+    try:
+        with os.fdopen(fd, 'wb') as f:
+            np.savez(f, **arrays)
+        os.replace(tmp, path)
+    except OSError as exc:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise ModelFileError(path, f'cannot write ({exc})') from None
+    return path
+
+
+def _read(path: Path):
+    if not path.exists():
+        raise ModelFileError(path, 'no such file')
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            names = list(z.files)
+            if _META_KEY not in names:
+                raise ModelFileError(path, f'not a star_ros model file (no {_META_KEY} entry)')
+            text = str(z[_META_KEY][()])
+            arrays = {k: z[k] for k in names if k != _META_KEY}
+    except ModelFileError:
+        raise
+    except (zipfile.BadZipFile, EOFError) as exc:
+        raise ModelFileError(path, f'truncated or corrupt file ({exc})') from None
+    except ValueError as exc:
+        raise ModelFileError(path, f'corrupt or unsupported content ({exc})') from None
+    except OSError as exc:
+        raise ModelFileError(path, f'cannot read ({exc})') from None
+    except Exception as exc:   # zlib.error, KeyError inside a damaged archive, ...
+        raise ModelFileError(path, f'corrupt file ({type(exc).__name__}: {exc})') from None
+    try:
+        doc = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise ModelFileError(path, f'metadata is not valid JSON ({exc})') from None
+    if not isinstance(doc, dict):
+        raise ModelFileError(path, 'metadata is not a JSON object')
+    return doc, arrays
+
+
+def read_metadata(path) -> dict:
+    """The JSON metadata document of a model file (validated format and version)."""
+    path = Path(path)
+    doc, _ = _read(path)
+    _check_version(path, doc)
+    return doc
+
+
+def _check_version(path, doc) -> None:
+    if doc.get('format') != FORMAT_NAME:
+        raise ModelFileError(path, f"format is {doc.get('format')!r}, expected {FORMAT_NAME!r}")
+    if doc.get('format_version') != FORMAT_VERSION:
+        raise ModelFileError(path, f"format version {doc.get('format_version')!r} is not supported "
+                                   f'(this star_ros reads version {FORMAT_VERSION})')
+
+
+def load_model(path):
+    """Read a model file written by :func:`save_model` -> a fitted StarModel."""
+    from .model import StarModel
+    path = Path(path)
+    doc, arrays = _read(path)
+    _check_version(path, doc)
+    try:
+        K, n, m, d = (int(doc[k]) for k in ('n_phases', 'n_state', 'n_action', 'n_features'))
+        kind, dynamics = doc['transitions'], doc['dynamics']
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ModelFileError(path, f'metadata lacks or has a bad field ({exc})') from None
+    if kind not in ('star', 'arhmm') or dynamics not in ('full', 'b_only'):
+        raise ModelFileError(path, f'unknown transitions {kind!r} or dynamics {dynamics!r}')
+    expected = {'A': (K, n, n), 'B': (K, n, m), 'c': (K, n), 'Sigma': (K, n, n),
+                'feature_matrix': (n, d), 'feature_offset': (d,), 'feature_mean': (d,),
+                'feature_scale': (d,)}
+    expected.update({'W': (K, K, d), 'W0': (K, d)} if kind == 'star' else {'P': (K, K), 'pi': (K,)})
+    manifest = doc.get('arrays', {})
+    for name, shape in expected.items():
+        if name not in arrays:
+            raise ModelFileError(path, f'missing array {name!r}')
+        a = arrays[name]
+        if a.dtype.kind != 'f':
+            raise ModelFileError(path, f'array {name!r} has dtype {a.dtype}, expected float')
+        if a.shape != shape:
+            raise ModelFileError(path, f'array {name!r} has shape {a.shape}, expected {shape} '
+                                       f'(K={K}, n={n}, m={m}, d={d})')
+        entry = manifest.get(name)
+        if entry is not None and entry.get('sha256') != _sha(a.astype(np.float64)):
+            raise ModelFileError(path, f'array {name!r} does not match its checksum (corrupt file)')
+    try:
+        spec = FeatureSpec.from_dict(doc['feature_spec'])
+    except (KeyError, TypeError, FeatureSpecError) as exc:
+        raise ModelFileError(path, f'bad feature_spec ({exc})') from None
+    if spec.dim != d or spec.n_state != n:
+        raise ModelFileError(path, f'feature_spec has {spec.dim} features over {spec.n_state} '
+                                   f'states, arrays say d={d}, n={n}')
+    if not (np.array_equal(spec.matrix, arrays['feature_matrix'])
+            and np.array_equal(spec.offset, arrays['feature_offset'])):
+        raise ModelFileError(path, 'feature_spec does not match feature_matrix/feature_offset')
+    try:
+        params = StarParams.create(kind=kind, **{k: arrays[k] for k in expected})
+    except ValueError as exc:
+        raise ModelFileError(path, f'invalid parameters ({exc})') from None
+    for key, size in (('state_names', n), ('action_names', m), ('phase_names', K)):
+        v = doc.get(key)
+        if v is not None and len(v) != size:
+            raise ModelFileError(path, f'{key} has {len(v)} entries, expected {size}')
+    hyper = {k: v for k, v in (doc.get('hyperparameters') or {}).items()
+             if k in ('n_restarts', 'max_iter', 'tol', 'ridge', 'cov_floor', 'transition_l2',
+                      'pseudocount', 'min_phase_weight', 'init')}
+    A = params.A[0] if dynamics == 'b_only' else None
+    model = StarModel.from_params(params, features=spec, transitions=kind, dynamics=dynamics,
+                                  A=A, offset=bool(doc.get('offset', dynamics == 'full')),
+                                  state_names=doc.get('state_names'),
+                                  action_names=doc.get('action_names'),
+                                  phase_names=doc.get('phase_names'), **hyper)
+    model.training_summary_ = doc.get('training_summary') or {}
+    model.metadata_ = doc.get('metadata') or {}
+    model.file_metadata_ = doc
+    return model

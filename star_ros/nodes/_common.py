@@ -1,0 +1,311 @@
+"""Shared helpers of the star_ros nodes: parameter tables, QoS, message types, the spin loop.
+
+Parameters are declared from ONE table per node (:class:`Param` rows): the same table declares
+them in rclpy (type, default, description, read-only), prints ``--help``, writes
+``config/<node>.yaml`` (``--write-config``) and the reference tables of ``docs/ros.md``
+(``--markdown``), and a test checks that the committed files match it.
+
+The spin loop (:func:`run_node`) installs its own SIGINT/SIGTERM handlers, drives the executor
+with ``spin_once`` in the main thread (the only way rclpy's EventsExecutor dispatches), drains
+what is already queued after a signal, then calls the node's ``close()`` (bags are closed,
+nothing received is lost) and shuts rclpy down.  Start-up errors (:class:`StartupError`) print
+ONE line ``<node>: error: <reason>`` and exit with status 2.
+"""
+from __future__ import annotations
+
+import importlib
+import os
+import signal
+import sys
+import time
+from dataclasses import dataclass
+from typing import Any, Callable, Sequence
+
+__all__ = ['Param', 'StartupError', 'declare_parameters', 'import_msg', 'render_markdown',
+           'render_yaml', 'run_node', 'split_ros_args', 'wants_help', 'input_qos', 'output_qos']
+
+
+class StartupError(RuntimeError):
+    """A node cannot start; the message is the one-line reason."""
+
+
+@dataclass(frozen=True)
+class Param:
+    name: str
+    type: str                 # 'string' | 'int' | 'double' | 'bool' | 'string_array'
+    default: Any
+    description: str
+    units: str = ''
+    read_only: bool = True    # False: may be changed at runtime (ros2 param set)
+    choices: tuple = ()
+
+
+_PTYPE = {'string': 4, 'int': 2, 'double': 3, 'bool': 1, 'string_array': 9,
+          'double_array': 8, 'int_array': 7}
+_PY = {'string': str, 'int': int, 'double': (int, float), 'bool': bool}
+
+
+def wants_help(argv: Sequence[str]) -> bool:
+    """``-h``/``--help`` before any ``--ros-args``."""
+    for a in argv[1:]:
+        if a == '--ros-args':
+            return False
+        if a in ('-h', '--help'):
+            return True
+    return False
+
+
+def split_ros_args(argv: Sequence[str]) -> tuple[list[str], list[str]]:
+    """(own args, ros args incl. --ros-args ... --) of a command line."""
+    own, ros, inside = [], [], False
+    for a in argv:
+        if a == '--ros-args':
+            inside = True
+            ros.append(a)
+        elif inside and a == '--':
+            inside = False
+            ros.append(a)
+        elif inside:
+            ros.append(a)
+        else:
+            own.append(a)
+    return own, ros
+
+
+def _fmt(value) -> str:
+    if isinstance(value, bool):
+        return 'true' if value else 'false'
+    if isinstance(value, str):
+        return repr(value) if value == '' or any(c in value for c in ':#{}[],&*!|>%@`') else value
+    if isinstance(value, (list, tuple)):
+        return '[' + ', '.join(_fmt(v) for v in value) + ']'
+    return repr(value)
+
+
+def render_yaml(node: str, table: Sequence[Param], intro: str) -> str:
+    """A ROS 2 parameter file with every parameter at its default, documented."""
+    lines = [f'# {line}'.rstrip() for line in intro.strip().splitlines()]
+    lines += ['#', f'# Generated from the parameter table in star_ros/nodes/{node}.py:',
+              f'#   python -m star_ros.nodes.{node} --write-config config/{node}.yaml',
+              '# `/**` applies to the node under any name or namespace.', '/**:',
+              '  ros__parameters:']
+    for p in table:
+        extra = []
+        if p.units:
+            extra.append(p.units)
+        if p.choices:
+            extra.append('one of ' + ' | '.join(map(str, p.choices)))
+        extra.append('read-only' if p.read_only else 'changeable at runtime')
+        lines.append(f'    # {p.description} ({p.type}; {"; ".join(extra)})')
+        lines.append(f'    {p.name}: {_fmt(p.default)}')
+    return '\n'.join(lines) + '\n'
+
+
+def render_markdown(table: Sequence[Param]) -> str:
+    rows = ['| parameter | type | default | units | runtime | description |',
+            '|---|---|---|---|---|---|']
+    for p in table:
+        desc = p.description + (f' One of: {", ".join(f"`{c}`" for c in p.choices)}.'
+                                if p.choices else '')
+        rows.append(f'| `{p.name}` | {p.type} | `{_fmt(p.default)}` | {p.units or "-"} | '
+                    f'{"read-only" if p.read_only else "changeable"} | {desc} |')
+    return '\n'.join(rows) + '\n'
+
+
+def render_help(prog: str, summary: str, table: Sequence[Param], topics: str) -> str:
+    out = [f'usage: ros2 run star_ros {prog} [--ros-args -p NAME:=VALUE ... '
+           f'--params-file FILE -r FROM:=TO]', '', summary.strip(), '', 'parameters:']
+    for p in table:
+        out.append(f'  {p.name} ({p.type}, default {_fmt(p.default)}'
+                   f'{", " + p.units if p.units else ""}'
+                   f'{", runtime" if not p.read_only else ""})')
+        out.append(f'      {p.description}')
+    out += ['', topics.strip(), '']
+    return '\n'.join(out)
+
+
+def declare_parameters(node, table: Sequence[Param]) -> dict:
+    """Declare the table's parameters; returns {name: value} (validated against the table)."""
+    from rcl_interfaces.msg import ParameterDescriptor
+    from rclpy.exceptions import ParameterUninitializedException
+    from rclpy.parameter import Parameter
+    values = {}
+    for p in table:
+        desc = ParameterDescriptor(name=p.name, type=_PTYPE[p.type], description=p.description,
+                                   read_only=p.read_only,
+                                   additional_constraints=(f'one of {", ".join(p.choices)}'
+                                                           if p.choices else ''))
+        try:
+            if p.type.endswith('_array') and not p.default:
+                # rclpy types an empty list as a byte array: declare by type instead
+                kind = {'string_array': Parameter.Type.STRING_ARRAY,
+                        'double_array': Parameter.Type.DOUBLE_ARRAY,
+                        'int_array': Parameter.Type.INTEGER_ARRAY}[p.type]
+                node.declare_parameter(p.name, kind, desc)
+            else:
+                node.declare_parameter(p.name, p.default, desc)
+            v = node.get_parameter(p.name).value
+        except ParameterUninitializedException:
+            v = list(p.default)
+        except Exception as exc:  # e.g. -p name:=value of the wrong type
+            raise StartupError(f'parameter {p.name} ({p.type}): {exc}') from exc
+        if p.type.endswith('_array'):
+            v = list(v) if v is not None else []
+        values[p.name] = v
+        err = check_value(p, v)
+        if err:
+            raise StartupError(err)
+    return values
+
+
+def check_value(p: Param, v) -> str | None:
+    if p.choices and v not in p.choices:
+        return f'parameter {p.name}: {v!r} is not one of {", ".join(map(str, p.choices))}'
+    if p.type == 'int' and isinstance(v, int) and v < 0:
+        return f'parameter {p.name}: must be >= 0, not {v}'
+    return None
+
+
+def import_msg(msgtype: str):
+    """The rclpy class of ``pkg/msg/Type``."""
+    try:
+        pkg, kind, name = msgtype.split('/')
+        return getattr(importlib.import_module(f'{pkg}.{kind}'), name)
+    except (ValueError, ImportError, AttributeError) as exc:
+        raise StartupError(f'message type {msgtype} is not available ({exc})') from exc
+
+
+def input_qos(depth: int, reliability: str = 'best_effort'):
+    """Sensor-data QoS (best effort, volatile, keep last ``depth``) for inputs."""
+    from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy)
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=max(1, int(depth)),
+                      reliability=(ReliabilityPolicy.RELIABLE if reliability == 'reliable'
+                                   else ReliabilityPolicy.BEST_EFFORT),
+                      durability=DurabilityPolicy.VOLATILE)
+
+
+def output_qos(depth: int):
+    from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy)
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=max(1, int(depth)),
+                      reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.VOLATILE)
+
+
+def _ensure_log_dir() -> None:
+    """rclpy.init fails if the log directory cannot be created: fall back to a temp dir."""
+    log = os.environ.get('ROS_LOG_DIR') or os.path.join(
+        os.environ.get('ROS_HOME') or os.path.expanduser('~/.ros'), 'log')
+    try:
+        os.makedirs(log, exist_ok=True)
+        if os.access(log, os.W_OK):
+            return
+    except OSError:
+        pass
+    import tempfile
+    os.environ['ROS_LOG_DIR'] = tempfile.mkdtemp(prefix='star_ros_log_')
+
+
+def run_node(name: str, make_node: Callable[[], Any], argv: Sequence[str] | None = None,
+             executor: str | Callable[[Any], str] = 'events') -> int:
+    """rclpy.init, build the node, spin until SIGINT/SIGTERM, drain, close, shut down.
+
+    ``make_node()`` may raise :class:`StartupError` (one-line reason, exit 2).  ``executor``
+    is 'events' (rclpy.experimental.EventsExecutor, the cheapest) or 'single_threaded', or a
+    function of the node returning one of them (read from a parameter).
+    """
+    argv = list(sys.argv if argv is None else argv)
+    _ensure_log_dir()
+    import rclpy
+    from rclpy.signals import SignalHandlerOptions
+    stop = {'sig': None}
+
+    def on_signal(signum, _frame):
+        stop['sig'] = signum
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
+    except Exception as exc:
+        print(f'{name}: error: rclpy.init failed ({exc})', file=sys.stderr)
+        return 2
+    node = None
+    try:
+        try:
+            node = make_node()
+        except StartupError as exc:
+            print(f'{name}: error: {exc}', file=sys.stderr)
+            return 2
+        kind = executor(node) if callable(executor) else executor
+        if kind == 'events':
+            from rclpy.experimental import EventsExecutor
+            ex = EventsExecutor()
+        else:
+            from rclpy.executors import SingleThreadedExecutor
+            ex = SingleThreadedExecutor()
+        ex.add_node(node)
+        while stop['sig'] is None and rclpy.ok():
+            ex.spin_once(timeout_sec=0.1)
+        # drain what is already queued (bounded), so nothing received is lost
+        end = time.monotonic() + 0.5
+        while time.monotonic() < end and rclpy.ok():
+            before = getattr(node, 'activity', None)
+            ex.spin_once(timeout_sec=0.02)
+            if before is not None and getattr(node, 'activity', None) == before:
+                break
+        return 0
+    except KeyboardInterrupt:
+        return 0
+    except Exception as exc:  # a bug: report it in one line too, with the traceback in the log
+        import traceback
+        traceback.print_exc()
+        print(f'{name}: error: {type(exc).__name__}: {exc}', file=sys.stderr)
+        return 1
+    finally:
+        if node is not None:
+            close = getattr(node, 'close', None)
+            if close is not None:
+                try:
+                    close()
+                except Exception as exc:
+                    print(f'{name}: error while closing: {exc}', file=sys.stderr)
+            try:
+                node.destroy_node()
+            except Exception:
+                pass
+        try:
+            rclpy.try_shutdown()
+        except Exception:
+            pass
+        for s, h in old.items():
+            signal.signal(s, h)
+
+
+def node_main(name: str, summary: str, table: Sequence[Param], topics: str,
+              make_node: Callable[[], Any], argv: Sequence[str] | None, intro: str) -> int:
+    """``main`` of a node: --help, --write-config FILE, --markdown, else run the node."""
+    argv = list(sys.argv if argv is None else argv)
+    own, _ = split_ros_args(argv)
+    if wants_help(argv):
+        print(render_help(name, summary, table, topics))
+        return 0
+    if '--write-config' in own:
+        i = own.index('--write-config')
+        text = render_yaml(name, table, intro)
+        if i + 1 < len(own):
+            with open(own[i + 1], 'w') as f:
+                f.write(text)
+        else:
+            print(text, end='')
+        return 0
+    if '--markdown' in own:
+        print(render_markdown(table), end='')
+        return 0
+    extra = [a for a in own[1:]]
+    if extra:
+        print(f'{name}: error: unexpected argument(s) {" ".join(extra)} (parameters go after '
+              f'--ros-args: -p NAME:=VALUE; see --help)', file=sys.stderr)
+        return 2
+
+    def executor(node):
+        return getattr(node, 'p', {}).get('executor', 'events')
+    return run_node(name, make_node, argv, executor=executor)

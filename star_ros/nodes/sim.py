@@ -1,0 +1,237 @@
+"""``sim``: the pybullet simulator over ROS 2, or headless straight to rosbag2 bags.
+
+ROS bridge::
+
+    ros2 run star_ros sim --ros-args -p task:=push [-p controller:=external] [-p real_time_factor:=0]
+
+publishes (relative names) ``clock``, ``joint_states``, ``desired_joint_states``,
+``finger_torques``, ``hand_pose``, ``desired_hand_pose``, ``marker_pose``, ``command`` (when
+the built-in exploration policy drives) and ``true_phase`` in the per-step order of
+docs/architecture.md, and subscribes to ``command`` when ``controller:=external``.
+
+Headless dataset mode (no rclpy is imported)::
+
+    sim --dataset OUTDIR --task push --episodes 20 --seed 0 [--storage sqlite3|mcap]
+
+writes one bag per episode (``star_ros.sim.dataset.write_dataset``).
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+
+from ._common import Param, StartupError, node_main
+
+NAME = 'sim'
+PARAMS = [
+    Param('task', 'string', 'push', 'Task simulated: box pushing or pepper mill.',
+          choices=('push', 'mill')),
+    Param('controller', 'string', 'exploration',
+          'Who chooses the actions: the built-in exploration policy (publishes `command`) or an '
+          'external controller (the simulator subscribes to `command` and applies, per step, the '
+          'first command received after it published the state; none within command_timeout '
+          'means a zero action).', choices=('exploration', 'external')),
+    Param('real_time_factor', 'double', 1.0,
+          'Sim time per wall time; 0 runs as fast as possible.'),
+    Param('seed', 'int', 0, 'Seed of the domain randomization; episode i uses rng([seed, i]).'),
+    Param('episodes', 'int', 0, 'Episodes to run before the node exits; 0 runs forever.'),
+    Param('max_steps', 'int', 0,
+          'Transitions per episode for the external controller, and cap for the exploration '
+          'policy; 0 = task default (push 30, mill 80).'),
+    Param('episode_gap', 'double', 1.0, 'Sim-time jump between episodes.', units='s'),
+    Param('command_timeout', 'double', 2.0,
+          'External controller: wall time to wait for a command per step.', units='s'),
+    Param('publish_true_phase', 'bool', True, 'Publish the ground-truth phase on `true_phase`.'),
+    Param('qos_depth', 'int', 50, 'History depth of the publishers and the command subscription.'),
+    Param('executor', 'string', 'single_threaded', 'rclpy executor.',
+          choices=('single_threaded', 'events')),
+]
+
+SUMMARY = """The pybullet simulator of the paper's robot (two KUKA iiwa arms with five-finger
+hands): box pushing or pepper mill, with ground-truth phases, over the topics of
+docs/architecture.md.  Headless: sim --dataset OUTDIR --task push|mill --episodes N --seed S."""
+
+TOPICS_HELP = """topics (relative names):
+  publishes  clock [rosgraph_msgs/Clock], joint_states, desired_joint_states, finger_torques
+             [sensor_msgs/JointState], hand_pose, desired_hand_pose, marker_pose
+             [geometry_msgs/PoseStamped], true_phase [std_msgs/Int32], command
+             [sensor_msgs/JointState] (controller:=exploration)
+  subscribes command [sensor_msgs/JointState] (controller:=external)"""
+
+INTRO = """Parameters of the simulator node (ros2 run star_ros sim --ros-args --params-file config/sim.yaml).
+Physical parameters (documented in docs/sim.md and star_ros/sim/): physics 240 Hz, model step 0.1 s,
+arm impedance push K=300 N/m D=45 N s/m, mill K=800 N/m, orientation 30 N m/rad, fingers
+K~1 N m/rad D=0.02 N m s/rad; push box 3-4 kg, box-table friction 0.45-0.6; mill cap friction
+0.12-0.2 N m, cap surface friction 0.8-1.0."""
+
+
+def make_node():
+    """The rclpy node (built here so that importing this module never imports rclpy)."""
+    import numpy as np
+    from rclpy.node import Node
+
+    from ._common import declare_parameters, import_msg, input_qos, output_qos
+    from ..sim.dataset import episode_rng, get_task, policy_view
+    from ..sim.messages import TOPICS, MessageFactory
+    from ..sim.policy import make_policy
+    from ..sim.scene import MODEL_DT
+    from ..sim.tasks import ACTION_NAMES
+
+    class _SimNode(Node):
+        def __init__(self):
+            super().__init__(NAME)
+            self.p = declare_parameters(self, PARAMS)
+            self.task = get_task(self.p['task'])
+            classes = {}
+            for t in ['builtin_interfaces/msg/Time', 'std_msgs/msg/Header', 'std_msgs/msg/Int32',
+                      'sensor_msgs/msg/JointState', 'geometry_msgs/msg/PoseStamped',
+                      'geometry_msgs/msg/Pose', 'geometry_msgs/msg/Point',
+                      'geometry_msgs/msg/Quaternion', 'rosgraph_msgs/msg/Clock']:
+                classes[t] = import_msg(t)
+            self.f = MessageFactory(classes, lambda x: [float(v) for v in x])
+            qos = output_qos(self.p['qos_depth'])
+            self.external = self.p['controller'] == 'external'
+            self.pubs = {}
+            for topic, msgtype in TOPICS.items():
+                if topic == 'command' and self.external:
+                    continue
+                if topic == 'true_phase' and not self.p['publish_true_phase']:
+                    continue
+                self.pubs[topic] = self.create_publisher(import_msg(msgtype), topic, qos)
+            self.last_command = None
+            if self.external:
+                self.create_subscription(import_msg(TOPICS['command']), 'command',
+                                         self._on_command, input_qos(self.p['qos_depth'],
+                                                                     'reliable'))
+            self.action_names = list(ACTION_NAMES[self.p['task']])
+            self.step_ns = int(round(MODEL_DT * 1e9))
+            self.clock_ns = 1_000_000_000
+            self.episode = 0
+            self.activity = 0
+            self.stats = {'episodes': 0, 'steps': 0, 'command_timeouts': 0}
+            self._start_episode()
+            rtf = float(self.p['real_time_factor'])
+            period = MODEL_DT / rtf if rtf > 0 else 0.001
+            self.timer = self.create_timer(period, self._tick)
+            self.get_logger().info(
+                f'task {self.p["task"]}, controller {self.p["controller"]}, '
+                f'real_time_factor {rtf:g}, seed {self.p["seed"]}')
+
+        # -- episode machinery
+        def _start_episode(self):
+            self.rng = episode_rng(self.p['seed'], self.episode)
+            self.info = self.task.reset(self.rng)
+            max_steps = self.p['max_steps'] or None
+            self.policy = make_policy(self.p['task'], self.rng, max_steps)
+            self.max_steps = max_steps or (30 if self.p['task'] == 'push' else 60)
+            self.k = 0
+            self.waiting_since = None
+            self.get_logger().info(f'episode {self.episode} (seed {self.p["seed"]}): '
+                                   + ', '.join(f'{k}={v:.4g}' for k, v in self.info.items()
+                                               if isinstance(v, float)))
+
+        def _on_command(self, msg):
+            self.last_command = msg
+            self.activity += 1
+
+        def _publish_state(self):
+            t = self.clock_ns
+            self.pubs['clock'].publish(self.f.clock(t))
+            self.obs = self.task.observe()
+            for topic, msg in self.f.state_messages(t, self.obs):
+                self.pubs[topic].publish(msg)
+
+        def _external_action(self):
+            msg = self.last_command
+            if msg is None:
+                return None
+            self.last_command = None
+            values = dict(zip(msg.name, msg.position))
+            return tuple(float(values.get(n, 0.0)) for n in self.action_names)
+
+        def _tick(self):
+            if self.waiting_since is None:
+                # a new state s_k
+                self._publish_state()
+                self.last_command = None
+                self.waiting_since = time.monotonic()
+                if self.external:
+                    return
+            if self.external:
+                if self.k >= self.max_steps:
+                    action = None
+                else:
+                    action = self._external_action()
+                    if action is None:
+                        if time.monotonic() - self.waiting_since < self.p['command_timeout']:
+                            return
+                        self.stats['command_timeouts'] += 1
+                        action = (0.0, 0.0)
+            else:
+                action = self.policy(self.k, policy_view(self.task, self.obs))
+                cmd = action if action is not None else (0.0, 0.0)
+                self.pubs['command'].publish(self.f.command(self.clock_ns, self.action_names, cmd))
+            self.waiting_since = None
+            if action is None:          # the episode ends with its last state (zero command)
+                self.stats['episodes'] += 1
+                self.episode += 1
+                if self.p['episodes'] and self.episode >= self.p['episodes']:
+                    self.get_logger().info(f'done: {self.stats}')
+                    self.timer.cancel()
+                    raise SystemExit(0)
+                self.clock_ns += self.step_ns + int(round(self.p['episode_gap'] * 1e9))
+                self._start_episode()
+                return
+            res = self.task.apply(action)
+            self.k += 1
+            self.stats['steps'] += 1
+            self.clock_ns += self.step_ns
+            if 'true_phase' in self.pubs:
+                self.pubs['true_phase'].publish(self.f.int32(res.phase))
+            self.activity += 1
+
+        def close(self):
+            pass
+
+    return _SimNode()
+
+
+def dataset_main(argv) -> int:
+    parser = argparse.ArgumentParser(prog='sim', description='Headless dataset mode of the simulator.')
+    parser.add_argument('--dataset', required=True, metavar='OUTDIR', help='output directory')
+    parser.add_argument('--task', choices=('push', 'mill'), default='push')
+    parser.add_argument('--episodes', type=int, default=20)
+    parser.add_argument('--seed', type=int, default=0)
+    parser.add_argument('--first-episode', type=int, default=0,
+                        help='index of the first episode (episode i uses rng([seed, i]))')
+    parser.add_argument('--storage', choices=('sqlite3', 'mcap'), default='sqlite3')
+    args = parser.parse_args(argv)
+    from ..sim.dataset import write_dataset
+    t0 = time.perf_counter()
+    try:
+        paths = write_dataset(args.dataset, args.task, args.episodes, args.seed,
+                              storage=args.storage, first_index=args.first_episode)
+    except Exception as exc:
+        print(f'sim: error: {exc}', file=sys.stderr)
+        return 1
+    dt = time.perf_counter() - t0
+    print(f'sim: wrote {len(paths)} {args.task} episode bag(s) to {args.dataset} in {dt:.2f} s')
+    return 0
+
+
+def main(argv=None) -> int:
+    argv = list(sys.argv if argv is None else argv)
+    if '--dataset' in argv[1:]:
+        return dataset_main(argv[1:])
+
+    def build():
+        try:
+            return make_node()
+        except (ValueError, OSError) as exc:
+            raise StartupError(str(exc)) from exc
+    return node_main(NAME, SUMMARY, PARAMS, TOPICS_HELP, build, argv, INTRO)
+
+
+if __name__ == '__main__':
+    sys.exit(main())

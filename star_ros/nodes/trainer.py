@@ -1,0 +1,298 @@
+"""``ros2 run star_ros trainer BAGS... --task config/push.yaml --out model.npz``
+
+Fits a STAR model (or the ARHMM baseline) on rosbag2 bags (sqlite3 or mcap, split or not).
+Each bag is read with ``rosbags`` and turned into trajectories by the same assembler the
+estimator runs on live topics (one bag may hold several episodes, split by the spec's
+``episode_gap``; several bags give several trajectories).  Progress (EM iteration,
+log-likelihood) goes to stderr; the model file's metadata holds the task spec (so the estimator
+needs only the model file), the bag list and the episode counts; a short report of the learned
+phases is printed at the end.  No rclpy needed.
+"""
+from __future__ import annotations
+
+import argparse
+import datetime
+import inspect
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+NAME = 'trainer'
+
+
+class TrainerError(RuntimeError):
+    pass
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(
+        prog='ros2 run star_ros trainer',
+        description=__doc__.split('\n\n', 1)[1].strip(),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog='example: ros2 run star_ros trainer data/push/* --task config/push.yaml '
+               '--phases 3 --out push.npz')
+    ap.add_argument('bags', nargs='+', metavar='BAG',
+                    help='rosbag2 bag directories (a directory of bags is expanded)')
+    ap.add_argument('--task', required=True, metavar='SPEC.yaml',
+                    help='task spec: which topics/fields make the state and action')
+    ap.add_argument('--out', required=True, metavar='MODEL.npz', help='model file to write')
+    ap.add_argument('--phases', type=int, default=None, metavar='K',
+                    help='number of phases (default: the spec\'s model.n_phases)')
+    ap.add_argument('--baseline', choices=['arhmm'], default=None,
+                    help='fit the standard ARHMM (state-independent transitions) instead of STAR')
+    ap.add_argument('--dynamics', choices=['b_only', 'full'], default=None,
+                    help='b_only: A = identity, learn B (paper); full: learn A and B '
+                         '(default: the spec\'s model.dynamics, else b_only)')
+    ap.add_argument('--restarts', type=int, default=None, metavar='N',
+                    help='EM restarts from different initialisations (best kept)')
+    ap.add_argument('--max-iter', type=int, default=None, metavar='N', help='EM iterations')
+    ap.add_argument('--tol', type=float, default=None, help='EM convergence tolerance')
+    ap.add_argument('--seed', type=int, default=0, help='random seed (default 0)')
+    ap.add_argument('--min-transitions', type=int, default=2, metavar='T',
+                    help='ignore trajectories shorter than this (default 2)')
+    ap.add_argument('--phase-names', default=None, metavar='A,B,C',
+                    help='names of the phases (default: the spec\'s model.phase_names)')
+    ap.add_argument('--quiet', action='store_true', help='no progress output')
+    return ap
+
+
+def expand_bags(args_bags) -> list[Path]:
+    out = []
+    for b in args_bags:
+        p = Path(b)
+        if p.is_dir() and not (p / 'metadata.yaml').exists():
+            subs = sorted(q for q in p.iterdir() if (q / 'metadata.yaml').exists())
+            if subs:
+                out.extend(subs)
+                continue
+        out.append(p)
+    return out
+
+
+def _model_kwargs(StarModel, wanted: dict) -> tuple[dict, list]:
+    """Keep the options the model constructor accepts (sklearn-style names vary)."""
+    sig = inspect.signature(StarModel)
+    accepts_any = any(p.kind == p.VAR_KEYWORD for p in sig.parameters.values())
+    names = set(sig.parameters)
+    aliases = {'n_restarts': ('n_restarts', 'n_init', 'restarts'),
+               'max_iter': ('max_iter', 'n_iter'), 'tol': ('tol',)}
+    kw, ignored = {}, []
+    for key, value in wanted.items():
+        if value is None:
+            continue
+        for alias in aliases.get(key, (key,)):
+            if alias in names:
+                kw[alias] = value
+                break
+        else:
+            if accepts_any:
+                kw[key] = value
+            else:
+                ignored.append(key)
+    return kw, ignored
+
+
+def _progress(quiet: bool):
+    t0 = time.monotonic()
+    state = {'n': 0}
+
+    def cb(*args, **kw):
+        state['n'] += 1
+        if quiet:
+            return
+        info = dict(kw)
+        nums = [a for a in args if isinstance(a, (int, float, np.floating, np.integer))
+                and not isinstance(a, bool)]
+        for a in args:
+            if isinstance(a, dict):
+                info.update(a)
+        it = info.get('iteration', info.get('iter', nums[0] if nums else state['n']))
+        ll = info.get('log_likelihood', info.get('loglik', nums[1] if len(nums) > 1 else None))
+        extra = ''.join(f' {k}={v}' for k, v in info.items()
+                        if k in ('restart', 'delta') and v is not None)
+        ll_s = f'{float(ll):.4f}' if ll is not None else '?'
+        print(f'{NAME}: iter {it:>4} log-likelihood {ll_s}{extra}  ({time.monotonic() - t0:.1f} s)',
+              file=sys.stderr, flush=True)
+    return cb
+
+
+def report(model, spec, trajs, phase_names, file=None) -> dict:
+    """Per-phase B, largest transition weights and phase occupancy; returns the numbers."""
+    file = file or sys.stdout
+    p = model.params_
+    B = np.asarray(p.B)
+    K = B.shape[0]
+    out = {'phases': []}
+    try:
+        gam = [np.asarray(model.predict_proba(t)) for t in trajs]
+        occ = np.concatenate(gam).sum(0)
+        occ = occ / occ.sum()
+    except Exception:
+        occ = np.full(K, np.nan)
+    print(f'\nlearned {K} phases ({getattr(p, "kind", "?")}, features '
+          f'{", ".join(map(str, spec.features))}):', file=file)
+    sn, an = spec.state_names, spec.action_names
+    for k in range(K):
+        print(f'  phase {k} {phase_names[k]!r}: occupancy {occ[k]:.1%}', file=file)
+        print('    B (rows: state, cols: ' + ', '.join(an) + ')', file=file)
+        for i, s in enumerate(sn):
+            print(f'      {s:>18}: ' + ' '.join(f'{v:+9.4f}' for v in B[k, i]), file=file)
+        out['phases'].append({'name': phase_names[k], 'occupancy': float(occ[k]),
+                              'B': B[k].tolist()})
+    W = getattr(p, 'W', None)
+    if W is not None:
+        W = np.asarray(W)
+        try:
+            raw = p.raw_transition_weights()
+            W = np.asarray(raw[0] if isinstance(raw, tuple) else raw)
+        except Exception:
+            pass
+        try:
+            fnames = list(model.features.names)
+        except Exception:
+            fnames = [f'f{i}' for i in range(W.shape[-1])]
+        print('  largest transition weights (i -> j: feature weight):', file=file)
+        rows = []
+        for i in range(K):
+            for j in range(K):
+                if i == j:
+                    continue
+                w = W[i, j] - W[i, i]    # relative to staying: what drives the switch
+                f = int(np.argmax(np.abs(w)))
+                rows.append((abs(w[f]), i, j, fnames[f] if f < len(fnames) else f'f{f}', w[f]))
+        for _, i, j, f, v in sorted(rows, reverse=True)[:max(3, K)]:
+            print(f'    {phase_names[i]} -> {phase_names[j]}: {f} {v:+.3f}', file=file)
+        out['transition_weights'] = [{'from': phase_names[i], 'to': phase_names[j],
+                                      'feature': f, 'weight': float(v)}
+                                     for _, i, j, f, v in rows]
+    elif getattr(p, 'P', None) is not None:
+        P = np.asarray(p.P)
+        print('  transition matrix P:', file=file)
+        for i in range(K):
+            print('    ' + ' '.join(f'{v:.3f}' for v in P[i]), file=file)
+    return out
+
+
+def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    args = build_parser().parse_args(argv)
+    try:
+        return _run(args)
+    except TrainerError as exc:
+        print(f'{NAME}: error: {exc}', file=sys.stderr)
+        return 2
+
+
+def _run(args) -> int:
+    from star_ros import bagio
+    from star_ros.assembler import load_bag
+    from star_ros.taskspec import TaskSpecError, load_task_spec
+    try:
+        spec = load_task_spec(args.task)
+        spec.require_complete()
+    except TaskSpecError as exc:
+        raise TrainerError(' '.join(str(exc).split())) from None
+    out = Path(args.out)
+    if out.parent and not out.parent.exists():
+        raise TrainerError(f'{out.parent}: no such directory for --out')
+    bags = expand_bags(args.bags)
+    trajs, per_bag = [], []
+    for b in bags:
+        try:
+            res = load_bag(b, spec, min_transitions=args.min_transitions)
+        except bagio.BagError as exc:
+            raise TrainerError(' '.join(str(exc).split())) from None
+        trajs.extend(res.episodes)
+        per_bag.append({'bag': str(Path(b).resolve()), 'episodes': len(res.episodes),
+                        'transitions': int(sum(e.T for e in res.episodes)),
+                        'dropped_steps': res.stats['dropped_steps'],
+                        'skipped_messages': res.stats['skipped_messages']})
+        if not args.quiet:
+            skipped = sum(res.stats['skipped_messages'].values()) + \
+                sum(res.stats['dropped_steps'].values())
+            print(f'{NAME}: {b}: {len(res.episodes)} episode(s), '
+                  f'{per_bag[-1]["transitions"]} transitions'
+                  + (f', {skipped} skipped ({res.stats["dropped_steps"]} '
+                     f'{res.stats["skipped_messages"]})' if skipped else ''),
+                  file=sys.stderr, flush=True)
+    n_trans = int(sum(t.T for t in trajs))
+    K = args.phases or spec.model.get('n_phases')
+    if not K:
+        raise TrainerError('number of phases unknown: pass --phases K (or set model.n_phases '
+                           'in the task spec)')
+    if n_trans < 2 * K:
+        raise TrainerError(f'only {n_trans} transitions in {len(trajs)} trajectories: too few '
+                           f'for {K} phases')
+    dynamics = args.dynamics or spec.model.get('dynamics', 'b_only')
+    transitions = 'arhmm' if args.baseline == 'arhmm' else spec.model.get('transitions', 'star')
+    if args.phase_names:
+        names = [s.strip() for s in args.phase_names.split(',')]
+    else:
+        names = spec.phase_names or []
+    if len(names) != K:
+        names = [f'phase_{i}' for i in range(K)]
+
+    from star_ros.model import StarModel, save_model
+    kw, ignored = _model_kwargs(StarModel, {'n_restarts': args.restarts,
+                                            'max_iter': args.max_iter, 'tol': args.tol})
+    for key in ignored:
+        print(f'{NAME}: warning: the model does not take {key}; ignored', file=sys.stderr)
+    model = StarModel(n_phases=K, transitions=transitions, dynamics=dynamics,
+                      features=spec.feature_spec(), random_state=args.seed,
+                      state_names=spec.state_names, action_names=spec.action_names,
+                      phase_names=names, **kw)
+    if not args.quiet:
+        print(f'{NAME}: fitting {transitions.upper()} K={K} dynamics={dynamics} on '
+              f'{len(trajs)} trajectories ({n_trans} transitions) from {len(bags)} bag(s)',
+              file=sys.stderr, flush=True)
+    t0 = time.monotonic()
+    cb = _progress(args.quiet)
+    try:
+        model.fit(trajs, callback=cb)
+    except TypeError as exc:
+        if 'callback' not in str(exc):
+            raise
+        model.fit(trajs)
+    fit_s = time.monotonic() - t0
+    hist = list(getattr(getattr(model, 'monitor_', None), 'history', []) or [])
+    metadata = {
+        'task_spec': spec.to_dict(),
+        'task_spec_file': str(Path(args.task).resolve()),
+        'phase_names': names,
+        'bags': [pb['bag'] for pb in per_bag],
+        'episodes_per_bag': per_bag,
+        'n_trajectories': len(trajs),
+        'n_transitions': n_trans,
+        'transitions': transitions,
+        'dynamics': dynamics,
+        'seed': args.seed,
+        'log_likelihood': float(hist[-1]) if hist else None,
+        'em_iterations': len(hist),
+        'fit_seconds': round(fit_s, 3),
+        'created': datetime.datetime.now(datetime.timezone.utc).isoformat(timespec='seconds'),
+        'trainer_args': {k: v for k, v in vars(args).items()},
+    }
+    save_model(out, model, metadata=json.loads(json.dumps(metadata, default=str)))
+    rep = report(model, spec, trajs, names)
+    labelled = [t for t in trajs if t.labels is not None]
+    if labelled:
+        try:
+            from star_ros.model.selection import segmentation_accuracy
+            true = np.concatenate([t.labels for t in labelled])
+            pred = np.concatenate([np.asarray(model.predict(t)) for t in labelled])
+            acc, perm = segmentation_accuracy(true, pred, K)
+            print(f'  segmentation accuracy vs labels: {acc:.1%} ({len(labelled)} labelled '
+                  f'trajectories)')
+        except Exception as exc:  # the selection helpers are optional here
+            print(f'  (accuracy vs labels unavailable: {exc})')
+    print(f'wrote {out} (K={K}, {len(trajs)} trajectories, {n_trans} transitions, '
+          f'{len(hist)} EM iterations, {fit_s:.1f} s)')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

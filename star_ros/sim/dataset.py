@@ -1,0 +1,149 @@
+"""Headless dataset mode: episodes straight to rosbag2 bags through ``bagio.BagWriter``.
+
+``write_dataset(outdir, task, n_episodes, seed)`` writes ``<outdir>/<task>_<i:03d>/`` (one
+rosbag2 bag per episode, absolute topic names, log time = sim stamp) with an
+``episode_info.json`` inside each bag directory (seed, episode index, randomized physical
+parameters, phase names and the ground-truth phase sequence) and ``<outdir>/dataset.json``
+listing all episodes.  Episode ``i`` of seed ``s`` is simulated from
+``numpy.random.default_rng([s, i])`` after restoring the scene's saved initial state, so it
+is the same bag whatever else was simulated before in the process.  Episode ``i`` starts at
+sim time ``1 s + i * EPISODE_SLOT`` (the clock jumps by far more than the 1 s episode gap).
+"""
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from . import hand as H
+from .messages import TOPICS, MessageFactory
+from .policy import make_policy
+from .scene import MODEL_DT
+from .tasks import PHASE_NAMES, TASKS, Observation, Task, make_task
+
+STEP_NS = int(round(MODEL_DT * 1e9))
+EPISODE_SLOT_NS = 60 * 1_000_000_000
+FIRST_STAMP_NS = 1_000_000_000
+
+_TASKS: dict[str, Task] = {}
+
+
+def get_task(name: str) -> Task:
+    """The process-wide task (one pybullet client per task, reused across episodes)."""
+    if name not in TASKS:
+        raise ValueError(f'unknown task {name!r}; expected one of {TASKS}')
+    if name not in _TASKS:
+        _TASKS[name] = make_task(name)
+    return _TASKS[name]
+
+
+def episode_rng(seed: int, index: int) -> np.random.Generator:
+    return np.random.default_rng([int(seed), int(index)])
+
+
+def policy_view(task: Task, obs: Observation) -> dict:
+    """The observed quantities the exploration policy may use."""
+    eig = H.eigengrasp_vector('right')
+    return dict(synergy_torque=float(eig @ obs.finger_torque[15:]),
+                synergy=float(eig @ obs.joint_position[29:44]),
+                synergy_desired=float(eig @ obs.finger_desired[15:]))
+
+
+@dataclass
+class EpisodeRecord:
+    task: str
+    info: dict
+    observations: list = field(default_factory=list)   # T+1 Observation
+    actions: list = field(default_factory=list)        # T+1 (last = zero: the robot holds)
+    phases: list = field(default_factory=list)         # T
+    step_info: list = field(default_factory=list)      # T dicts (diagnostics)
+
+
+def run_episode(task: Task, rng: np.random.Generator, max_steps: int | None = None) -> EpisodeRecord:
+    """One episode driven by the exploration policy."""
+    info = task.reset(rng)
+    policy = make_policy(task.name, rng, max_steps)
+    rec = EpisodeRecord(task.name, info)
+    k = 0
+    while True:
+        obs = task.observe()
+        rec.observations.append(obs)
+        action = policy(k, policy_view(task, obs))
+        if action is None:
+            rec.actions.append((0.0, 0.0))
+            break
+        rec.actions.append(tuple(float(a) for a in action))
+        res = task.apply(action)
+        rec.phases.append(int(res.phase))
+        rec.step_info.append(res.info)
+        k += 1
+    return rec
+
+
+def write_episode_bag(path: str | Path, rec: EpisodeRecord, t0_ns: int,
+                      storage: str = 'sqlite3', factory: MessageFactory | None = None) -> Path:
+    from ..bagio import BagWriter
+    factory = factory or MessageFactory.rosbags()
+    path = Path(path)
+    names = list(TOPICS)
+    with BagWriter(path, storage=storage) as bag:
+        for topic in names:
+            bag.add_topic('/' + topic, TOPICS[topic])
+        action_names = list(task_action_names(rec.task))
+        for k, (obs, action) in enumerate(zip(rec.observations, rec.actions)):
+            t = t0_ns + k * STEP_NS
+            bag.write('/clock', t, factory.clock(t))
+            for topic, msg in factory.state_messages(t, obs):
+                bag.write('/' + topic, t, msg)
+            bag.write('/command', t, factory.command(t, action_names, action))
+            if k < len(rec.phases):
+                # published after the physics step, i.e. at sim time t_{k+1}
+                bag.write('/true_phase', t + STEP_NS, factory.int32(rec.phases[k]))
+    return path
+
+
+def task_action_names(task: str):
+    from .tasks import ACTION_NAMES
+    return ACTION_NAMES[task]
+
+
+def _jsonable(x):
+    if isinstance(x, dict):
+        return {k: _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, (np.floating, float)):
+        return float(x)
+    if isinstance(x, (np.integer, int)):
+        return int(x)
+    return x
+
+
+def write_dataset(outdir: str | Path, task: str, n_episodes: int, seed: int = 0,
+                  storage: str = 'sqlite3', first_index: int = 0) -> list[Path]:
+    """Simulate ``n_episodes`` episodes of ``task`` and write one bag each; returns the bag paths."""
+    outdir = Path(outdir)
+    outdir.mkdir(parents=True, exist_ok=True)
+    t = get_task(task)
+    factory = MessageFactory.rosbags()
+    paths = []
+    index_file = outdir / 'dataset.json'
+    catalogue = json.loads(index_file.read_text()) if index_file.exists() else {'episodes': []}
+    for i in range(first_index, first_index + n_episodes):
+        rec = run_episode(t, episode_rng(seed, i))
+        t0 = FIRST_STAMP_NS + i * EPISODE_SLOT_NS
+        bag = write_episode_bag(outdir / f'{task}_{i:03d}', rec, t0, storage, factory)
+        info = dict(task=task, seed=int(seed), episode=i, rng='numpy.random.default_rng([seed, episode])',
+                    start_stamp_ns=t0, step_ns=STEP_NS, n_transitions=len(rec.phases),
+                    phase_names=list(PHASE_NAMES[task]), true_phase=rec.phases,
+                    params=_jsonable(rec.info), storage=storage)
+        (bag / 'episode_info.json').write_text(json.dumps(info, indent=1) + '\n')
+        catalogue['episodes'] = [e for e in catalogue['episodes'] if e['bag'] != bag.name]
+        catalogue['episodes'].append(dict(bag=bag.name, task=task, seed=int(seed), episode=i,
+                                          n_transitions=len(rec.phases)))
+        paths.append(bag)
+    index_file.write_text(json.dumps(catalogue, indent=1) + '\n')
+    return paths

@@ -1,0 +1,410 @@
+"""Task specs (``config/<task>.yaml``): which message fields become the model's state and action.
+
+``load_task_spec(path_or_dict)`` reads the YAML with ``yaml.safe_load``, validates every key
+and returns a frozen :class:`TaskSpec`.  Errors are :class:`TaskSpecError` naming the file and
+the key (``config/push.yaml: state[2].topic: ...``).  No rclpy here: the trainer, the demo and
+the tests use it on machines without ROS.
+
+The format is documented in the comments of ``config/push.yaml`` and in ``docs/ros.md``.
+"""
+from __future__ import annotations
+
+import copy
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping
+
+__all__ = [
+    'Channel', 'LabelSpec', 'TaskSpec', 'TaskSpecError', 'load_task_spec',
+    'JOINT_STATE', 'POSE_STAMPED', 'POSE_FIELDS', 'JOINT_FIELDS', 'ANGLE_FIELDS',
+]
+
+JOINT_STATE = 'sensor_msgs/msg/JointState'
+POSE_STAMPED = 'geometry_msgs/msg/PoseStamped'
+# Fields a state/action channel can read, per message type.
+POSE_FIELDS = ('position.x', 'position.y', 'position.z',
+               'orientation.x', 'orientation.y', 'orientation.z', 'orientation.w',
+               'roll', 'pitch', 'yaw')
+ANGLE_FIELDS = ('roll', 'pitch', 'yaw')
+JOINT_FIELDS = ('position', 'velocity', 'effort')
+CHANNEL_TYPES = (JOINT_STATE, POSE_STAMPED)
+# Label messages: any type with an integer ``data`` field.
+LABEL_TYPES = ('std_msgs/msg/Int32', 'std_msgs/msg/Int64', 'std_msgs/msg/UInt8',
+               'std_msgs/msg/Int16', 'std_msgs/msg/Int8', 'std_msgs/msg/UInt32')
+TOP_KEYS = ('task', 'version', 'step', 'topics', 'projections', 'state', 'action',
+            'features', 'labels', 'model')
+DYNAMICS = ('b_only', 'full')
+TRANSITIONS = ('star', 'arhmm')
+
+
+class TaskSpecError(ValueError):
+    """An invalid task spec; the message names the file and the key."""
+
+
+@dataclass(frozen=True)
+class Channel:
+    """One state or action dimension: ``topic``'s ``field`` (of ``joint`` / ``projection``)."""
+
+    name: str
+    topic: str
+    field: str
+    joint: str | None = None
+    projection: str | None = None
+    unwrap: bool = False
+
+
+@dataclass(frozen=True)
+class LabelSpec:
+    topic: str
+    type: str
+
+
+@dataclass(frozen=True)
+class TaskSpec:
+    task: str
+    version: int
+    trigger: str | None            # step per message on this topic, or
+    period: float | None           # step per `period` seconds (exactly one is set)
+    tolerance: float               # s
+    episode_gap: float             # s
+    topics: dict[str, str]         # relative topic name -> msgtype
+    state: tuple[Channel, ...]
+    action: tuple[Channel, ...]
+    features: list                 # terms for FeatureSpec.from_terms
+    projections: dict[str, dict[str, float]]
+    labels: LabelSpec | None
+    model: dict[str, Any]
+    source: str = '<dict>'
+    raw: dict = field(default_factory=dict, repr=False, compare=False)
+
+    @property
+    def state_names(self) -> list[str]:
+        return [c.name for c in self.state]
+
+    @property
+    def action_names(self) -> list[str]:
+        return [c.name for c in self.action]
+
+    @property
+    def n_state(self) -> int:
+        return len(self.state)
+
+    @property
+    def n_action(self) -> int:
+        return len(self.action)
+
+    @property
+    def phase_names(self) -> list[str] | None:
+        names = self.model.get('phase_names')
+        return list(names) if names else None
+
+    def input_topics(self) -> dict[str, str]:
+        """Topics the assembler reads (labels excluded): ``{topic: msgtype}``."""
+        return dict(self.topics)
+
+    def all_topics(self) -> dict[str, str]:
+        """Topics of the spec including the label topic (what the recorder records)."""
+        out = dict(self.topics)
+        if self.labels is not None:
+            out[self.labels.topic] = self.labels.type
+        return out
+
+    def empty_projections(self) -> list[str]:
+        """Projections used by a channel but without weights (to be filled in before use)."""
+        used = {c.projection for c in (*self.state, *self.action) if c.projection}
+        return sorted(p for p in used if not self.projections.get(p))
+
+    def require_complete(self) -> None:
+        """Raise if a used projection has no weights (e.g. mill.yaml's eigengrasp: ``{}``)."""
+        empty = self.empty_projections()
+        if empty:
+            raise TaskSpecError(
+                f'{self.source}: projections.{empty[0]}: no weights; fill them in '
+                f'(star_ros.sim provides the eigengrasp) or use '
+                f'TaskSpec.with_projections({{{empty[0]!r}: {{joint: weight}}}})')
+
+    def with_projections(self, projections: Mapping[str, Mapping[str, float]]) -> 'TaskSpec':
+        """A copy with the given projection weights set (validated like the file's)."""
+        raw = copy.deepcopy(self.raw)
+        raw.setdefault('projections', {})
+        for name, weights in projections.items():
+            raw['projections'][name] = {str(k): float(v) for k, v in dict(weights).items()}
+        return load_task_spec(raw, source=self.source)
+
+    def to_dict(self) -> dict:
+        """A plain (JSON/YAML-serializable) dict that ``load_task_spec`` turns back into this spec."""
+        return copy.deepcopy(self.raw)
+
+    def feature_spec(self):
+        """``FeatureSpec.from_terms(features, state_names)`` of the model package."""
+        from star_ros.model import FeatureSpec
+        try:
+            return FeatureSpec.from_terms(self.features, self.state_names)
+        except Exception as exc:  # the model package validates the terms
+            raise TaskSpecError(f'{self.source}: features: {exc}') from exc
+
+
+def _err(source: str, key: str, msg: str) -> TaskSpecError:
+    return TaskSpecError(f'{source}: {key}: {msg}' if key else f'{source}: {msg}')
+
+
+def _number(source, key, value, *, positive=False, nonneg=False) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise _err(source, key, f'must be a number, not {value!r}')
+    if positive and value <= 0:
+        raise _err(source, key, f'must be > 0, not {value!r}')
+    if nonneg and value < 0:
+        raise _err(source, key, f'must be >= 0, not {value!r}')
+    return float(value)
+
+
+def _mapping(source, key, value) -> dict:
+    if not isinstance(value, dict):
+        raise _err(source, key, f'must be a mapping, not {type(value).__name__} {value!r}')
+    return value
+
+
+def _relative(source, key, name) -> str:
+    if not isinstance(name, str) or not name:
+        raise _err(source, key, f'must be a topic name, not {name!r}')
+    if name.startswith('/') or name.startswith('~'):
+        raise _err(source, key, f'topic names are relative (write {name.lstrip("/~")!r}, not '
+                                f'{name!r}) so that remapping and namespaces work')
+    return name
+
+
+def load_task_spec(spec: 'str | Path | Mapping | TaskSpec', *, source: str | None = None) -> TaskSpec:
+    """Load and validate a task spec from a YAML file, a dict (e.g. model metadata) or a TaskSpec."""
+    if isinstance(spec, TaskSpec):
+        return spec
+    if isinstance(spec, (str, Path)):
+        path = Path(spec)
+        src = source or str(path)
+        try:
+            text = path.read_text()
+        except OSError as exc:
+            raise TaskSpecError(f'{src}: cannot read task spec ({exc.strerror or exc})') from exc
+        import yaml
+        try:
+            data = yaml.safe_load(text)
+        except yaml.YAMLError as exc:
+            raise TaskSpecError(f'{src}: not valid YAML ({str(exc).splitlines()[0]})') from exc
+    elif isinstance(spec, Mapping):
+        src = source or '<dict>'
+        data = copy.deepcopy(dict(spec))
+    else:
+        raise TaskSpecError(f'{source or "<task spec>"}: expected a path or a dict, not '
+                            f'{type(spec).__name__}')
+    if not isinstance(data, dict):
+        raise TaskSpecError(f'{src}: the task spec must be a YAML mapping, not {type(data).__name__}')
+    return _validate(data, src)
+
+
+def _validate(data: dict, src: str) -> TaskSpec:
+    unknown = [k for k in data if k not in TOP_KEYS]
+    if unknown:
+        raise _err(src, str(unknown[0]), f'unknown key (known: {", ".join(TOP_KEYS)})')
+    for key in ('task', 'step', 'topics', 'state', 'action', 'features'):
+        if key not in data:
+            raise _err(src, key, 'missing (required)')
+    task = data['task']
+    if not isinstance(task, str) or not task:
+        raise _err(src, 'task', f'must be a non-empty string, not {task!r}')
+    version = data.get('version', 1)
+    if version != 1:
+        raise _err(src, 'version', f'unsupported version {version!r} (this star_ros reads 1)')
+
+    # topics
+    topics_raw = _mapping(src, 'topics', data['topics'])
+    if not topics_raw:
+        raise _err(src, 'topics', 'no topics')
+    topics: dict[str, str] = {}
+    for name, entry in topics_raw.items():
+        key = f'topics.{name}'
+        _relative(src, key, name)
+        if isinstance(entry, str):
+            msgtype = entry
+        else:
+            entry = _mapping(src, key, entry)
+            extra = [k for k in entry if k != 'type']
+            if extra:
+                raise _err(src, f'{key}.{extra[0]}', 'unknown key (known: type)')
+            if 'type' not in entry:
+                raise _err(src, f'{key}.type', 'missing (required)')
+            msgtype = entry['type']
+        if msgtype not in CHANNEL_TYPES:
+            raise _err(src, f'{key}.type', f'unsupported type {msgtype!r} '
+                                           f'(supported: {", ".join(CHANNEL_TYPES)})')
+        topics[name] = msgtype
+
+    # step
+    step = _mapping(src, 'step', data['step'])
+    unknown = [k for k in step if k not in ('trigger', 'period', 'tolerance', 'episode_gap')]
+    if unknown:
+        raise _err(src, f'step.{unknown[0]}', 'unknown key (known: trigger, period, tolerance, '
+                                              'episode_gap)')
+    trigger = step.get('trigger')
+    period = step.get('period')
+    if (trigger is None) == (period is None):
+        raise _err(src, 'step', 'set exactly one of `trigger: <topic>` or `period: <seconds>`')
+    if trigger is not None:
+        _relative(src, 'step.trigger', trigger)
+        if trigger not in topics:
+            raise _err(src, 'step.trigger', f'{trigger!r} is not in topics ({", ".join(topics)})')
+    if period is not None:
+        period = _number(src, 'step.period', period, positive=True)
+    tolerance = _number(src, 'step.tolerance', step.get('tolerance', 0.0), nonneg=True)
+    episode_gap = _number(src, 'step.episode_gap', step.get('episode_gap', 1.0), positive=True)
+    if period is not None and episode_gap <= period:
+        raise _err(src, 'step.episode_gap', f'must exceed step.period ({period} s)')
+
+    # projections
+    projections: dict[str, dict[str, float]] = {}
+    for pname, weights in _mapping(src, 'projections', data.get('projections') or {}).items():
+        key = f'projections.{pname}'
+        weights = _mapping(src, key, weights if weights is not None else {})
+        projections[str(pname)] = {}
+        for joint, w in weights.items():
+            projections[str(pname)][str(joint)] = _number(src, f'{key}.{joint}', w)
+
+    # state / action channels
+    names_seen: dict[str, str] = {}
+
+    def channels(section: str) -> tuple[Channel, ...]:
+        items = data[section]
+        if not isinstance(items, list) or not items:
+            raise _err(src, section, 'must be a non-empty list of channels')
+        out = []
+        for i, item in enumerate(items):
+            key = f'{section}[{i}]'
+            item = _mapping(src, key, item)
+            allowed = ('name', 'topic', 'field', 'joint', 'projection', 'unwrap')
+            extra = [k for k in item if k not in allowed]
+            if extra:
+                raise _err(src, f'{key}.{extra[0]}', f'unknown key (known: {", ".join(allowed)})')
+            for req in ('name', 'topic', 'field'):
+                if req not in item:
+                    raise _err(src, f'{key}.{req}', 'missing (required)')
+            name = item['name']
+            if not isinstance(name, str) or not name:
+                raise _err(src, f'{key}.name', f'must be a non-empty string, not {name!r}')
+            if name in names_seen:
+                raise _err(src, f'{key}.name', f'{name!r} is already used by {names_seen[name]}')
+            names_seen[name] = key
+            topic = item['topic']
+            if topic not in topics:
+                raise _err(src, f'{key}.topic', f'{topic!r} is not in topics ({", ".join(topics)})')
+            msgtype = topics[topic]
+            fld = item['field']
+            joint, projection = item.get('joint'), item.get('projection')
+            unwrap = item.get('unwrap', False)
+            if not isinstance(unwrap, bool):
+                raise _err(src, f'{key}.unwrap', f'must be true or false, not {unwrap!r}')
+            if msgtype == POSE_STAMPED:
+                if fld not in POSE_FIELDS:
+                    raise _err(src, f'{key}.field', f'{fld!r} is not a field of {msgtype} '
+                                                    f'(one of {", ".join(POSE_FIELDS)})')
+                if joint is not None or projection is not None:
+                    raise _err(src, f'{key}.joint' if joint is not None else f'{key}.projection',
+                               f'only for {JOINT_STATE} topics; {topic} is {msgtype}')
+                if unwrap and fld not in ANGLE_FIELDS:
+                    raise _err(src, f'{key}.unwrap', f'only for angles ({", ".join(ANGLE_FIELDS)})')
+            else:  # JointState
+                if fld not in JOINT_FIELDS:
+                    raise _err(src, f'{key}.field', f'{fld!r} is not a field of {msgtype} '
+                                                    f'(one of {", ".join(JOINT_FIELDS)})')
+                if (joint is None) == (projection is None):
+                    raise _err(src, key, f'a {JOINT_STATE} channel needs exactly one of '
+                                         f'`joint: NAME` or `projection: NAME`')
+                if joint is not None and (not isinstance(joint, str) or not joint):
+                    raise _err(src, f'{key}.joint', f'must be a joint name, not {joint!r}')
+                if projection is not None and projection not in projections:
+                    raise _err(src, f'{key}.projection', f'{projection!r} is not in projections '
+                                                         f'({", ".join(projections) or "none"})')
+            out.append(Channel(name, topic, fld, joint, projection, unwrap))
+        return tuple(out)
+
+    state = channels('state')
+    action = channels('action')
+    state_names = [c.name for c in state]
+
+    # features: passed through to FeatureSpec.from_terms; checked for names here
+    features = data['features']
+    if not isinstance(features, list) or not features:
+        raise _err(src, 'features', 'must be a non-empty list of terms')
+    for i, term in enumerate(features):
+        key = f'features[{i}]'
+        if isinstance(term, str):
+            if term != 'bias' and term not in state_names:
+                raise _err(src, key, f'{term!r} is neither `bias` nor a state name')
+            continue
+        if not isinstance(term, dict) or len(term) != 1:
+            raise _err(src, key, f'a term is `bias`, a state name or a one-key mapping '
+                                 f'like {{diff: [a, b]}}, not {term!r}')
+        (kind, arg), = term.items()
+        if kind in ('state', 'diff'):
+            names = [arg] if isinstance(arg, str) else arg
+            if not isinstance(names, list) or not names:
+                raise _err(src, f'{key}.{kind}', f'must name state dimensions, not {arg!r}')
+            for n in names:
+                if n not in state_names:
+                    raise _err(src, f'{key}.{kind}', f'{n!r} is not a state name '
+                                                     f'({", ".join(state_names)})')
+            if kind == 'diff' and len(names) != 2:
+                raise _err(src, f'{key}.diff', f'needs exactly two state names, not {arg!r}')
+
+    try:  # the model package is the authority on feature terms
+        from star_ros.model.features import FeatureSpec
+    except ImportError:
+        FeatureSpec = None
+    if FeatureSpec is not None:
+        try:
+            FeatureSpec.from_terms(features, state_names)
+        except ValueError as exc:
+            raise _err(src, 'features', str(exc)) from exc
+
+    # labels
+    labels = None
+    if data.get('labels') is not None:
+        lab = _mapping(src, 'labels', data['labels'])
+        extra = [k for k in lab if k not in ('topic', 'type')]
+        if extra:
+            raise _err(src, f'labels.{extra[0]}', 'unknown key (known: topic, type)')
+        if 'topic' not in lab:
+            raise _err(src, 'labels.topic', 'missing (required)')
+        _relative(src, 'labels.topic', lab['topic'])
+        if lab['topic'] in topics:
+            raise _err(src, 'labels.topic', f'{lab["topic"]!r} is also an input topic')
+        ltype = lab.get('type', 'std_msgs/msg/Int32')
+        if ltype not in LABEL_TYPES:
+            raise _err(src, 'labels.type', f'unsupported type {ltype!r} (an integer std_msgs type: '
+                                           f'{", ".join(LABEL_TYPES)})')
+        labels = LabelSpec(lab['topic'], ltype)
+
+    # model defaults
+    model = dict(_mapping(src, 'model', data.get('model') or {}))
+    if 'n_phases' in model:
+        k = model['n_phases']
+        if isinstance(k, bool) or not isinstance(k, int) or k < 1:
+            raise _err(src, 'model.n_phases', f'must be an integer >= 1, not {k!r}')
+    if 'dynamics' in model and model['dynamics'] not in DYNAMICS:
+        raise _err(src, 'model.dynamics', f'must be one of {", ".join(DYNAMICS)}, '
+                                          f'not {model["dynamics"]!r}')
+    if 'transitions' in model and model['transitions'] not in TRANSITIONS:
+        raise _err(src, 'model.transitions', f'must be one of {", ".join(TRANSITIONS)}, '
+                                             f'not {model["transitions"]!r}')
+    if 'phase_names' in model:
+        pn = model['phase_names']
+        if not isinstance(pn, list) or not all(isinstance(x, str) and x for x in pn):
+            raise _err(src, 'model.phase_names', f'must be a list of names, not {pn!r}')
+        if len(set(pn)) != len(pn):
+            raise _err(src, 'model.phase_names', f'names repeat: {pn!r}')
+        if 'n_phases' in model and len(pn) != model['n_phases']:
+            raise _err(src, 'model.phase_names', f'{len(pn)} names for n_phases = '
+                                                 f'{model["n_phases"]}')
+
+    return TaskSpec(task=task, version=int(version), trigger=trigger, period=period,
+                    tolerance=tolerance, episode_gap=episode_gap, topics=topics, state=state,
+                    action=action, features=copy.deepcopy(features), projections=projections,
+                    labels=labels, model=model, source=src, raw=data)

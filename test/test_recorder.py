@@ -1,0 +1,61 @@
+"""recorder: raw subscriptions -> rosbag2 bags that read back with rosbags, closed on signals."""
+import subprocess
+
+import pytest
+import yaml
+
+from ros_helpers import PY, ros_env, start, stop
+from star_ros import bagio
+
+pytestmark = [pytest.mark.dds, pytest.mark.slow]
+
+
+@pytest.mark.parametrize('storage', ['sqlite3', 'mcap'])
+def test_recorded_bag_equals_what_was_published(recorded_bags, tiny_data, storage):
+    out, rc, _, err = recorded_bags[storage]
+    assert rc == 0, err
+    assert 'wrote 488 messages on 3 topic(s)' in err, err
+    meta = yaml.safe_load((out / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
+    assert meta['storage_identifier'] == storage
+    assert meta['message_count'] == 488
+    src = {}
+    for topic, mt, _, raw in bagio.read_raw(tiny_data['bag']):
+        src.setdefault(topic, []).append(raw)
+    got = {}
+    for topic, mt, _, raw in bagio.read_raw(out):
+        got.setdefault(topic, []).append(raw)
+    assert sorted(got) == ['/command', '/hand_pose', '/true_phase']
+    for topic in src:                       # exact CDR bytes, in order, nothing lost
+        assert got[topic] == src[topic], topic
+    assert bagio.bag_topics(out)['/hand_pose'] == ('geometry_msgs/msg/PoseStamped', 164)
+    # and they decode with the strict rosbags decoder
+    assert sum(1 for _ in bagio.read_messages(out)) == 488
+
+
+def test_startup_errors(tmp_path):
+    env = ros_env(tmp_path)
+    (tmp_path / 'exists').mkdir()
+    cases = {
+        'nothing': [],
+        'exists': ['-p', 'topics:=[a=std_msgs/msg/Int32]', '-p', f'output:={tmp_path / "exists"}'],
+        'badtype': ['-p', 'topics:=[a=std_msgs/msg/Nope]', '-p', f'output:={tmp_path / "x"}'],
+        'storage': ['-p', 'topics:=[a]', '-p', 'storage:=zip', '-p', f'output:={tmp_path / "y"}'],
+    }
+    procs = {k: start([PY, '-m', 'star_ros.nodes.recorder', '--ros-args', *v], env)
+             for k, v in cases.items()}
+    res = {k: stop(p, timeout=20) if False else p.communicate(timeout=30) + (p.returncode,)
+           for k, p in procs.items()}
+    for k, (out, err, rc) in res.items():
+        assert rc == 2, (k, err)
+        lines = [l for l in err.splitlines() if l.strip()]
+        assert len(lines) == 1 and lines[0].startswith('recorder: error: '), (k, err)
+    assert 'nothing to record' in res['nothing'][1]
+    assert 'exists already' in res['exists'][1]
+    assert 'std_msgs/msg/Nope' in res['badtype'][1]
+    assert 'storage' in res['storage'][1]
+
+
+def test_help_needs_no_ros():
+    p = subprocess.run([PY, '-m', 'star_ros.nodes.recorder', '--help'], capture_output=True,
+                       text=True, timeout=30)
+    assert p.returncode == 0 and 'qos_reliability' in p.stdout
