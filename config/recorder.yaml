@@ -5,7 +5,7 @@
 # `/**` applies to the node under any name or namespace.
 /**:
   ros__parameters:
-    # Topics to record, relative names (resolved in the node namespace). Each entry is NAME or NAME:pkg/msg/Type; without a type the type is taken from the ROS graph once a publisher appears. (string_array; read-only)
+    # Topics to record, relative names (resolved in the node namespace). Each entry is NAME or NAME=pkg/msg/Type; without a type the type is taken from the ROS graph once a publisher appears. (string_array; read-only)
     topics: []
     # Task spec YAML: also record its input topics and its label topic, with their types. (string; read-only)
     task_spec: ''

@@ -38,6 +38,7 @@ step was logged at or before the label's log time.
 """
 from __future__ import annotations
 
+import array
 import bisect
 import math
 from collections import Counter, deque
@@ -200,7 +201,10 @@ class _TopicReader:
                 names = tuple(msg.name)
                 arrays = {}
                 for f in self.fields:
-                    arr = np.asarray(getattr(msg, f), dtype=float)
+                    arr = getattr(msg, f)
+                    # rclpy: array.array('d') (zero-copy view); rosbags: ndarray; else a list
+                    arr = (np.frombuffer(arr, dtype=np.float64) if isinstance(arr, array.array)
+                           and arr.typecode == 'd' else np.asarray(arr, dtype=float))
                     if arr.ndim != 1 or arr.shape[0] != len(names):
                         raise _Skip('wrong_size', f'{f}: {arr.size} values for {len(names)} names')
                     arrays[f] = arr
@@ -214,8 +218,9 @@ class _TopicReader:
             raise
         except (AttributeError, TypeError, ValueError) as exc:
             raise _Skip('bad_message', str(exc)) from None
-        if not np.all(np.isfinite(out)):
-            raise _Skip('non_finite')
+        if not math.isfinite(out.sum()):      # NaN/inf propagate into the sum
+            if not np.all(np.isfinite(out)):
+                raise _Skip('non_finite')
         return out
 
 

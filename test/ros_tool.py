@@ -116,7 +116,7 @@ def main():
         spin_for(0.05)
     else:
         print('ros_tool: timed out waiting for matches', file=sys.stderr)
-    spin_for(0.5)
+    spin_for(1.0)   # the node learns of our readers too (it publishes only to subscribed outputs)
     t_start = time.monotonic()
     prev_log = None
     for topic, mt, log, raw in messages:

@@ -113,7 +113,8 @@ def test_bad_input_is_counted_and_skipped(trained_model, tmp_path):
     episodes, asm = assemble_messages(msgs, TINY_SPEC)
     ref = offline_rows(model, episodes)
     env = ros_env(tmp_path)
-    est = start_estimator(env, f'model_file:={trained_model["path"]}', 'diagnostics_period:=0.3')
+    est = start_estimator(env, f'model_file:={trained_model["path"]}', 'diagnostics_period:=0.3',
+                          'use_sim_time:=true')     # stamps come from headers: no /clock needed
     try:
         outs = feed(tmp_path, env, [bag], expect=len(ref))
         wait_for(lambda: False, timeout=0.4)
@@ -144,6 +145,7 @@ def test_startup_errors_are_one_line(tmp_path, trained_model):
     from star_ros.model import load_model, save_model
     m = load_model(trained_model['path'])
     nospec = tmp_path / 'nospec.npz'
+    m.metadata_ = {}
     save_model(nospec, m, metadata={})
     wrongdim = tmp_path / 'spec3.yaml'
     import copy
@@ -164,7 +166,7 @@ def test_startup_errors_are_one_line(tmp_path, trained_model):
     procs = {k: start_estimator(env, *v[0]) for k, v in cases.items()}
     for k, p in procs.items():
         try:
-            out, err = p.communicate(timeout=30)
+            out, err = p.communicate(timeout=15)
         finally:
             stop(p)
         lines = [l for l in err.splitlines() if l.strip()]
@@ -205,7 +207,8 @@ def test_runtime_reload_and_reset(trained_model, tiny_data, tmp_path):
     other = tmp_path / 'other.npz'
     save_model(other, m, metadata={**m.metadata_, 'phase_names': ['a', 'b']})
     env = ros_env(tmp_path)
-    est = start_estimator(env, f'model_file:={trained_model["path"]}', 'diagnostics_period:=0.2')
+    est = start_estimator(env, f'model_file:={trained_model["path"]}', 'diagnostics_period:=0.2',
+                          'executor:=single_threaded')
     try:
         p = subprocess.run([PY, '-c', SETTER, str(tmp_path / 'none.npz'), str(other)], env=env,
                            capture_output=True, text=True, timeout=40)

@@ -18,12 +18,15 @@ def test_push_and_mill_load():
     assert push.phase_names == ['free', 'stiction', 'sliding']
     assert push.all_topics()['true_phase'] == 'std_msgs/msg/Int32'
     mill = load_task_spec(REPO / 'config' / 'mill.yaml')
-    assert mill.empty_projections() == ['eigengrasp']
     assert [c.unwrap for c in mill.state] == [True, False, False, False, True]
-    with pytest.raises(TaskSpecError, match='projections.eigengrasp: no weights'):
-        mill.require_complete()
-    filled = mill.with_projections({'eigengrasp': {'right_index_joint_1': 0.6,
-                                                   'right_thumb_joint_1': 0.8}})
+    raw = mill.to_dict()
+    raw['projections']['eigengrasp'] = {}
+    empty = load_task_spec(raw, source='mill.yaml')
+    assert empty.empty_projections() == ['eigengrasp']
+    with pytest.raises(TaskSpecError, match='mill.yaml: projections.eigengrasp: no weights'):
+        empty.require_complete()
+    filled = empty.with_projections({'eigengrasp': {'right_index_joint_1': 0.6,
+                                                    'right_thumb_joint_1': 0.8}})
     filled.require_complete()
     assert filled.projections['eigengrasp']['right_thumb_joint_1'] == 0.8
 

@@ -70,17 +70,29 @@ class Progress:
         self._print(f'[{self._elapsed()}]    {text}')
 
     def em(self, label: str):
-        """An EM progress callback printing one updating line per fit."""
+        """An EM progress callback: an updating line on a terminal, one summary line otherwise."""
+        self._em = (label, None, None)
+        tty = self.enabled and self.stream.isatty()
+
         def callback(iteration, log_likelihood, *_):
-            if self.enabled:
+            self._em = (label, iteration, log_likelihood)
+            if tty:
                 self.stream.write(f'\r[{self._elapsed()}]    {label}: EM iteration {iteration:3d} '
                                   f'log-lik {log_likelihood:12.2f}')
                 self.stream.flush()
         return callback
 
     def end_line(self) -> None:
-        if self.enabled:
+        """Close the line of the EM fit that just finished."""
+        if not self.enabled:
+            return
+        label, iteration, log_likelihood = getattr(self, '_em', (None, None, None))
+        if self.stream.isatty():
             self.stream.write('\n')
+        elif label is not None and iteration is not None:
+            self._print(f'[{self._elapsed()}]    {label}: {iteration + 1} EM iterations, '
+                        f'log-lik {log_likelihood:.2f}')
+        self.stream.flush()
 
     def _elapsed(self) -> str:
         return f'{time.monotonic() - self.t0:6.1f}s'
@@ -115,29 +127,39 @@ def _trajs(episodes):
 # ---------------------------------------------------------------------------- models
 
 def make_model(spec, n_phases: int, transitions: str, cfg: DemoConfig, seed: int,
-               phase_names=None) -> StarModel:
-    from star_ros.model import FeatureSpec
-    model_defaults = spec.model or {}
-    features = FeatureSpec.from_terms(spec.features, spec.state_names)
+               phase_names=None, n_restarts: int | None = None) -> StarModel:
     return StarModel(
         n_phases=n_phases, transitions=transitions,
-        dynamics=model_defaults.get('dynamics', 'b_only'), features=features,
-        n_restarts=cfg.restarts, max_iter=cfg.max_iter, random_state=seed,
-        state_names=spec.state_names, action_names=spec.action_names,
+        dynamics=(spec.model or {}).get('dynamics', 'b_only'), features=spec.feature_spec(),
+        n_restarts=cfg.restarts if n_restarts is None else n_restarts, max_iter=cfg.max_iter,
+        random_state=seed, state_names=spec.state_names, action_names=spec.action_names,
         phase_names=phase_names)
 
 
 def fit_star_and_arhmm(spec, train, n_phases: int, cfg: DemoConfig, progress: Progress,
                        phase_names=None):
-    """Fit STAR, then the ARHMM from the very same initial parameters (paper IV-A)."""
-    star = make_model(spec, n_phases, 'star', cfg, cfg.seed, phase_names)
-    star.fit(_trajs(train), callback=progress.em(f'STAR K={n_phases}'))
-    progress.end_line()
-    arhmm = make_model(spec, n_phases, 'arhmm', cfg, cfg.seed, phase_names)
-    arhmm.fit(_trajs(train), init_params=star.initial_params_.as_arhmm(),
-              callback=progress.em(f'ARHMM K={n_phases}'))
-    progress.end_line()
-    return star, arhmm
+    """STAR and the ARHMM from the very same initial parameters (paper IV-A).
+
+    Each restart draws one start; both models run EM from it (the ARHMM's transition matrix
+    is the STAR start's transitions averaged over the data), and each keeps its own best
+    restart by training objective, so neither gets more tries than the other.
+    """
+    trajs = _trajs(train)
+    best = {'star': None, 'arhmm': None}
+    for r in range(max(1, cfg.restarts)):
+        star = make_model(spec, n_phases, 'star', cfg, cfg.seed + r, phase_names, n_restarts=1)
+        start = star.initial_parameters(trajs)
+        star.fit(trajs, init_params=start, callback=progress.em(f'STAR  K={n_phases} start {r}'))
+        progress.end_line()
+        arhmm = make_model(spec, n_phases, 'arhmm', cfg, cfg.seed + r, phase_names, n_restarts=1)
+        arhmm.fit(trajs, init_params=star.arhmm_init_params(start, trajs),
+                  callback=progress.em(f'ARHMM K={n_phases} start {r}'))
+        progress.end_line()
+        for kind, model in (('star', star), ('arhmm', arhmm)):
+            objective = model.training_summary_['objective']
+            if best[kind] is None or objective > best[kind].training_summary_['objective']:
+                best[kind] = model
+    return best['star'], best['arhmm']
 
 
 def model_metadata(spec, bags, episodes) -> dict:
@@ -233,9 +255,8 @@ def phase_count_study(spec, train, test, cfg: DemoConfig, progress: Progress) ->
 
 
 def _model_kwargs(spec, cfg: DemoConfig) -> dict:
-    from star_ros.model import FeatureSpec
     return dict(transitions='star', dynamics=(spec.model or {}).get('dynamics', 'b_only'),
-                features=FeatureSpec.from_terms(spec.features, spec.state_names),
+                features=spec.feature_spec(),
                 n_restarts=1, max_iter=cfg.max_iter, random_state=cfg.seed)
 
 

@@ -14,13 +14,12 @@ import math
 from typing import NamedTuple, Optional
 
 import numpy as np
-from scipy.optimize import minimize
 
 from .data import PackedBatch
 from .params import StarParams
 from .inference import _rmax
 
-__all__ = ['softmax_regression_objective', 'fit_softmax_regression', 'InitialSoftmax',
+__all__ = ['softmax_regression_objective', 'softmax_regression_hessian', 'fit_softmax_regression', 'InitialSoftmax',
            'InitialVector', 'TransitionsSoftmax', 'TransitionsMatrix', 'GaussianDynamics',
            'DynamicsData']
 
@@ -54,12 +53,41 @@ def softmax_regression_objective(w: np.ndarray, Phi: np.ndarray, L: np.ndarray, 
     return f, g.ravel()
 
 
-def fit_softmax_regression(Phi: np.ndarray, L: np.ndarray, W_init: np.ndarray, l2: float,
-                           maxiter: int = 100, prune: float = 1e-12):
-    """Maximize the weighted softmax log-likelihood (L-BFGS, warm start) -> W (K, d).
+def softmax_regression_hessian(w: np.ndarray, Phi: np.ndarray, L: np.ndarray, l2: float,
+                               r: Optional[np.ndarray] = None) -> np.ndarray:
+    """(K*d, K*d) Hessian of :func:`softmax_regression_objective`:
+    block (j, l) = Phi^T diag(r (p_j delta_jl - p_j p_l)) Phi, plus l2 I."""
+    N, d = Phi.shape
+    K = L.shape[1]
+    Z = Phi @ w.reshape(K, d).T
+    Z -= _rmax(Z)[:, None]
+    P = np.exp(Z)
+    P /= (P @ np.ones(K))[:, None]
+    if r is None:
+        r = L @ np.ones(K)
+    H = np.empty((K, d, K, d))
+    for j in range(K):
+        for l in range(j, K):
+            c = -(r * P[:, j] * P[:, l])
+            if j == l:
+                c += r * P[:, j]
+            B = (Phi.T * c) @ Phi
+            H[j, :, l, :] = B
+            H[l, :, j, :] = B.T
+    H = H.reshape(K * d, K * d)
+    H[np.diag_indices_from(H)] += l2
+    return H
 
-    Rows whose total weight is below ``prune`` are dropped (their contribution is below
-    round-off).  Never returns a point worse than ``W_init``.
+
+def fit_softmax_regression(Phi: np.ndarray, L: np.ndarray, W_init: np.ndarray, l2: float,
+                           maxiter: int = 50, prune: float = 1e-12):
+    """Maximize the weighted softmax log-likelihood -> W (K, d).
+
+    L-BFGS (scipy) with the analytic gradient, warm-started at ``W_init`` and preconditioned
+    by the Cholesky factor of the exact Hessian at the start (u = R w), which makes the
+    problem nearly isotropic: a handful of iterations instead of tens.  Rows whose total
+    weight is below ``prune`` are dropped (their contribution is below round-off).  Never
+    returns a point worse than ``W_init``.
     """
     L = np.ascontiguousarray(L)
     r = L @ np.ones(L.shape[1])
@@ -70,13 +98,34 @@ def fit_softmax_regression(Phi: np.ndarray, L: np.ndarray, W_init: np.ndarray, l
     if Phi.shape[0] == 0:
         return np.zeros_like(W_init) if l2 > 0 else np.array(W_init, dtype=float)
     f0, _ = softmax_regression_objective(w0, Phi, L, l2, r)
-    scale = max(1.0, float(r.sum()))
-    res = minimize(softmax_regression_objective, w0, args=(Phi, L, l2, r), jac=True,
-                   method='L-BFGS-B',
-                   options={'maxiter': maxiter, 'gtol': 1e-7 * scale, 'ftol': 1e-12})
-    if not np.all(np.isfinite(res.x)) or not (res.fun <= f0):
+    # preconditioner: the Hessian at the start, from at most ~4000 rows (any SPD matrix is a
+    # valid preconditioner; a subsample gives its shape at a fraction of the cost)
+    N = Phi.shape[0]
+    step = max(1, N // 4000)
+    if step > 1:
+        H = softmax_regression_hessian(w0, Phi[::step], L[::step], 0.0, r[::step])
+        H *= r.sum() / r[::step].sum()
+        H[np.diag_indices_from(H)] += l2
+    else:
+        H = softmax_regression_hessian(w0, Phi, L, l2, r)
+    H[np.diag_indices_from(H)] += 1e-10 * max(1e-300, np.trace(H) / H.shape[0])
+    try:
+        R = np.linalg.cholesky(H).T                    # H = R^T R, R upper triangular
+    except np.linalg.LinAlgError:
+        R = np.diag(np.sqrt(np.maximum(np.diag(H), 1e-12)))
+    Rinv = np.linalg.inv(R)
+
+    def fun(u):
+        f, g = softmax_regression_objective(Rinv @ u, Phi, L, l2, r)
+        return f, Rinv.T @ g
+
+    from scipy.optimize import minimize      # imported on first use: keeps `import` light
+    res = minimize(fun, R @ w0, jac=True, method='L-BFGS-B',
+                   options={'maxiter': maxiter, 'gtol': 1e-5, 'ftol': 1e-12})
+    w = Rinv @ res.x
+    if not np.all(np.isfinite(w)) or not (res.fun <= f0):
         return np.array(W_init, dtype=float)
-    return res.x.reshape(W_init.shape)
+    return w.reshape(W_init.shape)
 
 
 # ============================================================================ initial phase
@@ -114,7 +163,7 @@ class InitialVector:
 class TransitionsSoftmax:
     """STAR transitions; M-step: one weighted softmax regression per source phase."""
 
-    def __init__(self, l2: float = 0.1, maxiter: int = 100):
+    def __init__(self, l2: float = 0.1, maxiter: int = 50):
         self.l2 = float(l2)
         self.maxiter = int(maxiter)
 
@@ -122,6 +171,8 @@ class TransitionsSoftmax:
         """``phi`` (N-S, d) standardized features of s_t for t >= 1, ``xi`` (N-S, K, K)."""
         K = params.n_phases
         W = np.empty_like(params.W)
+        # xi from posterior() is a (N-S, K, K) view of a source-major (K, N-S, K) array, so
+        # xi[:, i, :] is contiguous
         for i in range(K):
             W[i] = fit_softmax_regression(phi, xi[:, i, :], params.W[i], self.l2, self.maxiter)
         return {'W': W}
@@ -246,7 +297,12 @@ class GaussianDynamics:
         penalized scatter (R + D Lambda D^T) = Syy - D Syx^T.
         """
         p = dd.X.shape[1]
-        M = (dd.XY.T * w) @ dd.XY
+        keep = w > 1e-13                       # posteriors are peaked: skip negligible rows
+        if np.count_nonzero(keep) < 0.7 * w.shape[0]:
+            XY, w = dd.XY[keep], w[keep]
+        else:
+            XY = dd.XY
+        M = (XY * w[:, None]).T @ XY
         wsum = float(w.sum())
         Sxx = M[:p, :p] + np.diag(dd.ridge)
         Syx = M[p:, :p]

@@ -61,30 +61,41 @@ def feature_scaling(phi_raw: np.ndarray, bias_mask: np.ndarray):
     return mean, scale
 
 
-def kmeans(X: np.ndarray, K: int, rng, n_init: int = 3, n_iter: int = 25) -> np.ndarray:
-    """Plain k-means++ / Lloyd; returns labels (N,)."""
+def kmeans(X: np.ndarray, K: int, rng, n_init: int = 3, n_iter: int = 30,
+           max_fit: int = 5000) -> np.ndarray:
+    """k-means++ / Lloyd on at most ``max_fit`` random points; returns labels of all (N,)."""
     N = X.shape[0]
+    Xf = X[rng.choice(N, max_fit, replace=False)] if N > max_fit else X
+    Nf = Xf.shape[0]
+    x2 = (Xf * Xf).sum(1)
     best, best_inertia = None, np.inf
     for _ in range(n_init):
-        C = [X[rng.integers(N)]]
-        d2 = ((X - C[0]) ** 2).sum(1)
+        C = [Xf[rng.integers(Nf)]]
+        d2 = ((Xf - C[0]) ** 2).sum(1)
         for _k in range(1, K):
-            p = d2 / d2.sum() if d2.sum() > 0 else np.full(N, 1.0 / N)
-            C.append(X[rng.choice(N, p=p)])
-            d2 = np.minimum(d2, ((X - C[-1]) ** 2).sum(1))
+            tot = d2.sum()
+            C.append(Xf[rng.choice(Nf, p=d2 / tot)] if tot > 0 else Xf[rng.integers(Nf)])
+            d2 = np.minimum(d2, ((Xf - C[-1]) ** 2).sum(1))
         C = np.array(C)
         for _it in range(n_iter):
-            D = (X * X).sum(1)[:, None] - 2 * X @ C.T + (C * C).sum(1)[None]
+            D = x2[:, None] - 2 * Xf @ C.T + (C * C).sum(1)[None]
             lab = D.argmin(1)
-            newC = np.array([X[lab == k].mean(0) if np.any(lab == k) else X[rng.integers(N)]
-                             for k in range(K)])
+            onehot = np.eye(K)[lab]
+            cnt = onehot.sum(0)
+            newC = (onehot.T @ Xf) / np.maximum(cnt, 1)[:, None]
+            empty = cnt == 0
+            if empty.any():
+                newC[empty] = Xf[rng.integers(Nf, size=int(empty.sum()))]
             if np.allclose(newC, C):
+                C = newC
                 break
             C = newC
-        inertia = D[np.arange(N), lab].sum()
+        D = x2[:, None] - 2 * Xf @ C.T + (C * C).sum(1)[None]
+        inertia = D.min(1).sum()
         if inertia < best_inertia:
-            best, best_inertia = lab, inertia
-    return best
+            best, best_inertia = C, inertia
+    D = -2 * X @ best.T + (best * best).sum(1)[None]
+    return D.argmin(1)
 
 
 def arhmm_params_from_star(star: StarParams, batch: PackedBatch) -> StarParams:
@@ -124,6 +135,7 @@ class EMProblem:
         self.Xfull = np.concatenate([batch.states, batch.actions,
                                      np.ones((batch.n_samples, 1))], axis=1)
         self._phi_key = None
+        self._work = None
 
     # ------------------------------------------------------------------ model terms
     def std_phi(self, params: StarParams) -> np.ndarray:
@@ -135,7 +147,12 @@ class EMProblem:
 
     def log_emissions(self, params: StarParams) -> np.ndarray:
         b = self.batch
-        return emission_log_likelihoods(params, b.states, b.actions, b.next_states, self.Xfull)
+        if self._work is None:
+            Kn = self.K * b.states.shape[1]
+            self._work = (np.empty((b.n_samples, Kn)), np.empty((b.n_samples, Kn)))
+            self._delta = b.next_states - b.states
+        return emission_log_likelihoods(params, b.states, b.actions, b.next_states, self.Xfull,
+                                        self._delta, self._work)
 
     def initial_log(self, params: StarParams) -> np.ndarray:
         S = self.batch.n_seq
@@ -334,10 +351,12 @@ class EMProblem:
                 Dk, Sk = self.dyn.fit_phase(dd, gamma[:, k])
                 r = dd.Y - dd.X @ Dk.T
                 Lc = np.linalg.cholesky(Sk)
-                z = np.linalg.solve(Lc, r.T)
-                logE[:, k] = -0.5 * (z * z).sum(0) - np.log(np.diag(Lc)).sum()
+                z = r @ np.linalg.inv(Lc).T
+                z *= z
+                logE[:, k] = z @ np.full(z.shape[1], -0.5) - np.log(np.diag(Lc)).sum()
             new, _ = viterbi(b, log_pi, logP, logE)
-            if np.array_equal(new, labels):
-                break
+            changed = np.count_nonzero(new != labels)
             labels = new
+            if changed <= 1e-3 * N:
+                break
         return self.params_from_labels(labels, mean, scale, rng)

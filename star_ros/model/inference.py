@@ -74,20 +74,29 @@ def whitening(params: StarParams):
 
 
 def emission_log_likelihoods(params: StarParams, states: np.ndarray, actions: np.ndarray,
-                             next_states: np.ndarray, X: Optional[np.ndarray] = None) -> np.ndarray:
+                             next_states: np.ndarray, X: Optional[np.ndarray] = None,
+                             delta: Optional[np.ndarray] = None, work=None) -> np.ndarray:
     """(N, K) log N(s_{t+1}; A_k s_t + B_k a_t + c_k, Sigma_k) for all samples and phases.
 
-    ``X`` optionally passes the precomputed design [s, a, 1] (N, n+m+1).
+    Optional precomputed inputs: ``X`` the design [s, a, 1] (N, n+m+1), ``delta`` = s' - s,
+    ``work`` two (N, K*n) scratch arrays (saves page faults of fresh allocations in EM).
     """
     K, n = params.n_phases, params.n_state
     H, Q, logc = whitening(params)
     if X is None:
         X = _design(states, actions)
-    Z = (next_states - states) @ H.T
-    Z -= X @ Q.T                                                   # (N, K*n) whitened residuals
+    if delta is None:
+        delta = next_states - states
+    if work is None:
+        Z = delta @ H.T
+        Z -= X @ Q.T                                               # (N, K*n) whitened residuals
+    else:
+        Z, Z2 = work
+        np.matmul(delta, H.T, out=Z)
+        np.matmul(X, Q.T, out=Z2)
+        Z -= Z2
     Z *= Z
-    out = Z @ np.kron(np.eye(K), np.ones((n, 1)))                  # (N, K) group sums
-    out *= -0.5
+    out = Z @ np.kron(np.eye(K), np.full((n, 1), -0.5))            # (N, K) -1/2 group sums
     out += logc
     return out
 
@@ -289,12 +298,16 @@ def posterior(batch: PackedBatch, log_pi: np.ndarray, trans: np.ndarray,
     v = fwd.E[S:] * beta[S:]
     v /= fwd.scale[S:, None]
     a_prev = fwd.alpha[batch.prev_index]
-    # xi_t(i, j) = alpha_{t-1}(i) P_t(i, j) E_t(j) beta_t(j) / c_t: sums to 1 by construction
-    if trans.ndim == 2:
-        xi = trans[None, :, :] * v[:, None, :]
-    else:
-        xi = trans * v[:, None, :]
-    xi *= a_prev[:, :, None]
+    # xi_t(i, j) = alpha_{t-1}(i) P_t(i, j) E_t(j) beta_t(j) / c_t: sums to 1 by construction.
+    # Stored source-major (K, N-S, K) so that each source phase's block is contiguous for
+    # the M-step; returned as the (N-S, K, K) view.
+    K = v.shape[1]
+    xs = np.empty((K, v.shape[0], K))
+    for i in range(K):
+        Pi = trans[i][None, :] if trans.ndim == 2 else trans[:, i, :]
+        np.multiply(Pi, v, out=xs[i])
+        xs[i] *= a_prev[:, i, None]
+    xi = xs.transpose(1, 0, 2)
     return Posterior(gamma, xi, fwd.log_likelihood, fwd.alpha)
 
 

@@ -9,12 +9,24 @@ import numpy as np
 from . import inference as inf
 from .components import (GaussianDynamics, InitialSoftmax, InitialVector, TransitionsMatrix,
                          TransitionsSoftmax)
+from ._blas import blas_threads
 from .data import as_trajectories, as_trajectory, pack, _is_single, TrajectoryError
 from .em import ConvergenceMonitor, EMProblem, arhmm_params_from_star, feature_scaling
 from .features import FeatureSpec
 from .params import StarParams
 
 __all__ = ['StarModel', 'NotFittedError']
+
+
+def _blas_limited(fn):
+    """Run a batch method with OpenBLAS limited to STAR_ROS_BLAS_THREADS (see _blas)."""
+    import functools
+
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        with blas_threads():
+            return fn(*args, **kwargs)
+    return wrapper
 
 
 class NotFittedError(RuntimeError):
@@ -129,6 +141,7 @@ class StarModel:
         return p
 
     # ================================================================= fitting
+    @_blas_limited
     def initial_parameters(self, trajectories, random_state=None) -> StarParams:
         """The parameters EM would start from (``init``), without running EM."""
         trajs = as_trajectories(trajectories)
@@ -136,15 +149,14 @@ class StarModel:
         prob = self._problem(batch)
         rng = np.random.default_rng(self.random_state if random_state is None else random_state)
         mean, scale = feature_scaling(prob.phi_raw, prob.bias_mask)
-        if self.init == 'random':
-            return prob.init_random(rng, mean, scale)
-        return prob.init_kmeans(rng, mean, scale)
+        return self._initialize(prob, trajs, rng, mean, scale)
 
     def arhmm_init_params(self, star_params: StarParams, trajectories) -> StarParams:
         """ARHMM start equivalent to ``star_params``: same dynamics, data-averaged transitions."""
         batch = pack(as_trajectories(trajectories))
         return arhmm_params_from_star(star_params, batch)
 
+    @_blas_limited
     def fit(self, trajectories, callback: Optional[Callable[[int, float], Any]] = None,
             init_params: Optional[StarParams] = None) -> 'StarModel':
         """Fit by EM.  ``callback(iteration, log_likelihood)`` is called once per E-step.
@@ -167,10 +179,8 @@ class StarModel:
         for r in range(max(1, self.n_restarts)):
             if self.init_params is not None and r == 0:
                 p0 = self._check_init_params(self.init_params, n, m, spec)
-            elif self.init == 'random':
-                p0 = prob.init_random(rng, mean, scale)
             else:
-                p0 = prob.init_kmeans(rng, mean, scale)
+                p0 = self._initialize(prob, trajs, rng, mean, scale)
             params, mon = prob.run(p0, self.tol, self.max_iter, rng, callback)
             mon.initial_params = p0
             restarts.append(mon.objective_history[-1])
@@ -200,6 +210,22 @@ class StarModel:
             'fit_seconds': time.perf_counter() - t0,
         }
         return self
+
+    #: the initialization runs on a random subset of at most this many transitions
+    #: (whole trajectories); EM then uses all data
+    init_max_samples = 20000
+
+    def _initialize(self, prob: EMProblem, trajs, rng, mean, scale) -> StarParams:
+        if prob.batch.n_samples > self.init_max_samples:
+            order = rng.permutation(len(trajs))
+            lens = np.array([trajs[i][1].shape[0] for i in order])
+            k = int(np.searchsorted(np.cumsum(lens), self.init_max_samples)) + 1
+            sub = self._problem(pack([trajs[i] for i in order[:k]]))
+        else:
+            sub = prob
+        if self.init == 'random':
+            return sub.init_random(rng, mean, scale)
+        return sub.init_kmeans(rng, mean, scale)
 
     def _set_names(self, n: int, m: int) -> None:
         if self.state_names is None or len(self.state_names) != n:
@@ -267,6 +293,7 @@ class StarModel:
         trans = inf.transition_probs(p, batch.states[S:])
         return log_E, log_pi, trans
 
+    @_blas_limited
     def log_likelihoods(self, trajectories) -> np.ndarray:
         """(S,) log p(s_1..s_T | s_0, a) per trajectory, input order."""
         batch, p = self._batch(trajectories)
@@ -283,6 +310,7 @@ class StarModel:
             return fn([trajectories])[0]
         return fn(trajectories)
 
+    @_blas_limited
     def filter(self, trajectory):
         """(T, K) filtered p(rho_t | s_0..s_{t+1}, a_0..a_t) (a list in, a list out)."""
         def run(trajs):
@@ -291,6 +319,7 @@ class StarModel:
             return batch.unpack(inf.forward(batch, log_pi, trans, log_E).alpha)
         return self._single_or_many(trajectory, run)
 
+    @_blas_limited
     def predict_proba(self, trajectory):
         """(T, K) smoothed p(rho_t | s_0..s_T, a) (a list in, a list out)."""
         def run(trajs):
@@ -299,12 +328,14 @@ class StarModel:
             return batch.unpack(inf.posterior(batch, log_pi, trans, log_E).gamma)
         return self._single_or_many(trajectory, run)
 
+    @_blas_limited
     def posterior(self, trajectories):
         """Full forward-backward result on the packed batch: (batch, Posterior)."""
         batch, p = self._batch(trajectories)
         log_E, log_pi, trans = self._terms(batch, p)
         return batch, inf.posterior(batch, log_pi, trans, log_E)
 
+    @_blas_limited
     def predict(self, trajectory):
         """(T,) Viterbi phase path (a list in, a list out)."""
         def run(trajs):
@@ -344,6 +375,7 @@ class StarModel:
         return k
 
     # ================================================================= merging
+    @_blas_limited
     def merge_phases(self, i: int, j: int, trajectories, max_iter: Optional[int] = None) -> 'StarModel':
         """Merge phases i and j into one (index min(i, j)); returns a new fitted model.
 

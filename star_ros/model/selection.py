@@ -5,7 +5,6 @@ import math
 from typing import Iterable, Optional, Sequence
 
 import numpy as np
-from scipy.optimize import linear_sum_assignment
 
 from .data import as_trajectories
 
@@ -39,6 +38,7 @@ def segmentation_accuracy(true, pred, n_phases: Optional[int] = None):
         raise ValueError('segmentation_accuracy: labels must be non-negative')
     Kt = int(max(t.max() + 1, n_phases or 0))
     Kp = int(max(p.max() + 1, n_phases or 0))
+    from scipy.optimize import linear_sum_assignment
     C = np.zeros((Kp, Kt))
     np.add.at(C, (p, t), 1)
     rows, cols = linear_sum_assignment(-C)

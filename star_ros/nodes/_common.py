@@ -13,6 +13,7 @@ ONE line ``<node>: error: <reason>`` and exit with status 2.
 """
 from __future__ import annotations
 
+import gc
 import importlib
 import os
 import signal
@@ -243,8 +244,18 @@ def run_node(name: str, make_node: Callable[[], Any], argv: Sequence[str] | None
             from rclpy.executors import SingleThreadedExecutor
             ex = SingleThreadedExecutor()
         ex.add_node(node)
+        # Everything allocated so far (modules, the model, the node) is long-lived: keep the
+        # cyclic GC from walking it again and again (full collections stalled the 1 kHz path).
+        gc.collect()
+        gc.freeze()
+        # Periodic work runs from this loop (node.tick), not from rclpy timers: a timer in
+        # the EventsExecutor stalls dispatch for ~0.1 s when it fires (measured: input loss at
+        # 1 kHz).  spin_once returns after every event, so tick runs at least every 0.05 s.
+        tick = getattr(node, 'tick', None)
         while stop['sig'] is None and rclpy.ok():
-            ex.spin_once(timeout_sec=0.1)
+            ex.spin_once(timeout_sec=0.05)
+            if tick is not None:
+                tick(time.monotonic())
         # drain what is already queued (bounded), so nothing received is lost
         end = time.monotonic() + 0.5
         while time.monotonic() < end and rclpy.ok():

@@ -188,8 +188,10 @@ def make_node():
             self._install(self.lm)
             self.create_service(Trigger, '~/reset', self._on_reset)
             self.add_on_set_parameters_callback(self._on_params)
-            self.diag_timer = self.create_timer(float(self.p['diagnostics_period']), self._diag)
             self._t_diag = time.monotonic()
+            self._next_want = 0.0
+            self._refresh_wanted()
+            self._next_diag = self._t_diag + float(self.p['diagnostics_period'])
             self._steps_at_diag = 0
             self._skipped_at_diag = 0
             self.get_logger().info(
@@ -204,7 +206,7 @@ def make_node():
             self.k = 0
             self.steps = 0
             self.lat_us = deque(maxlen=2000)
-            self.ages_ms = deque(maxlen=2000)
+            self.last_stamp = 0
             self.lls = deque(maxlen=2000)
             self.last_ll = float('nan')
             self._build_messages(lm)
@@ -256,43 +258,54 @@ def make_node():
                 return
             self.fs = res.state
             self.steps += 1
+            self.last_stamp = step.stamp_ns
             post = res.phase_posterior
             if post is not None:
                 post = np.asarray(post, dtype=float)
-                if post.shape == (lm.K,) and np.all(np.isfinite(post)):
-                    self.m_phase.data = _f64(post)
-                    self.pub_phase.publish(self.m_phase)
-                    self.m_ml.data = int(np.argmax(post))
-                    self.pub_ml.publish(self.m_ml)
-                    if self.pub_stamped is not None:
-                        sec, nsec = divmod(step.stamp_ns, 1_000_000_000)
-                        self.m_st.header.stamp.sec = sec
-                        self.m_st.header.stamp.nanosec = nsec
-                        self.m_st.position = self.m_phase.data
-                        self.pub_stamped.publish(self.m_st)
-                else:
+                if post.shape != (lm.K,) or not math.isfinite(post.sum()):
                     self.counters['non_finite_outputs'] += 1
                     self.fs = None          # restart the filter rather than carry NaN along
                     return
+                data = _f64(post)
+                self.m_phase.data = data
+                self.pub_phase.publish(self.m_phase)
+                if self.want['stamped']:
+                    st = self.m_st.header.stamp
+                    st.sec, st.nanosec = divmod(step.stamp_ns, 1_000_000_000)
+                    self.m_st.position = data
+                    self.pub_stamped.publish(self.m_st)
+                if self.want['most_likely']:
+                    self.m_ml.data = int(post.argmax())
+                    self.pub_ml.publish(self.m_ml)
                 ll = float(res.log_likelihood)
                 if math.isfinite(ll):
                     self.last_ll = ll
                     self.lls.append(ll)
-            mean = np.asarray(res.predicted_mean, dtype=float)
-            if np.all(np.isfinite(mean)):
-                self.m_pred.data = _f64(mean)
-                self.pub_pred.publish(self.m_pred)
-                if self.pub_cov is not None:
-                    cov = np.asarray(res.predicted_cov, dtype=float)
-                    if np.all(np.isfinite(cov)):
-                        self.m_cov.data = _f64(cov.reshape(-1))
-                        self.pub_cov.publish(self.m_cov)
-            else:
-                self.counters['non_finite_outputs'] += 1
+            if self.want['pred']:
+                mean = np.asarray(res.predicted_mean, dtype=float)
+                if math.isfinite(mean.sum()):
+                    self.m_pred.data = _f64(mean)
+                    self.pub_pred.publish(self.m_pred)
+                else:
+                    self.counters['non_finite_outputs'] += 1
+            if self.want['cov']:
+                cov = np.asarray(res.predicted_cov, dtype=float)
+                if math.isfinite(cov.sum()):
+                    self.m_cov.data = _f64(cov.reshape(-1))
+                    self.pub_cov.publish(self.m_cov)
+                else:
+                    self.counters['non_finite_outputs'] += 1
             self.lat_us.append((time.perf_counter_ns() - t0) / 1e3)
-            now = self.get_clock().now().nanoseconds
-            if now:
-                self.ages_ms.append((now - step.stamp_ns) / 1e6)
+
+        def _refresh_wanted(self):
+            """Optional outputs are computed and published only while someone subscribes
+            (checked every diagnostics tick, at most every 0.25 s); `phase` always is."""
+            self.want = {
+                'stamped': self.pub_stamped is not None and self.pub_stamped.get_subscription_count() > 0,
+                'most_likely': self.pub_ml.get_subscription_count() > 0,
+                'pred': self.pub_pred.get_subscription_count() > 0,
+                'cov': self.pub_cov is not None and self.pub_cov.get_subscription_count() > 0,
+            }
 
         # -- services / parameters --------------------------------------------------------
         def _on_reset(self, request, response):
@@ -320,6 +333,16 @@ def make_node():
             return SetParametersResult(successful=True)
 
         # -- diagnostics ------------------------------------------------------------------
+        def tick(self, now):
+            """Called by the spin loop (run_node); publishes diagnostics when due."""
+            if now >= self._next_want:
+                self._next_want = now + 0.25
+                self._refresh_wanted()
+            if now >= self._next_diag:
+                period = float(self.p['diagnostics_period'])
+                self._next_diag = max(self._next_diag + period, now + 0.5 * period)
+                self._diag()
+
         def _diag(self):
             now = time.monotonic()
             dt = max(1e-9, now - self._t_diag)
@@ -334,8 +357,9 @@ def make_node():
                 kv += [('latency_us_p50', f'{np.percentile(lat, 50):.1f}'),
                        ('latency_us_p99', f'{np.percentile(lat, 99):.1f}'),
                        ('latency_us_max', f'{lat.max():.1f}')]
-            if self.ages_ms:
-                kv.append(('stamp_age_ms_last', f'{self.ages_ms[-1]:.2f}'))
+            now_ns = self.get_clock().now().nanoseconds
+            if self.last_stamp and now_ns:
+                kv.append(('stamp_age_ms_last', f'{(now_ns - self.last_stamp) / 1e6:.2f}'))
             kv += [('log_likelihood_last', f'{self.last_ll:.6g}'),
                    ('log_likelihood_mean', f'{np.mean(self.lls):.6g}' if self.lls else 'nan')]
             for reason, n in sorted(self.asm.skipped.items()):

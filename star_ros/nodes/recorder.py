@@ -58,7 +58,7 @@ def make_node():
             self.activity = 0
             wanted: dict[str, str | None] = {}
             for entry in self.p['topics']:
-                name, _, mt = entry.partition('=')
+                name, _, mt = entry.replace(':', '=', 1).partition('=')
                 if not name:
                     raise StartupError(f'parameter topics: empty entry in {self.p["topics"]!r}')
                 wanted[name] = mt or None
@@ -84,8 +84,7 @@ def make_node():
             self.subs = {}
             self.pending = {t: mt for t, mt in wanted.items()}
             self._subscribe_known()
-            if self.pending:
-                self.timer = self.create_timer(float(self.p['discovery_period']), self._discover)
+            self._next_discovery = 0.0
             self.get_logger().info(f'recording {", ".join(self.resolved.values())} to {out} '
                                    f'({self.p["storage"]})')
 
@@ -117,6 +116,12 @@ def make_node():
                     cls, t, self._callback(resolved), self._qos(resolved), raw=True)
                 del self.pending[t]
 
+        def tick(self, now):
+            """Called by the spin loop (run_node): poll the graph for untyped topics."""
+            if self.pending and now >= self._next_discovery:
+                self._next_discovery = now + float(self.p['discovery_period'])
+                self._discover()
+
         def _discover(self):
             types = dict(self.get_topic_names_and_types())
             for t in list(self.pending):
@@ -132,8 +137,6 @@ def make_node():
                     self.pending[t] = mt
                     self.get_logger().info(f'{self.resolved[t]}: {mt}')
             self._subscribe_known()
-            if not self.pending:
-                self.timer.cancel()
 
         def _callback(self, resolved):
             write = self.bag.write_raw

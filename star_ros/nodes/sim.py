@@ -30,15 +30,15 @@ PARAMS = [
     Param('controller', 'string', 'exploration',
           'Who chooses the actions: the built-in exploration policy (publishes `command`) or an '
           'external controller (the simulator subscribes to `command` and applies, per step, the '
-          'first command received after it published the state; none within command_timeout '
-          'means a zero action).', choices=('exploration', 'external')),
+          'first command received after it published the state, unless stamped earlier than '
+          'that state; none within command_timeout means a zero action).', choices=('exploration', 'external')),
     Param('real_time_factor', 'double', 1.0,
           'Sim time per wall time; 0 runs as fast as possible.'),
     Param('seed', 'int', 0, 'Seed of the domain randomization; episode i uses rng([seed, i]).'),
     Param('episodes', 'int', 0, 'Episodes to run before the node exits; 0 runs forever.'),
     Param('max_steps', 'int', 0,
-          'Transitions per episode for the external controller, and cap for the exploration '
-          'policy; 0 = task default (push 30, mill 80).'),
+          'Transitions per episode with the external controller, and the cap of the exploration '
+          'policy (whose mill episodes end when released); 0 = task default (push 30, mill 80).'),
     Param('episode_gap', 'double', 1.0, 'Sim-time jump between episodes.', units='s'),
     Param('command_timeout', 'double', 2.0,
           'External controller: wall time to wait for a command per step.', units='s'),
@@ -60,18 +60,47 @@ TOPICS_HELP = """topics (relative names):
   subscribes command [sensor_msgs/JointState] (controller:=external)"""
 
 INTRO = """Parameters of the simulator node (ros2 run star_ros sim --ros-args --params-file config/sim.yaml).
-Physical parameters (documented in docs/sim.md and star_ros/sim/): physics 240 Hz, model step 0.1 s,
+Physical parameters (documented in star_ros/sim/README.md): physics 240 Hz, model step 0.1 s,
 arm impedance push K=300 N/m D=45 N s/m, mill K=800 N/m, orientation 30 N m/rad, fingers
 K~1 N m/rad D=0.02 N m s/rad; push box 3-4 kg, box-table friction 0.45-0.6; mill cap friction
 0.12-0.2 N m, cap surface friction 0.8-1.0."""
 
 
+def _declare(node, table) -> dict:
+    """Declare the table's parameters (as ``_common.declare_parameters`` does), except that
+    doubles accept integers too (``-p real_time_factor:=0``)."""
+    from rcl_interfaces.msg import ParameterDescriptor
+
+    from ._common import _PTYPE, check_value
+    values = {}
+    for p in table:
+        desc = ParameterDescriptor(name=p.name, type=_PTYPE[p.type], description=p.description,
+                                   read_only=p.read_only, dynamic_typing=p.type == 'double',
+                                   additional_constraints=(f'one of {", ".join(p.choices)}'
+                                                           if p.choices else ''))
+        try:
+            node.declare_parameter(p.name, p.default, desc)
+            v = node.get_parameter(p.name).value
+        except Exception as exc:  # e.g. -p name:=value of the wrong type
+            raise StartupError(f'parameter {p.name} ({p.type}): {exc}') from exc
+        if p.type == 'double':
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                raise StartupError(f'parameter {p.name} (double): {v!r} is not a number')
+            v = float(v)
+        err = check_value(p, v)
+        if err:
+            raise StartupError(err)
+        if p.type == 'double' and v < 0:
+            raise StartupError(f'parameter {p.name}: must be >= 0, not {v}')
+        values[p.name] = v
+    return values
+
+
 def make_node():
     """The rclpy node (built here so that importing this module never imports rclpy)."""
-    import numpy as np
     from rclpy.node import Node
 
-    from ._common import declare_parameters, import_msg, input_qos, output_qos
+    from ._common import import_msg, input_qos, output_qos
     from ..sim.dataset import episode_rng, get_task, policy_view
     from ..sim.messages import TOPICS, MessageFactory
     from ..sim.policy import make_policy
@@ -81,7 +110,7 @@ def make_node():
     class _SimNode(Node):
         def __init__(self):
             super().__init__(NAME)
-            self.p = declare_parameters(self, PARAMS)
+            self.p = _declare(self, PARAMS)
             self.task = get_task(self.p['task'])
             classes = {}
             for t in ['builtin_interfaces/msg/Time', 'std_msgs/msg/Header', 'std_msgs/msg/Int32',
@@ -109,7 +138,7 @@ def make_node():
             self.clock_ns = 1_000_000_000
             self.episode = 0
             self.activity = 0
-            self.stats = {'episodes': 0, 'steps': 0, 'command_timeouts': 0}
+            self.stats = {'episodes': 0, 'steps': 0, 'command_timeouts': 0, 'stale_commands': 0}
             self._start_episode()
             rtf = float(self.p['real_time_factor'])
             period = MODEL_DT / rtf if rtf > 0 else 0.001
@@ -124,7 +153,7 @@ def make_node():
             self.info = self.task.reset(self.rng)
             max_steps = self.p['max_steps'] or None
             self.policy = make_policy(self.p['task'], self.rng, max_steps)
-            self.max_steps = max_steps or (30 if self.p['task'] == 'push' else 60)
+            self.max_steps = max_steps or (30 if self.p['task'] == 'push' else 80)
             self.k = 0
             self.waiting_since = None
             self.get_logger().info(f'episode {self.episode} (seed {self.p["seed"]}): '
@@ -134,6 +163,8 @@ def make_node():
         def _on_command(self, msg):
             self.last_command = msg
             self.activity += 1
+            if self.waiting_since is not None:
+                self._tick()          # act at once; the next state waits for the next tick
 
         def _publish_state(self):
             t = self.clock_ns
@@ -147,6 +178,10 @@ def make_node():
             if msg is None:
                 return None
             self.last_command = None
+            stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+            if 0 < stamp < self.clock_ns:
+                self.stats['stale_commands'] += 1     # answers an earlier state: ignored
+                return None
             values = dict(zip(msg.name, msg.position))
             return tuple(float(values.get(n, 0.0)) for n in self.action_names)
 

@@ -56,6 +56,10 @@ def build_parser() -> argparse.ArgumentParser:
                     help='ignore trajectories shorter than this (default 2)')
     ap.add_argument('--phase-names', default=None, metavar='A,B,C',
                     help='names of the phases (default: the spec\'s model.phase_names)')
+    ap.add_argument('--no-align-labels', action='store_true',
+                    help='keep EM\'s phase order even when the bags hold labels (default: '
+                         'phases are reordered to best match the labels, so phase i is the '
+                         'label i and the spec\'s phase_names apply)')
     ap.add_argument('--quiet', action='store_true', help='no progress output')
     return ap
 
@@ -120,6 +124,34 @@ def _progress(quiet: bool):
     return cb
 
 
+def permute_phases(model, order) -> None:
+    """Reorder the model's phases in place: new phase j is old phase ``order[j]``."""
+    p = model.params_
+    order = np.asarray(order, dtype=int)
+    changes = {}
+    for name in ('A', 'B', 'c', 'Sigma', 'W0', 'pi'):
+        v = getattr(p, name, None)
+        if v is not None:
+            changes[name] = np.asarray(v)[order]
+    for name in ('W', 'P'):
+        v = getattr(p, name, None)
+        if v is not None:
+            changes[name] = np.asarray(v)[order][:, order]
+    model.params_ = p.replace(**changes)
+
+
+def align_to_labels(model, labelled, K):
+    """Permutation that maps the learned phases onto the label indices (None if not 1:1)."""
+    from star_ros.model.selection import segmentation_accuracy
+    true = np.concatenate([t.labels for t in labelled])
+    pred = np.concatenate([np.asarray(model.predict(t)) for t in labelled])
+    acc, perm = segmentation_accuracy(true, pred, K)
+    perm = np.asarray(perm, dtype=int)
+    if perm.shape != (K,) or sorted(perm.tolist()) != list(range(K)):
+        return None
+    return np.argsort(perm)          # new index j <- old phase with perm[old] == j
+
+
 def report(model, spec, trajs, phase_names, file=None) -> dict:
     """Per-phase B, largest transition weights and phase occupancy; returns the numbers."""
     file = file or sys.stdout
@@ -145,30 +177,28 @@ def report(model, spec, trajs, phase_names, file=None) -> dict:
                               'B': B[k].tolist()})
     W = getattr(p, 'W', None)
     if W is not None:
-        W = np.asarray(W)
-        try:
-            raw = p.raw_transition_weights()
-            W = np.asarray(raw[0] if isinstance(raw, tuple) else raw)
-        except Exception:
-            pass
+        W = np.asarray(W)   # on standardized features: comparable across features
         try:
             fnames = list(model.features.names)
         except Exception:
             fnames = [f'f{i}' for i in range(W.shape[-1])]
-        print('  largest transition weights (i -> j: feature weight):', file=file)
+        print('  largest transition weights (i -> j: feature weight, relative to staying, on '
+              'standardized features):', file=file)
         rows = []
         for i in range(K):
             for j in range(K):
                 if i == j:
                     continue
                 w = W[i, j] - W[i, i]    # relative to staying: what drives the switch
-                f = int(np.argmax(np.abs(w)))
-                rows.append((abs(w[f]), i, j, fnames[f] if f < len(fnames) else f'f{f}', w[f]))
-        for _, i, j, f, v in sorted(rows, reverse=True)[:max(3, K)]:
-            print(f'    {phase_names[i]} -> {phase_names[j]}: {f} {v:+.3f}', file=file)
+                top = np.argsort(-np.abs(w))[:3]
+                rows.append((float(np.abs(w).max()), i, j,
+                             [(fnames[f] if f < len(fnames) else f'f{f}', float(w[f]))
+                              for f in top]))
+        for _, i, j, terms in sorted(rows, key=lambda r: -r[0])[:max(3, K)]:
+            print(f'    {phase_names[i]} -> {phase_names[j]}: '
+                  + ', '.join(f'{f} {v:+.3f}' for f, v in terms), file=file)
         out['transition_weights'] = [{'from': phase_names[i], 'to': phase_names[j],
-                                      'feature': f, 'weight': float(v)}
-                                     for _, i, j, f, v in rows]
+                                      'weights': dict(terms)} for _, i, j, terms in rows]
     elif getattr(p, 'P', None) is not None:
         P = np.asarray(p.P)
         print('  transition matrix P:', file=file)
@@ -258,6 +288,17 @@ def _run(args) -> int:
             raise
         model.fit(trajs)
     fit_s = time.monotonic() - t0
+    labelled = [t for t in trajs if t.labels is not None]
+    aligned = False
+    if labelled and not args.no_align_labels:
+        try:
+            order = align_to_labels(model, labelled, K)
+        except Exception as exc:  # labels outside 0..K-1 etc.
+            order = None
+            print(f'{NAME}: warning: phases not aligned to the labels ({exc})', file=sys.stderr)
+        if order is not None:
+            permute_phases(model, order)
+            aligned = True
     hist = list(getattr(getattr(model, 'monitor_', None), 'history', []) or [])
     metadata = {
         'task_spec': spec.to_dict(),
@@ -270,6 +311,7 @@ def _run(args) -> int:
         'transitions': transitions,
         'dynamics': dynamics,
         'seed': args.seed,
+        'phases_aligned_to_labels': aligned,
         'log_likelihood': float(hist[-1]) if hist else None,
         'em_iterations': len(hist),
         'fit_seconds': round(fit_s, 3),
@@ -278,7 +320,8 @@ def _run(args) -> int:
     }
     save_model(out, model, metadata=json.loads(json.dumps(metadata, default=str)))
     rep = report(model, spec, trajs, names)
-    labelled = [t for t in trajs if t.labels is not None]
+    if aligned:
+        print('  (phases ordered to best match the labels: phase i = label i)')
     if labelled:
         try:
             from star_ros.model.selection import segmentation_accuracy

@@ -122,28 +122,65 @@ def _jsonable(x):
     return x
 
 
+def _write_one(job) -> dict:
+    outdir, task, seed, i, storage = job
+    rec = run_episode(get_task(task), episode_rng(seed, i))
+    t0 = FIRST_STAMP_NS + i * EPISODE_SLOT_NS
+    bag = write_episode_bag(Path(outdir) / f'{task}_{i:03d}', rec, t0, storage)
+    info = dict(task=task, seed=int(seed), episode=i,
+                rng='numpy.random.default_rng([seed, episode])',
+                start_stamp_ns=t0, step_ns=STEP_NS, n_transitions=len(rec.phases),
+                phase_names=list(PHASE_NAMES[task]), true_phase=rec.phases,
+                params=_jsonable(rec.info), storage=storage)
+    (bag / 'episode_info.json').write_text(json.dumps(info, indent=1) + '\n')
+    return dict(bag=bag.name, task=task, seed=int(seed), episode=i,
+                n_transitions=len(rec.phases))
+
+
+def _worker_init():
+    _TASKS.clear()      # a forked worker builds its own physics client
+
+
+def default_workers(n_episodes: int) -> int:
+    import os
+    n = min(os.cpu_count() or 1, 4)
+    return n if n_episodes >= 2 * n and n > 1 else 1
+
+
 def write_dataset(outdir: str | Path, task: str, n_episodes: int, seed: int = 0,
-                  storage: str = 'sqlite3', first_index: int = 0) -> list[Path]:
-    """Simulate ``n_episodes`` episodes of ``task`` and write one bag each; returns the bag paths."""
+                  storage: str = 'sqlite3', first_index: int = 0,
+                  workers: int | None = None) -> list[Path]:
+    """Simulate ``n_episodes`` episodes of ``task`` and write one bag each; returns the bag paths.
+
+    ``workers`` > 1 simulates episodes in forked processes (``None``: up to 4, one per CPU,
+    when there are at least two episodes per worker; only from a single-threaded process);
+    the bags are identical whatever the number of workers, since each episode depends only
+    on ``(seed, index)``."""
+    if task not in TASKS:
+        raise ValueError(f'unknown task {task!r}; expected one of {TASKS}')
+    if n_episodes < 0:
+        raise ValueError(f'n_episodes must be >= 0, not {n_episodes}')
     outdir = Path(outdir)
     outdir.mkdir(parents=True, exist_ok=True)
-    t = get_task(task)
-    factory = MessageFactory.rosbags()
-    paths = []
+    jobs = [(str(outdir), task, int(seed), i, storage)
+            for i in range(first_index, first_index + n_episodes)]
+    for job in jobs:
+        bag = outdir / f'{task}_{job[3]:03d}'
+        if bag.exists():
+            raise FileExistsError(f'{bag}: exists already; a bag is never overwritten')
+    workers = default_workers(n_episodes) if workers is None else max(1, int(workers))
+    import multiprocessing as mp
+    import threading
+    # fork only from a single-threaded process (forking a process with threads, e.g. an
+    # rclpy executor, can deadlock the child); otherwise simulate here, one after the other
+    if workers > 1 and 'fork' in mp.get_all_start_methods() and threading.active_count() == 1:
+        with mp.get_context('fork').Pool(workers, initializer=_worker_init) as pool:
+            entries = pool.map(_write_one, jobs, chunksize=1)
+    else:
+        entries = [_write_one(job) for job in jobs]
     index_file = outdir / 'dataset.json'
     catalogue = json.loads(index_file.read_text()) if index_file.exists() else {'episodes': []}
-    for i in range(first_index, first_index + n_episodes):
-        rec = run_episode(t, episode_rng(seed, i))
-        t0 = FIRST_STAMP_NS + i * EPISODE_SLOT_NS
-        bag = write_episode_bag(outdir / f'{task}_{i:03d}', rec, t0, storage, factory)
-        info = dict(task=task, seed=int(seed), episode=i, rng='numpy.random.default_rng([seed, episode])',
-                    start_stamp_ns=t0, step_ns=STEP_NS, n_transitions=len(rec.phases),
-                    phase_names=list(PHASE_NAMES[task]), true_phase=rec.phases,
-                    params=_jsonable(rec.info), storage=storage)
-        (bag / 'episode_info.json').write_text(json.dumps(info, indent=1) + '\n')
-        catalogue['episodes'] = [e for e in catalogue['episodes'] if e['bag'] != bag.name]
-        catalogue['episodes'].append(dict(bag=bag.name, task=task, seed=int(seed), episode=i,
-                                          n_transitions=len(rec.phases)))
-        paths.append(bag)
+    names = {e['bag'] for e in entries}
+    catalogue['episodes'] = [e for e in catalogue['episodes'] if e['bag'] not in names] + entries
     index_file.write_text(json.dumps(catalogue, indent=1) + '\n')
-    return paths
+    return [outdir / e['bag'] for e in entries]

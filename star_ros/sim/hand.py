@@ -32,7 +32,7 @@ PHALANX_MASSES = (0.04, 0.03, 0.02)
 PALM_MASS = 0.45
 ARMATURE = 2e-4                          # kg m^2, inertia floor per phalanx (rotor inertia)
 FINGER_X = {'index': 0.03, 'middle': 0.01, 'ring': -0.01, 'little': -0.03, 'thumb': 0.0}
-FINGER_LIMITS = (-0.3, 1.75)             # flexion range of every finger joint (rad); 0 = straight
+FINGER_LIMITS = (-0.3, 2.0)              # flexion range of every finger joint (rad); 0 = straight
 
 # eigengrasp (finger synergy) of the top grasp of the pepper-mill cap: relative flexion
 # of joints 1, 2, 3 of each finger, normalised to unit norm over the 15 joints of a hand

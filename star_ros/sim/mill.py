@@ -15,6 +15,9 @@ Ground truth per transition (decided from the physics of the step):
               turns with the hand.  The margin is empirical: pybullet's contacts creep, and
               below about 3x the nominal capacity a twisting hand slips on the cap
               (10-30 % of the wrist rotation reaches the cap); above it the cap follows.
+When the wrist turned by more than TWIST_MIN in the step (and the hand touches the cap), the
+cap's own motion decides between 1 and 2: firm if it turned by at least half the wrist's
+rotation, contact if by less than a fifth (the fingers slipped).
 """
 from __future__ import annotations
 
@@ -31,6 +34,7 @@ from .tasks import DOWN_ORN, HOLD_ORN, REST_LEFT, REST_RIGHT, StepResult, Task
 class MillTask(Task):
     name = 'mill'
     FIRM_MARGIN = 3.0
+    TWIST_MIN = 0.03      # rad of wrist rotation in a step for the cap's motion to decide
     DEFAULTS = dict(
         axis_xy=(0.55, 0.0),
         body_radius=0.03, body_height=0.16, body_bottom=0.03, body_mass=0.25,
@@ -162,15 +166,22 @@ class MillTask(Task):
 
         sc.step_physics(SUBSTEPS, on_substep)
         mean_capacity = stats['capacity'] / SUBSTEPS
+        dcap = self.cap_angle() - cap0
+        dhand = (yaw_of(right.orn) - hand_yaw0 + math.pi) % (2 * math.pi) - math.pi
         if mean_capacity >= self.FIRM_MARGIN * self.cap_friction:
             phase = 2
         elif stats['touch'] > 0:
             phase = 1
         else:
             phase = 0
+        if stats['touch'] > 0 and abs(dhand) >= self.TWIST_MIN:
+            # the wrist turned: what the cap did decides (object motion relative to the hand)
+            ratio = dcap / dhand
+            if ratio >= 0.5:
+                phase = 2
+            elif ratio < 0.2 and phase == 2:
+                phase = 1
         self.k += 1
-        dcap = self.cap_angle() - cap0
-        dhand = (yaw_of(right.orn) - hand_yaw0 + math.pi) % (2 * math.pi) - math.pi
         return StepResult(phase, dict(capacity=mean_capacity, touch=stats['touch'],
                                       cap_turned=dcap, hand_turned=dhand,
                                       cap_friction=self.cap_friction))

@@ -36,7 +36,7 @@ class MillPolicy:
         self.stage = 'open_twist'
         self.n_open_twist = int(rng.integers(0, 3))
         self.do_contact_twist = bool(rng.random() < 0.6)
-        self.touch_grip = float(rng.uniform(0.12, 0.22))
+        self.touch_grip = float(rng.uniform(0.09, 0.14))
         self.n_contact_twist = int(rng.integers(2, 4))
         self.grip = float(rng.uniform(1.0, 1.3))
         self.n_twist = int(rng.integers(3, 8))
@@ -66,11 +66,14 @@ class MillPolicy:
                 self.sigma_touch = float(obs['synergy'])
                 self.stage = 'touch' if self.do_contact_twist else 'close'
             elif st == 'touch':
-                if tau < self.touch_grip:
-                    return (0.06, 0.0)
+                # a light touch: torque between contact and touch_grip (loosen if overshot)
+                if tau > self.touch_grip:
+                    return (-0.05, 0.0)
+                if tau < self.CONTACT_TORQUE:
+                    return (0.04, 0.0)
                 self.stage, self.count = 'touch_twist', 0
             elif st == 'touch_twist':
-                if self.count < self.n_contact_twist:
+                if self.count < self.n_contact_twist and tau < 1.3 * self.touch_grip:
                     self.count += 1
                     return (0.0, self._twist())
                 self.stage = 'close'

@@ -22,6 +22,7 @@ from . import hand as H
 PHYSICS_HZ = 240
 MODEL_DT = 0.1
 SUBSTEPS = int(round(PHYSICS_HZ * MODEL_DT))
+JAC_EVERY = 2         # physics steps between Jacobian updates of the arm controllers
 GRAVITY = 9.81
 
 PEDESTAL = 0.15        # the arms stand on 15 cm blocks on the table
@@ -106,6 +107,7 @@ class Arm:
     x_des: np.ndarray = None
     o_des: np.ndarray = None
     f_des: np.ndarray = None
+    idle_every: int = 1   # > 1: an idle arm recomputes its torques every idle_every steps
 
     def read(self):
         states = p.getJointStates(self.body, self.dofs, physicsClientId=self.cid)
@@ -117,45 +119,67 @@ class Arm:
         self.orn = np.array(ls[5])
 
     def control(self, alpha: float):
-        """Compute and apply the torques for interpolation factor ``alpha`` in [0, 1]."""
+        """Compute and apply the torques for interpolation factor ``alpha`` in [0, 1].
+
+        DOF order: the 7 arm joints, then the 15 finger joints (checked at load).  The
+        Jacobian and the null-space projector are refreshed every ``JAC_EVERY`` physics steps
+        (they change little in 1/120 s); everything else every step."""
         g = self.gains
+        self._tick = getattr(self, '_tick', -1) + 1
+        if self.idle_every > 1 and self._tick % self.idle_every and self.tau is not None:
+            # an idle arm (holding still, nothing to touch): torques refreshed less often
+            p.setJointMotorControlArray(self.body, self.dofs, p.TORQUE_CONTROL,
+                                        forces=self._tau_list, physicsClientId=self.cid)
+            return
         self.read()
         q, qd = self.q, self.qd
         x_d = self.x0 + alpha * (self.x1 - self.x0)
-        o_d = _slerp(self.o0, self.o1, alpha)
+        o_d = self.o1 if self.o0 is self.o1 else _slerp(self.o0, self.o1, alpha)
         f_d = self.f0 + alpha * (self.f1 - self.f0)
         self.x_des, self.o_des, self.f_des = x_d, o_d, f_d
         ql, qdl = q.tolist(), qd.tolist()
-        zeros = [0.0] * len(ql)
+        zeros = [0.0] * 22
         bias = np.array(p.calculateInverseDynamics(self.body, ql, qdl, zeros,
                                                    physicsClientId=self.cid))
-        jl, ja = p.calculateJacobian(self.body, self.tcp, [0, 0, 0], ql, zeros, zeros,
-                                     physicsClientId=self.cid)
-        ai = self.arm_idx
-        J = np.vstack([np.asarray(jl)[:, ai], np.asarray(ja)[:, ai]])   # 6 x 7
-        qa, qda = q[ai], qd[ai]
+        if self._tick % JAC_EVERY == 0 or getattr(self, '_J', None) is None:
+            jl, ja = p.calculateJacobian(self.body, self.tcp, [0, 0, 0], ql, zeros, zeros,
+                                         physicsClientId=self.cid)
+            J = np.empty((6, 7))
+            J[:3] = np.array(jl)[:, :7]
+            J[3:] = np.array(ja)[:, :7]
+            self._J, self._JT = J, J.T.copy()
+            # dynamically inconsistent null-space projector N = I - J^T (J J^T)^-1 J
+            self._N = np.eye(7) - self._JT @ np.linalg.solve(J @ self._JT + 1e-6 * np.eye(6), J)
+        J, JT = self._J, self._JT
+        qa, qda = q[:7], qd[:7]
         twist = J @ qda
         F = np.empty(6)
         F[:3] = g.kp * (x_d - self.x) - g.dp * twist[:3]
         F[3:] = g.ko * rotvec_error(o_d, self.orn) - g.do * twist[3:]
-        tau_posture = g.k_null * (self.q_rest - qa)
-        # dynamically inconsistent null-space projector N = I - J^T (J J^T)^-1 J
-        JJt = J @ J.T + 1e-6 * np.eye(6)
-        null = tau_posture - J.T @ np.linalg.solve(JJt, J @ tau_posture)
-        tau_arm = J.T @ F + null - g.d_joint * qda + bias[ai]
-        fi = self.finger_idx
-        kf = np.full(15, g.k_finger)
-        kf[:3] *= g.thumb_scale
-        df = np.full(15, g.d_finger)
-        df[:3] *= g.thumb_scale
-        tau_f = kf * (f_d - q[fi]) - df * qd[fi]
-        tau = np.empty(len(q))
-        tau[ai] = tau_arm
-        tau[fi] = tau_f + bias[fi]
+        tau = np.empty(22)
+        tau[:7] = JT @ F + self._N @ (g.k_null * (self.q_rest - qa)) - g.d_joint * qda + bias[:7]
+        kf, df = self._finger_gains(g)
+        tau_f = kf * (f_d - q[7:]) - df * qd[7:]
+        tau[7:] = tau_f + bias[7:]
         self.tau = tau
         self.tau_finger_impedance = tau_f
-        p.setJointMotorControlArray(self.body, self.dofs, p.TORQUE_CONTROL, forces=tau.tolist(),
+        self._tau_list = tau.tolist()
+        p.setJointMotorControlArray(self.body, self.dofs, p.TORQUE_CONTROL, forces=self._tau_list,
                                     physicsClientId=self.cid)
+
+    def _finger_gains(self, g):
+        key = (g.k_finger, g.d_finger, g.thumb_scale)
+        if getattr(self, '_fg_key', None) != key:
+            kf = np.full(15, g.k_finger)
+            df = np.full(15, g.d_finger)
+            kf[:3] *= g.thumb_scale
+            df[:3] *= g.thumb_scale
+            self._fg_key, self._fg = key, (kf, df)
+        return self._fg
+
+    def reset_controller(self):
+        self._J = None
+        self._tick = -1
 
     def hold(self, x, orn, fingers):
         self.x0 = self.x1 = np.asarray(x, float)
@@ -220,7 +244,7 @@ class Scene:
             pos_of = {j: i for i, j in enumerate(dofs)}
             arm_idx = [pos_of[names[n][0]] for n in H.arm_joint_names(side)]
             finger_idx = [pos_of[names[n][0]] for n in H.finger_joint_names(side)]
-            assert len(dofs) == 22 and sorted(arm_idx + finger_idx) == list(range(22)), dof_names
+            assert arm_idx == list(range(7)) and finger_idx == list(range(7, 22)), dof_names
             link_names = {v[2]: v[0] for v in names.values()}
             tcp = link_names[f'{side}_hand_tcp']
             hand_links = {i for n, i in link_names.items()
@@ -237,28 +261,33 @@ class Scene:
         self.objects = []
 
     # ------------------------------------------------------------------ kinematics helpers
-    def ik(self, side, pos, orn, q_rest, iters=100, fingers=None):
+    def ik(self, side, pos, orn, q_rest, iters=60, fingers=None):
         """Joint angles (7) putting the tcp at pos/orn, by damped least squares from q_rest
         with a null-space pull towards q_rest (deterministic; leaves the arm there)."""
         arm = self.arms[side]
         fingers = np.zeros(15) if fingers is None else np.asarray(fingers, float)
         q = np.asarray(q_rest, float).copy()
         pos, orn = np.asarray(pos, float), np.asarray(orn, float)
+        full = np.zeros(22)
+        full[7:] = fingers
+        zeros = [0.0] * 22
+        self.set_arm(side, q, fingers)
         for _ in range(iters):
-            self.set_arm(side, q, fingers)
             err = np.concatenate([pos - arm.x, rotvec_error(orn, arm.orn)])
-            if np.linalg.norm(err) < 1e-6:
+            if np.linalg.norm(err) < 1e-7:
                 break
-            full = np.zeros(22)
-            full[arm.arm_idx] = q
-            full[arm.finger_idx] = fingers
-            zeros = [0.0] * 22
+            full[:7] = q
             jl, ja = p.calculateJacobian(arm.body, arm.tcp, [0, 0, 0], full.tolist(), zeros, zeros,
                                          physicsClientId=self.cid)
-            J = np.vstack([np.asarray(jl)[:, arm.arm_idx], np.asarray(ja)[:, arm.arm_idx]])
-            Jp = J.T @ np.linalg.inv(J @ J.T + 1e-4 * np.eye(6))
-            dq = Jp @ err + 0.1 * (np.eye(7) - Jp @ J) @ (np.asarray(q_rest) - q)
-            q = np.clip(q + np.clip(dq, -0.3, 0.3), -ARM_LIMITS, ARM_LIMITS)
+            J = np.vstack([np.asarray(jl)[:, :7], np.asarray(ja)[:, :7]])
+            Jp = J.T @ np.linalg.inv(J @ J.T + 1e-6 * np.eye(6))
+            dq = Jp @ err + 0.2 * (np.eye(7) - Jp @ J) @ (np.asarray(q_rest) - q)
+            q = np.clip(q + np.clip(dq, -0.4, 0.4), -ARM_LIMITS, ARM_LIMITS)
+            for i in range(7):
+                p.resetJointState(arm.body, arm.dofs[i], float(q[i]), 0.0, physicsClientId=self.cid)
+            ls = p.getLinkState(arm.body, arm.tcp, computeForwardKinematics=1,
+                                physicsClientId=self.cid)
+            arm.x, arm.orn = np.array(ls[4]), np.array(ls[5])
         self.set_arm(side, q, fingers)
         return q
 
@@ -269,6 +298,7 @@ class Scene:
         q[arm.finger_idx] = q_fingers
         for i, j in enumerate(arm.dofs):
             p.resetJointState(arm.body, j, float(q[i]), 0.0, physicsClientId=self.cid)
+        arm.reset_controller()
         arm.read()
 
     def contacts(self, body_a, body_b, links_a=None):

@@ -145,6 +145,7 @@ class PushTask(Task):
                                      physicsClientId=sc.cid)
         for arm in sc.arms.values():
             arm.gains = ImpedanceGains(kp=prm['kp'], dp=prm['dp'])
+        sc.arms['left'].idle_every = 4       # the left arm only waits in the pushing task
 
     def reset(self, rng: np.random.Generator) -> dict:
         sc, prm = self.scene, self.params

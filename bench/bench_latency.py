@@ -1,0 +1,270 @@
+"""Input-to-`phase` latency of the estimator at 1 kHz over real DDS, next to a bare echo node.
+
+Three processes on loopback: this driver publishes ``joint_states`` (sensor_msgs/JointState,
+header stamp = send time) at --rate Hz and subscribes to the node's outputs; the node under test
+is (a) ``star_ros estimator`` with a small STAR model whose task spec steps on every
+``joint_states`` message, or (b) a bare echo node (same executor, same QoS) that republishes
+every input on ``phase`` and ``phase/stamped`` without assembling or filtering.  Latency =
+receive time of ``phase/stamped`` minus the input's stamp (``phase`` is published just before it
+in the same callback; its order-matched latency is printed too).  Loss = inputs without output.
+
+    .venv/bin/python bench/bench_latency.py [--rate 1000] [--seconds 5] [--executor events]
+
+Prints figures; asserts nothing.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+EXTRA = [a for a in os.environ.get('BENCH_EXTRA', '').split() if a]
+JOINTS = [f'right_iiwa_joint_{i}' for i in range(1, 8)]
+SPEC = {
+    'task': 'bench', 'version': 1,
+    'step': {'trigger': 'joint_states', 'tolerance': 0.0, 'episode_gap': 0.5},
+    'topics': {'joint_states': {'type': 'sensor_msgs/msg/JointState'}},
+    'state': [{'name': 'q1', 'topic': 'joint_states', 'field': 'position', 'joint': JOINTS[0]},
+              {'name': 'q2', 'topic': 'joint_states', 'field': 'position', 'joint': JOINTS[1]}],
+    'action': [{'name': 'v1', 'topic': 'joint_states', 'field': 'velocity', 'joint': JOINTS[0]}],
+    'features': [{'state': 'q1'}, 'bias'],
+    'model': {'n_phases': 3, 'dynamics': 'b_only'},
+}
+
+
+def make_model(path: Path) -> None:
+    from star_ros.model import StarModel, save_model
+    from star_ros.taskspec import load_task_spec
+    spec = load_task_spec(SPEC)
+    rng = np.random.default_rng(0)
+    trajs = []
+    for _ in range(5):
+        T = 60
+        a = rng.uniform(0.5, 1.5, (T, 1)) * 0.01
+        s = np.zeros((T + 1, 2))
+        for t in range(T):
+            g = 0.5 if s[t, 0] < 0.2 else (1.5 if s[t, 0] < 0.4 else 0.1)
+            s[t + 1] = s[t] + [g * a[t, 0], 0.0] + rng.normal(0, 1e-4, 2)
+        trajs.append((s, a))
+    model = StarModel(n_phases=3, dynamics='b_only', features=spec.feature_spec(),
+                      random_state=0, max_iter=30).fit(trajs)
+    save_model(path, model, metadata={'task_spec': spec.to_dict()})
+
+
+def echo_main(executor: str) -> int:
+    """The bare echo node: joint_states -> phase (Float64MultiArray) + phase/stamped."""
+    import array
+    import rclpy
+    from rclpy.node import Node
+    from rclpy.signals import SignalHandlerOptions
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+    from star_ros.nodes._common import input_qos, output_qos
+    stop = []
+    signal.signal(signal.SIGINT, lambda *a: stop.append(1))
+    signal.signal(signal.SIGTERM, lambda *a: stop.append(1))
+    rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
+    node = Node('echo')
+    pub = node.create_publisher(Float64MultiArray, 'phase', output_qos(10))
+    pub_st = node.create_publisher(JointState, 'phase/stamped', output_qos(10))
+    m = Float64MultiArray()
+    m.layout.dim = [MultiArrayDimension(label='phase', size=3, stride=3)]
+    st = JointState()
+    st.name = ['a', 'b', 'c']
+    data = array.array('d', [0.2, 0.3, 0.5])
+
+    def cb(msg):
+        m.data = data
+        pub.publish(m)
+        st.header.stamp = msg.header.stamp
+        st.position = data
+        pub_st.publish(st)
+    node.create_subscription(JointState, 'joint_states', cb, input_qos(100))
+    if executor == 'events':
+        from rclpy.experimental import EventsExecutor
+        ex = EventsExecutor()
+    else:
+        from rclpy.executors import SingleThreadedExecutor
+        ex = SingleThreadedExecutor()
+    ex.add_node(node)
+    while not stop:
+        ex.spin_once(timeout_sec=0.1)
+    node.destroy_node()
+    rclpy.try_shutdown()
+    return 0
+
+
+def drive(label: str, rate: float, seconds: float, warmup: int = 300):
+    """Publish joint_states at `rate`, collect phase/stamped and phase; return figures."""
+    import rclpy
+    from rclpy.node import Node
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray
+    from rclpy.experimental import EventsExecutor
+    node = Node(f'bench_driver_{label}')
+    ex = EventsExecutor()
+    ex.add_node(node)
+    pub = node.create_publisher(JointState, 'joint_states',
+                                QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
+    rx_st, rx_ph = {}, []
+
+    def on_st(msg):
+        rx_st[msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec] = time.time_ns()
+
+    def on_ph(msg):
+        rx_ph.append(time.time_ns())
+    node.create_subscription(JointState, 'phase/stamped', on_st, QoSProfile(depth=10000))
+    node.create_subscription(Float64MultiArray, 'phase', on_ph, QoSProfile(depth=10000))
+    end = time.monotonic() + 20
+    while time.monotonic() < end and not (pub.get_subscription_count() > 0 and
+                                          node.count_publishers('phase/stamped') > 0 and
+                                          node.count_publishers('phase') > 0):
+        ex.spin_once(timeout_sec=0.05)
+    t_end = time.monotonic() + 0.5
+    while time.monotonic() < t_end:
+        ex.spin_once(timeout_sec=0.01)
+    msg = JointState()
+    msg.name = JOINTS
+    n = warmup + int(rate * seconds)
+    period = 1.0 / rate
+    sent = []
+    t0 = time.perf_counter()
+    late = 0
+    for i in range(n):
+        target = t0 + i * period
+        while True:
+            now = time.perf_counter()
+            if now >= target:
+                break
+            ex.spin_once(timeout_sec=min(0.0005, target - now))
+        if now - target > 0.002:
+            late += 1
+        x = 0.6 * (i % 600) / 600
+        msg.position = [x, 0.1, 0, 0, 0, 0, 0]
+        msg.velocity = [0.01, 0, 0, 0, 0, 0, 0]
+        msg.effort = []
+        ns = time.time_ns()
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(ns, 1_000_000_000)
+        pub.publish(msg)
+        sent.append(ns)
+    t_send = time.perf_counter() - t0
+    end = time.monotonic() + 2.0
+    while time.monotonic() < end:
+        ex.spin_once(timeout_sec=0.01)
+    node.destroy_node()
+    meas = sent[warmup:]
+    lat = np.array([rx_st[s] - s for s in meas if s in rx_st]) / 1e3
+    lost = len(meas) - lat.size
+    # `phase`: the estimator publishes no posterior for the very first step of an episode
+    offset = len(rx_ph) - len(sent)
+    ph = None
+    if -1 <= offset <= 0 and lost == 0:
+        k0 = -offset
+        ph = np.array([rx_ph[i - k0] - sent[i] for i in range(warmup, len(sent))]) / 1e3
+    return {'label': label, 'sent': len(meas), 'lost': lost, 'send_rate': n / t_send,
+            'late_sends': late,
+            'p50': float(np.percentile(lat, 50)) if lat.size else float('nan'),
+            'p99': float(np.percentile(lat, 99)) if lat.size else float('nan'),
+            'max': float(lat.max()) if lat.size else float('nan'),
+            'phase_p50': float(np.percentile(ph, 50)) if ph is not None else float('nan'),
+            'phase_p99': float(np.percentile(ph, 99)) if ph is not None else float('nan')}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    ap.add_argument('--rate', type=float, default=1000.0)
+    ap.add_argument('--seconds', type=float, default=4.0)
+    ap.add_argument('--rounds', type=int, default=3)
+    ap.add_argument('--executor', default='events', choices=['events', 'single_threaded'])
+    ap.add_argument('--echo', action='store_true', help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.echo:
+        return echo_main(args.executor)
+    tmp = Path(tempfile.mkdtemp(prefix='star_ros_bench_'))
+    env = dict(os.environ)
+    env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    env.setdefault('ROS_DOMAIN_ID', str(60 + os.getpid() % 20))
+    env.setdefault('ROS_HOME', str(tmp / 'ros'))
+    env.setdefault('ROS_LOG_DIR', str(tmp / 'ros' / 'log'))
+    env['PYTHONPATH'] = str(REPO) + os.pathsep + env.get('PYTHONPATH', '')
+    os.environ.update({k: env[k] for k in ('ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_DOMAIN_ID',
+                                           'ROS_HOME', 'ROS_LOG_DIR')})
+    model = tmp / 'bench.npz'
+    make_model(model)
+    import rclpy
+    rclpy.init()
+    results = []
+    nodes = {
+        'echo': [sys.executable, str(Path(__file__).resolve()), '--echo', '--executor', args.executor],
+        'estimator': [sys.executable, '-m', 'star_ros.nodes.estimator', '--ros-args',
+                      '-p', f'model_file:={model}', '-p', f'executor:={args.executor}',
+                      '-p', 'publish_covariance:=true', *EXTRA],
+    }
+    for rnd in range(args.rounds):        # alternate, so that background load hits both alike
+        for label, cmd in nodes.items():
+            proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL,
+                                    stderr=(None if os.environ.get('BENCH_VERBOSE')
+                                            else subprocess.DEVNULL),
+                                    start_new_session=True)
+            try:
+                cpu0 = _cpu(proc.pid)
+                t0 = time.monotonic()
+                r = drive(f'{label}', args.rate, args.seconds)
+                r['cpu'] = (_cpu(proc.pid) - cpu0) / (time.monotonic() - t0)
+                r['round'] = rnd
+                results.append(r)
+            finally:
+                os.killpg(proc.pid, signal.SIGINT)
+                try:
+                    proc.wait(timeout=5)
+                except subprocess.TimeoutExpired:
+                    os.killpg(proc.pid, signal.SIGKILL)
+                    proc.wait()
+    rclpy.try_shutdown()
+    print(f'input -> phase latency at {args.rate:.0f} Hz, {args.rounds} rounds x '
+          f'{args.seconds:.0f} s per node over DDS (executor {args.executor}, '
+          f'{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f}):')
+    head = (f'{"node":>10} {"round":>5} {"sent":>6} {"lost":>5} {"p50 us":>8} {"p99 us":>8} '
+            f'{"max us":>8} {"phase p50":>9} {"phase p99":>9} {"node CPU":>8} {"late tx":>7}')
+    print(head)
+    for r in results:
+        print(f'{r["label"]:>10} {r["round"]:>5} {r["sent"]:>6} {r["lost"]:>5} {r["p50"]:>8.0f} '
+              f'{r["p99"]:>8.0f} {r["max"]:>8.0f} {r["phase_p50"]:>9.0f} {r["phase_p99"]:>9.0f} '
+              f'{r["cpu"]:>7.0%} {r["late_sends"]:>7}')
+    summary = {}
+    for label in nodes:
+        rs = [r for r in results if r['label'] == label]
+        summary[label] = {k: float(np.median([r[k] for r in rs])) for k in ('p50', 'p99', 'cpu')}
+        summary[label]['lost'] = sum(r['lost'] for r in rs)
+        summary[label]['sent'] = sum(r['sent'] for r in rs)
+        print(f'{label:>10} median p50 {summary[label]["p50"]:.0f} us, median p99 '
+              f'{summary[label]["p99"]:.0f} us, lost {summary[label]["lost"]} of '
+              f'{summary[label]["sent"]}, median CPU {summary[label]["cpu"]:.0%}')
+    e, x = summary['echo'], summary['estimator']
+    print(f'estimator/echo: p50 {x["p50"] / e["p50"]:.2f}x, p99 {x["p99"] / e["p99"]:.2f}x '
+          f'(target <= 1.2x); estimator loss {x["lost"]} (target 0)')
+    return 0
+
+
+def _cpu(pid: int) -> float:
+    """CPU seconds (user + system) of a process, from /proc."""
+    try:
+        fields = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
+    except (OSError, IndexError, ValueError):
+        return float('nan')
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,143 @@
+"""The live part of the demo: the real nodes, in separate processes, over Fast DDS.
+
+``sim`` plays a held-out pushing episode, ``estimator`` runs the trained STAR model on the
+sim's topics, and ``recorder`` records the inputs, the ground truth and the estimator's
+``phase`` output to a bag.  Afterwards the bag is assembled exactly as the trainer does and
+the offline filter is run on that trajectory: the node's posteriors must be the same.
+"""
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from star_ros import bagio
+from star_ros.assembler import trajectories_from_bag
+
+from . import plots
+
+PHASE_TYPE = 'std_msgs/msg/Float64MultiArray'
+LIVE_SEED_OFFSET = 5000      # held-out: the training/test bags use other seeds
+
+
+def ros_environment(domain_id: int | None = None) -> dict:
+    """Environment for the nodes: loopback discovery, a private domain, a writable ROS_HOME."""
+    env = dict(os.environ)
+    home = tempfile.mkdtemp(prefix='star_ros_demo_roshome_')
+    env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    env['ROS_DOMAIN_ID'] = str(domain_id if domain_id is not None
+                               else int(env.get('ROS_DOMAIN_ID', 100 + os.getpid() % 100)))
+    env.setdefault('ROS_HOME', home)
+    env.setdefault('ROS_LOG_DIR', os.path.join(home, 'log'))
+    env['PYTHONUNBUFFERED'] = '1'
+    return env
+
+
+def _node(module: str, params: dict, env: dict, log: Path) -> subprocess.Popen:
+    args = [sys.executable, '-m', f'star_ros.nodes.{module}', '--ros-args']
+    for key, value in params.items():
+        args += ['-p', f'{key}:={value}']
+    return subprocess.Popen(args, env=env, stdout=log.open('w'), stderr=subprocess.STDOUT,
+                            start_new_session=True)
+
+
+def _stop(proc: subprocess.Popen, timeout: float = 10.0) -> int:
+    """SIGINT (clean shutdown: the recorder closes its bag), then SIGKILL if it hangs."""
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(5)
+    return proc.returncode
+
+
+def _wait_for_subscribers(env: dict, topics: dict[str, int], timeout: float) -> None:
+    """Block until each topic has at least the given number of subscriptions in the graph."""
+    import rclpy
+    from rclpy.context import Context
+    saved = {k: os.environ.get(k) for k in ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE',
+                                             'ROS_HOME', 'ROS_LOG_DIR')}
+    os.environ.update({k: env[k] for k in saved})
+    context = Context()
+    rclpy.init(context=context)
+    try:
+        node = rclpy.create_node('star_ros_demo_probe', context=context)
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if all(node.count_subscribers(t) >= n for t, n in topics.items()):
+                return
+            time.sleep(0.1)
+        counts = {t: node.count_subscribers(t) for t in topics}
+        raise RuntimeError(f'live demo: nodes did not come up within {timeout:.0f} s '
+                           f'(subscriptions per topic: {counts})')
+    finally:
+        rclpy.try_shutdown(context=context)
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
+def run_live(out: Path, push: dict, cfg, progress) -> dict:
+    spec, star = push['spec'], push['star']
+    model_file = out / 'models' / 'push_star.npz'
+    bag = out / 'bags' / 'live'
+    logs = out / 'logs'
+    logs.mkdir(parents=True, exist_ok=True)
+    env = ros_environment()
+    config = Path(spec.source)
+    recorder = _node('recorder', {
+        'task_spec': config, 'use_sim_time': 'true', 'output': bag,
+        'topics': f'[phase:{PHASE_TYPE}]'}, env, logs / 'recorder.log')
+    estimator = _node('estimator', {'model_file': model_file, 'use_sim_time': 'true'},
+                      env, logs / 'estimator.log')
+    sim = None
+    try:
+        # command: estimator + recorder; phase: recorder
+        _wait_for_subscribers(env, {'command': 2, 'phase': 1}, timeout=30.0)
+        progress.info('estimator and recorder are up; the simulator plays a held-out episode')
+        sim = _node('sim', {'task': 'push', 'episodes': 1, 'seed': cfg.seed + LIVE_SEED_OFFSET,
+                            'real_time_factor': 2.0}, env, logs / 'sim.log')
+        sim.wait(cfg.live_timeout)
+        time.sleep(1.0)    # let the last outputs reach the recorder
+    finally:
+        if sim is not None:
+            _stop(sim)
+        _stop(estimator)
+        rc = _stop(recorder)
+    if rc not in (0, None) or not (bag / 'metadata.yaml').exists():
+        raise RuntimeError(f'live demo: the recorder did not close {bag} (exit {rc}); '
+                           f'see {logs / "recorder.log"}')
+    episodes = trajectories_from_bag(bag, spec)
+    if len(episodes) != 1:
+        raise RuntimeError(f'live demo: expected one episode in {bag}, found {len(episodes)}')
+    episode = episodes[0]
+    online = np.array([np.asarray(m.msg.data, dtype=float)
+                       for m in bagio.read_messages(bag, topics=['phase'])])
+    offline = star.filter((episode.states, episode.actions))
+    n = min(len(online), len(offline))
+    if n == 0:
+        raise RuntimeError(f'live demo: no phase output recorded in {bag}; see {logs}')
+    max_diff = float(np.max(np.abs(online[:n] - offline[:n])))
+    # learned phase -> true phase, from the offline test segmentation (no peeking at this episode)
+    from .evaluation import segmentation_scores
+    permutation = segmentation_scores(star, push['test'])['permutation']
+    labels = episode.labels[:n] if episode.labels is not None else None
+    predicted = permutation[np.argmax(online[:n], axis=1)]
+    accuracy = float(np.mean(predicted == labels)) if labels is not None else float('nan')
+    plots.posterior_figure(online[:n], labels, star.phase_names, out / 'live_posterior.png',
+                           'Live: estimator node posterior (filtered) vs simulator ground truth')
+    progress.info(f'live: {n} steps, online accuracy {accuracy:.3f}, '
+                  f'max |online - offline| = {max_diff:.2e}')
+    return {'n_steps': n, 'online_accuracy': accuracy, 'max_abs_diff_to_offline': max_diff,
+            'n_online_messages': int(len(online)), 'n_offline_steps': int(len(offline)),
+            'bag': str(bag)}
