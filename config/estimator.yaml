@@ -15,8 +15,8 @@
     input_qos_depth: 100
     # Reliability of the input subscriptions (sensor-data QoS is best effort; reliable needs reliable publishers). (string; one of best_effort | reliable; read-only)
     input_reliability: best_effort
-    # Queue depth of the (reliable) outputs. (int; messages; read-only)
-    output_qos_depth: 10
+    # Queue depth of the (reliable) outputs: steps a slow subscriber may lag behind before it loses any. (int; messages; read-only)
+    output_qos_depth: 100
     # Publish predicted_state/covariance (n x n, row-major). (bool; read-only)
     publish_covariance: true
     # Publish phase/stamped (sensor_msgs/JointState: header.stamp = step stamp, name = phase names, position = posterior). (bool; read-only)

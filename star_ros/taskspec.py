@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any, Mapping
 
 __all__ = [
-    'Channel', 'LabelSpec', 'TaskSpec', 'TaskSpecError', 'load_task_spec',
+    'Channel', 'LabelSpec', 'TaskSpec', 'TaskSpecError', 'load_task_spec', 'resolve_spec_path',
     'JOINT_STATE', 'POSE_STAMPED', 'POSE_FIELDS', 'JOINT_FIELDS', 'ANGLE_FIELDS',
 ]
 
@@ -145,6 +145,29 @@ class TaskSpec:
             raise TaskSpecError(f'{self.source}: features: {exc}') from exc
 
 
+def resolve_spec_path(spec: 'str | Path') -> Path:
+    """A task spec path as given, or a shipped one by name (``push`` -> ``config/push.yaml``).
+
+    Shipped specs are looked up in the package's installed share directory (colcon / pip)
+    and next to the sources; a path that exists always wins.
+    """
+    path = Path(spec)
+    if path.exists() or path.parent != Path('.') or not str(spec):
+        return path
+    name = path.name if path.suffix in ('.yaml', '.yml') else f'{path.name}.yaml'
+    candidates = []
+    try:
+        from ament_index_python.packages import get_package_share_directory
+        candidates.append(Path(get_package_share_directory('star_ros')) / 'config' / name)
+    except Exception:  # not installed through the ament index
+        pass
+    candidates.append(Path(__file__).resolve().parents[1] / 'config' / name)
+    for c in candidates:
+        if c.exists():
+            return c
+    return path
+
+
 def _err(source: str, key: str, msg: str) -> TaskSpecError:
     return TaskSpecError(f'{source}: {key}: {msg}' if key else f'{source}: {msg}')
 
@@ -179,7 +202,7 @@ def load_task_spec(spec: 'str | Path | Mapping | TaskSpec', *, source: str | Non
     if isinstance(spec, TaskSpec):
         return spec
     if isinstance(spec, (str, Path)):
-        path = Path(spec)
+        path = resolve_spec_path(spec)
         src = source or str(path)
         try:
             text = path.read_text()

@@ -161,21 +161,6 @@ TINY_TYPES = {'hand_pose': 'geometry_msgs/msg/PoseStamped', 'command': 'sensor_m
               'true_phase': 'std_msgs/msg/Int32'}
 
 
-def fit_tiny_model(path, n_episodes=6, seed=0, T=40):
-    """Fit a 2-phase STAR model on TINY_SPEC data through the model API and save it."""
-    from star_ros.model import StarModel, save_model
-    from star_ros.taskspec import load_task_spec
-    rng = np.random.default_rng(seed)
-    eps = [tiny_episode(rng, T=T) for _ in range(n_episodes)]
-    spec = load_task_spec(TINY_SPEC)
-    model = StarModel(n_phases=2, transitions='star', dynamics='b_only',
-                      features=spec.feature_spec(), random_state=seed)
-    model.fit([(s, a) for s, a, _ in eps])
-    save_model(path, model, metadata={'task_spec': spec.to_dict(), 'bags': [],
-                                      'phase_names': ['slow', 'fast']})
-    return model, eps
-
-
 # -- processes ---------------------------------------------------------------------------
 
 def ros_env(tmp_path, domain=None, **extra):

@@ -53,7 +53,10 @@ def test_bag_replay_equals_offline_filter(trained_model, recorded_bags, tmp_path
     episodes = trajectories_from_bag(bag, model.metadata_['task_spec'])
     ref = offline_rows(model, episodes)
     env = ros_env(tmp_path)
-    est = start_estimator(env, f'model_file:={trained_model["path"]}', 'diagnostics_period:=0.5')
+    # reliable inputs: on this shared 2-core machine a descheduled node could otherwise drop
+    # best-effort input under load, and this test is about equality, not loss
+    est = start_estimator(env, f'model_file:={trained_model["path"]}', 'diagnostics_period:=0.5',
+                          'input_reliability:=reliable')
     try:
         outs = feed(tmp_path, env, [bag], expect=len(ref))
         alive = est.poll() is None
@@ -114,7 +117,7 @@ def test_bad_input_is_counted_and_skipped(trained_model, tmp_path):
     ref = offline_rows(model, episodes)
     env = ros_env(tmp_path)
     est = start_estimator(env, f'model_file:={trained_model["path"]}', 'diagnostics_period:=0.3',
-                          'use_sim_time:=true')     # stamps come from headers: no /clock needed
+                          'use_sim_time:=true', 'input_reliability:=reliable')     # stamps come from headers: no /clock needed
     try:
         outs = feed(tmp_path, env, [bag], expect=len(ref))
         wait_for(lambda: False, timeout=0.4)

@@ -70,17 +70,18 @@ def test_softmax_regression_fit_is_stationary_and_never_worse():
 # ------------------------------------------------------------------ EM monotone
 @pytest.mark.parametrize('transitions', ['star', 'arhmm'])
 @pytest.mark.parametrize('dynamics', ['full', 'b_only'])
-def test_em_objective_monotone_on_random_data(transitions, dynamics):
+@pytest.mark.parametrize('K,init', [(3, 'random'), (5, 'kmeans'), (5, 'random')])
+def test_em_objective_monotone_on_random_data(transitions, dynamics, K, init):
     """Random walk data that no model fits: the penalized objective never decreases."""
-    rng = np.random.default_rng(hash((transitions, dynamics)) % 2 ** 32)
+    rng = np.random.default_rng(K + 10 * (init == 'random'))
     trajs = []
     for T in (30, 50, 17, 40, 25, 60):
         a = rng.normal(0, 0.01, (T, 2))
         s = np.cumsum(np.r_[rng.normal(0, 0.05, (1, 4)), rng.normal(0, 0.01, (T, 4))], 0)
         trajs.append((s, a))
     seen = []
-    model = StarModel(3, transitions=transitions, dynamics=dynamics, init='random', tol=0.0,
-                      max_iter=25, random_state=3)
+    model = StarModel(K, transitions=transitions, dynamics=dynamics, init=init, tol=0.0,
+                      max_iter=30, random_state=3)
     model.fit(trajs, callback=lambda it, ll: seen.append((it, ll)))
     mon = model.monitor_
     assert not mon.decreased
@@ -89,13 +90,17 @@ def test_em_objective_monotone_on_random_data(transitions, dynamics):
     for i in range(1, len(h)):
         if i - 1 in reseed_its:
             continue   # a re-seed is not an EM step
-        assert h[i] >= h[i - 1] - 1e-9 * abs(h[i - 1]), (i, h[i - 1], h[i])
+        assert h[i] >= h[i - 1] - 1e-12 * abs(h[i - 1]), (i, h[i - 1], h[i])
+    assert len(h) >= 10
     assert len(mon.history) == len(h) == len(seen)
     assert [it for it, _ in seen] == list(range(len(seen)))
     np.testing.assert_allclose([ll for _, ll in seen], mon.history)
     assert np.all(np.isfinite(h))
     # the reported log-likelihood is the likelihood of the final parameters
     assert abs(model.score(trajs) - mon.history[-1]) < 1e-8 * abs(mon.history[-1])
+    # ... and the objective is that plus the log-priors of the regularizers
+    prior = h[-1] - mon.history[-1]
+    assert prior <= 1e-9 and abs(prior) < 1e-2 * abs(h[-1])
 
 
 # ------------------------------------------------------------------ recovery
@@ -326,3 +331,80 @@ def test_feature_spec_terms_and_errors():
         FeatureSpec.from_terms([{'diff': ['hand_x']}], names)
     with pytest.raises(ValueError, match='cannot parse term'):
         FeatureSpec.from_terms([{'weird': 1}], names)
+
+
+def test_permute_phases_and_time_order(star_data, fitted_star):
+    from star_ros.model.model import permute_phases
+    p, trajs, labels = star_data
+    m = fitted_star
+    batch, post = m.posterior(trajs)
+    np.testing.assert_array_equal(StarModel._time_order(batch, post.gamma), [0, 1, 2])
+    perm = [2, 0, 1]
+    m2 = StarModel.from_params(permute_phases(m.params_, perm))
+    assert abs(m2.score(trajs) - m.score(trajs)) < 1e-9 * abs(m.score(trajs))
+    np.testing.assert_allclose(m2.predict_proba(trajs[0]), m.predict_proba(trajs[0])[:, perm],
+                               atol=1e-10)
+    with pytest.raises(ValueError, match='not a permutation'):
+        permute_phases(m.params_, [0, 0, 1])
+
+
+def push_episodes(n, rng, T=30):
+    """The paper's pushing task in 1-D: free -> stiction -> sliding, constant 1 cm pushes.
+
+    State [hand_x, desired_x, box_x]; the hand follows the impedance set-point until it
+    touches the box, then stays while the set-point runs ahead (force ~ desired - hand)
+    until the force exceeds the stiction threshold, then hand and box slide together.
+    """
+    trajs, labels = [], []
+    for _ in range(n):
+        s = np.zeros((T + 1, 3))
+        s[0] = [0.0, 0.0, rng.uniform(0.05, 0.12)]
+        a = np.full((T, 1), 0.01)
+        lab = np.zeros(T, dtype=int)
+        phase = 0
+        for t in range(T):
+            hand, des, box = s[t]
+            if phase == 0 and box - hand < 0.005:
+                phase = 1
+            elif phase == 1 and des - hand > 0.04:
+                phase = 2
+            lab[t] = phase
+            nxt = np.array([hand, des + a[t, 0], box])
+            if phase == 0:
+                nxt[0] += a[t, 0]
+            elif phase == 2:
+                nxt[0] += a[t, 0]
+                nxt[2] += a[t, 0]
+            s[t + 1] = nxt + rng.normal(0, 1e-3, 3) * [1, 0.1, 1]
+        trajs.append((s, a))
+        labels.append(lab)
+    return trajs, labels
+
+
+def test_push_task_star_b_only_segments_in_time_order_and_beats_arhmm():
+    rng = np.random.default_rng(0)
+    names = ['hand_x', 'desired_x', 'box_x']
+    feats = FeatureSpec.from_terms([{'diff': ['hand_x', 'desired_x']},
+                                    {'diff': ['box_x', 'hand_x']}, 'bias'], names)
+    train, labels = push_episodes(10, rng)
+    test, test_labels = push_episodes(10, rng)
+    star = StarModel(3, dynamics='b_only', features=feats, random_state=0,
+                     phase_names=['free', 'stiction', 'sliding']).fit(train)
+    acc, perm = selection.segmentation_accuracy(test_labels, star.predict(test), 3)
+    assert acc >= 0.95
+    np.testing.assert_array_equal(perm, [0, 1, 2])          # time order = free, stiction, sliding
+    B = star.params_.B[:, :, 0]
+    np.testing.assert_allclose(B, [[1, 1, 0], [0, 1, 0], [1, 1, 1]], atol=0.1)
+    a0 = star.initial_params_.as_arhmm(train)
+    arhmm = StarModel(3, transitions='arhmm', dynamics='b_only', features=feats).fit(
+        train, init_params=a0)
+    assert star.score(test) > arhmm.score(test)
+    # paper Fig. 4: sampled forward from s_0 only, STAR predicts the box better at the end
+    err = {}
+    for name, m in (('star', star), ('arhmm', arhmm)):
+        e = []
+        for s, a in test:
+            states, _ = m.sample(s[0], a, 50, rng=1)
+            e.append(np.sqrt(np.mean((states[:, -1, 2] - s[-1, 2]) ** 2)))
+        err[name] = np.mean(e)
+    assert err['star'] < err['arhmm']

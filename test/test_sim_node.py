@@ -155,3 +155,14 @@ def test_sim_node_takes_actions_from_an_external_controller(tmp_path):
     # the set-point advances by the controller's 2 cm per step (not the policy's 1 cm)
     d = [round(b - a, 6) for a, b in zip(xs, xs[1:])]
     assert d.count(0.02) >= 8, d
+
+
+def test_sim_node_exits_by_itself_after_its_episodes(tmp_path):
+    env = ros_env(tmp_path)
+    sim = subprocess.Popen([sys.executable, '-m', 'star_ros.nodes.sim', '--ros-args',
+                            '-p', 'task:=mill', '-p', 'episodes:=1', '-p', 'real_time_factor:=0',
+                            '-p', 'seed:=4'], env=env, stdout=subprocess.PIPE,
+                           stderr=subprocess.PIPE, text=True, start_new_session=True)
+    rc, _, err = stop(sim, wait=60)
+    assert rc == 0, err[-2000:]
+    assert "done: {'episodes': 1" in err

@@ -92,3 +92,11 @@ def test_errors_name_the_file(tmp_path):
     p.write_text('task: !!python/object/apply:os.system ["true"]\n')
     with pytest.raises(TaskSpecError, match='not valid YAML'):
         load_task_spec(p)
+
+
+def test_shipped_specs_by_name(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert load_task_spec('push').task == 'push'
+    assert load_task_spec('mill.yaml').task == 'mill'
+    with pytest.raises(TaskSpecError, match='nope.yaml: cannot read'):
+        load_task_spec('nope.yaml')

@@ -96,8 +96,8 @@ def run_live(out: Path, push: dict, cfg, progress) -> dict:
     env = ros_environment()
     config = Path(spec.source)
     recorder = _node('recorder', {
-        'task_spec': config, 'use_sim_time': 'true', 'output': bag,
-        'topics': f'[phase:{PHASE_TYPE}]'}, env, logs / 'recorder.log')
+        'task_spec': config, 'output': bag,
+        'topics': f"['phase:{PHASE_TYPE}']"}, env, logs / 'recorder.log')
     estimator = _node('estimator', {'model_file': model_file, 'use_sim_time': 'true'},
                       env, logs / 'estimator.log')
     sim = None
@@ -105,6 +105,7 @@ def run_live(out: Path, push: dict, cfg, progress) -> dict:
         # command: estimator + recorder; phase: recorder
         _wait_for_subscribers(env, {'command': 2, 'phase': 1}, timeout=30.0)
         progress.info('estimator and recorder are up; the simulator plays a held-out episode')
+        time.sleep(3.0)  # TEMPORARY until sim waits for matched subscriptions
         sim = _node('sim', {'task': 'push', 'episodes': 1, 'seed': cfg.seed + LIVE_SEED_OFFSET,
                             'real_time_factor': 2.0}, env, logs / 'sim.log')
         sim.wait(cfg.live_timeout)

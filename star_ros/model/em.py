@@ -238,6 +238,7 @@ class EMProblem:
                     raise FloatingPointError('EM: non-finite log-likelihood at the initial parameters')
                 params, mon.decreased = prev_params, True
                 warnings.warn('EM: non-finite objective; keeping the previous parameters')
+                post = None
                 break
             reseeded_last = bool(mon.reseeded) and mon.reseeded[-1]['iteration'] == it - 1
             if (prev_obj is not None and not reseeded_last
@@ -247,6 +248,7 @@ class EMProblem:
                 warnings.warn(f'EM: objective decreased at iteration {it} '
                               f'({prev_obj:.6g} -> {obj:.6g}); keeping the previous parameters')
                 params = prev_params
+                post = None
                 break
             mon.history.append(ll)
             mon.objective_history.append(obj)

@@ -15,7 +15,22 @@ from .em import ConvergenceMonitor, EMProblem, arhmm_params_from_star, feature_s
 from .features import FeatureSpec
 from .params import StarParams
 
-__all__ = ['StarModel', 'NotFittedError']
+__all__ = ['StarModel', 'NotFittedError', 'permute_phases']
+
+
+def permute_phases(p: StarParams, perm) -> StarParams:
+    """Parameters with phase ``perm[k]`` renamed to phase k (same model)."""
+    perm = np.asarray(perm)
+    if sorted(perm.tolist()) != list(range(p.n_phases)):
+        raise ValueError(f'permute_phases: {perm.tolist()} is not a permutation of 0..{p.n_phases - 1}')
+    upd = {k: getattr(p, k)[perm] for k in ('A', 'B', 'c', 'Sigma')}
+    if p.kind == 'star':
+        upd['W'] = p.W[perm][:, perm]
+        upd['W0'] = p.W0[perm]
+    else:
+        upd['P'] = p.P[perm][:, perm]
+        upd['pi'] = p.pi[perm]
+    return p.replace(**{k: np.ascontiguousarray(v) for k, v in upd.items()})
 
 
 def _blas_limited(fn):
@@ -66,7 +81,8 @@ class StarModel:
                  pseudocount: float = 1e-2, min_phase_weight: float = 1.0,
                  random_state=None, state_names: Optional[Sequence[str]] = None,
                  action_names: Optional[Sequence[str]] = None,
-                 phase_names: Optional[Sequence[str]] = None, verbose: bool = False):
+                 phase_names: Optional[Sequence[str]] = None, phase_order: Optional[str] = 'time',
+                 verbose: bool = False):
         if transitions not in ('star', 'arhmm'):
             raise ValueError(f"transitions must be 'star' or 'arhmm', not {transitions!r}")
         if dynamics not in ('full', 'b_only'):
@@ -95,6 +111,9 @@ class StarModel:
         self.state_names = None if state_names is None else list(state_names)
         self.action_names = None if action_names is None else list(action_names)
         self.phase_names = None if phase_names is None else list(phase_names)
+        if phase_order not in ('time', None):
+            raise ValueError(f"phase_order must be 'time' or None, not {phase_order!r}")
+        self.phase_order = phase_order
         self.verbose = verbose
         self.metadata_: dict = {}
 
@@ -104,7 +123,7 @@ class StarModel:
         keys = ('n_phases', 'transitions', 'dynamics', 'A', 'features', 'offset', 'init',
                 'init_params', 'n_restarts', 'max_iter', 'tol', 'ridge', 'cov_floor',
                 'transition_l2', 'pseudocount', 'min_phase_weight', 'random_state',
-                'state_names', 'action_names', 'phase_names', 'verbose')
+                'state_names', 'action_names', 'phase_names', 'phase_order', 'verbose')
         return {k: getattr(self, k) for k in keys}
 
     def _components(self):
@@ -190,6 +209,13 @@ class StarModel:
             if best is None or mon.objective_history[-1] > best[1].objective_history[-1]:
                 best = (params, mon, prob.last_posterior)
         params, mon, post = best
+        if post is None:
+            post, _ = prob.e_step(params)
+        if self.phase_order == 'time' and self.n_phases > 1:
+            perm = self._time_order(batch, post.gamma)
+            params = permute_phases(params, perm)
+            post = inf.Posterior(post.gamma[:, perm], post.xi[:, perm][:, :, perm],
+                                 post.log_likelihood, post.alpha[:, perm])
         self.initial_params_ = mon.initial_params
         if self.features is None:
             self.features = spec
@@ -210,6 +236,17 @@ class StarModel:
             'fit_seconds': time.perf_counter() - t0,
         }
         return self
+
+    @staticmethod
+    def _time_order(batch, gamma) -> np.ndarray:
+        """Phases sorted by their mean relative time t / T within the trajectories."""
+        t = batch.time_index().astype(float)
+        rank_of_row = np.arange(batch.n_samples) - np.repeat(batch.offsets[:-1], batch.batch_sizes)
+        T = batch.lengths[batch.order][rank_of_row].astype(float)
+        u = (t + 0.5) / T
+        occ = gamma.sum(0)
+        mean_u = (gamma * u[:, None]).sum(0) / np.maximum(occ, 1e-300)
+        return np.argsort(mean_u, kind='stable')
 
     #: the initialization runs on a random subset of at most this many transitions
     #: (whole trajectories); EM then uses all data

@@ -81,6 +81,9 @@ def cross_validate_n_phases(trajectories, candidates: Sequence[int] = (1, 2, 3, 
     """
     from .model import StarModel
     trajs = as_trajectories(trajectories)
+    if 'random_state' in model_kw:          # the model seed doubles as the fold seed
+        random_state = model_kw.pop('random_state')
+    model_kw.pop('n_phases', None)
     S = len(trajs)
     n_folds = int(min(max(2, n_folds), S))
     rng = np.random.default_rng(random_state)

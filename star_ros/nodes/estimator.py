@@ -44,7 +44,9 @@ PARAMS = (
     Param('input_reliability', 'string', 'best_effort',
           'Reliability of the input subscriptions (sensor-data QoS is best effort; reliable '
           'needs reliable publishers).', choices=('best_effort', 'reliable')),
-    Param('output_qos_depth', 'int', 10, 'Queue depth of the (reliable) outputs.', 'messages'),
+    Param('output_qos_depth', 'int', 100,
+          'Queue depth of the (reliable) outputs: steps a slow subscriber may lag behind '
+          'before it loses any.', 'messages'),
     Param('publish_covariance', 'bool', True,
           'Publish predicted_state/covariance (n x n, row-major).'),
     Param('publish_stamped', 'bool', True,
@@ -184,12 +186,11 @@ def make_node():
             self.pub_diag = self.create_publisher(DiagnosticArray, 'diagnostics', oq)
             self.subs = {}
             self.counters = {'filter_errors': 0, 'non_finite_outputs': 0, 'reloads': 0,
-                             'episodes': 0}
+                             'episodes': 0, 'internal_errors': 0}
             self._install(self.lm)
             self.create_service(Trigger, '~/reset', self._on_reset)
             self.add_on_set_parameters_callback(self._on_params)
             self._t_diag = time.monotonic()
-            self._next_want = 0.0
             self._refresh_wanted()
             self._next_diag = self._t_diag + float(self.p['diagnostics_period'])
             self._steps_at_diag = 0
@@ -234,13 +235,18 @@ def make_node():
                 MultiArrayDimension(label='state', size=lm.n, stride=lm.n)]
 
         def _callback(self, topic):
-            push = None
-
             def cb(msg):
                 t0 = time.perf_counter_ns()
                 self.activity += 1
-                for step in self.asm.push(topic, 0, msg):
-                    self._step(step, t0)
+                try:
+                    for step in self.asm.push(topic, 0, msg):
+                        self._step(step, t0)
+                except Exception as exc:   # a bug must not take the node down: count, reset
+                    self.counters['internal_errors'] += 1
+                    self.fs = None
+                    if self.counters['internal_errors'] == 1:
+                        self.get_logger().error(f'internal error on {topic}: '
+                                                f'{type(exc).__name__}: {_one_line(exc)}')
             return cb
 
         # -- per step ---------------------------------------------------------------------
@@ -259,6 +265,7 @@ def make_node():
             self.fs = res.state
             self.steps += 1
             self.last_stamp = step.stamp_ns
+            self._refresh_wanted()           # ~1 us per output: exact, no stale flags
             post = res.phase_posterior
             if post is not None:
                 post = np.asarray(post, dtype=float)
@@ -298,8 +305,8 @@ def make_node():
             self.lat_us.append((time.perf_counter_ns() - t0) / 1e3)
 
         def _refresh_wanted(self):
-            """Optional outputs are computed and published only while someone subscribes
-            (checked every diagnostics tick, at most every 0.25 s); `phase` always is."""
+            """Optional outputs are computed and published only while someone subscribes;
+            `phase` always is."""
             self.want = {
                 'stamped': self.pub_stamped is not None and self.pub_stamped.get_subscription_count() > 0,
                 'most_likely': self.pub_ml.get_subscription_count() > 0,
@@ -335,9 +342,6 @@ def make_node():
         # -- diagnostics ------------------------------------------------------------------
         def tick(self, now):
             """Called by the spin loop (run_node); publishes diagnostics when due."""
-            if now >= self._next_want:
-                self._next_want = now + 0.25
-                self._refresh_wanted()
             if now >= self._next_diag:
                 period = float(self.p['diagnostics_period'])
                 self._next_diag = max(self._next_diag + period, now + 0.5 * period)
@@ -376,7 +380,7 @@ def make_node():
             hints = self.asm.hints()
             if hints:
                 kv.append(('hints', '; '.join(hints)))
-            if self.counters['filter_errors']:
+            if self.counters['filter_errors'] or self.counters['internal_errors']:
                 level, msg = DiagnosticStatus.ERROR, f'filter errors: {getattr(self, "_last_error", "")}'
             elif new_skips:
                 level, msg = DiagnosticStatus.WARN, f'{new_skips} messages/steps skipped in the last period'

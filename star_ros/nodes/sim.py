@@ -24,6 +24,7 @@ import time
 from ._common import Param, StartupError, node_main
 
 NAME = 'sim'
+EXIT_LINGER = 1.0     # s of wall time between the last message and the exit (episodes > 0)
 PARAMS = [
     Param('task', 'string', 'push', 'Task simulated: box pushing or pepper mill.',
           choices=('push', 'mill')),
@@ -214,7 +215,9 @@ def make_node():
                 if self.p['episodes'] and self.episode >= self.p['episodes']:
                     self.get_logger().info(f'done: {self.stats}')
                     self.timer.cancel()
-                    raise SystemExit(0)
+                    # linger a little so that subscribers get the last messages, then exit
+                    self.create_timer(EXIT_LINGER, self._exit)
+                    return
                 self.clock_ns += self.step_ns + int(round(self.p['episode_gap'] * 1e9))
                 self._start_episode()
                 return
@@ -225,6 +228,9 @@ def make_node():
             if 'true_phase' in self.pubs:
                 self.pubs['true_phase'].publish(self.f.int32(res.phase))
             self.activity += 1
+
+        def _exit(self):
+            raise SystemExit(0)
 
         def close(self):
             pass

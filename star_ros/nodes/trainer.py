@@ -38,7 +38,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument('bags', nargs='+', metavar='BAG',
                     help='rosbag2 bag directories (a directory of bags is expanded)')
     ap.add_argument('--task', required=True, metavar='SPEC.yaml',
-                    help='task spec: which topics/fields make the state and action')
+                    help='task spec: which topics/fields make the state and action (a path, '
+                         'or the name of a shipped spec: push, mill)')
     ap.add_argument('--out', required=True, metavar='MODEL.npz', help='model file to write')
     ap.add_argument('--phases', type=int, default=None, metavar='K',
                     help='number of phases (default: the spec\'s model.n_phases)')
@@ -102,7 +103,7 @@ def _model_kwargs(StarModel, wanted: dict) -> tuple[dict, list]:
 
 def _progress(quiet: bool):
     t0 = time.monotonic()
-    state = {'n': 0}
+    state = {'n': 0, 'last': None, 'restart': 1}
 
     def cb(*args, **kw):
         state['n'] += 1
@@ -116,8 +117,10 @@ def _progress(quiet: bool):
                 info.update(a)
         it = info.get('iteration', info.get('iter', nums[0] if nums else state['n']))
         ll = info.get('log_likelihood', info.get('loglik', nums[1] if len(nums) > 1 else None))
-        extra = ''.join(f' {k}={v}' for k, v in info.items()
-                        if k in ('restart', 'delta') and v is not None)
+        if isinstance(it, (int, np.integer)) and state['last'] is not None and it <= state['last']:
+            state['restart'] += 1            # the iteration count starts again: a new restart
+        state['last'] = it if isinstance(it, (int, np.integer)) else None
+        extra = f' (restart {state["restart"]})' if state['restart'] > 1 else ''
         ll_s = f'{float(ll):.4f}' if ll is not None else '?'
         print(f'{NAME}: iter {it:>4} log-likelihood {ll_s}{extra}  ({time.monotonic() - t0:.1f} s)',
               file=sys.stderr, flush=True)

@@ -12,7 +12,6 @@ sim time ``1 s + i * EPISODE_SLOT`` (the clock jumps by far more than the 1 s ep
 from __future__ import annotations
 
 import json
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 

@@ -34,6 +34,7 @@ from .tasks import DOWN_ORN, HOLD_ORN, REST_LEFT, REST_RIGHT, StepResult, Task
 class MillTask(Task):
     name = 'mill'
     FIRM_MARGIN = 3.0
+    SAMPLE_EVERY = 2      # physics steps between contact samples for the label
     TWIST_MIN = 0.03      # rad of wrist rotation in a step for the cap's motion to decide
     DEFAULTS = dict(
         axis_xy=(0.55, 0.0),
@@ -160,12 +161,14 @@ class MillTask(Task):
         stats = dict(touch=0, capacity=0.0)
 
         def on_substep(k):
+            if k % self.SAMPLE_EVERY:
+                return
             touching, capacity = self.grip_capacity()
             stats['touch'] += int(touching)
             stats['capacity'] += capacity
 
         sc.step_physics(SUBSTEPS, on_substep)
-        mean_capacity = stats['capacity'] / SUBSTEPS
+        mean_capacity = stats['capacity'] / len(range(0, SUBSTEPS, self.SAMPLE_EVERY))
         dcap = self.cap_angle() - cap0
         dhand = (yaw_of(right.orn) - hand_yaw0 + math.pi) % (2 * math.pi) - math.pi
         if mean_capacity >= self.FIRM_MARGIN * self.cap_friction:

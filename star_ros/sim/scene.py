@@ -10,6 +10,7 @@ state (``restoreState``) so that an episode depends only on its own seed.
 from __future__ import annotations
 
 import math
+import os
 import tempfile
 from dataclasses import dataclass, field
 
@@ -50,15 +51,20 @@ def quat_from_axis_angle(axis, angle):
 
 
 def rotvec_error(q_des, q_cur):
-    """Rotation vector of q_des * q_cur^-1 (world frame)."""
-    e = quat_mul(q_des, quat_conj(q_cur))
-    if e[3] < 0:
-        e = -e
-    v = e[:3]
-    s = np.linalg.norm(v)
+    """Rotation vector of q_des * q_cur^-1 (world frame); plain floats (hot path)."""
+    ax, ay, az, aw = float(q_des[0]), float(q_des[1]), float(q_des[2]), float(q_des[3])
+    bx, by, bz, bw = -float(q_cur[0]), -float(q_cur[1]), -float(q_cur[2]), float(q_cur[3])
+    x = aw * bx + ax * bw + ay * bz - az * by
+    y = aw * by - ax * bz + ay * bw + az * bx
+    z = aw * bz + ax * by - ay * bx + az * bw
+    w = aw * bw - ax * bx - ay * by - az * bz
+    if w < 0:
+        x, y, z, w = -x, -y, -z, -w
+    s = math.sqrt(x * x + y * y + z * z)
     if s < 1e-12:
         return np.zeros(3)
-    return v * (2.0 * math.atan2(s, e[3]) / s)
+    k = 2.0 * math.atan2(s, w) / s
+    return np.array([x * k, y * k, z * k])
 
 
 def yaw_of(q):
@@ -228,7 +234,9 @@ class Scene:
                                       physicsClientId=cid)
         self.pedestals = [p.createMultiBody(0, pcol, -1, basePosition=[b[0], b[1], PEDESTAL / 2],
                                             physicsClientId=cid) for b in BASES.values()]
-        cache_dir = cache_dir or tempfile.mkdtemp(prefix='star_ros_sim_urdf_')
+        # one shared cache directory; file names carry a hash of the content
+        cache_dir = cache_dir or os.path.join(tempfile.gettempdir(),
+                                              f'star_ros_sim_urdf_{os.getuid()}')
         urdfs = H.write_arm_urdfs(cache_dir, pybullet_data.getDataPath())
         self.arms = {}
         for side in H.SIDES:

@@ -7,7 +7,6 @@ the transition just simulated, decided from the physics (contacts and object mot
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -15,8 +14,7 @@ import pybullet as p
 from scipy.spatial.transform import Rotation
 
 from . import hand as H
-from .scene import (MODEL_DT, SUBSTEPS, ImpedanceGains, Scene, quat_from_axis_angle, quat_mul,
-                    yaw_of)
+from .scene import SUBSTEPS, ImpedanceGains, Scene
 
 TASKS = ('push', 'mill')
 ACTION_NAMES = {'push': ('push_dx', 'push_dy'), 'mill': ('synergy_delta', 'wrist_rotation')}
