@@ -139,7 +139,7 @@ def bench_filter_step(p, traj, repeat):
         for k in range(T):
             st = nv.filter_step(st, s[k], a[k])[0]
         tn.append((time.perf_counter() - t0) / T)
-    return med(ts) * 1e6, med(ts_cov) * 1e6, med(tn) * 1e6
+    return med(ts) * 1e6, med(ts_cov) * 1e6, med(tn) * 1e6, min(ts) * 1e6
 
 
 def terms_for(p, batch):
@@ -176,18 +176,20 @@ def bench_forward_backward(p, trajs, repeat):
 
 def bench_fit(trajs, repeat_fit, **kw):
     """In-process fit; per-iteration times from the callback (one E-step + one M-step)."""
-    fit_ts, iter_ts, n_iters = [], [], []
+    fit_ts, fit_cpu, iter_ts, n_iters = [], [], [], []
     model = None
     for r in range(repeat_fit):
         stamps = []
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         model = StarModel(3, random_state=r, **kw).fit(
             trajs, callback=lambda it, ll: stamps.append(time.perf_counter()))
         fit_ts.append(time.perf_counter() - t0)
+        fit_cpu.append(time.process_time() - c0)
         if len(stamps) > 1:
             iter_ts.extend(np.diff(stamps))
         n_iters.append(model.monitor_.n_iter)
-    return model, med(fit_ts), (med(iter_ts) if iter_ts else float('nan')), n_iters
+    return (model, med(fit_ts), med(fit_cpu), (med(iter_ts) if iter_ts else float('nan')),
+            n_iters)
 
 
 def bench_em_iteration(trajs, model, repeat):
@@ -195,16 +197,17 @@ def bench_em_iteration(trajs, model, repeat):
     batch = pack(as_trajectories(trajs))
     prob = model._problem(batch)
     params = model.params_
-    ts, te = [], []
+    ts, te, tc, tmin = [], [], [], []
     with blas_threads():
         for _ in range(repeat):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             post, _ = prob.e_step(params)
             t1 = time.perf_counter()
             params = prob.m_step(params, post)
             ts.append(time.perf_counter() - t0)
+            tc.append(time.process_time() - c0)
             te.append(t1 - t0)
-    return med(ts), med(te)
+    return med(ts), med(te), med(tc), min(ts)
 
 
 def fit_in_fresh_interpreter(trajs, repeat):
@@ -260,9 +263,9 @@ def main(argv=None):
     test, _ = synthetic.sample_dataset(p, 50, 200, rng=2)
     print('data: n=6, m=2, K=3, phi=[s, 1], full STAR, 200-step sequences')
 
-    us, us_cov, us_naive = bench_filter_step(p, train500[0], 5 * R)
+    us, us_cov, us_naive, us_min = bench_filter_step(p, train500[0], 10 * R)
     print('\n[filter_step]  per message (200-step episode)')
-    print(f'  filter_step                     {us:8.1f} us   (target <= {TARGETS["filter_step_us"]:.0f} us)')
+    print(f'  filter_step                     {us:8.1f} us   (min {us_min:.1f}; target <= {TARGETS["filter_step_us"]:.0f} us)')
     print(f'  filter_step + predicted_cov     {us_cov:8.1f} us   (covariance is computed on access)')
     print(f'  naive reference                 {us_naive:8.1f} us   (x{us_naive / us:.0f})')
 
@@ -283,12 +286,13 @@ def main(argv=None):
     true_model = StarModel.from_params(p)
     n_test = sum(a.shape[0] for _, a in test)
     for name, tr, rep in (('50', train50, R), ('500', train500, max(2, R // 2))):
-        model, fit_s, it_s, n_it = bench_fit(tr, rep)
-        warm, estep = bench_em_iteration(tr, model, R)
+        model, fit_s, fit_c, it_s, n_it = bench_fit(tr, rep)
+        warm, estep, warm_cpu, warm_min = bench_em_iteration(tr, model, 3 * R)
         gap = (true_model.score(test) - model.score(test)) / n_test
-        print(f'  {name:>3} sequences: fit {fit_s:7.3f} s  ({np.median(n_it):.0f} iterations), '
-              f'EM iteration {it_s * 1e3:7.1f} ms during fit, {warm * 1e3:7.1f} ms warm '
-              f'(E-step {estep * 1e3:6.1f} ms)')
+        print(f'  {name:>3} sequences: fit {fit_s:7.3f} s wall, {fit_c:7.3f} s CPU '
+              f'({np.median(n_it):.0f} iterations after the k-means/segment-and-regress init)')
+        print(f'       EM iteration: {it_s * 1e3:7.1f} ms during fit; warm {warm * 1e3:7.1f} ms wall '
+              f'(min {warm_min * 1e3:6.1f}), {warm_cpu * 1e3:7.1f} ms CPU; E-step {estep * 1e3:6.1f} ms')
         print(f'       held-out log-lik per transition: fit {model.score(test) / n_test:9.4f}, '
               f'true {true_model.score(test) / n_test:9.4f}  (gap {gap:+.4f} nats)')
         if name == '500':

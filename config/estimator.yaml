@@ -7,7 +7,7 @@
   ros__parameters:
     # Model file written by the trainer (.npz). Required. Setting it at runtime reloads the model (the old one stays if the new one cannot be loaded). (string; changeable at runtime)
     model_file: ''
-    # Task spec YAML; empty: the spec stored in the model file metadata (task_spec) by the trainer. Setting it at runtime reloads. (string; changeable at runtime)
+    # Task spec YAML (a path, or a shipped spec by name: push, mill); empty: the spec stored in the model file metadata (task_spec) by the trainer. Setting it at runtime reloads. (string; changeable at runtime)
     task_spec: ''
     # Names of the K phases (phase/stamped names, diagnostics); empty: from the model metadata or the task spec model.phase_names, else phase_0..phase_K-1. (string_array; read-only)
     phase_names: []

@@ -5,9 +5,9 @@
 # `/**` applies to the node under any name or namespace.
 /**:
   ros__parameters:
-    # Topics to record, relative names (resolved in the node namespace). Each entry is NAME or NAME=pkg/msg/Type; without a type the type is taken from the ROS graph once a publisher appears. (string_array; read-only)
+    # Topics to record, relative names (resolved in the node namespace). Each entry is NAME or NAME=pkg/msg/Type (NAME:pkg/msg/Type only inside quotes, e.g. "['a:std_msgs/msg/Int32']", since rcl parses the value as YAML); without a type the type is taken from the ROS graph once a publisher appears. (string_array; read-only)
     topics: []
-    # Task spec YAML: also record its input topics and its label topic, with their types. (string; read-only)
+    # Task spec YAML (a path, or a shipped spec by name: push, mill): also record its input topics and its label topic, with their types. (string; read-only)
     task_spec: ''
     # Bag directory to create (must not exist); empty: star_ros_bag_<YYYYmmdd_HHMMSS>. (string; read-only)
     output: ''

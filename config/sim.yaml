@@ -29,5 +29,11 @@
     publish_true_phase: true
     # History depth of the publishers and the command subscription. (int; read-only)
     qos_depth: 50
+    # Before the first step, wait until each topic of wait_topics has at least this many matched subscriptions (0: start at once; messages published before a subscriber matched are lost to it). (int; read-only)
+    wait_for_subscribers: 0
+    # Topics whose subscriptions wait_for_subscribers counts (`command` only when the exploration policy publishes it). (string_array; read-only)
+    wait_topics: [marker_pose, command]
+    # Longest wait for the subscribers; then the simulation starts anyway, with a warning. (double; s; read-only)
+    wait_timeout: 30.0
     # rclpy executor. (string; one of single_threaded | events; read-only)
     executor: single_threaded

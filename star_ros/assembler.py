@@ -48,7 +48,7 @@ from typing import Any, Iterable, Sequence
 
 import numpy as np
 
-from .taskspec import JOINT_STATE, TaskSpec, TaskSpecError, load_task_spec
+from .taskspec import JOINT_STATE, TaskSpec, load_task_spec
 
 __all__ = [
     'Assembler', 'BagResult', 'Episode', 'MESSAGE_REASONS', 'Step', 'assemble_messages',

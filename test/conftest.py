@@ -46,11 +46,14 @@ def recorded_bags(tiny_data, tmp_path_factory):
     d = tmp_path_factory.mktemp('rec')
     env = ros_env(d)
     recs = {}
-    for storage, sig in (('sqlite3', signal.SIGINT), ('mcap', signal.SIGTERM)):
+    # sqlite3: topics and types from the task spec, stopped with SIGINT;
+    # mcap: bare topic names (types discovered from the graph), stopped with SIGTERM
+    for storage, sig, what in (('sqlite3', signal.SIGINT, f'task_spec:={tiny_data["spec"]}'),
+                               ('mcap', signal.SIGTERM, 'topics:=[hand_pose,command,true_phase]')):
         out = d / f'bag_{storage}'
         recs[storage] = (start([PY, '-m', 'star_ros.nodes.recorder', '--ros-args',
-                                '-p', f'task_spec:={tiny_data["spec"]}', '-p', f'output:={out}',
-                                '-p', f'storage:={storage}'], env), out, sig)
+                                '-p', what, '-p', f'output:={out}', '-p', f'storage:={storage}',
+                                '-p', 'discovery_period:=0.1'], env), out, sig)
     try:
         feed = subprocess.run([PY, str(REPO / 'test' / 'ros_tool.py'), '--bag', str(tiny_data['bag']),
                                '--out', str(d / 'feed.json'), '--outputs', '', '--unwatched', '',

@@ -9,7 +9,6 @@ import pytest
 from ros_helpers import (TINY_SPEC, TINY_TYPES, Factory, tiny_episode, tiny_stream, write_bag)
 from star_ros.assembler import Assembler, assemble_messages, load_bag, trajectories_from_bag
 from star_ros.bagio import BagError
-from star_ros.taskspec import load_task_spec
 
 S = 1_000_000_000
 
@@ -260,3 +259,36 @@ def test_bag_without_complete_steps(tmp_path, eps):
     bag = write_bag(tmp_path / 'b', stream, TINY_TYPES)
     with pytest.raises(BagError, match=r'no trajectory.*no_match:hand_pose.*within 0.02 s'):
         trajectories_from_bag(bag, TINY_SPEC)
+
+
+@pytest.mark.parametrize('storage', ['sqlite3', 'mcap'])
+def test_split_bag(tmp_path, eps, storage):
+    """A bag split into two storage files (as `ros2 bag record --max-bag-size` writes)."""
+    import shutil
+    import yaml
+    f = Factory('rosbags')
+    first = write_bag(tmp_path / 'split', tiny_stream(eps[:2], f), TINY_TYPES, storage)
+    t1 = 100 * S
+    second = write_bag(tmp_path / 'part2', tiny_stream(eps[2:], f, t0_ns=t1), TINY_TYPES, storage)
+    ext = 'db3' if storage == 'sqlite3' else 'mcap'
+    shutil.move(second / f'part2.{ext}', first / f'split_1.{ext}')
+    meta_path = first / 'metadata.yaml'
+    a = yaml.safe_load(meta_path.read_text())
+    b = yaml.safe_load((second / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
+    info = a['rosbag2_bagfile_information']
+    part = b['files'][0]
+    part['path'] = f'split_1.{ext}'
+    info['files'].append(part)
+    info['relative_file_paths'].append(f'split_1.{ext}')
+    info['message_count'] += b['message_count']
+    end = part['starting_time']['nanoseconds_since_epoch'] + part['duration']['nanoseconds']
+    info['duration']['nanoseconds'] = end - info['starting_time']['nanoseconds_since_epoch']
+    counts = {t['topic_metadata']['name']: t['message_count'] for t in b['topics_with_message_count']}
+    for t in info['topics_with_message_count']:
+        t['message_count'] += counts[t['topic_metadata']['name']]
+    meta_path.write_text(yaml.safe_dump(a))
+    episodes = trajectories_from_bag(first, TINY_SPEC)
+    assert len(episodes) == 3
+    for e, (s, a_, lab) in zip(episodes, eps):
+        np.testing.assert_allclose(e.states, s)
+        np.testing.assert_array_equal(e.labels, lab)

@@ -16,8 +16,10 @@ pytestmark = [pytest.mark.dds, pytest.mark.slow]
 OUTPUTS = 'phase,phase/stamped,phase/most_likely,predicted_state,predicted_state/covariance,diagnostics'
 
 
-def start_estimator(env, *params):
+def start_estimator(env, *params, params_file=None):
     args = [PY, '-m', 'star_ros.nodes.estimator', '--ros-args']
+    if params_file:
+        args += ['--params-file', str(params_file)]
     for p in params:
         args += ['-p', p]
     return start(args, env)
@@ -211,7 +213,8 @@ def test_runtime_reload_and_reset(trained_model, tiny_data, tmp_path):
     save_model(other, m, metadata={**m.metadata_, 'phase_names': ['a', 'b']})
     env = ros_env(tmp_path)
     est = start_estimator(env, f'model_file:={trained_model["path"]}', 'diagnostics_period:=0.2',
-                          'executor:=single_threaded')
+                          'executor:=single_threaded',
+                          params_file=REPO / 'config' / 'estimator.yaml')
     try:
         p = subprocess.run([PY, '-c', SETTER, str(tmp_path / 'none.npz'), str(other)], env=env,
                            capture_output=True, text=True, timeout=40)

@@ -1,6 +1,5 @@
 """Inference of star_ros.model against brute-force enumeration of all K^N phase paths."""
 import itertools
-import math
 
 import numpy as np
 import pytest
@@ -307,3 +306,13 @@ def test_packing_layout_roundtrip():
         np.testing.assert_array_equal(b.actions[r], a)
         # the predecessor of row r[t] is r[t-1]
         np.testing.assert_array_equal(b.prev_index[r[1:] - b.n_seq], r[:-1])
+
+
+def test_model_package_imports_no_ros_and_stays_light():
+    import subprocess
+    import sys
+    code = ('import sys; import star_ros.model; '
+            'bad = [m for m in ("rclpy", "scipy.optimize") if m in sys.modules]; '
+            'print(",".join(bad))')
+    out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == '', out.stdout

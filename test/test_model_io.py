@@ -1,7 +1,5 @@
 """Model files: round trip, and refusal of corrupt, truncated, foreign or mismatched files."""
-import io
 import json
-import zipfile
 
 import numpy as np
 import pytest

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from scipy.optimize import approx_fprime
 
-from star_ros.model import FeatureSpec, StarModel, StarParams, arhmm_params_from_star
+from star_ros.model import FeatureSpec, StarModel, StarParams
 from star_ros.model import selection, synthetic
 from star_ros.model.components import (GaussianDynamics, fit_softmax_regression,
                                        softmax_regression_objective)

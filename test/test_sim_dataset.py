@@ -147,7 +147,7 @@ def test_push_bags_give_the_papers_state_vectors(dataset):
         lab = ep.labels
         mean = {k: d[lab == k][1:].mean(axis=0) for k in (0, 1, 2)}
         np.testing.assert_allclose(mean[0][[0, 2, 4]], [0.01, 0.01, 0.0], atol=0.0035)
-        np.testing.assert_allclose(mean[1][[0, 2, 4]], [0.0, 0.01, 0.0], atol=0.002)
+        np.testing.assert_allclose(mean[1][[0, 2, 4]], [0.0, 0.01, 0.0], atol=0.003)
         np.testing.assert_allclose(mean[2][[0, 2, 4]], [0.01, 0.01, 0.01], atol=0.002)
 
 

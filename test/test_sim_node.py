@@ -125,7 +125,8 @@ def run_pair(tmp_path, sim_args, want_phases, controller='exploration', timeout=
 
 def test_sim_node_publishes_the_architecture_topics(tmp_path):
     got, log = run_pair(tmp_path, ['-p', 'task:=push', '-p', 'real_time_factor:=5',
-                                   '-p', 'seed:=2'], want_phases=40)
+                                   '-p', 'seed:=2', '-p', 'wait_for_subscribers:=1'],
+                        want_phases=40)
     assert len(got['true_phase']) >= 40, {t: len(v) for t, v in got.items()}
     for topic in ('clock', 'joint_states', 'desired_joint_states', 'finger_torques', 'hand_pose',
                   'desired_hand_pose', 'marker_pose', 'command'):
@@ -143,6 +144,10 @@ def test_sim_node_publishes_the_architecture_topics(tmp_path):
     steps = {b - a for a, b in zip(clocks, clocks[1:])}
     assert 100_000_000 in steps and max(steps) >= 1_000_000_000
     assert set(m['data'] for m in got['true_phase']) == {0, 1, 2}
+    # the simulator waited for the subscriber: nothing of the first episode was lost
+    assert clocks[0] == 1_000_000_000
+    assert [m['data'] for m in got['true_phase'][:30]] == sorted(m['data'] for m in
+                                                                 got['true_phase'][:30])
     assert 'episode 1' in log
 
 

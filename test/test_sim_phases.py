@@ -29,9 +29,11 @@ def mill_records():
     return [run_episode(task, episode_rng(7, i)) for i in MILL_EPISODES]
 
 
-def push_states(rec):
-    """(T+1, 6): hand xy, desired xy, box xy (config/push.yaml)."""
-    return np.array([[*o.hand_pose[0][:2], *o.desired_hand_pose[0][:2], *o.marker_pose[0][:2]]
+def push_states(rec, true=True):
+    """(T+1, 6): hand xy, desired xy, box xy (config/push.yaml); noise-free if ``true``."""
+    return np.array([[*(o.hand_pose_true if true else o.hand_pose)[0][:2],
+                      *o.desired_hand_pose[0][:2],
+                      *(o.marker_pose_true if true else o.marker_pose)[0][:2]]
                      for o in rec.observations])
 
 
@@ -61,15 +63,15 @@ def test_push_state_vector_shows_the_phases(push_records):
         np.testing.assert_allclose(d[:, 2], 0.01, atol=1e-9)
         np.testing.assert_allclose(d[:, 3], 0.0, atol=1e-9)
         # box still in free motion and stiction, moving with the hand while sliding
-        assert np.all(np.abs(d[ph < 2, 4]) < 0.003)
+        assert np.all(np.abs(d[ph < 2, 4]) < 0.005)
         slide = np.where(ph == 2)[0][2:]          # after the break-away transient
         assert np.all(np.abs(d[slide, 4] - 0.01) < 0.003), d[slide, 4]
         assert np.all(np.abs(d[slide, 0] - d[slide, 4]) < 0.003)
         # stiction: the hand stands still and lags the set-point more and more
-        stick = np.where(ph == 1)[0][1:]
+        stick = np.where(ph == 1)[0][1:-1]
         assert np.all(np.abs(d[stick, 0]) < 0.003), d[stick, 0]
         lag = s[:, 2] - s[:, 0]
-        assert np.all(np.diff(lag[stick]) > 0.007)
+        assert np.all(np.diff(lag[stick]) > 0.006)
         # free motion (once under way): the hand follows the set-point
         free = np.where(ph == 0)[0]
         free = free[free >= 3]
@@ -77,6 +79,14 @@ def test_push_state_vector_shows_the_phases(push_records):
         # the hand stays on the push line, the box does not spin off it
         assert np.all(np.abs(s[:, 1] - s[0, 1]) < 0.005)
         assert np.all(np.abs(s[:, 5] - s[0, 5]) < 0.01)
+
+
+def test_push_measurements_are_noisy_like_the_sensors(push_records):
+    rec = push_records[0]
+    noisy, true = push_states(rec, true=False), push_states(rec)
+    err = noisy - true
+    assert 0.0005 < err[:, 4:].std() < 0.003          # the box tracker (Kinect-like)
+    assert err[:, :2].std() < 0.001 and np.all(err[:, 2:4] == 0)   # set-point exact
 
 
 def test_push_episodes_are_randomized(push_records):

@@ -3,7 +3,6 @@ import copy
 import subprocess
 
 import numpy as np
-import pytest
 import yaml
 
 from ros_helpers import PY, TINY_SPEC, TINY_TYPES, Factory, tiny_stream, write_bag

@@ -59,34 +59,6 @@ def _stop(proc: subprocess.Popen, timeout: float = 10.0) -> int:
     return proc.returncode
 
 
-def _wait_for_subscribers(env: dict, topics: dict[str, int], timeout: float) -> None:
-    """Block until each topic has at least the given number of subscriptions in the graph."""
-    import rclpy
-    from rclpy.context import Context
-    saved = {k: os.environ.get(k) for k in ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE',
-                                             'ROS_HOME', 'ROS_LOG_DIR')}
-    os.environ.update({k: env[k] for k in saved})
-    context = Context()
-    rclpy.init(context=context)
-    try:
-        node = rclpy.create_node('star_ros_demo_probe', context=context)
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if all(node.count_subscribers(t) >= n for t, n in topics.items()):
-                return
-            time.sleep(0.1)
-        counts = {t: node.count_subscribers(t) for t in topics}
-        raise RuntimeError(f'live demo: nodes did not come up within {timeout:.0f} s '
-                           f'(subscriptions per topic: {counts})')
-    finally:
-        rclpy.try_shutdown(context=context)
-        for k, v in saved.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
-
-
 def run_live(out: Path, push: dict, cfg, progress) -> dict:
     spec, star = push['spec'], push['star']
     model_file = out / 'models' / 'push_star.npz'
@@ -102,13 +74,18 @@ def run_live(out: Path, push: dict, cfg, progress) -> dict:
                       env, logs / 'estimator.log')
     sim = None
     try:
-        # command: estimator + recorder; phase: recorder
-        _wait_for_subscribers(env, {'command': 2, 'phase': 1}, timeout=30.0)
-        progress.info('estimator and recorder are up; the simulator plays a held-out episode')
-        time.sleep(3.0)  # TEMPORARY until sim waits for matched subscriptions
+        # The sim holds its first step until estimator and recorder have matched its topics,
+        # so no message of the episode is lost to discovery.
         sim = _node('sim', {'task': 'push', 'episodes': 1, 'seed': cfg.seed + LIVE_SEED_OFFSET,
-                            'real_time_factor': 2.0}, env, logs / 'sim.log')
+                            'real_time_factor': 2.0, 'wait_for_subscribers': 2,
+                            'wait_timeout': 30.0}, env, logs / 'sim.log')
+        progress.info('sim, estimator and recorder started; the simulator plays a held-out '
+                      'episode once both subscribers have matched')
         sim.wait(cfg.live_timeout)
+        for name, proc in (('estimator', estimator), ('recorder', recorder)):
+            if proc.poll() is not None:
+                raise RuntimeError(f'live demo: the {name} exited early (status '
+                                   f'{proc.returncode}); see {logs / (name + ".log")}')
         time.sleep(1.0)    # let the last outputs reach the recorder
     finally:
         if sim is not None:

@@ -13,6 +13,7 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import os
+import sys
 
 __all__ = ['blas_threads']
 
@@ -21,12 +22,17 @@ _SETTERS = ('scipy_openblas_set_num_threads64_', 'scipy_openblas_set_num_threads
 _GETTERS = ('scipy_openblas_get_num_threads64_', 'scipy_openblas_get_num_threads',
             'openblas_get_num_threads64_', 'openblas_get_num_threads')
 _libs = None
+_n_modules = -1
+_seen = {}
 
 
 def _find():
-    global _libs
-    if _libs is not None:
+    """OpenBLAS (setter, getter) pairs; rescanned when new modules were imported (scipy's
+    copy is loaded lazily, on the first fit)."""
+    global _libs, _n_modules
+    if _libs is not None and len(sys.modules) == _n_modules:
         return _libs
+    _n_modules = len(sys.modules)
     _libs = []
     try:
         with open('/proc/self/maps') as f:
@@ -34,6 +40,11 @@ def _find():
     except OSError:
         return _libs
     for path in sorted(paths):
+        if path in _seen:
+            if _seen[path] is not None:
+                _libs.append(_seen[path])
+            continue
+        _seen[path] = None
         try:
             lib = ctypes.CDLL(path)
         except OSError:
@@ -43,6 +54,7 @@ def _find():
         if setter is not None and getter is not None:
             setter.argtypes, setter.restype = [ctypes.c_int], None
             getter.argtypes, getter.restype = [], ctypes.c_int
+            _seen[path] = (setter, getter)
             _libs.append((setter, getter))
     return _libs
 

@@ -10,7 +10,6 @@ penalized objective  log p(data | theta) + sum of penalties  never decreases und
 """
 from __future__ import annotations
 
-import math
 from typing import NamedTuple, Optional
 
 import numpy as np
@@ -205,6 +204,7 @@ class DynamicsData(NamedTuple):
     ridge: np.ndarray      # (p,) ridge per regressor column (lambda * mean square of column)
     floor: np.ndarray      # (n,) covariance floor (absolute, from the data scale)
     XY: np.ndarray         # (N, p+n) [X, Y] for the weighted sufficient statistics
+    x_mean: np.ndarray     # (p,) centring of the regressors (0 for the bias, and without offset)
 
 
 class GaussianDynamics:
@@ -254,19 +254,27 @@ class GaussianDynamics:
         if self.offset:
             cols.append(np.ones((S.shape[0], 1)))
         X = np.concatenate(cols, axis=1)
+        x_mean = np.zeros(X.shape[1])
+        if self.offset:
+            # with an intercept, regress on centred regressors: translation invariant, and the
+            # ridge scales with each regressor's variance, not with its mean (metres from an
+            # arbitrary origin)
+            x_mean[:-1] = X[:, :-1].mean(0)
+            X[:, :-1] -= x_mean[:-1]
         ms = np.mean(X * X, axis=0)
-        ms = np.where(ms > 0, ms, 1.0)
+        ms = np.where(ms > 1e-300, ms, 1.0)
         ridge = self.ridge * ms
         ys = np.mean(Y * Y, axis=0)
         ref = float(ys.mean())
         if not ref > 0:
             ref = 1.0
         ys = np.maximum(ys, 1e-6 * ref)
-        return DynamicsData(X, Y, ridge, self.cov_floor * ys, np.concatenate([X, Y], axis=1))
+        return DynamicsData(X, Y, ridge, self.cov_floor * ys, np.concatenate([X, Y], axis=1),
+                            x_mean)
 
     # ---------------------------------------------------------------- parameters <-> D
-    def coefficients(self, params: StarParams) -> np.ndarray:
-        """(K, n, p) internal regression coefficients D of params."""
+    def coefficients(self, params: StarParams, dd: DynamicsData) -> np.ndarray:
+        """(K, n, p) internal regression coefficients D of params (centred regressors)."""
         K, n = params.n_phases, params.n_state
         blocks = []
         if self.mode == 'full':
@@ -274,10 +282,16 @@ class GaussianDynamics:
         blocks.append(params.B)
         if self.offset:
             blocks.append(params.c[:, :, None])
-        return np.concatenate(blocks, axis=2)
+        D = np.concatenate(blocks, axis=2)
+        if self.offset:
+            D[:, :, -1] += D[:, :, :-1] @ dd.x_mean[:-1]
+        return D
 
-    def to_params(self, D: np.ndarray, n: int, m: int) -> dict:
+    def to_params(self, D: np.ndarray, n: int, m: int, dd: DynamicsData) -> dict:
         K = D.shape[0]
+        if self.offset:
+            D = D.copy()
+            D[:, :, -1] -= D[:, :, :-1] @ dd.x_mean[:-1]
         if self.mode == 'full':
             A = np.eye(n) + D[:, :, :n]
             B = D[:, :, n:n + m]
@@ -330,12 +344,12 @@ class GaussianDynamics:
             D, S = self.fit_phase(dd, gamma[:, k])
             Ds.append(D)
             Sig.append(S)
-        out = self.to_params(np.array(Ds), n, m)
+        out = self.to_params(np.array(Ds), n, m, dd)
         out['Sigma'] = np.array(Sig)
         return out
 
     def log_prior(self, params: StarParams, dd: DynamicsData) -> float:
-        D = self.coefficients(params)
+        D = self.coefficients(params, dd)
         tot = 0.0
         for k in range(params.n_phases):
             M = (D[k] * dd.ridge) @ D[k].T

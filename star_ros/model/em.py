@@ -9,8 +9,7 @@ from typing import Callable, List, Optional
 
 import numpy as np
 
-from .components import (GaussianDynamics, InitialSoftmax, InitialVector, TransitionsMatrix,
-                         TransitionsSoftmax, DynamicsData)
+from .components import GaussianDynamics, DynamicsData
 from .data import PackedBatch
 from .inference import Posterior, _log_softmax, _softmax, emission_log_likelihoods, posterior, viterbi
 from .params import StarParams
@@ -286,7 +285,7 @@ class EMProblem:
     def base_params(self, mean, scale, D, Sigma, kind=None) -> StarParams:
         kind = kind or self.kind
         n, m = self.batch.states.shape[1], self.batch.actions.shape[1]
-        dyn = self.dyn.to_params(D, n, m)
+        dyn = self.dyn.to_params(D, n, m, self.dd)
         d = self.feature_matrix.shape[1]
         W, W0 = self._stickiness(d)
         K = self.K
@@ -328,19 +327,18 @@ class EMProblem:
             gamma[idx, k] = 1.0
         return self.m_step(base, post)
 
-    def init_kmeans(self, rng, mean, scale, n_refine: int = 8) -> StarParams:
-        """Segment-and-regress: k-means on the standardized residuals of one global regression,
-        then hard EM with sticky Viterbi segmentation and per-phase regressions."""
+    def _hard_em(self, labels: np.ndarray, rng, n_refine: int):
+        """Hard EM: per-phase regressions <-> sticky Viterbi segmentation.
+
+        Returns (labels, score) with score the Viterbi log-probability of the final
+        segmentation under the sticky chain (comparable across starting labelings)."""
         dd, b, K = self.dd, self.batch, self.K
         N = dd.X.shape[0]
-        D, _ = self.dyn.fit_phase(dd, np.ones(N))
-        R = dd.Y - dd.X @ D.T
-        R = R / (R.std(0) + np.sqrt(dd.floor))
-        labels = kmeans(R, K, rng)
         S = b.n_seq
         logP = np.log(np.where(np.eye(K, dtype=bool), 0.9, 0.1 / max(K - 1, 1))) if K > 1 \
             else np.zeros((1, 1))
         log_pi = np.full((S, K), -math.log(K))
+        score = -np.inf
         for _ in range(n_refine):
             gamma = np.eye(K)[labels]
             occ = gamma.sum(0)
@@ -356,9 +354,40 @@ class EMProblem:
                 z = r @ np.linalg.inv(Lc).T
                 z *= z
                 logE[:, k] = z @ np.full(z.shape[1], -0.5) - np.log(np.diag(Lc)).sum()
-            new, _ = viterbi(b, log_pi, logP, logE)
-            changed = np.count_nonzero(new != labels)
-            labels = new
+            vit = viterbi(b, log_pi, logP, logE)
+            changed = np.count_nonzero(vit.path != labels)
+            labels, score = vit.path, float(vit.log_prob.sum())
             if changed <= 1e-3 * N:
                 break
-        return self.params_from_labels(labels, mean, scale, rng)
+        return labels, score
+
+    def _random_blocks(self, rng, mean_len: float = 10.0) -> np.ndarray:
+        """Random piecewise-constant labels (blocks of geometric length) in packed order."""
+        b, K = self.batch, self.K
+        labels = np.empty(b.n_samples, dtype=np.int64)
+        for i in range(b.n_seq):
+            T = int(b.lengths[i])
+            n_blocks = T // 2 + 1
+            lens = rng.geometric(1.0 / mean_len, size=n_blocks)
+            lab = np.repeat(rng.integers(K, size=n_blocks), lens)
+            while lab.size < T:
+                lab = np.r_[lab, lab]
+            labels[b.rows_of(i)] = lab[:T]
+        return labels
+
+    def init_kmeans(self, rng, mean, scale, n_refine: int = 10, n_candidates: int = 4) -> StarParams:
+        """Segment-and-regress: hard EM (per-phase regressions <-> sticky Viterbi segmentation)
+        from several starting labelings -- k-means on the standardized residuals of one global
+        regression, and random piecewise-constant segmentations -- keeping the best."""
+        dd, K = self.dd, self.K
+        N = dd.X.shape[0]
+        D, _ = self.dyn.fit_phase(dd, np.ones(N))
+        R = dd.Y - dd.X @ D.T
+        R = R / (R.std(0) + np.sqrt(dd.floor))
+        starts = [kmeans(R, K, rng)] + [self._random_blocks(rng) for _ in range(n_candidates - 1)]
+        best, best_score = None, -np.inf
+        for lab in starts:
+            lab, score = self._hard_em(lab, rng, n_refine)
+            if score > best_score:
+                best, best_score = lab, score
+        return self.params_from_labels(best, mean, scale, rng)

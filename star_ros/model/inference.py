@@ -31,7 +31,7 @@ from .params import StarParams
 
 __all__ = [
     'emission_log_likelihoods', 'initial_log_probs', 'transition_probs', 'transition_log_probs',
-    'ForwardResult', 'Posterior', 'forward', 'backward', 'posterior', 'viterbi',
+    'ForwardResult', 'Posterior', 'ViterbiResult', 'forward', 'backward', 'posterior', 'viterbi',
     'forward_log', 'sample_trajectories',
     'FilterState', 'FilterResult', 'filter_init', 'filter_step',
 ]
@@ -131,9 +131,11 @@ def initial_log_probs(params: StarParams, states0: np.ndarray) -> np.ndarray:
 
 
 def _transition_logits(params: StarParams, states: np.ndarray) -> np.ndarray:
+    """(N, K, K) logits W[i, j] . phi~(s) with the feature map folded into one product."""
     K = params.n_phases
-    phi = std_features(params, states)
-    return (phi @ params.W.reshape(K * K, -1).T).reshape(-1, K, K)
+    M, o = params.std_feature_map()
+    Wf = params.W.reshape(K * K, -1)
+    return (states @ (M @ Wf.T) + Wf @ o).reshape(-1, K, K)
 
 
 def transition_log_probs(params: StarParams, states: np.ndarray) -> np.ndarray:
@@ -311,9 +313,14 @@ def posterior(batch: PackedBatch, log_pi: np.ndarray, trans: np.ndarray,
     return Posterior(gamma, xi, fwd.log_likelihood, fwd.alpha)
 
 
+class ViterbiResult(NamedTuple):
+    path: np.ndarray        # (N,) int, most probable phase of every row (packed layout)
+    log_prob: np.ndarray    # (S,) log p(best path, s_1..s_T | s_0, a), packed (sorted) order
+
+
 def viterbi(batch: PackedBatch, log_pi: np.ndarray, log_trans: np.ndarray,
-            log_E: np.ndarray):
-    """Most probable phase paths -> (path (N,) int, log-prob (S,) packed order)."""
+            log_E: np.ndarray) -> ViterbiResult:
+    """Most probable phase paths (max-product in log space)."""
     S, N = batch.n_seq, batch.n_samples
     bs, off = batch.batch_sizes, batch.offsets
     K = log_E.shape[1]
@@ -342,7 +349,7 @@ def viterbi(batch: PackedBatch, log_pi: np.ndarray, log_trans: np.ndarray,
             d = delta[o + nb:o + b]
             path[o + nb:o + b] = d.argmax(1)
             best[nb:b] = d.max(1)
-    return path, best
+    return ViterbiResult(path, best)
 
 
 # ============================================================================ sampling
@@ -511,10 +518,6 @@ class FilterResult:
 def filter_init(params: StarParams) -> FilterState:
     """A fresh filter (start of an episode)."""
     return FilterState(0, None, None, _FilterCache(params))
-
-
-def _softmax_rows(Lg: np.ndarray) -> np.ndarray:
-    return _softmax(Lg)
 
 
 _exp = np.exp

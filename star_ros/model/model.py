@@ -10,7 +10,7 @@ from . import inference as inf
 from .components import (GaussianDynamics, InitialSoftmax, InitialVector, TransitionsMatrix,
                          TransitionsSoftmax)
 from ._blas import blas_threads
-from .data import as_trajectories, as_trajectory, pack, _is_single, TrajectoryError
+from .data import as_trajectories, pack, _is_single
 from .em import ConvergenceMonitor, EMProblem, arhmm_params_from_star, feature_scaling
 from .features import FeatureSpec
 from .params import StarParams
@@ -39,6 +39,18 @@ def _blas_limited(fn):
 
     @functools.wraps(fn)
     def wrapper(*args, **kwargs):
+        with blas_threads():
+            return fn(*args, **kwargs)
+    return wrapper
+
+
+def _blas_limited_fit(fn):
+    """As _blas_limited, importing scipy.optimize first so its OpenBLAS is limited too."""
+    import functools
+
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        import scipy.optimize  # noqa: F401  (L-BFGS-B; its BLAS must be found by blas_threads)
         with blas_threads():
             return fn(*args, **kwargs)
     return wrapper
@@ -160,7 +172,7 @@ class StarModel:
         return p
 
     # ================================================================= fitting
-    @_blas_limited
+    @_blas_limited_fit
     def initial_parameters(self, trajectories, random_state=None) -> StarParams:
         """The parameters EM would start from (``init``), without running EM."""
         trajs = as_trajectories(trajectories)
@@ -175,7 +187,7 @@ class StarModel:
         batch = pack(as_trajectories(trajectories))
         return arhmm_params_from_star(star_params, batch)
 
-    @_blas_limited
+    @_blas_limited_fit
     def fit(self, trajectories, callback: Optional[Callable[[int, float], Any]] = None,
             init_params: Optional[StarParams] = None) -> 'StarModel':
         """Fit by EM.  ``callback(iteration, log_likelihood)`` is called once per E-step.
@@ -412,7 +424,7 @@ class StarModel:
         return k
 
     # ================================================================= merging
-    @_blas_limited
+    @_blas_limited_fit
     def merge_phases(self, i: int, j: int, trajectories, max_iter: Optional[int] = None) -> 'StarModel':
         """Merge phases i and j into one (index min(i, j)); returns a new fitted model.
 

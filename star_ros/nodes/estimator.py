@@ -35,8 +35,9 @@ PARAMS = (
           'Model file written by the trainer (.npz). Required. Setting it at runtime reloads '
           'the model (the old one stays if the new one cannot be loaded).', read_only=False),
     Param('task_spec', 'string', '',
-          'Task spec YAML; empty: the spec stored in the model file metadata (task_spec) by '
-          'the trainer. Setting it at runtime reloads.', read_only=False),
+          'Task spec YAML (a path, or a shipped spec by name: push, mill); empty: the spec '
+          'stored in the model file metadata (task_spec) by the trainer. Setting it at '
+          'runtime reloads.', read_only=False),
     Param('phase_names', 'string_array', [],
           'Names of the K phases (phase/stamped names, diagnostics); empty: from the model '
           'metadata or the task spec model.phase_names, else phase_0..phase_K-1.'),

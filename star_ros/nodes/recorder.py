@@ -22,10 +22,12 @@ NAME = 'recorder'
 PARAMS = (
     Param('topics', 'string_array', [],
           'Topics to record, relative names (resolved in the node namespace). Each entry is NAME '
-          'or NAME=pkg/msg/Type; without a type the type is taken from the ROS graph once a '
-          'publisher appears.'),
+          'or NAME=pkg/msg/Type (NAME:pkg/msg/Type only inside quotes, e.g. '
+          '"[\'a:std_msgs/msg/Int32\']", since rcl parses the value as YAML); without a type '
+          'the type is taken from the ROS graph once a publisher appears.'),
     Param('task_spec', 'string', '',
-          'Task spec YAML: also record its input topics and its label topic, with their types.'),
+          'Task spec YAML (a path, or a shipped spec by name: push, mill): also record its '
+          'input topics and its label topic, with their types.'),
     Param('output', 'string', '',
           'Bag directory to create (must not exist); empty: star_ros_bag_<YYYYmmdd_HHMMSS>.'),
     Param('storage', 'string', 'sqlite3', 'rosbag2 storage plugin.', choices=('sqlite3', 'mcap')),

@@ -45,6 +45,16 @@ PARAMS = [
           'External controller: wall time to wait for a command per step.', units='s'),
     Param('publish_true_phase', 'bool', True, 'Publish the ground-truth phase on `true_phase`.'),
     Param('qos_depth', 'int', 50, 'History depth of the publishers and the command subscription.'),
+    Param('wait_for_subscribers', 'int', 0,
+          'Before the first step, wait until each topic of wait_topics has at least this many '
+          'matched subscriptions (0: start at once; messages published before a subscriber '
+          'matched are lost to it).'),
+    Param('wait_topics', 'string_array', ['marker_pose', 'command'],
+          'Topics whose subscriptions wait_for_subscribers counts (`command` only when the '
+          'exploration policy publishes it).'),
+    Param('wait_timeout', 'double', 30.0,
+          'Longest wait for the subscribers; then the simulation starts anyway, with a warning.',
+          units='s'),
     Param('executor', 'string', 'single_threaded', 'rclpy executor.',
           choices=('single_threaded', 'events')),
 ]
@@ -82,6 +92,8 @@ def _declare(node, table) -> dict:
         try:
             node.declare_parameter(p.name, p.default, desc)
             v = node.get_parameter(p.name).value
+            if p.type.endswith('_array'):
+                v = list(v or [])
         except Exception as exc:  # e.g. -p name:=value of the wrong type
             raise StartupError(f'parameter {p.name} ({p.type}): {exc}') from exc
         if p.type == 'double':
@@ -142,11 +154,32 @@ def make_node():
             self.stats = {'episodes': 0, 'steps': 0, 'command_timeouts': 0, 'stale_commands': 0}
             self._start_episode()
             rtf = float(self.p['real_time_factor'])
-            period = MODEL_DT / rtf if rtf > 0 else 0.001
-            self.timer = self.create_timer(period, self._tick)
+            self.period = MODEL_DT / rtf if rtf > 0 else 0.001
+            self.timer = None
+            self.wait_start = time.monotonic()
+            self.matched_since = None
+            self.wait_timer = self.create_timer(0.05, self._wait_subscribers)
             self.get_logger().info(
                 f'task {self.p["task"]}, controller {self.p["controller"]}, '
                 f'real_time_factor {rtf:g}, seed {self.p["seed"]}')
+
+        def _wait_subscribers(self):
+            n = self.p['wait_for_subscribers']
+            topics = [t for t in self.p['wait_topics'] if t in self.pubs]
+            counts = {t: self.pubs[t].get_subscription_count() for t in topics}
+            ready = n <= 0 or all(c >= n for c in counts.values())
+            now = time.monotonic()
+            if ready and self.matched_since is None:
+                self.matched_since = now
+            if ready and now - self.matched_since < (0.3 if n > 0 else 0.0):
+                return                # let the matched readers settle before the first message
+            if not ready and now - self.wait_start < self.p['wait_timeout']:
+                return
+            if not ready:
+                self.get_logger().warning(f'starting without all subscribers: {counts} '
+                                          f'(wanted {n} each)')
+            self.wait_timer.cancel()
+            self.timer = self.create_timer(self.period, self._tick)
 
         # -- episode machinery
         def _start_episode(self):
@@ -164,7 +197,7 @@ def make_node():
         def _on_command(self, msg):
             self.last_command = msg
             self.activity += 1
-            if self.waiting_since is not None:
+            if self.waiting_since is not None and self.timer is not None:
                 self._tick()          # act at once; the next state waits for the next tick
 
         def _publish_state(self):

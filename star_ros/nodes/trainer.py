@@ -14,7 +14,6 @@ import argparse
 import datetime
 import inspect
 import json
-import os
 import sys
 import time
 from pathlib import Path

@@ -38,8 +38,8 @@ class MillTask(Task):
     TWIST_MIN = 0.03      # rad of wrist rotation in a step for the cap's motion to decide
     DEFAULTS = dict(
         axis_xy=(0.55, 0.0),
-        body_radius=0.03, body_height=0.16, body_bottom=0.03, body_mass=0.25,
-        cap_radius=0.035, cap_height=0.07, cap_mass=0.12,
+        body_radius=0.03, body_height=0.16, body_bottom=0.03, body_mass=(0.2, 0.35),
+        cap_radius=0.035, cap_height=0.07, cap_mass=(0.08, 0.16),   # kg (randomized)
         cap_friction=(0.12, 0.2),          # N m (randomized)
         cap_lateral_friction=(0.8, 1.0),   # cap surface (fingers 1.0; combined = product)
         clearance=0.012,                   # palm face above the cap top (m)
@@ -49,6 +49,9 @@ class MillTask(Task):
         yaw0=(-0.3, 0.3),                  # initial desired wrist yaw (rad)
         cap_angle0=(-math.pi, math.pi),    # initial cap angle (rad)
         sigma0=(2.2, 2.8),                 # initial (pre-shaped, open) synergy (rad)
+        # sensor noise (standard deviations): hand position (m), cap marker position (m) and
+        # angle (rad) as from a webcam AR marker, finger joint torques (N m)
+        noise=dict(hand=0.0003, marker=0.001, marker_yaw=0.004, finger_torque=0.003),
     )
 
     def _build(self):
@@ -64,8 +67,9 @@ class MillTask(Task):
                                       rgbaColor=[0.5, 0.3, 0.12, 1], physicsClientId=cid)
         self.body_center = np.array([ax, ay, prm['body_bottom'] + hb / 2])
         self.mill = p.createMultiBody(
-            prm['body_mass'], body_col, body_vis, basePosition=self.body_center.tolist(),
-            linkMasses=[prm['cap_mass']], linkCollisionShapeIndices=[cap_col],
+            float(np.mean(prm['body_mass'])), body_col, body_vis,
+            basePosition=self.body_center.tolist(),
+            linkMasses=[float(np.mean(prm['cap_mass']))], linkCollisionShapeIndices=[cap_col],
             linkVisualShapeIndices=[cap_vis], linkPositions=[[0, 0, hb / 2 + hc / 2]],
             linkOrientations=[[0, 0, 0, 1]], linkInertialFramePositions=[[0, 0, 0]],
             linkInertialFrameOrientations=[[0, 0, 0, 1]], linkParentIndices=[0],
@@ -85,6 +89,7 @@ class MillTask(Task):
             p.removeConstraint(self.grip, physicsClientId=cid)
             self.grip = None
         self._restore()
+        self._init_noise(rng)
         u = lambda r: float(rng.uniform(*r))  # noqa: E731
         self.cap_friction = u(prm['cap_friction'])
         self.cap_mu = u(prm['cap_lateral_friction'])
@@ -92,6 +97,9 @@ class MillTask(Task):
         yaw0 = u(prm['yaw0'])
         cap0 = u(prm['cap_angle0'])
         sigma0 = u(prm['sigma0'])
+        body_mass, cap_mass = u(prm['body_mass']), u(prm['cap_mass'])
+        p.changeDynamics(self.mill, -1, mass=body_mass, physicsClientId=cid)
+        p.changeDynamics(self.mill, 0, mass=cap_mass, physicsClientId=cid)
         p.changeDynamics(self.mill, 0, lateralFriction=self.cap_mu, physicsClientId=cid)
         p.resetBasePositionAndOrientation(self.mill, self.body_center.tolist(), [0, 0, 0, 1],
                                           physicsClientId=cid)
@@ -118,7 +126,8 @@ class MillTask(Task):
         self.settle()
         self.k = 0
         return dict(cap_friction=self.cap_friction, cap_lateral_friction=self.cap_mu,
-                    finger_stiffness=kf, yaw0=yaw0, cap_angle0=cap0, sigma0=sigma0)
+                    finger_stiffness=kf, yaw0=yaw0, cap_angle0=cap0, sigma0=sigma0,
+                    body_mass=body_mass, cap_mass=cap_mass)
 
     def _free_bodies(self):
         return [self.mill]

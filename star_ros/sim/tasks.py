@@ -14,7 +14,7 @@ import pybullet as p
 from scipy.spatial.transform import Rotation
 
 from . import hand as H
-from .scene import SUBSTEPS, ImpedanceGains, Scene
+from .scene import SUBSTEPS, ImpedanceGains, Scene, quat_from_axis_angle, quat_mul
 
 TASKS = ('push', 'mill')
 ACTION_NAMES = {'push': ('push_dx', 'push_dy'), 'mill': ('synergy_delta', 'wrist_rotation')}
@@ -43,6 +43,9 @@ class Observation:
     hand_pose: tuple                # ((x, y, z), (qx, qy, qz, qw)) of the active (right) hand
     desired_hand_pose: tuple
     marker_pose: tuple
+    # noise-free ground truth of the measured poses (not published; for tests and diagnostics)
+    hand_pose_true: tuple = None
+    marker_pose_true: tuple = None
 
 
 @dataclass
@@ -106,11 +109,34 @@ class Task:
             fdes.append(arm.f1)
             ftau.append(arm.tau[arm.finger_idx] if arm.tau is not None else np.zeros(15))
         right = sc.arms['right']
-        return Observation(np.concatenate(pos), np.concatenate(vel), np.concatenate(eff),
-                           np.concatenate(fdes), np.concatenate(ftau),
-                           (tuple(right.x), tuple(right.orn)),
-                           (tuple(right.x1), tuple(right.o1)),
-                           self.marker_pose())
+        hand = (tuple(right.x), tuple(right.orn))
+        marker = self.marker_pose()
+        eff, ftau = np.concatenate(eff), np.concatenate(ftau)
+        hand_m, marker_m = hand, marker
+        nz = self.params['noise']
+        rng = getattr(self, '_noise_rng', None)
+        if rng is not None:
+            # sensor noise (seeded per episode): hand pose from the arm's kinematics, the marker
+            # from the camera tracker, finger torques from the joint torque sensors
+            hand_m = (tuple(np.asarray(hand[0]) + rng.normal(0.0, nz['hand'], 3)), hand[1])
+            dyaw = rng.normal(0.0, nz['marker_yaw'])
+            orn = quat_mul(quat_from_axis_angle((0, 0, 1), dyaw), marker[1])
+            marker_m = (tuple(np.asarray(marker[0]) + rng.normal(0.0, nz['marker'], 3)),
+                        tuple(orn))
+            tau_noise = rng.normal(0.0, nz['finger_torque'], 30)
+            ftau = ftau + tau_noise
+            eff[7:22] += tau_noise[:15]
+            eff[29:44] += tau_noise[15:]
+        return Observation(np.concatenate(pos), np.concatenate(vel), eff,
+                           np.concatenate(fdes), ftau, hand_m,
+                           (tuple(right.x1), tuple(right.o1)), marker_m,
+                           hand_pose_true=hand, marker_pose_true=marker)
+
+    def _init_noise(self, rng: np.random.Generator):
+        """A separate stream for the sensor noise, drawn first from the episode's rng."""
+        seed = int(rng.integers(0, 2**63 - 1))
+        nz = self.params['noise']
+        self._noise_rng = np.random.default_rng(seed) if any(nz.values()) else None
 
     def settle(self, n=SUBSTEPS):
         self.scene.step_physics(n)
@@ -126,11 +152,15 @@ class PushTask(Task):
         push_height=0.10,                   # m above the table (palm centre)
         box_mass=(3.0, 4.0),                # kg, uniform
         box_friction=(0.45, 0.6),           # box-table Coulomb coefficient (table = 1.0)
-        hand_start_x=(0.38, 0.42),          # m
-        gap=(0.03, 0.08),                   # m, palm face to box face at the start
+        hand_start_x=(0.38, 0.42),          # m, desired hand x at the first state
+        pre_roll=4,                         # steps of motion before the first state
+        gap=(0.03, 0.08),                   # m, desired palm face to box face at the start
         box_y_jitter=0.01,                  # m
         kp=300.0, dp=45.0,                  # N/m, N s/m (translational arm impedance)
-        moving_threshold=0.003,             # m per step: box moving (sliding) vs still
+        moving_threshold=0.005,             # m per step: box sliding vs still (half an advance)
+        # sensor noise (standard deviations): hand position (m), box marker position (m) and
+        # yaw (rad) as from a Kinect tracker, finger torques (N m)
+        noise=dict(hand=0.0003, marker=0.0015, marker_yaw=0.003, finger_torque=0.003),
     )
 
     def _build(self):
@@ -148,6 +178,7 @@ class PushTask(Task):
     def reset(self, rng: np.random.Generator) -> dict:
         sc, prm = self.scene, self.params
         self._restore()
+        self._init_noise(rng)
         u = lambda r: float(rng.uniform(*r))  # noqa: E731
         mass, mu = u(prm['box_mass']), u(prm['box_friction'])
         x0, gap = u(prm['hand_start_x']), u(prm['gap'])
@@ -159,9 +190,18 @@ class PushTask(Task):
         box_pos = [x0 + gap + hx, y0 + dy, prm['box_half'][2]]
         p.resetBasePositionAndOrientation(self.box, box_pos, [0, 0, 0, 1], physicsClientId=sc.cid)
         p.resetBaseVelocity(self.box, [0, 0, 0], [0, 0, 0], physicsClientId=sc.cid)
-        self._place_arm('right', (x0, y0, z0), PUSH_ORN, REST_RIGHT, np.zeros(15))
+        # the hand is already under way when the episode starts: a pre-roll of a few steps
+        # with the set-point advancing as in the episode, so that s_0 is in steady free motion
+        # (the lag of the impedance controller built up), not at rest
+        n_pre = prm['pre_roll']
+        self._place_arm('right', (x0 - n_pre * prm['step_dx'], y0, z0), PUSH_ORN, REST_RIGHT,
+                        np.zeros(15))
         self._place_arm('left', IDLE_LEFT_POS, DOWN_ORN, REST_LEFT, np.full(15, 0.3))
-        self.settle()
+        right, left = sc.arms['right'], sc.arms['left']
+        for _ in range(n_pre):
+            right.plan(right.x1 + np.array([prm['step_dx'], 0.0, 0.0]), right.o1, right.f1)
+            left.plan(left.x1, left.o1, left.f1)
+            self.settle()
         self.k = 0
         self.contact_seen = False
         return dict(box_mass=mass, box_friction=mu, hand_start_x=x0, gap=gap, box_dy=dy,
@@ -183,25 +223,29 @@ class PushTask(Task):
         left.plan(left.x1, left.o1, left.f1)
         box0 = np.array(self.marker_pose()[0])
         hand0 = right.x.copy()
-        contact = [False]
+        samples = [0, 0]          # contact samples, samples
         links = right.links
 
         def on_substep(k):
-            if not contact[0] and sc.contacts(right.body, self.box, links):
-                contact[0] = True
+            if k % 2 == 1:
+                samples[1] += 1
+                samples[0] += bool(sc.contacts(right.body, self.box, links))
 
         sc.step_physics(SUBSTEPS, on_substep)
         box1 = np.array(self.marker_pose()[0])
         moved = float(np.linalg.norm((box1 - box0)[:2]))
-        if contact[0] and moved > self.params['moving_threshold']:
+        contact_fraction = samples[0] / samples[1]
+        # the label is what the step mostly was: sliding if the box moved by more than half
+        # the set-point advance, stiction if the hand touched the box for most of the step
+        if samples[0] and moved > self.params['moving_threshold']:
             phase = 2
-        elif contact[0]:
+        elif contact_fraction >= 0.5:
             phase = 1
         else:
             phase = 0
         self.k += 1
         return StepResult(phase, dict(box_moved=moved, hand_moved=float(np.linalg.norm(right.x - hand0)),
-                                      contact=contact[0]))
+                                      contact_fraction=contact_fraction))
 
 
 def make_task(name: str, scene: Scene | None = None, **overrides) -> Task:
