@@ -1,4 +1,4 @@
-# Parameters of `ros2 run star_ros estimator` (docs/ros.md).
+# Parameters of `ros2 run star_ros estimator` (README.md).
 #
 # Generated from the parameter table in star_ros/nodes/estimator.py:
 #   python -m star_ros.nodes.estimator --write-config config/estimator.yaml

@@ -62,5 +62,5 @@ labels: {topic: true_phase, type: std_msgs/msg/Int32}
 
 model:
   n_phases: 3
-  dynamics: b_only
+  dynamics: full          # the paper learns only B for pushing ("A trivial"); here A, B and c are learned
   phase_names: [open, contact, firm_grasp]

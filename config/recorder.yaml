@@ -1,4 +1,4 @@
-# Parameters of `ros2 run star_ros recorder` (docs/ros.md).
+# Parameters of `ros2 run star_ros recorder` (README.md).
 #
 # Generated from the parameter table in star_ros/nodes/recorder.py:
 #   python -m star_ros.nodes.recorder --write-config config/recorder.yaml

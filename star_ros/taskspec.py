@@ -5,7 +5,7 @@ and returns a frozen :class:`TaskSpec`.  Errors are :class:`TaskSpecError` namin
 the key (``config/push.yaml: state[2].topic: ...``).  No rclpy here: the trainer, the demo and
 the tests use it on machines without ROS.
 
-The format is documented in the comments of ``config/push.yaml`` and in ``docs/ros.md``.
+The format is documented in the comments of ``config/push.yaml`` and in ``README.md``.
 """
 from __future__ import annotations
 

@@ -240,13 +240,16 @@ def test_config_files_match_the_parameter_tables():
     for mod, name in ((estimator, 'estimator'), (recorder, 'recorder')):
         text = (REPO / 'config' / f'{name}.yaml').read_text()
         assert text == render_yaml(name, mod.PARAMS, f'Parameters of `ros2 run star_ros {name}` '
-                                                     f'(docs/ros.md).'), \
+                                                     f'(README.md).'), \
             f'regenerate: python -m star_ros.nodes.{name} --write-config config/{name}.yaml'
         import yaml
         params = yaml.safe_load(text)['/**']['ros__parameters']
         assert list(params) == [p.name for p in mod.PARAMS]
-        assert render_markdown(mod.PARAMS) in (REPO / 'docs' / 'ros.md').read_text(), \
-            f'docs/ros.md: paste `python -m star_ros.nodes.{name} --markdown`'
+        assert render_markdown(mod.PARAMS) in (REPO / 'README.md').read_text(), \
+            f'README.md: paste `python -m star_ros.nodes.{name} --markdown`'
+    from star_ros.nodes import sim
+    assert render_markdown(sim.PARAMS) in (REPO / 'README.md').read_text(), \
+        'README.md: paste `python -m star_ros.nodes.sim --markdown`'
 
 
 def test_help_without_ros():

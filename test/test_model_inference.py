@@ -316,3 +316,16 @@ def test_model_package_imports_no_ros_and_stays_light():
             'print(",".join(bad))')
     out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == '', out.stdout
+
+
+def test_blas_thread_limit_is_scoped():
+    from star_ros.model import _blas
+    import scipy.optimize  # noqa: F401  (load scipy's OpenBLAS too)
+    with _blas.blas_threads(1):
+        libs = _blas._find()
+        inside = [g() for _, g in libs]
+    before = [g() for _, g in libs]
+    with _blas.blas_threads(1):
+        pass
+    assert [g() for _, g in libs] == before
+    assert all(x == 1 for x in inside)

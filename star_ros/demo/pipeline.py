@@ -26,7 +26,9 @@ from star_ros.taskspec import load_task_spec
 
 from . import evaluation, plots
 
-CONFIG_DIR = Path(__file__).resolve().parents[2] / 'config'
+# A step "turned the mill" when the measured cap angle changed by more than this: six times
+# the noise of an angle difference (the simulated cap marker has 4 mrad noise per reading).
+MILL_MIN_TURN = np.deg2rad(2.0)
 
 
 @dataclass
@@ -171,7 +173,7 @@ def model_metadata(spec, bags, episodes) -> dict:
 # ---------------------------------------------------------------------------- experiments
 
 def push_experiment(out: Path, cfg: DemoConfig, progress: Progress) -> dict:
-    spec = load_task_spec(CONFIG_DIR / 'push.yaml')
+    spec = load_task_spec('push')
     progress.stage('pushing task (paper IV-A): simulate training and test trials')
     train_bags = simulate(out / 'bags' / 'push_train', 'push', cfg.push_train, cfg.seed,
                           cfg.storage, progress)
@@ -261,7 +263,7 @@ def _model_kwargs(spec, cfg: DemoConfig) -> dict:
 
 
 def mill_experiment(out: Path, cfg: DemoConfig, progress: Progress) -> dict:
-    spec = load_task_spec(CONFIG_DIR / 'mill.yaml')
+    spec = load_task_spec('mill')
     progress.stage('pepper mill (paper IV-B): simulate grasp-twist-release episodes')
     bags = simulate(out / 'bags' / 'mill', 'mill', cfg.mill_episodes, cfg.seed + 2000,
                     cfg.storage, progress)
@@ -277,7 +279,7 @@ def mill_experiment(out: Path, cfg: DemoConfig, progress: Progress) -> dict:
     names = spec.state_names
     turning = evaluation.turning_phase_analysis(
         model, episodes, angle_index=names.index('mill_angle'),
-        rotation_index=spec.action_names.index('wrist_rotation'), min_turn=np.deg2rad(0.5))
+        rotation_index=spec.action_names.index('wrist_rotation'), min_turn=MILL_MIN_TURN)
     progress.info(f'phase {turning["turning_phase"]} turns the mill; it holds '
                   f'{100 * turning["fraction_in_turning_phase"]:.1f} % of the '
                   f'{turning["turned_samples"]} samples in which the mill turned')

@@ -213,7 +213,7 @@ def forward(batch: PackedBatch, log_pi: np.ndarray, trans: np.ndarray,
     ``trans`` holds probabilities (not logs): (N-S, K, K) or (K, K).
     """
     S, N = batch.n_seq, batch.n_samples
-    bs, off = batch.batch_sizes, batch.offsets
+    bs, off = batch.batch_sizes.tolist(), batch.offsets.tolist()
     m = _rmax(log_E)
     E = np.exp(log_E - m[:, None])
     alpha = np.empty_like(E)
@@ -225,17 +225,19 @@ def forward(batch: PackedBatch, log_pi: np.ndarray, trans: np.ndarray,
     const = trans.ndim == 2
     einsum = np.einsum
     ones = np.ones(E.shape[1])
+    matmul, divide = np.matmul, np.divide
     with np.errstate(divide='ignore', invalid='ignore'):
-        for t in range(1, bs.shape[0]):
-            b, o, op = bs[t], off[t], off[t - 1]
+        for t in range(1, len(bs)):
+            b = bs[t]
+            o = off[t]
+            op = off[t - 1]
             if const:
                 a = alpha[op:op + b] @ trans
             else:
                 a = einsum('bi,bij->bj', alpha[op:op + b], trans[o - S:o - S + b])
             a *= E[o:o + b]
-            c = a @ ones
-            scale[o:o + b] = c
-            alpha[o:o + b] = a / c[:, None]
+            c = matmul(a, ones, out=scale[o:o + b])
+            divide(a, c[:, None], out=alpha[o:o + b])
     if not np.all(scale > 0) or not np.all(np.isfinite(scale)):
         with np.errstate(divide='ignore'):
             lt = np.log(trans)
@@ -247,19 +249,22 @@ def forward(batch: PackedBatch, log_pi: np.ndarray, trans: np.ndarray,
 def backward(batch: PackedBatch, trans: np.ndarray, fwd: ForwardResult) -> np.ndarray:
     """(N, K) scaled backward messages beta~_t = p(s_{t+2..} | rho_t, ...) / p(s_{t+2..} | past)."""
     S = batch.n_seq
-    bs, off = batch.batch_sizes, batch.offsets
+    bs, off = batch.batch_sizes.tolist(), batch.offsets.tolist()
     E, scale = fwd.E, fwd.scale
     beta = np.ones_like(E)
     const = trans.ndim == 2
-    einsum = np.einsum
-    for t in range(bs.shape[0] - 1, 0, -1):
-        b, o, op = bs[t], off[t], off[t - 1]
+    einsum, matmul = np.einsum, np.matmul
+    transT = trans.T if const else None
+    for t in range(len(bs) - 1, 0, -1):
+        b = bs[t]
+        o = off[t]
+        op = off[t - 1]
         v = E[o:o + b] * beta[o:o + b]
         v /= scale[o:o + b, None]
         if const:
-            beta[op:op + b] = v @ trans.T
+            matmul(v, transT, out=beta[op:op + b])
         else:
-            beta[op:op + b] = einsum('bij,bj->bi', trans[o - S:o - S + b], v)
+            einsum('bij,bj->bi', trans[o - S:o - S + b], v, out=beta[op:op + b])
     return beta
 
 

@@ -2,7 +2,7 @@
 
 Parameters are declared from ONE table per node (:class:`Param` rows): the same table declares
 them in rclpy (type, default, description, read-only), prints ``--help``, writes
-``config/<node>.yaml`` (``--write-config``) and the reference tables of ``docs/ros.md``
+``config/<node>.yaml`` (``--write-config``) and the reference tables of ``README.md``
 (``--markdown``), and a test checks that the committed files match it.
 
 The spin loop (:func:`run_node`) installs its own SIGINT/SIGTERM handlers, drives the executor

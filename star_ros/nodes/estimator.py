@@ -401,7 +401,7 @@ def make_node():
 
 def main(argv=None) -> int:
     return node_main(NAME, SUMMARY, PARAMS, TOPICS, make_node, argv,
-                     'Parameters of `ros2 run star_ros estimator` (docs/ros.md).')
+                     'Parameters of `ros2 run star_ros estimator` (README.md).')
 
 
 if __name__ == '__main__':

@@ -164,7 +164,7 @@ def make_node():
 
 def main(argv=None) -> int:
     return node_main(NAME, SUMMARY, PARAMS, TOPICS, make_node, argv,
-                     'Parameters of `ros2 run star_ros recorder` (docs/ros.md).')
+                     'Parameters of `ros2 run star_ros recorder` (README.md).')
 
 
 if __name__ == '__main__':
