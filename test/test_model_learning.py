@@ -258,7 +258,7 @@ def test_bic_and_cross_validation_prefer_the_true_K():
     p = synthetic.make_params(n=3, m=2, K=2, dynamics='b_only', rng=11)
     trajs, _ = synthetic.sample_dataset(p, 9, 60, rng=12)
     cv = selection.cross_validate_n_phases(trajs, [1, 2], n_folds=3, dynamics='b_only',
-                                           max_iter=50)
+                                           max_iter=50, random_state=0, n_restarts=1)
     assert cv.best_n_phases == 2 and cv['best'] == 2
     assert cv.best_bic_n_phases == 2
     assert set(cv.mean_loglik) == {1, 2} and len(cv.fold_loglik[2]) == 3
@@ -408,3 +408,19 @@ def test_push_task_star_b_only_segments_in_time_order_and_beats_arhmm():
             e.append(np.sqrt(np.mean((states[:, -1, 2] - s[-1, 2]) ** 2)))
         err[name] = np.mean(e)
     assert err['star'] < err['arhmm']
+
+
+def test_raw_transition_weights_give_the_same_probabilities(fitted_star, star_data):
+    p = fitted_star.params_
+    _, trajs, _ = star_data
+    s = trajs[0][0]
+    Wr, W0r = p.raw_transition_weights()
+    phi_raw = s @ p.feature_matrix + p.feature_offset
+    from star_ros.model import inference as inf
+    z = np.einsum('ijd,td->tij', Wr, phi_raw)
+    P = np.exp(z - z.max(-1, keepdims=True))
+    P /= P.sum(-1, keepdims=True)
+    np.testing.assert_allclose(P, inf.transition_probs(p, s), atol=1e-10)
+    z0 = W0r @ phi_raw[0]
+    np.testing.assert_allclose(np.exp(z0 - z0.max()) / np.exp(z0 - z0.max()).sum(),
+                               np.exp(inf.initial_log_probs(p, s[:1])[0]), atol=1e-10)
