@@ -9,6 +9,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from star_ros.model.describe import action_effects, transition_drivers
 from star_ros.model.selection import segmentation_accuracy
 
 __all__ = [
@@ -114,47 +115,19 @@ def turning_phase_analysis(model, episodes, angle_index: int, rotation_index: in
 
 def describe_dynamics(model, state_names, action_names, phase_names,
                       threshold: float = 0.1) -> list[str]:
-    """Per-phase B matrices in words: which action moves which state dimension.
-
-    An entry is reported when its magnitude exceeds ``threshold`` times the largest entry
-    of its action column over all phases, so the words follow the matrices' scale.
-    """
-    B = np.asarray(model.params_.B)
+    """Per-phase B matrices in words: which action moves which state dimension."""
     lines = []
-    col_max = np.max(np.abs(B), axis=(0, 1))
-    col_max[col_max == 0] = 1.0
-    for k in range(B.shape[0]):
-        effects = []
-        for j, action in enumerate(action_names):
-            for i, state in enumerate(state_names):
-                if abs(B[k, i, j]) > threshold * col_max[j]:
-                    effects.append(f'{action} -> {state} ({B[k, i, j]:+.3g})')
-        lines.append(f'phase {k} ({phase_names[k]}): ' + ('; '.join(effects) or 'no action has an effect'))
+    for k, effects in enumerate(action_effects(model.params_, state_names, action_names,
+                                               threshold)):
+        words = '; '.join(f'{action} -> {state} ({value:+.3g})' for action, state, value in effects)
+        lines.append(f'phase {k} ({phase_names[k]}): {words or "no action has an effect"}')
     return lines
 
 
 def strongest_transition_weights(model, feature_names, phase_names, top: int = 2) -> list[dict]:
-    """For each transition i -> j (i != j), the features with the largest weights.
-
-    Weights are taken on the standardized features relative to the weights of staying
-    (w_ij - w_ii), so they are comparable across features of different units and say what
-    pushes the phase away from i towards j.
-    """
-    W = getattr(model.params_, 'W', None)
-    if W is None:
-        return []
-    W = np.asarray(W)
-    K = W.shape[0]
-    rows = []
-    for i in range(K):
-        for j in range(K):
-            if i == j:
-                continue
-            relative = W[i, j] - W[i, i]
-            order = np.argsort(-np.abs(relative))
-            order = [f for f in order if feature_names[f] != 'bias'][:top]
-            rows.append({
-                'from': phase_names[i], 'to': phase_names[j],
-                'features': [(feature_names[f], float(relative[f])) for f in order],
-            })
-    return rows
+    """For each transition i -> j, the features with the largest weights relative to staying
+    (standardized features), in phase order."""
+    rows = transition_drivers(model.params_, feature_names, top=top)
+    rows.sort(key=lambda r: (r['from'], r['to']))
+    return [{'from': phase_names[r['from']], 'to': phase_names[r['to']],
+             'features': r['features']} for r in rows]

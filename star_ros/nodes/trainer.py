@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import argparse
 import datetime
-import inspect
 import json
 import sys
 import time
@@ -77,69 +76,23 @@ def expand_bags(args_bags) -> list[Path]:
     return out
 
 
-def _model_kwargs(StarModel, wanted: dict) -> tuple[dict, list]:
-    """Keep the options the model constructor accepts (sklearn-style names vary)."""
-    sig = inspect.signature(StarModel)
-    accepts_any = any(p.kind == p.VAR_KEYWORD for p in sig.parameters.values())
-    names = set(sig.parameters)
-    aliases = {'n_restarts': ('n_restarts', 'n_init', 'restarts'),
-               'max_iter': ('max_iter', 'n_iter'), 'tol': ('tol',)}
-    kw, ignored = {}, []
-    for key, value in wanted.items():
-        if value is None:
-            continue
-        for alias in aliases.get(key, (key,)):
-            if alias in names:
-                kw[alias] = value
-                break
-        else:
-            if accepts_any:
-                kw[key] = value
-            else:
-                ignored.append(key)
-    return kw, ignored
-
-
 def _progress(quiet: bool):
-    t0 = time.monotonic()
-    state = {'n': 0, 'last': None, 'restart': 1}
+    """EM progress on stderr: ``callback(iteration, log_likelihood)`` of ``StarModel.fit``.
 
-    def cb(*args, **kw):
-        state['n'] += 1
+    A restart begins when the iteration count starts again from 0.
+    """
+    t0 = time.monotonic()
+    restart = {'n': 0}
+
+    def callback(iteration, log_likelihood):
+        if iteration == 0:
+            restart['n'] += 1
         if quiet:
             return
-        info = dict(kw)
-        nums = [a for a in args if isinstance(a, (int, float, np.floating, np.integer))
-                and not isinstance(a, bool)]
-        for a in args:
-            if isinstance(a, dict):
-                info.update(a)
-        it = info.get('iteration', info.get('iter', nums[0] if nums else state['n']))
-        ll = info.get('log_likelihood', info.get('loglik', nums[1] if len(nums) > 1 else None))
-        if isinstance(it, (int, np.integer)) and state['last'] is not None and it <= state['last']:
-            state['restart'] += 1            # the iteration count starts again: a new restart
-        state['last'] = it if isinstance(it, (int, np.integer)) else None
-        extra = f' (restart {state["restart"]})' if state['restart'] > 1 else ''
-        ll_s = f'{float(ll):.4f}' if ll is not None else '?'
-        print(f'{NAME}: iter {it:>4} log-likelihood {ll_s}{extra}  ({time.monotonic() - t0:.1f} s)',
-              file=sys.stderr, flush=True)
-    return cb
-
-
-def permute_phases(model, order) -> None:
-    """Reorder the model's phases in place: new phase j is old phase ``order[j]``."""
-    p = model.params_
-    order = np.asarray(order, dtype=int)
-    changes = {}
-    for name in ('A', 'B', 'c', 'Sigma', 'W0', 'pi'):
-        v = getattr(p, name, None)
-        if v is not None:
-            changes[name] = np.asarray(v)[order]
-    for name in ('W', 'P'):
-        v = getattr(p, name, None)
-        if v is not None:
-            changes[name] = np.asarray(v)[order][:, order]
-    model.params_ = p.replace(**changes)
+        extra = f' (restart {restart["n"]})' if restart['n'] > 1 else ''
+        print(f'{NAME}: iter {iteration:>4} log-likelihood {log_likelihood:.4f}{extra}  '
+              f'({time.monotonic() - t0:.1f} s)', file=sys.stderr, flush=True)
+    return callback
 
 
 def align_to_labels(model, labelled, K):
@@ -156,56 +109,36 @@ def align_to_labels(model, labelled, K):
 
 def report(model, spec, trajs, phase_names, file=None) -> dict:
     """Per-phase B, largest transition weights and phase occupancy; returns the numbers."""
+    from star_ros.model.describe import transition_drivers
     file = file or sys.stdout
     p = model.params_
     B = np.asarray(p.B)
     K = B.shape[0]
+    occ = np.concatenate(model.predict_proba(list(trajs))).sum(0)
+    occ = occ / occ.sum()
     out = {'phases': []}
-    try:
-        gam = [np.asarray(model.predict_proba(t)) for t in trajs]
-        occ = np.concatenate(gam).sum(0)
-        occ = occ / occ.sum()
-    except Exception:
-        occ = np.full(K, np.nan)
-    print(f'\nlearned {K} phases ({getattr(p, "kind", "?")}, features '
-          f'{", ".join(map(str, spec.features))}):', file=file)
-    sn, an = spec.state_names, spec.action_names
+    print(f'\nlearned {K} phases ({p.kind}, features {", ".join(map(str, spec.features))}):',
+          file=file)
     for k in range(K):
         print(f'  phase {k} {phase_names[k]!r}: occupancy {occ[k]:.1%}', file=file)
-        print('    B (rows: state, cols: ' + ', '.join(an) + ')', file=file)
-        for i, s in enumerate(sn):
+        print('    B (rows: state, cols: ' + ', '.join(spec.action_names) + ')', file=file)
+        for i, s in enumerate(spec.state_names):
             print(f'      {s:>18}: ' + ' '.join(f'{v:+9.4f}' for v in B[k, i]), file=file)
         out['phases'].append({'name': phase_names[k], 'occupancy': float(occ[k]),
                               'B': B[k].tolist()})
-    W = getattr(p, 'W', None)
-    if W is not None:
-        W = np.asarray(W)   # on standardized features: comparable across features
-        try:
-            fnames = list(model.features.names)
-        except Exception:
-            fnames = [f'f{i}' for i in range(W.shape[-1])]
+    if p.kind == 'star':
+        rows = transition_drivers(p, list(model.features.names), top=3)
         print('  largest transition weights (i -> j: feature weight, relative to staying, on '
               'standardized features):', file=file)
-        rows = []
-        for i in range(K):
-            for j in range(K):
-                if i == j:
-                    continue
-                w = W[i, j] - W[i, i]    # relative to staying: what drives the switch
-                top = np.argsort(-np.abs(w))[:3]
-                rows.append((float(np.abs(w).max()), i, j,
-                             [(fnames[f] if f < len(fnames) else f'f{f}', float(w[f]))
-                              for f in top]))
-        for _, i, j, terms in sorted(rows, key=lambda r: -r[0])[:max(3, K)]:
-            print(f'    {phase_names[i]} -> {phase_names[j]}: '
-                  + ', '.join(f'{f} {v:+.3f}' for f, v in terms), file=file)
-        out['transition_weights'] = [{'from': phase_names[i], 'to': phase_names[j],
-                                      'weights': dict(terms)} for _, i, j, terms in rows]
-    elif getattr(p, 'P', None) is not None:
-        P = np.asarray(p.P)
+        for row in rows[:max(3, K)]:
+            print(f'    {phase_names[row["from"]]} -> {phase_names[row["to"]]}: '
+                  + ', '.join(f'{f} {v:+.3f}' for f, v in row['features']), file=file)
+        out['transition_weights'] = [{'from': phase_names[r['from']], 'to': phase_names[r['to']],
+                                      'weights': dict(r['features'])} for r in rows]
+    else:
         print('  transition matrix P:', file=file)
         for i in range(K):
-            print('    ' + ' '.join(f'{v:.3f}' for v in P[i]), file=file)
+            print('    ' + ' '.join(f'{v:.3f}' for v in p.P[i]), file=file)
     return out
 
 
@@ -269,10 +202,9 @@ def _run(args) -> int:
         names = [f'phase_{i}' for i in range(K)]
 
     from star_ros.model import StarModel, save_model
-    kw, ignored = _model_kwargs(StarModel, {'n_restarts': args.restarts,
-                                            'max_iter': args.max_iter, 'tol': args.tol})
-    for key in ignored:
-        print(f'{NAME}: warning: the model does not take {key}; ignored', file=sys.stderr)
+    from star_ros.model.model import permute_phases
+    kw = {k: v for k, v in (('n_restarts', args.restarts), ('max_iter', args.max_iter),
+                            ('tol', args.tol)) if v is not None}
     model = StarModel(n_phases=K, transitions=transitions, dynamics=dynamics,
                       features=spec.feature_spec(), random_state=args.seed,
                       state_names=spec.state_names, action_names=spec.action_names,
@@ -282,13 +214,7 @@ def _run(args) -> int:
               f'{len(trajs)} trajectories ({n_trans} transitions) from {len(bags)} bag(s)',
               file=sys.stderr, flush=True)
     t0 = time.monotonic()
-    cb = _progress(args.quiet)
-    try:
-        model.fit(trajs, callback=cb)
-    except TypeError as exc:
-        if 'callback' not in str(exc):
-            raise
-        model.fit(trajs)
+    model.fit(trajs, callback=_progress(args.quiet))
     fit_s = time.monotonic() - t0
     labelled = [t for t in trajs if t.labels is not None]
     aligned = False
@@ -299,9 +225,9 @@ def _run(args) -> int:
             order = None
             print(f'{NAME}: warning: phases not aligned to the labels ({exc})', file=sys.stderr)
         if order is not None:
-            permute_phases(model, order)
+            model.params_ = permute_phases(model.params_, order)
             aligned = True
-    hist = list(getattr(getattr(model, 'monitor_', None), 'history', []) or [])
+    hist = list(model.monitor_.history)
     metadata = {
         'task_spec': spec.to_dict(),
         'task_spec_file': str(Path(args.task).resolve()),
@@ -321,19 +247,16 @@ def _run(args) -> int:
         'trainer_args': {k: v for k, v in vars(args).items()},
     }
     save_model(out, model, metadata=json.loads(json.dumps(metadata, default=str)))
-    rep = report(model, spec, trajs, names)
+    report(model, spec, trajs, names)
     if aligned:
         print('  (phases ordered to best match the labels: phase i = label i)')
     if labelled:
-        try:
-            from star_ros.model.selection import segmentation_accuracy
-            true = np.concatenate([t.labels for t in labelled])
-            pred = np.concatenate([np.asarray(model.predict(t)) for t in labelled])
-            acc, perm = segmentation_accuracy(true, pred, K)
-            print(f'  segmentation accuracy vs labels: {acc:.1%} ({len(labelled)} labelled '
-                  f'trajectories)')
-        except Exception as exc:  # the selection helpers are optional here
-            print(f'  (accuracy vs labels unavailable: {exc})')
+        from star_ros.model.selection import segmentation_accuracy
+        true = np.concatenate([t.labels for t in labelled])
+        pred = np.concatenate([np.asarray(model.predict(t)) for t in labelled])
+        acc, _ = segmentation_accuracy(true, pred, K)
+        print(f'  segmentation accuracy vs labels: {acc:.1%} ({len(labelled)} labelled '
+              f'trajectories)')
     print(f'wrote {out} (K={K}, {len(trajs)} trajectories, {n_trans} transitions, '
           f'{len(hist)} EM iterations, {fit_s:.1f} s)')
     return 0
