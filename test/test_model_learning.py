@@ -348,6 +348,21 @@ def test_permute_phases_and_time_order(star_data, fitted_star):
         permute_phases(m.params_, [0, 0, 1])
 
 
+def test_phase_order_from_labels_renumbers_after_the_ground_truth(star_data, fitted_star):
+    from types import SimpleNamespace
+
+    from star_ros.model.model import permute_phases
+    p, trajs, labels = star_data
+    scrambled = StarModel.from_params(permute_phases(fitted_star.params_, [1, 2, 0]))
+    labelled = [SimpleNamespace(states=s, actions=a, labels=lab)
+                for (s, a), lab in zip(trajs, labels)]
+    order = selection.phase_order_from_labels(scrambled, labelled)
+    renamed = StarModel.from_params(permute_phases(scrambled.params_, order))
+    pred = np.concatenate(renamed.predict(trajs))
+    assert np.mean(pred == np.concatenate(labels)) >= 0.95   # phase i is now label i
+    np.testing.assert_array_equal(np.sort(order), [0, 1, 2])
+
+
 def push_episodes(n, rng, T=30):
     """The paper's pushing task in 1-D: free -> stiction -> sliding, constant 1 cm pushes.
 

@@ -21,7 +21,9 @@ import numpy as np
 
 from star_ros.assembler import trajectories_from_bag
 from star_ros.model import StarModel, save_model
-from star_ros.model.selection import bic, cross_validate_n_phases, find_redundant_phases
+from star_ros.model.model import permute_phases
+from star_ros.model.selection import (bic, cross_validate_n_phases, find_redundant_phases,
+                                      phase_order_from_labels)
 from star_ros.taskspec import load_task_spec
 
 from . import evaluation, plots
@@ -161,7 +163,14 @@ def fit_star_and_arhmm(spec, train, n_phases: int, cfg: DemoConfig, progress: Pr
             objective = model.training_summary_['objective']
             if best[kind] is None or objective > best[kind].training_summary_['objective']:
                 best[kind] = model
-    return best['star'], best['arhmm']
+    return name_phases_by_labels(best['star'], train), name_phases_by_labels(best['arhmm'], train)
+
+
+def name_phases_by_labels(model, labelled):
+    """Renumber the phases after the ground-truth labels they match best (as the trainer does),
+    so the spec's phase names apply; the model is unchanged otherwise."""
+    model.params_ = permute_phases(model.params_, phase_order_from_labels(model, labelled))
+    return model
 
 
 def model_metadata(spec, bags, episodes) -> dict:
@@ -273,6 +282,7 @@ def mill_experiment(out: Path, cfg: DemoConfig, progress: Progress) -> dict:
     model = make_model(spec, 3, 'star', cfg, cfg.seed, phase_names)
     model.fit(_trajs(episodes), callback=progress.em('STAR mill'))
     progress.end_line()
+    name_phases_by_labels(model, episodes)
     (out / 'models').mkdir(parents=True, exist_ok=True)
     save_model(out / 'models' / 'mill_star.npz', model,
                metadata=model_metadata(spec, bags, episodes))

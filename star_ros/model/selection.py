@@ -8,7 +8,7 @@ import numpy as np
 
 from .data import as_trajectories
 
-__all__ = ['segmentation_accuracy', 'cross_validate_n_phases', 'CVResult', 'bic',
+__all__ = ['segmentation_accuracy', 'phase_order_from_labels', 'cross_validate_n_phases', 'CVResult', 'bic',
            'find_redundant_phases', 'merge_redundant_phases']
 
 
@@ -171,3 +171,18 @@ def merge_redundant_phases(model, trajectories, max_merges: Optional[int] = None
         rep.update(kl=pairs[0]['kl'], switch_rate=pairs[0]['switch_rate'])
         reports.append(rep)
     return model, reports
+
+
+def phase_order_from_labels(model, labelled) -> np.ndarray:
+    """The order that renumbers a model's phases after the labels they best match.
+
+    ``labelled``: trajectories with ``.states``, ``.actions`` and ``.labels`` (ground truth,
+    e.g. from the simulator).  Returns ``order`` such that new phase j is old phase
+    ``order[j]`` (for ``model.permute_phases``).  Phases that match no label (more phases
+    than labels) take the remaining numbers.
+    """
+    K = model.n_phases
+    true = np.concatenate([np.asarray(t.labels) for t in labelled])
+    pred = np.concatenate([np.asarray(model.predict(t)) for t in labelled])
+    _, perm = segmentation_accuracy(true, pred, K)   # K x K: always a full permutation
+    return np.argsort(perm)          # new index j <- old phase k with perm[k] == j

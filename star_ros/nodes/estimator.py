@@ -95,14 +95,7 @@ def load_for_estimation(model_file: str, task_spec: str = '', phase_names=()) ->
         raise StartupError('parameter model_file is not set (--ros-args -p model_file:=MODEL.npz)')
     if not os.path.isfile(model_file):
         raise StartupError(f'model file {model_file}: no such file')
-    try:
-        from star_ros.model import filter_init, filter_step, load_model
-        try:
-            from star_ros.model import ModelFileError
-        except ImportError:  # pragma: no cover
-            ModelFileError = ValueError
-    except ImportError as exc:
-        raise StartupError(f'the model package star_ros.model is not importable ({exc})') from None
+    from star_ros.model import ModelFileError, filter_init, filter_step, load_model
     try:
         model = load_model(model_file)
     except ModelFileError as exc:
@@ -110,7 +103,7 @@ def load_for_estimation(model_file: str, task_spec: str = '', phase_names=()) ->
     except Exception as exc:
         raise StartupError(f'model file {model_file}: not a star_ros model '
                            f'({type(exc).__name__}: {_one_line(exc)})') from None
-    meta = dict(getattr(model, 'metadata_', None) or {})
+    meta = dict(model.metadata_ or {})
     try:
         if task_spec:
             spec = load_task_spec(task_spec)
@@ -124,11 +117,8 @@ def load_for_estimation(model_file: str, task_spec: str = '', phase_names=()) ->
         spec.require_complete()
     except TaskSpecError as exc:
         raise StartupError(_one_line(exc)) from None
-    params = getattr(model, 'params_', None)
-    if params is None:
-        raise StartupError(f'model file {model_file}: the model is not fitted (no params_)')
-    B = np.asarray(params.B)
-    K, n, m = int(B.shape[0]), int(B.shape[1]), int(B.shape[2])
+    params = model.params_
+    K, n, m = params.n_phases, params.n_state, params.n_action
     if (n, m) != (spec.n_state, spec.n_action):
         raise StartupError(f'model file {model_file} has {n} state / {m} action dimensions but '
                            f'the task spec {spec_source} gives {spec.n_state} / {spec.n_action}')
@@ -142,7 +132,7 @@ def load_for_estimation(model_file: str, task_spec: str = '', phase_names=()) ->
         names = [f'phase_{i}' for i in range(K)]
     info = {'model_file': os.path.abspath(model_file), 'task': spec.task,
             'task_spec': spec_source, 'n_phases': K, 'n_state': n, 'n_action': m,
-            'transitions': str(getattr(params, 'kind', meta.get('transitions', '?'))),
+            'transitions': params.kind,
             'phase_names': ','.join(names)}
     return LoadedModel(model, params, spec, names, K, n, m, model_file, spec_source, info)
 

@@ -95,18 +95,6 @@ def _progress(quiet: bool):
     return callback
 
 
-def align_to_labels(model, labelled, K):
-    """Permutation that maps the learned phases onto the label indices (None if not 1:1)."""
-    from star_ros.model.selection import segmentation_accuracy
-    true = np.concatenate([t.labels for t in labelled])
-    pred = np.concatenate([np.asarray(model.predict(t)) for t in labelled])
-    acc, perm = segmentation_accuracy(true, pred, K)
-    perm = np.asarray(perm, dtype=int)
-    if perm.shape != (K,) or sorted(perm.tolist()) != list(range(K)):
-        return None
-    return np.argsort(perm)          # new index j <- old phase with perm[old] == j
-
-
 def report(model, spec, trajs, phase_names, file=None) -> dict:
     """Per-phase B, largest transition weights and phase occupancy; returns the numbers."""
     from star_ros.model.describe import transition_drivers
@@ -203,6 +191,7 @@ def _run(args) -> int:
 
     from star_ros.model import StarModel, save_model
     from star_ros.model.model import permute_phases
+    from star_ros.model.selection import phase_order_from_labels
     kw = {k: v for k, v in (('n_restarts', args.restarts), ('max_iter', args.max_iter),
                             ('tol', args.tol)) if v is not None}
     model = StarModel(n_phases=K, transitions=transitions, dynamics=dynamics,
@@ -220,8 +209,8 @@ def _run(args) -> int:
     aligned = False
     if labelled and not args.no_align_labels:
         try:
-            order = align_to_labels(model, labelled, K)
-        except Exception as exc:  # labels outside 0..K-1 etc.
+            order = phase_order_from_labels(model, labelled)
+        except ValueError as exc:  # negative labels
             order = None
             print(f'{NAME}: warning: phases not aligned to the labels ({exc})', file=sys.stderr)
         if order is not None:
