@@ -224,10 +224,10 @@ def push_experiment(out: Path, cfg: DemoConfig, progress: Progress) -> dict:
     example = test[0]
     plots.posterior_figure(star.predict_proba((example.states, example.actions)), example.labels,
                            star.phase_names, out / 'push_posterior_star.png',
-                           'STAR smoothed phase posterior, test trial 0 (dots: ground truth)')
+                           'STAR smoothed phase posterior, test trial 0')
     plots.posterior_figure(arhmm.predict_proba((example.states, example.actions)),
                            example.labels, arhmm.phase_names, out / 'push_posterior_arhmm.png',
-                           'ARHMM smoothed phase posterior, test trial 0 (dots: ground truth)')
+                           'ARHMM smoothed phase posterior, test trial 0')
 
     progress.stage('pushing: number of phases (K = %s)' % ', '.join(map(str, cfg.phase_counts)))
     study = phase_count_study(spec, train, test, cfg, progress)

@@ -38,32 +38,41 @@ def prediction_error_figure(errors_by_model: dict, names: list[str], path: Path,
 
 
 def posterior_figure(posteriors: np.ndarray, labels: np.ndarray | None, phase_names, path: Path,
-                     title: str, true_names=None, states: np.ndarray | None = None,
-                     state_names=None) -> Path:
-    """Phase posterior over time (stacked areas) with the ground-truth phase on top."""
+                     title: str, states: np.ndarray | None = None, state_names=None) -> Path:
+    """Phase posterior over time (stacked areas), the ground-truth phase as a strip of the
+    same colours above it (learned phases are numbered after the labels they match), and
+    optionally the state trajectory below."""
     plt = _plt()
-    rows = 2 if states is not None else 1
-    fig, axes = plt.subplots(rows, 1, figsize=(9, 2.8 * rows + 0.6), sharex=True, squeeze=False)
-    ax = axes[0][0]
+    from matplotlib.colors import ListedColormap
+    posteriors = np.asarray(posteriors)
+    K = posteriors.shape[1]
+    colors = [plt.cm.tab10(k) for k in range(max(K, 1))]
+    heights = [0.35, 2.4] + ([2.4] if states is not None else [])
+    fig, axes = plt.subplots(len(heights), 1, figsize=(9, 0.9 + sum(heights)), sharex=True,
+                             gridspec_kw={'height_ratios': heights})
+    truth_ax, ax = axes[0], axes[1]
     steps = np.arange(len(posteriors))
-    ax.stackplot(steps, np.asarray(posteriors).T, labels=list(phase_names), alpha=0.75,
-                 step='mid')
     if labels is not None:
-        labels = np.asarray(labels)
-        K = max(int(labels.max()) + 1, 1)
-        ax.plot(steps[:len(labels)], 1.0 - (labels + 0.5) / K, 'k.', markersize=4,
-                label='true phase (top = first)')
+        labels = np.asarray(labels)[:len(steps)]
+        n_colors = max(K, int(labels.max()) + 1)
+        cmap = ListedColormap([plt.cm.tab10(k) for k in range(n_colors)])
+        truth_ax.pcolormesh(np.arange(len(labels) + 1) - 0.5, [0, 1], labels[None, :],
+                            cmap=cmap, vmin=-0.5, vmax=n_colors - 0.5)
+    truth_ax.set_yticks([])
+    truth_ax.set_ylabel('truth', rotation=0, ha='right', va='center')
+    truth_ax.set_title(title)
+    ax.stackplot(steps, posteriors.T, labels=list(phase_names), colors=colors, alpha=0.8,
+                 step='mid')
     ax.set_ylim(0, 1)
     ax.set_ylabel('p(phase)')
-    ax.set_title(title)
     ax.legend(loc='center left', bbox_to_anchor=(1.0, 0.5), fontsize=8)
     if states is not None:
-        ax2 = axes[1][0]
         for i, name in enumerate(state_names):
-            ax2.plot(np.arange(len(states)), states[:, i], label=name)
-        ax2.set_ylabel('state')
-        ax2.legend(loc='center left', bbox_to_anchor=(1.0, 0.5), fontsize=8)
-    axes[-1][0].set_xlabel('model step')
+            axes[2].plot(np.arange(len(states)), states[:, i], label=name)
+        axes[2].set_ylabel('state')
+        axes[2].legend(loc='center left', bbox_to_anchor=(1.0, 0.5), fontsize=8)
+    axes[-1].set_xlabel('model step')
+    axes[-1].set_xlim(-0.5, len(steps) - 0.5)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
