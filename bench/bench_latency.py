@@ -106,7 +106,6 @@ def echo_main(executor: str) -> int:
 
 def drive(label: str, rate: float, seconds: float, warmup: int = 300):
     """Publish joint_states at `rate`, collect phase/stamped and phase; return figures."""
-    import rclpy
     from rclpy.node import Node
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import JointState

@@ -197,7 +197,7 @@ def bench_em_iteration(trajs, model, repeat):
     batch = pack(as_trajectories(trajs))
     prob = model._problem(batch)
     params = model.params_
-    ts, te, tc, tmin = [], [], [], []
+    ts, te, tc = [], [], []
     with blas_threads():
         for _ in range(repeat):
             t0, c0 = time.perf_counter(), time.process_time()

@@ -17,7 +17,6 @@ os.environ.setdefault('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')
 
 # -- fixtures of the ROS-side tests (recorder -> trainer -> estimator chain) ------------------
 import subprocess  # noqa: E402
-import sys  # noqa: E402
 
 import pytest  # noqa: E402
 
@@ -42,7 +41,7 @@ def recorded_bags(tiny_data, tmp_path_factory):
     """The synthetic bag replayed over DDS and recorded by two recorders (sqlite3 and mcap),
     one stopped with SIGINT, the other with SIGTERM."""
     import signal
-    from ros_helpers import PY, REPO, ros_env, start, stop, wait_for
+    from ros_helpers import PY, REPO, ros_env, start, stop
     d = tmp_path_factory.mktemp('rec')
     env = ros_env(d)
     recs = {}

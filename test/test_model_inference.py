@@ -166,7 +166,6 @@ def test_filter_step_loop_equals_offline_filter(kind, K):
     fs = filter_init(p)
     total = 0.0
     a_ext = np.vstack([a, np.zeros((1, a.shape[1]))])      # the hold command after the last state
-    prev_post = None
     for k in range(len(s)):
         res = filter_step(p, fs, s[k], a_ext[k])
         fs = res.state

@@ -270,7 +270,6 @@ def test_bic_and_cross_validation_prefer_the_true_K():
 def test_redundant_phase_detected_and_merged(star_data):
     """The paper's K=4 case: a phase split in two copies that alternate step to step."""
     p, trajs, labels = star_data
-    K = 3
     d = p.n_features
     idx = [0, 1, 2, 2]
     W = np.zeros((4, 4, d))

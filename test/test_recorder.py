@@ -4,7 +4,7 @@ import subprocess
 import pytest
 import yaml
 
-from ros_helpers import PY, ros_env, start, stop
+from ros_helpers import PY, ros_env, start
 from star_ros import bagio
 
 pytestmark = [pytest.mark.dds, pytest.mark.slow]
@@ -43,9 +43,8 @@ def test_startup_errors(tmp_path):
     }
     procs = {k: start([PY, '-m', 'star_ros.nodes.recorder', '--ros-args', *v], env)
              for k, v in cases.items()}
-    res = {k: stop(p, timeout=20) if False else p.communicate(timeout=30) + (p.returncode,)
-           for k, p in procs.items()}
-    for k, (out, err, rc) in res.items():
+    res = {k: p.communicate(timeout=30) + (p.returncode,) for k, p in procs.items()}
+    for k, (_, err, rc) in res.items():
         assert rc == 2, (k, err)
         lines = [l for l in err.splitlines() if l.strip()]
         assert len(lines) == 1 and lines[0].startswith('recorder: error: '), (k, err)

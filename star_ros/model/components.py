@@ -275,7 +275,7 @@ class GaussianDynamics:
     # ---------------------------------------------------------------- parameters <-> D
     def coefficients(self, params: StarParams, dd: DynamicsData) -> np.ndarray:
         """(K, n, p) internal regression coefficients D of params (centred regressors)."""
-        K, n = params.n_phases, params.n_state
+        n = params.n_state
         blocks = []
         if self.mode == 'full':
             blocks.append(params.A - np.eye(n))

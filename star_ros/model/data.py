@@ -144,7 +144,6 @@ def pack(trajs: Sequence[Tuple[np.ndarray, np.ndarray]]) -> PackedBatch:
     rank = np.empty_like(order)
     rank[order] = np.arange(order.size)
     Tmax = int(lengths.max())
-    sorted_len = lengths[order]
     # batch_sizes[t] = #{i : len_i > t}
     asc = np.sort(lengths)
     batch_sizes = lengths.size - np.searchsorted(asc, np.arange(Tmax), side='right')
@@ -164,7 +163,6 @@ def pack(trajs: Sequence[Tuple[np.ndarray, np.ndarray]]) -> PackedBatch:
     states = np.empty((N, n)); states[dest] = S_all
     next_states = np.empty((N, n)); next_states[dest] = Sn_all
     actions = np.empty((N, m)); actions[dest] = A_all
-    S = len(trajs)
     prev_index = np.concatenate([np.arange(offsets[t - 1], offsets[t - 1] + batch_sizes[t])
                                  for t in range(1, Tmax)]) if Tmax > 1 else np.zeros(0, np.int64)
     return PackedBatch(lengths, order, rank, batch_sizes.astype(np.int64), offsets, states,

@@ -137,7 +137,6 @@ def find_redundant_phases(model, trajectories, kl_threshold: float = 2.0,
     X = np.concatenate([batch.states, batch.actions, np.ones((batch.n_samples, 1))], axis=1)
     out = []
     gamma, xi = post.gamma, post.xi
-    S = batch.n_seq
     for i in range(K):
         for j in range(i + 1, K):
             w = gamma[:, i] + gamma[:, j]
