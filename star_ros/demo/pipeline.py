@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from star_ros.assembler import trajectories_from_bag
+from star_ros.assembler import trajectories_from_bags
 from star_ros.model import StarModel, save_model
 from star_ros.model.model import permute_phases
 from star_ros.model.selection import (bic, cross_validate_n_phases, find_redundant_phases,
@@ -43,7 +43,7 @@ class DemoConfig:
     samples_per_trial: int = 50
     phase_counts: tuple = (2, 3, 4)
     cv_folds: int = 5
-    restarts: int = 3
+    restarts: int = 10          # EM finds local optima (paper IV-B): keep the best of 10
     max_iter: int = 100
     seed: int = 0
     live: bool = True
@@ -53,8 +53,7 @@ class DemoConfig:
     @classmethod
     def quick(cls, **kw) -> 'DemoConfig':
         """A reduced run for tests: fewer trials and samples, same protocol."""
-        base = dict(push_train=6, push_test=4, mill_episodes=6, samples_per_trial=20,
-                    phase_counts=(2, 3, 4), cv_folds=3, restarts=2, max_iter=60)
+        base = dict(push_train=6, push_test=4, samples_per_trial=20, cv_folds=3)
         base.update(kw)
         return cls(**base)
 
@@ -117,27 +116,24 @@ def simulate(out: Path, task: str, n_episodes: int, seed: int, storage: str,
     return [Path(b) for b in bags]
 
 
-def load_episodes(bags, spec) -> list:
-    episodes = []
-    for bag in bags:
-        episodes.extend(trajectories_from_bag(bag, spec))
-    return episodes
-
-
 def _trajs(episodes):
     return [(ep.states, ep.actions) for ep in episodes]
 
 
 # ---------------------------------------------------------------------------- models
 
+def model_options(spec, cfg: DemoConfig, seed: int, n_restarts: int | None = None) -> dict:
+    """StarModel options shared by every fit of the demo (the task spec's model defaults)."""
+    return dict(dynamics=spec.model.get('dynamics', 'b_only'), features=spec.feature_spec(),
+                n_restarts=cfg.restarts if n_restarts is None else n_restarts,
+                max_iter=cfg.max_iter, random_state=seed)
+
+
 def make_model(spec, n_phases: int, transitions: str, cfg: DemoConfig, seed: int,
                phase_names=None, n_restarts: int | None = None) -> StarModel:
-    return StarModel(
-        n_phases=n_phases, transitions=transitions,
-        dynamics=(spec.model or {}).get('dynamics', 'b_only'), features=spec.feature_spec(),
-        n_restarts=cfg.restarts if n_restarts is None else n_restarts, max_iter=cfg.max_iter,
-        random_state=seed, state_names=spec.state_names, action_names=spec.action_names,
-        phase_names=phase_names)
+    return StarModel(n_phases=n_phases, transitions=transitions,
+                     state_names=spec.state_names, action_names=spec.action_names,
+                     phase_names=phase_names, **model_options(spec, cfg, seed, n_restarts))
 
 
 def fit_star_and_arhmm(spec, train, n_phases: int, cfg: DemoConfig, progress: Progress,
@@ -188,7 +184,7 @@ def push_experiment(out: Path, cfg: DemoConfig, progress: Progress) -> dict:
                           cfg.storage, progress)
     test_bags = simulate(out / 'bags' / 'push_test', 'push', cfg.push_test, cfg.seed + 1000,
                          cfg.storage, progress)
-    train, test = load_episodes(train_bags, spec), load_episodes(test_bags, spec)
+    train, test = trajectories_from_bags(train_bags, spec), trajectories_from_bags(test_bags, spec)
     phase_names = spec.model.get('phase_names')
 
     progress.stage('pushing: learn 3-phase STAR and ARHMM from the same initial parameters')
@@ -244,8 +240,8 @@ def phase_count_study(spec, train, test, cfg: DemoConfig, progress: Progress) ->
     """Fit STAR with each K: held-out log-likelihood by cross-validation over the training
     trajectories, BIC, test segmentation, and redundant phases (paper: K=4 splits one)."""
     cv = cross_validate_n_phases(
-        _trajs(train), list(cfg.phase_counts), n_folds=cfg.cv_folds,
-        **_model_kwargs(spec, cfg))
+        _trajs(train), list(cfg.phase_counts), n_folds=cfg.cv_folds, transitions='star',
+        **model_options(spec, cfg, cfg.seed, n_restarts=1))
     rows = []
     for k in cfg.phase_counts:
         model = make_model(spec, k, 'star', cfg, cfg.seed)
@@ -265,18 +261,12 @@ def phase_count_study(spec, train, test, cfg: DemoConfig, progress: Progress) ->
     return {'rows': rows, 'chosen': int(cv.best_n_phases)}
 
 
-def _model_kwargs(spec, cfg: DemoConfig) -> dict:
-    return dict(transitions='star', dynamics=(spec.model or {}).get('dynamics', 'b_only'),
-                features=spec.feature_spec(),
-                n_restarts=1, max_iter=cfg.max_iter, random_state=cfg.seed)
-
-
 def mill_experiment(out: Path, cfg: DemoConfig, progress: Progress) -> dict:
     spec = load_task_spec('mill')
     progress.stage('pepper mill (paper IV-B): simulate grasp-twist-release episodes')
     bags = simulate(out / 'bags' / 'mill', 'mill', cfg.mill_episodes, cfg.seed + 2000,
                     cfg.storage, progress)
-    episodes = load_episodes(bags, spec)
+    episodes = trajectories_from_bags(bags, spec)
     progress.stage('pepper mill: learn a 3-phase STAR model')
     phase_names = spec.model.get('phase_names')
     model = make_model(spec, 3, 'star', cfg, cfg.seed, phase_names)
