@@ -7,6 +7,8 @@ is (a) ``star_ros estimator`` with a small STAR model whose task spec steps on e
 every input on ``phase`` and ``phase/stamped`` without assembling or filtering.  Latency =
 receive time of ``phase/stamped`` minus the input's stamp (``phase`` is published just before it
 in the same callback; its order-matched latency is printed too).  Loss = inputs without output.
+For the estimator the driver also reads ``latency_us_p50`` of its last ``diagnostics`` message
+(callback entry to last publish inside the node), which the machine's load moves less.
 
     .venv/bin/python bench/bench_latency.py [--rate 1000] [--seconds 5] [--executor events]
 
@@ -108,6 +110,7 @@ def drive(label: str, rate: float, seconds: float, warmup: int = 300):
     """Publish joint_states at `rate`, collect phase/stamped and phase; return figures."""
     from rclpy.node import Node
     from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from diagnostic_msgs.msg import DiagnosticArray
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64MultiArray
     from rclpy.experimental import EventsExecutor
@@ -123,8 +126,13 @@ def drive(label: str, rate: float, seconds: float, warmup: int = 300):
 
     def on_ph(msg):
         rx_ph.append(time.time_ns())
+    diag = {}
+
+    def on_diag(msg):
+        diag.update((kv.key, kv.value) for kv in msg.status[0].values)
     node.create_subscription(JointState, 'phase/stamped', on_st, QoSProfile(depth=10000))
     node.create_subscription(Float64MultiArray, 'phase', on_ph, QoSProfile(depth=10000))
+    node.create_subscription(DiagnosticArray, 'diagnostics', on_diag, QoSProfile(depth=10))
     end = time.monotonic() + 20
     while time.monotonic() < end and not (pub.get_subscription_count() > 0 and
                                           node.count_publishers('phase/stamped') > 0 and
@@ -162,6 +170,7 @@ def drive(label: str, rate: float, seconds: float, warmup: int = 300):
     while time.monotonic() < end:
         ex.spin_once(timeout_sec=0.01)
     node.destroy_node()
+    in_node = float(diag.get('latency_us_p50', 'nan'))   # the last 2000 steps: no warm-up
     meas = sent[warmup:]
     lat = np.array([rx_st[s] - s for s in meas if s in rx_st]) / 1e3
     lost = len(meas) - lat.size
@@ -177,7 +186,8 @@ def drive(label: str, rate: float, seconds: float, warmup: int = 300):
             'p99': float(np.percentile(lat, 99)) if lat.size else float('nan'),
             'max': float(lat.max()) if lat.size else float('nan'),
             'phase_p50': float(np.percentile(ph, 50)) if ph is not None else float('nan'),
-            'phase_p99': float(np.percentile(ph, 99)) if ph is not None else float('nan')}
+            'phase_p99': float(np.percentile(ph, 99)) if ph is not None else float('nan'),
+            'in_node': in_node}
 
 
 def main() -> int:
@@ -235,21 +245,25 @@ def main() -> int:
           f'{args.seconds:.0f} s per node over DDS (executor {args.executor}, '
           f'{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f}):')
     head = (f'{"node":>10} {"round":>5} {"sent":>6} {"lost":>5} {"p50 us":>8} {"p99 us":>8} '
-            f'{"max us":>8} {"phase p50":>9} {"phase p99":>9} {"node CPU":>8} {"late tx":>7}')
+            f'{"max us":>8} {"phase p50":>9} {"phase p99":>9} {"node CPU":>8} {"late tx":>7} '
+            f'{"in-node p50":>11}')
     print(head)
     for r in results:
         print(f'{r["label"]:>10} {r["round"]:>5} {r["sent"]:>6} {r["lost"]:>5} {r["p50"]:>8.0f} '
               f'{r["p99"]:>8.0f} {r["max"]:>8.0f} {r["phase_p50"]:>9.0f} {r["phase_p99"]:>9.0f} '
-              f'{r["cpu"]:>7.0%} {r["late_sends"]:>7}')
+              f'{r["cpu"]:>7.0%} {r["late_sends"]:>7} {r["in_node"]:>11.0f}')
     summary = {}
     for label in nodes:
         rs = [r for r in results if r['label'] == label]
-        summary[label] = {k: float(np.median([r[k] for r in rs])) for k in ('p50', 'p99', 'cpu')}
+        summary[label] = {k: float(np.median([r[k] for r in rs]))
+                          for k in ('p50', 'p99', 'cpu', 'in_node')}
         summary[label]['lost'] = sum(r['lost'] for r in rs)
         summary[label]['sent'] = sum(r['sent'] for r in rs)
         print(f'{label:>10} median p50 {summary[label]["p50"]:.0f} us, median p99 '
               f'{summary[label]["p99"]:.0f} us, lost {summary[label]["lost"]} of '
-              f'{summary[label]["sent"]}, median CPU {summary[label]["cpu"]:.0%}')
+              f'{summary[label]["sent"]}, median CPU {summary[label]["cpu"]:.0%}'
+              + (f', median in-node p50 {summary[label]["in_node"]:.0f} us'
+                 if label == 'estimator' else ''))
     e, x = summary['echo'], summary['estimator']
     print(f'estimator/echo: p50 {x["p50"] / e["p50"]:.2f}x, p99 {x["p99"] / e["p99"]:.2f}x '
           f'(target <= 1.2x); estimator loss {x["lost"]} (target 0)')

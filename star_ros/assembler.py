@@ -193,34 +193,42 @@ class _TopicReader:
             raise plan
         return plan
 
-    def values(self, msg) -> np.ndarray:
-        """The channel values of a message; raises _Skip(reason)."""
-        out = np.empty(self.n)
+    def values(self, msg) -> list:
+        """The channel values of a message (floats, in channel order); raises _Skip(reason)."""
         try:
             if self.msgtype == JOINT_STATE:
-                names = tuple(msg.name)
-                arrays = {}
-                for f in self.fields:
-                    arr = getattr(msg, f)
-                    # rclpy: array.array('d') (zero-copy view); rosbags: ndarray; else a list
-                    arr = (np.frombuffer(arr, dtype=np.float64) if isinstance(arr, array.array)
-                           and arr.typecode == 'd' else np.asarray(arr, dtype=float))
-                    if arr.ndim != 1 or arr.shape[0] != len(names):
-                        raise _Skip('wrong_size', f'{f}: {arr.size} values for {len(names)} names')
-                    arrays[f] = arr
-                plan = self._plan(names)
-                for k, (f, i, w) in enumerate(plan):
-                    out[k] = arrays[f][i] if w is None else float(arrays[f][i] @ w)
+                out = self._joint_values(msg)
             else:
-                for k, g in enumerate(self._getters):
-                    out[k] = g(msg)
-        except _Skip:
-            raise
+                out = [g(msg) for g in self._getters]
         except (AttributeError, TypeError, ValueError) as exc:
             raise _Skip('bad_message', str(exc)) from None
-        if not math.isfinite(out.sum()):      # NaN/inf propagate into the sum
-            if not np.all(np.isfinite(out)):
+        if not math.isfinite(sum(out)):          # NaN/inf propagate into the sum
+            if not all(map(math.isfinite, out)):
                 raise _Skip('non_finite')
+        return out
+
+    def _joint_values(self, msg) -> list:
+        names = msg.name
+        columns = {}
+        for f in self.fields:
+            col = getattr(msg, f)
+            # rclpy: array.array('d') (indexed as it is); rosbags: ndarray; else a list
+            if not (isinstance(col, array.array) and col.typecode == 'd'):
+                col = np.asarray(col, dtype=float)
+                if col.ndim != 1:
+                    raise _Skip('wrong_size', f'{f}: {col.size} values for {len(names)} names')
+            if len(col) != len(names):
+                raise _Skip('wrong_size', f'{f}: {len(col)} values for {len(names)} names')
+            columns[f] = col
+        out = []
+        for f, i, w in self._plan(tuple(names)):
+            col = columns[f]
+            if w is None:
+                out.append(col[i])
+            else:
+                if not isinstance(col, np.ndarray):
+                    col = np.frombuffer(col, dtype=np.float64)
+                out.append(float(col[i] @ w))
         return out
 
 
@@ -246,13 +254,16 @@ class Assembler:
         self.n_state, self.n_action = spec.n_state, spec.n_action
         chans = [*spec.state, *spec.action]
         self._readers: dict[str, _TopicReader] = {}
-        self._slots: dict[str, np.ndarray] = {}      # topic -> positions in [state, action]
         for topic, msgtype in spec.topics.items():
             cs = [c for c in chans if c.topic == topic]
             self._readers[topic] = _TopicReader(topic, msgtype, cs, spec.projections)
-            self._slots[topic] = np.array([i for i, c in enumerate(chans) if c.topic == topic],
-                                          dtype=np.intp)
         self._buffered = [t for t in spec.topics if t != self.trigger and self._readers[t].n]
+        # A step's values come as the trigger's then each buffered topic's, in channel order;
+        # `_order` puts them into [state, action] order (None: they are in it already).
+        order = [i for t in [self.trigger, *self._buffered] if t is not None
+                 for i, c in enumerate(chans) if c.topic == t]
+        self._order = (None if order == list(range(len(chans)))
+                       else np.argsort(np.array(order, dtype=np.intp)))
         self._unwrap = np.array([i for i, c in enumerate(spec.state) if c.unwrap], dtype=np.intp)
         self.skipped: Counter = Counter()             # message reason -> count
         self.skipped_by_topic: Counter = Counter()    # (topic, reason) -> count
@@ -313,7 +324,7 @@ class Assembler:
                 return []
         self._last_stamp[topic] = st
         try:
-            values = reader.values(msg) if reader.n else np.empty(0)
+            values = reader.values(msg) if reader.n else []
             valid = True
         except _Skip as skip:
             self._count(topic, skip.reason, skip.detail)
@@ -398,7 +409,7 @@ class Assembler:
             t, tvals, ep, idx, valid = self._pending[0]
             do_force = force and (all_ or first)
             first = False
-            parts = {}
+            values = list(tvals) if tvals else []
             reason = None
             if not valid:
                 reason = f'bad_trigger:{self.trigger}'
@@ -410,14 +421,14 @@ class Assembler:
                     if status == 'missing':
                         reason = f'no_match:{topic}'
                         break
-                    parts[topic] = v
+                    values += v
             self._pending.popleft()
             self._prune(t)
             if reason is not None:
                 self.dropped_steps[reason] += 1
                 self._break = True
             else:
-                out.append(self._emit(t, tvals, parts, ep, idx))
+                out.append(self._emit(t, values, ep, idx))
             if one:
                 return
 
@@ -428,13 +439,11 @@ class Assembler:
             while len(buf) > 1 and buf[0][0] < lim:
                 buf.popleft()
 
-    def _emit(self, t, tvals, parts, ep, idx) -> Step:
-        vec = np.empty(self.n_state + self.n_action)
-        if self.trigger is not None and tvals is not None and tvals.size:
-            vec[self._slots[self.trigger]] = tvals
-        for topic, v in parts.items():
-            vec[self._slots[topic]] = v
-        state = vec[:self.n_state]
+    def _emit(self, t, values, ep, idx) -> Step:
+        vec = np.array(values, dtype=float)
+        if self._order is not None:
+            vec = vec[self._order]
+        state = vec[:self.n_state]                # views of a fresh array: not shared
         action = vec[self.n_state:]
         new = self._break or self._last_emitted_episode != ep
         if self._unwrap.size:
@@ -446,7 +455,7 @@ class Assembler:
         self._break = False
         self._last_emitted_episode = ep
         self.steps_out += 1
-        return Step(int(t), state.copy(), action.copy(), bool(new), ep, idx)
+        return Step(t, state, action, new, ep, idx)
 
     # -- reporting -----------------------------------------------------------------------
     def stats(self) -> dict:

@@ -8,6 +8,7 @@ CDR little-endian payloads and the type hashes of the Jazzy types.
 """
 from __future__ import annotations
 
+import contextlib
 import functools
 from dataclasses import dataclass
 from pathlib import Path
@@ -135,50 +136,32 @@ def describe_topics(topics: dict[str, tuple[str, int]]) -> str:
     return ', '.join(f'{t} [{mt}, {n} msgs]' for t, (mt, n) in sorted(topics.items()))
 
 
-def read_messages(path: str | Path, topics: Iterable[str] | None = None,
-                  msgtypes: dict[str, str] | None = None) -> Iterator[BagMessage]:
+def read_messages(path: str | Path, topics: Iterable[str] | None = None) -> Iterator[BagMessage]:
     """Deserialized messages of one bag (a directory, split or not) in log-time order.
 
     ``topics`` restricts the topics read; topic names are compared without their leading
-    slash, so ``joint_states`` and ``/joint_states`` are the same topic.  ``msgtypes`` maps
-    a topic to the type it must have.  A missing topic or a type mismatch raises
-    :class:`BagError` listing what the bag does contain.
+    slash, so ``joint_states`` and ``/joint_states`` are the same topic.  A missing topic
+    raises :class:`BagError` listing what the bag does contain.
     """
-    path = Path(path)
-    if not path.exists():
-        raise BagError(f'{path}: no such bag')
-    reader = _open_reader([path])
-    try:
-        available = {t: (i.msgtype, i.msgcount) for t, i in reader.topics.items()}
-        by_name = {t.lstrip('/'): t for t in available}
-        wanted = None
+    with _opened(path) as (path, reader):
+        connections = reader.connections
         if topics is not None:
-            wanted = []
+            by_name = {t.lstrip('/'): t for t in reader.topics}
             missing = [t for t in topics if t.lstrip('/') not in by_name]
             if missing:
+                available = {t: (i.msgtype, i.msgcount) for t, i in reader.topics.items()}
                 raise BagError(f'{path}: missing topic(s) {", ".join(missing)}; '
                                f'the bag contains {describe_topics(available)}')
-            wanted = [by_name[t.lstrip('/')] for t in topics]
-        for topic, expected in (msgtypes or {}).items():
-            actual = available.get(by_name.get(topic.lstrip('/'), ''), (None,))[0]
-            if actual is not None and actual != expected:
-                raise BagError(f'{path}: topic {topic} has type {actual}, expected {expected}')
-        connections = [c for c in reader.connections if wanted is None or c.topic in wanted]
-        try:
-            for connection, log_time, raw in reader.messages(connections=connections):
-                try:
-                    msg = reader.deserialize(raw, connection.msgtype)
-                except Exception as exc:
-                    raise BagError(f'{path}: message on {connection.topic} at {log_time} ns '
-                                   f'does not decode as {connection.msgtype} ({exc})') from exc
-                yield BagMessage(connection.topic.lstrip('/'), connection.msgtype,
-                                 int(log_time), msg, str(path))
-        except BagError:
-            raise
-        except Exception as exc:  # truncated sqlite/mcap files surface here
-            raise BagError(f'{path}: bag is damaged or truncated ({exc})') from exc
-    finally:
-        reader.close()
+            wanted = {by_name[t.lstrip('/')] for t in topics}
+            connections = [c for c in connections if c.topic in wanted]
+        for connection, log_time, raw in _records(path, reader, connections):
+            try:
+                msg = reader.deserialize(raw, connection.msgtype)
+            except Exception as exc:
+                raise BagError(f'{path}: message on {connection.topic} at {log_time} ns '
+                               f'does not decode as {connection.msgtype} ({exc})') from exc
+            yield BagMessage(connection.topic.lstrip('/'), connection.msgtype,
+                             int(log_time), msg, str(path))
 
 
 def read_raw(path: str | Path, topics: Iterable[str] | None = None
@@ -188,18 +171,30 @@ def read_raw(path: str | Path, topics: Iterable[str] | None = None
     For replaying a bag onto DDS exactly as recorded (rclpy publishers accept CDR bytes).
     Topic names keep their leading slash; ``topics`` are compared without it.
     """
+    with _opened(path) as (path, reader):
+        wanted = None if topics is None else {t.lstrip('/') for t in topics}
+        connections = [c for c in reader.connections
+                       if wanted is None or c.topic.lstrip('/') in wanted]
+        for connection, log_time, raw in _records(path, reader, connections):
+            yield connection.topic, connection.msgtype, int(log_time), bytes(raw)
+
+
+@contextlib.contextmanager
+def _opened(path: str | Path):
+    """``(Path, open reader)`` of an existing bag; the reader is closed on exit."""
     path = Path(path)
     if not path.exists():
         raise BagError(f'{path}: no such bag')
     reader = _open_reader([path])
     try:
-        wanted = None if topics is None else {t.lstrip('/') for t in topics}
-        connections = [c for c in reader.connections
-                       if wanted is None or c.topic.lstrip('/') in wanted]
-        try:
-            for connection, log_time, raw in reader.messages(connections=connections):
-                yield connection.topic, connection.msgtype, int(log_time), bytes(raw)
-        except Exception as exc:  # truncated sqlite/mcap files surface here
-            raise BagError(f'{path}: bag is damaged or truncated ({exc})') from exc
+        yield path, reader
     finally:
         reader.close()
+
+
+def _records(path: Path, reader, connections) -> Iterator[tuple[Any, int, bytes]]:
+    """``reader.messages`` with storage errors as :class:`BagError`."""
+    try:
+        yield from reader.messages(connections=connections)
+    except Exception as exc:  # truncated sqlite/mcap files surface here
+        raise BagError(f'{path}: bag is damaged or truncated ({exc})') from exc

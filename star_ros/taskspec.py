@@ -99,10 +99,6 @@ class TaskSpec:
         names = self.model.get('phase_names')
         return list(names) if names else None
 
-    def input_topics(self) -> dict[str, str]:
-        """Topics the assembler reads (labels excluded): ``{topic: msgtype}``."""
-        return dict(self.topics)
-
     def all_topics(self) -> dict[str, str]:
         """Topics of the spec including the label topic (what the recorder records)."""
         out = dict(self.topics)
@@ -138,11 +134,7 @@ class TaskSpec:
 
     def feature_spec(self):
         """``FeatureSpec.from_terms(features, state_names)`` of the model package."""
-        from star_ros.model import FeatureSpec
-        try:
-            return FeatureSpec.from_terms(self.features, self.state_names)
-        except Exception as exc:  # the model package validates the terms
-            raise TaskSpecError(f'{self.source}: features: {exc}') from exc
+        return _feature_spec(self.source, self.features, self.state_names)
 
 
 def resolve_spec_path(spec: 'str | Path') -> Path:
@@ -166,6 +158,15 @@ def resolve_spec_path(spec: 'str | Path') -> Path:
         if c.exists():
             return c
     return path
+
+
+def _feature_spec(source: str, features: list, state_names: list):
+    """The model package is the authority on feature terms."""
+    from star_ros.model import FeatureSpec
+    try:
+        return FeatureSpec.from_terms(features, state_names)
+    except ValueError as exc:
+        raise _err(source, 'features', str(exc)) from exc
 
 
 def _err(source: str, key: str, msg: str) -> TaskSpecError:
@@ -377,15 +378,7 @@ def _validate(data: dict, src: str) -> TaskSpec:
             if kind == 'diff' and len(names) != 2:
                 raise _err(src, f'{key}.diff', f'needs exactly two state names, not {arg!r}')
 
-    try:  # the model package is the authority on feature terms
-        from star_ros.model.features import FeatureSpec
-    except ImportError:
-        FeatureSpec = None
-    if FeatureSpec is not None:
-        try:
-            FeatureSpec.from_terms(features, state_names)
-        except ValueError as exc:
-            raise _err(src, 'features', str(exc)) from exc
+    _feature_spec(src, features, state_names)
 
     # labels
     labels = None

@@ -256,3 +256,40 @@ def test_help_without_ros():
     p = subprocess.run([PY, '-m', 'star_ros.nodes.estimator', '--help'], capture_output=True,
                        text=True, timeout=30)
     assert p.returncode == 0 and 'model_file' in p.stdout and 'phase/most_likely' in p.stdout
+
+
+@pytest.mark.filterwarnings('ignore::DeprecationWarning')   # lark, imported by rclpy
+def test_packed_outputs_are_what_rclpy_serializes():
+    """The per-step splice into pre-serialized CDR gives rclpy's own message back."""
+    import array
+    from rclpy.serialization import deserialize_message
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+    from star_ros.nodes.estimator import PackedOutput
+
+    class Pub:
+        topic_name = '/test'
+
+        def __init__(self):
+            self.sent = []
+
+        def publish(self, m):
+            self.sent.append(m)
+
+    phase = Float64MultiArray()
+    phase.layout.dim = [MultiArrayDimension(label='phase', size=3, stride=3)]
+    stamped = JointState()
+    stamped.name = ['free', 'stiction', 'sliding']
+    values = np.array([0.25, 1e-300, 0.75])
+    got = {}
+    for msg, field, stamp in ((phase, 'data', False), (stamped, 'position', True)):
+        out = PackedOutput(Pub(), msg, field, 3, stamped=stamp)
+        assert out._pieces is not None               # the splice, not the fallback, is used
+        out.publish(values.tobytes(), 1_234_000_000_567)
+        got[field] = m = deserialize_message(out.pub.sent[-1], type(msg))
+        assert getattr(m, field) == array.array('d', values.tolist())
+        with pytest.raises(ValueError):
+            out.publish(values[:2].tobytes())
+    assert got['data'].layout == phase.layout
+    assert list(got['position'].name) == stamped.name
+    assert (got['position'].header.stamp.sec, got['position'].header.stamp.nanosec) == (1234, 567)

@@ -22,12 +22,25 @@ import time
 from dataclasses import dataclass
 from typing import Any, Callable, Sequence
 
-__all__ = ['Param', 'StartupError', 'declare_parameters', 'import_msg', 'render_markdown',
-           'render_yaml', 'run_node', 'split_ros_args', 'wants_help', 'input_qos', 'output_qos']
+__all__ = ['Param', 'StartupError', 'declare_parameters', 'default_phase_names', 'import_msg',
+           'input_qos', 'one_line', 'output_qos', 'render_markdown', 'render_yaml', 'run_node',
+           'split_ros_args', 'wants_help']
 
 
 class StartupError(RuntimeError):
     """A node cannot start; the message is the one-line reason."""
+
+
+def one_line(exc) -> str:
+    """An exception's message on one line (for one-line errors and logs)."""
+    return ' '.join(str(exc).split())
+
+
+def default_phase_names(n_phases: int, *candidates) -> list[str]:
+    """The first non-empty list of candidates if it names all ``n_phases`` phases, else
+    ``phase_0 .. phase_<K-1>``."""
+    names = next((list(c) for c in candidates if c), [])
+    return names if len(names) == n_phases else [f'phase_{i}' for i in range(n_phases)]
 
 
 @dataclass(frozen=True)
@@ -177,7 +190,8 @@ def import_msg(msgtype: str):
 
 
 def input_qos(depth: int, reliability: str = 'best_effort'):
-    """Sensor-data QoS (best effort, volatile, keep last ``depth``) for inputs."""
+    """Subscription QoS: keep last ``depth``, volatile, best effort (sensor data) or
+    ``reliability='reliable'``."""
     from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy)
     return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=max(1, int(depth)),
                       reliability=(ReliabilityPolicy.RELIABLE if reliability == 'reliable'
@@ -212,7 +226,9 @@ def run_node(name: str, make_node: Callable[[], Any], argv: Sequence[str] | None
 
     ``make_node()`` may raise :class:`StartupError` (one-line reason, exit 2).  ``executor``
     is 'events' (rclpy.experimental.EventsExecutor, the cheapest) or 'single_threaded', or a
-    function of the node returning one of them (read from a parameter).
+    function of the node returning one of them (read from a parameter).  The node counts the
+    callbacks it ran in ``activity`` (the drain stops when it stays put) and may have
+    ``tick(now)`` (called from the loop with ``time.monotonic()``) and ``close()``.
     """
     argv = list(sys.argv if argv is None else argv)
     _ensure_log_dir()
@@ -251,17 +267,25 @@ def run_node(name: str, make_node: Callable[[], Any], argv: Sequence[str] | None
         # Periodic work runs from this loop (node.tick), not from rclpy timers: a timer in
         # the EventsExecutor stalls dispatch for ~0.1 s when it fires (measured: input loss at
         # 1 kHz).  spin_once returns after every event, so tick runs at least every 0.05 s.
+        # rclpy.ok() is not asked at every event (~1 us each): after an external shutdown
+        # spin_once raises (ExternalShutdownException, or RCLError from single_threaded).
         tick = getattr(node, 'tick', None)
-        while stop['sig'] is None and rclpy.ok():
-            ex.spin_once(timeout_sec=0.05)
-            if tick is not None:
-                tick(time.monotonic())
+        spin_once, monotonic = ex.spin_once, time.monotonic
+        try:
+            while stop['sig'] is None:
+                spin_once(timeout_sec=0.05)
+                if tick is not None:
+                    tick(monotonic())
+        except Exception:
+            if rclpy.ok():
+                raise
+            return 0
         # drain what is already queued (bounded), so nothing received is lost
         end = time.monotonic() + 0.5
         while time.monotonic() < end and rclpy.ok():
-            before = getattr(node, 'activity', None)
+            before = node.activity
             ex.spin_once(timeout_sec=0.02)
-            if before is not None and getattr(node, 'activity', None) == before:
+            if node.activity == before:
                 break
         return 0
     except KeyboardInterrupt:
@@ -311,12 +335,10 @@ def node_main(name: str, summary: str, table: Sequence[Param], topics: str,
     if '--markdown' in own:
         print(render_markdown(table), end='')
         return 0
-    extra = [a for a in own[1:]]
+    extra = own[1:]
     if extra:
         print(f'{name}: error: unexpected argument(s) {" ".join(extra)} (parameters go after '
               f'--ros-args: -p NAME:=VALUE; see --help)', file=sys.stderr)
         return 2
 
-    def executor(node):
-        return getattr(node, 'p', {}).get('executor', 'events')
-    return run_node(name, make_node, argv, executor=executor)
+    return run_node(name, make_node, argv, executor=lambda node: node.p['executor'])

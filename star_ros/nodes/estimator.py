@@ -18,6 +18,7 @@ from __future__ import annotations
 import array
 import math
 import os
+import struct
 import sys
 import time
 from collections import deque
@@ -26,7 +27,8 @@ from typing import Any
 
 import numpy as np
 
-from ._common import Param, StartupError, declare_parameters, node_main
+from ._common import (Param, StartupError, declare_parameters, default_phase_names, node_main,
+                      one_line)
 
 NAME = 'estimator'
 
@@ -99,11 +101,11 @@ def load_for_estimation(model_file: str, task_spec: str = '', phase_names=()) ->
     try:
         model = load_model(model_file)
     except ModelFileError as exc:
-        raise StartupError(f'model file {model_file}: {_one_line(exc)}') from None
+        raise StartupError(f'model file {model_file}: {one_line(exc)}') from None
     except Exception as exc:
         raise StartupError(f'model file {model_file}: not a star_ros model '
-                           f'({type(exc).__name__}: {_one_line(exc)})') from None
-    meta = dict(model.metadata_ or {})
+                           f'({type(exc).__name__}: {one_line(exc)})') from None
+    meta = model.metadata_
     try:
         if task_spec:
             spec = load_task_spec(task_spec)
@@ -116,7 +118,7 @@ def load_for_estimation(model_file: str, task_spec: str = '', phase_names=()) ->
                                f'set the task_spec parameter')
         spec.require_complete()
     except TaskSpecError as exc:
-        raise StartupError(_one_line(exc)) from None
+        raise StartupError(one_line(exc)) from None
     params = model.params_
     K, n, m = params.n_phases, params.n_state, params.n_action
     if (n, m) != (spec.n_state, spec.n_action):
@@ -126,10 +128,8 @@ def load_for_estimation(model_file: str, task_spec: str = '', phase_names=()) ->
         filter_step(params, filter_init(params), np.zeros(n), np.zeros(m))
     except Exception as exc:
         raise StartupError(f'model file {model_file}: the filter fails on a test step '
-                           f'({_one_line(exc)})') from None
-    names = list(phase_names) or list(meta.get('phase_names') or []) or (spec.phase_names or [])
-    if len(names) != K:
-        names = [f'phase_{i}' for i in range(K)]
+                           f'({one_line(exc)})') from None
+    names = default_phase_names(K, phase_names, meta.get('phase_names'), spec.phase_names)
     info = {'model_file': os.path.abspath(model_file), 'task': spec.task,
             'task_spec': spec_source, 'n_phases': K, 'n_state': n, 'n_action': m,
             'transitions': params.kind,
@@ -137,18 +137,75 @@ def load_for_estimation(model_file: str, task_spec: str = '', phase_names=()) ->
     return LoadedModel(model, params, spec, names, K, n, m, model_file, spec_source, info)
 
 
-def _one_line(exc) -> str:
-    return ' '.join(str(exc).split())
+_STAMP = struct.Struct('<iI')
 
 
-def _f64(a: np.ndarray) -> array.array:
-    out = array.array('d')
-    out.frombytes(np.ascontiguousarray(a, dtype=np.float64).tobytes())
-    return out
+class PackedOutput:
+    """Publishes a message whose only per-step change is one float64 sequence of fixed length
+    (and, if ``stamped``, ``header.stamp``).
+
+    rclpy serializes the message once, here; per step the new values (and stamp) are spliced
+    into those CDR bytes, which are published as a serialized message.  That skips converting
+    and serializing the unchanged rest of the message (3-6 us per publish at 1 kHz).  A round
+    trip through rclpy's deserializer checks the splice at construction; should it not give
+    the message back (an encoding this does not know), the message itself is published.
+    """
+
+    def __init__(self, pub, msg, field: str, size: int, stamped: bool = False):
+        from rclpy.serialization import deserialize_message, serialize_message
+        self.pub, self.msg, self.field, self.stamped = pub, msg, field, stamped
+        self.nbytes = 8 * size
+        probes = [_STAMP.pack(1234567891, 987654321)] if stamped else []
+        probes.append((np.arange(size) + math.pi).tobytes())
+        self._fill(probes[-1], 1234567891_987654321)
+        self._pieces = _split(bytes(serialize_message(msg)), probes)
+        if self._pieces is not None:
+            test = (-0.5 * np.arange(size) - 1.0).tobytes()
+            self._fill(test, 7_000_000_008)
+            if deserialize_message(self._pack(test, 7_000_000_008), type(msg)) != msg:
+                self._pieces = None
+
+    def _fill(self, data: bytes, stamp_ns: int) -> None:
+        setattr(self.msg, self.field, array.array('d', data))
+        if self.stamped:
+            st = self.msg.header.stamp
+            st.sec, st.nanosec = divmod(stamp_ns, 1_000_000_000)
+
+    def _pack(self, data: bytes, stamp_ns: int) -> bytes:
+        if self.stamped:
+            head, mid, tail = self._pieces
+            return head + _STAMP.pack(*divmod(stamp_ns, 1_000_000_000)) + mid + data + tail
+        head, tail = self._pieces
+        return head + data + tail
+
+    def publish(self, data: bytes, stamp_ns: int = 0) -> None:
+        """``data``: the sequence's float64 values as bytes (``ndarray.tobytes()``)."""
+        if len(data) != self.nbytes:
+            raise ValueError(f'{self.pub.topic_name}: {len(data)} bytes of values, '
+                             f'expected {self.nbytes}')
+        if self._pieces is None:
+            self._fill(data, stamp_ns)
+            self.pub.publish(self.msg)
+        else:
+            self.pub.publish(self._pack(data, stamp_ns))
+
+
+def _split(raw: bytes, probes: list) -> list | None:
+    """``raw`` cut around each probe (in order, each occurring exactly once), or None."""
+    pieces, pos = [], 0
+    for probe in probes:
+        i = raw.find(probe, pos)
+        if i < 0 or raw.count(probe) != 1:
+            return None
+        pieces.append(raw[pos:i])
+        pos = i + len(probe)
+    pieces.append(raw[pos:])
+    return pieces
 
 
 def make_node():
     from rclpy.node import Node
+    from rclpy.event_handler import PublisherEventCallbacks
     from rcl_interfaces.msg import SetParametersResult
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
     from sensor_msgs.msg import JointState
@@ -167,22 +224,26 @@ def make_node():
             self.lm = load_for_estimation(self.p['model_file'], self.p['task_spec'],
                                           self.p['phase_names'])
             oq = output_qos(self.p['output_qos_depth'])
+            # Optional outputs are computed and published only while someone subscribes;
+            # `phase` always is.  The flags follow the publishers' matched events.
+            self.want = dict.fromkeys(('stamped', 'most_likely', 'pred', 'cov'), False)
             self.pub_phase = self.create_publisher(Float64MultiArray, 'phase', oq)
-            self.pub_ml = self.create_publisher(Int32, 'phase/most_likely', oq)
-            self.pub_stamped = (self.create_publisher(JointState, 'phase/stamped', oq)
+            self.pub_ml = self._optional(Int32, 'phase/most_likely', oq, 'most_likely')
+            self.pub_stamped = (self._optional(JointState, 'phase/stamped', oq, 'stamped')
                                 if self.p['publish_stamped'] else None)
-            self.pub_pred = self.create_publisher(Float64MultiArray, 'predicted_state', oq)
-            self.pub_cov = (self.create_publisher(Float64MultiArray, 'predicted_state/covariance', oq)
+            self.pub_pred = self._optional(Float64MultiArray, 'predicted_state', oq, 'pred')
+            self.pub_cov = (self._optional(Float64MultiArray, 'predicted_state/covariance', oq,
+                                           'cov')
                             if self.p['publish_covariance'] else None)
             self.pub_diag = self.create_publisher(DiagnosticArray, 'diagnostics', oq)
             self.subs = {}
             self.counters = {'filter_errors': 0, 'non_finite_outputs': 0, 'reloads': 0,
                              'episodes': 0, 'internal_errors': 0}
+            self._last_error = ''
             self._install(self.lm)
             self.create_service(Trigger, '~/reset', self._on_reset)
             self.add_on_set_parameters_callback(self._on_params)
             self._t_diag = time.monotonic()
-            self._refresh_wanted()
             self._next_diag = self._t_diag + float(self.p['diagnostics_period'])
             self._steps_at_diag = 0
             self._skipped_at_diag = 0
@@ -190,19 +251,26 @@ def make_node():
                 f'model {self.lm.path}: K={self.lm.K} ({", ".join(self.lm.phase_names)}), '
                 f'task {self.lm.spec.task}; inputs {", ".join(self.lm.spec.topics)}')
 
+        def _optional(self, cls, topic, qos, key):
+            """A publisher whose ``want[key]`` says whether it has a subscriber."""
+            def matched(info):
+                self.want[key] = info.current_count > 0
+            pub = self.create_publisher(cls, topic, qos,
+                                        event_callbacks=PublisherEventCallbacks(matched=matched))
+            self.want[key] = pub.get_subscription_count() > 0
+            return pub
+
         # -- model / subscriptions --------------------------------------------------------
         def _install(self, lm: LoadedModel):
             self.lm = lm
             self.asm = Assembler(lm.spec, max_pending=max(1, self.p['max_pending_steps']))
             self.fs = None
-            self.k = 0
             self.steps = 0
             self.lat_us = deque(maxlen=2000)
             self.last_stamp = 0
             self.lls = deque(maxlen=2000)
-            self.last_ll = float('nan')
             self._build_messages(lm)
-            wanted = lm.spec.input_topics()
+            wanted = lm.spec.topics
             for t in list(self.subs):
                 if t not in wanted or self.subs[t][1] != wanted[t]:
                     self.destroy_subscription(self.subs.pop(t)[0])
@@ -213,17 +281,24 @@ def make_node():
                                                              self._callback(t), iq), mt)
 
         def _build_messages(self, lm):
-            self.m_phase = Float64MultiArray()
-            self.m_phase.layout.dim = [MultiArrayDimension(label='phase', size=lm.K, stride=lm.K)]
+            K, n = lm.K, lm.n
+            m_phase = Float64MultiArray()
+            m_phase.layout.dim = [MultiArrayDimension(label='phase', size=K, stride=K)]
+            self.out_phase = PackedOutput(self.pub_phase, m_phase, 'data', K)
             self.m_ml = Int32()
-            self.m_st = JointState()
-            self.m_st.name = list(lm.phase_names)
-            self.m_pred = Float64MultiArray()
-            self.m_pred.layout.dim = [MultiArrayDimension(label='state', size=lm.n, stride=lm.n)]
-            self.m_cov = Float64MultiArray()
-            self.m_cov.layout.dim = [
-                MultiArrayDimension(label='state', size=lm.n, stride=lm.n * lm.n),
-                MultiArrayDimension(label='state', size=lm.n, stride=lm.n)]
+            if self.pub_stamped is not None:
+                m_st = JointState()
+                m_st.name = list(lm.phase_names)
+                self.out_stamped = PackedOutput(self.pub_stamped, m_st, 'position', K,
+                                                stamped=True)
+            m_pred = Float64MultiArray()
+            m_pred.layout.dim = [MultiArrayDimension(label='state', size=n, stride=n)]
+            self.out_pred = PackedOutput(self.pub_pred, m_pred, 'data', n)
+            if self.pub_cov is not None:
+                m_cov = Float64MultiArray()
+                m_cov.layout.dim = [MultiArrayDimension(label='state', size=n, stride=n * n),
+                                    MultiArrayDimension(label='state', size=n, stride=n)]
+                self.out_cov = PackedOutput(self.pub_cov, m_cov, 'data', n * n)
 
         def _callback(self, topic):
             def cb(msg):
@@ -237,73 +312,57 @@ def make_node():
                     self.fs = None
                     if self.counters['internal_errors'] == 1:
                         self.get_logger().error(f'internal error on {topic}: '
-                                                f'{type(exc).__name__}: {_one_line(exc)}')
+                                                f'{type(exc).__name__}: {one_line(exc)}')
             return cb
 
         # -- per step ---------------------------------------------------------------------
         def _step(self, step, t0):
-            lm = self.lm
-            if step.new_episode or self.fs is None:
-                self.fs = filter_init(lm.params)
+            params = self.lm.params
+            fs = self.fs
+            if fs is None or step.new_episode:
+                fs = filter_init(params)
                 self.counters['episodes'] += 1
             try:
-                res = filter_step(lm.params, self.fs, step.state, step.action)
+                res = filter_step(params, fs, step.state, step.action)
             except Exception as exc:
                 self.counters['filter_errors'] += 1
-                self._last_error = _one_line(exc)
+                self._last_error = one_line(exc)
                 self.fs = None
                 return
             self.fs = res.state
             self.steps += 1
             self.last_stamp = step.stamp_ns
-            self._refresh_wanted()           # ~1 us per output: exact, no stale flags
+            want = self.want
             post = res.phase_posterior
             if post is not None:
-                post = np.asarray(post, dtype=float)
-                if post.shape != (lm.K,) or not math.isfinite(post.sum()):
+                # the posterior lies in [0, 1]: its sum is finite unless a value is not
+                if not math.isfinite(sum(post.tolist())):
                     self.counters['non_finite_outputs'] += 1
                     self.fs = None          # restart the filter rather than carry NaN along
                     return
-                data = _f64(post)
-                self.m_phase.data = data
-                self.pub_phase.publish(self.m_phase)
-                if self.want['stamped']:
-                    st = self.m_st.header.stamp
-                    st.sec, st.nanosec = divmod(step.stamp_ns, 1_000_000_000)
-                    self.m_st.position = data
-                    self.pub_stamped.publish(self.m_st)
-                if self.want['most_likely']:
+                data = post.tobytes()
+                self.out_phase.publish(data)
+                if want['stamped']:
+                    self.out_stamped.publish(data, step.stamp_ns)
+                if want['most_likely']:
                     self.m_ml.data = int(post.argmax())
                     self.pub_ml.publish(self.m_ml)
                 ll = float(res.log_likelihood)
                 if math.isfinite(ll):
-                    self.last_ll = ll
                     self.lls.append(ll)
-            if self.want['pred']:
-                mean = np.asarray(res.predicted_mean, dtype=float)
+            if want['pred']:
+                mean = res.predicted_mean
                 if math.isfinite(mean.sum()):
-                    self.m_pred.data = _f64(mean)
-                    self.pub_pred.publish(self.m_pred)
+                    self.out_pred.publish(mean.tobytes())
                 else:
                     self.counters['non_finite_outputs'] += 1
-            if self.want['cov']:
-                cov = np.asarray(res.predicted_cov, dtype=float)
+            if want['cov']:
+                cov = res.predicted_cov
                 if math.isfinite(cov.sum()):
-                    self.m_cov.data = _f64(cov.reshape(-1))
-                    self.pub_cov.publish(self.m_cov)
+                    self.out_cov.publish(cov.tobytes())
                 else:
                     self.counters['non_finite_outputs'] += 1
             self.lat_us.append((time.perf_counter_ns() - t0) / 1e3)
-
-        def _refresh_wanted(self):
-            """Optional outputs are computed and published only while someone subscribes;
-            `phase` always is."""
-            self.want = {
-                'stamped': self.pub_stamped is not None and self.pub_stamped.get_subscription_count() > 0,
-                'most_likely': self.pub_ml.get_subscription_count() > 0,
-                'pred': self.pub_pred.get_subscription_count() > 0,
-                'cov': self.pub_cov is not None and self.pub_cov.get_subscription_count() > 0,
-            }
 
         # -- services / parameters --------------------------------------------------------
         def _on_reset(self, request, response):
@@ -355,7 +414,7 @@ def make_node():
             now_ns = self.get_clock().now().nanoseconds
             if self.last_stamp and now_ns:
                 kv.append(('stamp_age_ms_last', f'{(now_ns - self.last_stamp) / 1e6:.2f}'))
-            kv += [('log_likelihood_last', f'{self.last_ll:.6g}'),
+            kv += [('log_likelihood_last', f'{self.lls[-1]:.6g}' if self.lls else 'nan'),
                    ('log_likelihood_mean', f'{np.mean(self.lls):.6g}' if self.lls else 'nan')]
             for reason, n in sorted(self.asm.skipped.items()):
                 kv.append((f'skipped_{reason}', n))
@@ -372,7 +431,7 @@ def make_node():
             if hints:
                 kv.append(('hints', '; '.join(hints)))
             if self.counters['filter_errors'] or self.counters['internal_errors']:
-                level, msg = DiagnosticStatus.ERROR, f'filter errors: {getattr(self, "_last_error", "")}'
+                level, msg = DiagnosticStatus.ERROR, f'filter errors: {self._last_error}'
             elif new_skips:
                 level, msg = DiagnosticStatus.WARN, f'{new_skips} messages/steps skipped in the last period'
             elif self.steps == 0:

@@ -47,11 +47,11 @@ TOPICS = 'Topics: subscribes to the configured ones (raw); publishes nothing.'
 
 def make_node():
     from rclpy.node import Node
-    from rclpy.qos import QoSProfile, ReliabilityPolicy, HistoryPolicy, DurabilityPolicy
+    from rclpy.qos import ReliabilityPolicy
 
     from star_ros import bagio
     from star_ros.taskspec import TaskSpecError, load_task_spec
-    from ._common import import_msg
+    from ._common import import_msg, input_qos
 
     class RecorderNode(Node):
         def __init__(self):
@@ -84,7 +84,7 @@ def make_node():
                 raise StartupError(str(exc)) from None
             self.output = out
             self.subs = {}
-            self.pending = {t: mt for t, mt in wanted.items()}
+            self.pending = dict(wanted)
             self._subscribe_known()
             self._next_discovery = 0.0
             self.get_logger().info(f'recording {", ".join(self.resolved.values())} to {out} '
@@ -102,10 +102,7 @@ def make_node():
                 rel = 'reliable' if infos and all(
                     i.qos_profile.reliability == ReliabilityPolicy.RELIABLE for i in infos) \
                     else 'best_effort'
-            return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=max(1, self.p['qos_depth']),
-                              reliability=(ReliabilityPolicy.RELIABLE if rel == 'reliable'
-                                           else ReliabilityPolicy.BEST_EFFORT),
-                              durability=DurabilityPolicy.VOLATILE)
+            return input_qos(self.p['qos_depth'], rel)
 
         def _subscribe_known(self):
             for t, mt in list(self.pending.items()):

@@ -114,24 +114,21 @@ def make_node():
     from rclpy.node import Node
 
     from ._common import import_msg, input_qos, output_qos
-    from ..sim.dataset import episode_rng, get_task, policy_view
+    from ..assembler import stamp_of
+    from ..sim.dataset import FIRST_STAMP_NS, STEP_NS, episode_rng, get_task, policy_view
     from ..sim.messages import TOPICS, MessageFactory
-    from ..sim.policy import make_policy
+    from ..sim.policy import DEFAULT_MAX_STEPS, ZERO_ACTION, make_policy
     from ..sim.scene import MODEL_DT
     from ..sim.tasks import ACTION_NAMES
+
+    wait = object()         # no action yet: the external controller has not answered
 
     class _SimNode(Node):
         def __init__(self):
             super().__init__(NAME)
             self.p = _declare(self, PARAMS)
             self.task = get_task(self.p['task'])
-            classes = {}
-            for t in ['builtin_interfaces/msg/Time', 'std_msgs/msg/Header', 'std_msgs/msg/Int32',
-                      'sensor_msgs/msg/JointState', 'geometry_msgs/msg/PoseStamped',
-                      'geometry_msgs/msg/Pose', 'geometry_msgs/msg/Point',
-                      'geometry_msgs/msg/Quaternion', 'rosgraph_msgs/msg/Clock']:
-                classes[t] = import_msg(t)
-            self.f = MessageFactory(classes, lambda x: [float(v) for v in x])
+            self.f = MessageFactory.from_loader(import_msg, lambda x: [float(v) for v in x])
             qos = output_qos(self.p['qos_depth'])
             self.external = self.p['controller'] == 'external'
             self.pubs = {}
@@ -147,8 +144,8 @@ def make_node():
                                          self._on_command, input_qos(self.p['qos_depth'],
                                                                      'reliable'))
             self.action_names = list(ACTION_NAMES[self.p['task']])
-            self.step_ns = int(round(MODEL_DT * 1e9))
-            self.clock_ns = 1_000_000_000
+            self.max_steps = self.p['max_steps'] or DEFAULT_MAX_STEPS[self.p['task']]
+            self.clock_ns = FIRST_STAMP_NS
             self.episode = 0
             self.activity = 0
             self.stats = {'episodes': 0, 'steps': 0, 'command_timeouts': 0, 'stale_commands': 0}
@@ -185,9 +182,7 @@ def make_node():
         def _start_episode(self):
             self.rng = episode_rng(self.p['seed'], self.episode)
             self.info = self.task.reset(self.rng)
-            max_steps = self.p['max_steps'] or None
-            self.policy = make_policy(self.p['task'], self.rng, max_steps)
-            self.max_steps = max_steps or (30 if self.p['task'] == 'push' else 80)
+            self.policy = make_policy(self.p['task'], self.rng, self.max_steps)
             self.k = 0
             self.waiting_since = None
             self.get_logger().info(f'episode {self.episode} (seed {self.p["seed"]}): '
@@ -201,66 +196,71 @@ def make_node():
                 self._tick()          # act at once; the next state waits for the next tick
 
         def _publish_state(self):
+            """State s_k: the clock and the sensor topics; then wait for its action."""
             t = self.clock_ns
             self.pubs['clock'].publish(self.f.clock(t))
             self.obs = self.task.observe()
             for topic, msg in self.f.state_messages(t, self.obs):
                 self.pubs[topic].publish(msg)
+            self.last_command = None
+            self.waiting_since = time.monotonic()
 
         def _external_action(self):
-            msg = self.last_command
-            if msg is None:
+            """The external controller's answer to the current state, ``wait``, or None at
+            the end of the episode."""
+            if self.k >= self.max_steps:
                 return None
-            self.last_command = None
-            stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
-            if 0 < stamp < self.clock_ns:
-                self.stats['stale_commands'] += 1     # answers an earlier state: ignored
-                return None
-            values = dict(zip(msg.name, msg.position))
-            return tuple(float(values.get(n, 0.0)) for n in self.action_names)
+            msg, self.last_command = self.last_command, None
+            if msg is not None:
+                if 0 < stamp_of(msg) < self.clock_ns:
+                    self.stats['stale_commands'] += 1     # answers an earlier state: ignored
+                else:
+                    values = dict(zip(msg.name, msg.position))
+                    return tuple(float(values.get(n, 0.0)) for n in self.action_names)
+            if time.monotonic() - self.waiting_since < self.p['command_timeout']:
+                return wait
+            self.stats['command_timeouts'] += 1
+            return ZERO_ACTION
+
+        def _policy_action(self):
+            """The exploration policy's action (published on ``command``), None at the end."""
+            action = self.policy(self.k, policy_view(self.task, self.obs))
+            self.pubs['command'].publish(
+                self.f.command(self.clock_ns, self.action_names,
+                               ZERO_ACTION if action is None else action))
+            return action
 
         def _tick(self):
             if self.waiting_since is None:
-                # a new state s_k
                 self._publish_state()
-                self.last_command = None
-                self.waiting_since = time.monotonic()
                 if self.external:
-                    return
-            if self.external:
-                if self.k >= self.max_steps:
-                    action = None
-                else:
-                    action = self._external_action()
-                    if action is None:
-                        if time.monotonic() - self.waiting_since < self.p['command_timeout']:
-                            return
-                        self.stats['command_timeouts'] += 1
-                        action = (0.0, 0.0)
-            else:
-                action = self.policy(self.k, policy_view(self.task, self.obs))
-                cmd = action if action is not None else (0.0, 0.0)
-                self.pubs['command'].publish(self.f.command(self.clock_ns, self.action_names, cmd))
+                    return              # the answer comes with a command (or the timeout)
+            action = self._external_action() if self.external else self._policy_action()
+            if action is wait:
+                return
             self.waiting_since = None
             if action is None:          # the episode ends with its last state (zero command)
-                self.stats['episodes'] += 1
-                self.episode += 1
-                if self.p['episodes'] and self.episode >= self.p['episodes']:
-                    self.get_logger().info(f'done: {self.stats}')
-                    self.timer.cancel()
-                    # linger a little so that subscribers get the last messages, then exit
-                    self.create_timer(EXIT_LINGER, self._exit)
-                    return
-                self.clock_ns += self.step_ns + int(round(self.p['episode_gap'] * 1e9))
-                self._start_episode()
+                self._end_episode()
                 return
             res = self.task.apply(action)
             self.k += 1
             self.stats['steps'] += 1
-            self.clock_ns += self.step_ns
+            self.clock_ns += STEP_NS
             if 'true_phase' in self.pubs:
                 self.pubs['true_phase'].publish(self.f.int32(res.phase))
             self.activity += 1
+
+        def _end_episode(self):
+            self.stats['episodes'] += 1
+            self.episode += 1
+            if self.p['episodes'] and self.episode >= self.p['episodes']:
+                self.get_logger().info(f'done: {self.stats}')
+                self.timer.cancel()
+                # linger a little so that subscribers get the last messages, then exit
+                self.create_timer(EXIT_LINGER, self._exit)
+                return
+            self.clock_ns += STEP_NS + int(round(self.p['episode_gap'] * 1e9))
+            self._start_episode()
 
         def _exit(self):
             raise SystemExit(0)

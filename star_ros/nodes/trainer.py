@@ -19,6 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ._common import default_phase_names, one_line
+
 NAME = 'trainer'
 
 
@@ -148,7 +150,7 @@ def _run(args) -> int:
         spec = load_task_spec(args.task)
         spec.require_complete()
     except TaskSpecError as exc:
-        raise TrainerError(' '.join(str(exc).split())) from None
+        raise TrainerError(one_line(exc)) from None
     out = Path(args.out)
     if out.parent and not out.parent.exists():
         raise TrainerError(f'{out.parent}: no such directory for --out')
@@ -158,7 +160,7 @@ def _run(args) -> int:
         try:
             res = load_bag(b, spec, min_transitions=args.min_transitions)
         except bagio.BagError as exc:
-            raise TrainerError(' '.join(str(exc).split())) from None
+            raise TrainerError(one_line(exc)) from None
         trajs.extend(res.episodes)
         per_bag.append({'bag': str(Path(b).resolve()), 'episodes': len(res.episodes),
                         'transitions': int(sum(e.T for e in res.episodes)),
@@ -182,12 +184,9 @@ def _run(args) -> int:
                            f'for {K} phases')
     dynamics = args.dynamics or spec.model.get('dynamics', 'b_only')
     transitions = 'arhmm' if args.baseline == 'arhmm' else spec.model.get('transitions', 'star')
-    if args.phase_names:
-        names = [s.strip() for s in args.phase_names.split(',')]
-    else:
-        names = spec.phase_names or []
-    if len(names) != K:
-        names = [f'phase_{i}' for i in range(K)]
+    names = default_phase_names(
+        K, args.phase_names and [s.strip() for s in args.phase_names.split(',')],
+        spec.phase_names)
 
     from star_ros.model import StarModel, save_model
     from star_ros.model.model import permute_phases
@@ -233,7 +232,7 @@ def _run(args) -> int:
         'em_iterations': len(hist),
         'fit_seconds': round(fit_s, 3),
         'created': datetime.datetime.now(datetime.timezone.utc).isoformat(timespec='seconds'),
-        'trainer_args': {k: v for k, v in vars(args).items()},
+        'trainer_args': dict(vars(args)),
     }
     save_model(out, model, metadata=json.loads(json.dumps(metadata, default=str)))
     report(model, spec, trajs, names)

@@ -19,9 +19,9 @@ import numpy as np
 
 from . import hand as H
 from .messages import TOPICS, MessageFactory
-from .policy import make_policy
+from .policy import ZERO_ACTION, make_policy
 from .scene import MODEL_DT
-from .tasks import PHASE_NAMES, TASKS, Observation, Task, make_task
+from .tasks import ACTION_NAMES, PHASE_NAMES, TASKS, Observation, Task, make_task
 
 STEP_NS = int(round(MODEL_DT * 1e9))
 EPISODE_SLOT_NS = 60 * 1_000_000_000
@@ -32,8 +32,6 @@ _TASKS: dict[str, Task] = {}
 
 def get_task(name: str) -> Task:
     """The process-wide task (one pybullet client per task, reused across episodes)."""
-    if name not in TASKS:
-        raise ValueError(f'unknown task {name!r}; expected one of {TASKS}')
     if name not in _TASKS:
         _TASKS[name] = make_task(name)
     return _TASKS[name]
@@ -43,12 +41,14 @@ def episode_rng(seed: int, index: int) -> np.random.Generator:
     return np.random.default_rng([int(seed), int(index)])
 
 
+_EIG = H.eigengrasp_vector('right')
+
+
 def policy_view(task: Task, obs: Observation) -> dict:
-    """The observed quantities the exploration policy may use."""
-    eig = H.eigengrasp_vector('right')
-    return dict(synergy_torque=float(eig @ obs.finger_torque[15:]),
-                synergy=float(eig @ obs.joint_position[29:44]),
-                synergy_desired=float(eig @ obs.finger_desired[15:]))
+    """The observed quantities the exploration policy may use (right hand synergy)."""
+    return dict(synergy_torque=float(_EIG @ obs.finger_torque[15:]),
+                synergy=float(_EIG @ obs.joint_position[29:44]),
+                synergy_desired=float(_EIG @ obs.finger_desired[15:]))
 
 
 @dataclass
@@ -72,7 +72,7 @@ def run_episode(task: Task, rng: np.random.Generator, max_steps: int | None = No
         rec.observations.append(obs)
         action = policy(k, policy_view(task, obs))
         if action is None:
-            rec.actions.append((0.0, 0.0))
+            rec.actions.append(ZERO_ACTION)
             break
         rec.actions.append(tuple(float(a) for a in action))
         res = task.apply(action)
@@ -91,7 +91,7 @@ def write_episode_bag(path: str | Path, rec: EpisodeRecord, t0_ns: int,
     with BagWriter(path, storage=storage) as bag:
         for topic in names:
             bag.add_topic('/' + topic, TOPICS[topic])
-        action_names = list(task_action_names(rec.task))
+        action_names = list(ACTION_NAMES[rec.task])
         for k, (obs, action) in enumerate(zip(rec.observations, rec.actions)):
             t = t0_ns + k * STEP_NS
             bag.write('/clock', t, factory.clock(t))
@@ -102,11 +102,6 @@ def write_episode_bag(path: str | Path, rec: EpisodeRecord, t0_ns: int,
                 # published after the physics step, i.e. at sim time t_{k+1}
                 bag.write('/true_phase', t + STEP_NS, factory.int32(rec.phases[k]))
     return path
-
-
-def task_action_names(task: str):
-    from .tasks import ACTION_NAMES
-    return ACTION_NAMES[task]
 
 
 def _jsonable(x):
@@ -138,6 +133,13 @@ def _write_one(job) -> dict:
 
 def _worker_init():
     _TASKS.clear()      # a forked worker builds its own physics client
+
+
+def _preload():
+    """Import what every bag needs once, before forking (~0.1 s per worker otherwise)."""
+    from .. import bagio
+    bagio.typestore()
+    import rosbags.rosbag2  # noqa: F401
 
 
 def default_workers(n_episodes: int) -> int:
@@ -173,6 +175,7 @@ def write_dataset(outdir: str | Path, task: str, n_episodes: int, seed: int = 0,
     # fork only from a single-threaded process (forking a process with threads, e.g. an
     # rclpy executor, can deadlock the child); otherwise simulate here, one after the other
     if workers > 1 and 'fork' in mp.get_all_start_methods() and threading.active_count() == 1:
+        _preload()
         with mp.get_context('fork').Pool(workers, initializer=_worker_init) as pool:
             entries = pool.map(_write_one, jobs, chunksize=1)
     else:

@@ -12,7 +12,7 @@ from typing import Any, Callable
 import numpy as np
 
 from . import hand as H
-from .tasks import Observation, finger_names_both
+from .tasks import Observation
 
 # relative topic name -> message type (the bags store '/' + name)
 TOPICS = {
@@ -29,8 +29,13 @@ TOPICS = {
 STATE_TOPICS = ('joint_states', 'desired_joint_states', 'finger_torques', 'hand_pose',
                 'desired_hand_pose', 'marker_pose')
 FRAME = 'world'
+# the message classes the factory builds (the ones of TOPICS and their fields)
+MESSAGE_TYPES = ('builtin_interfaces/msg/Time', 'std_msgs/msg/Header', 'std_msgs/msg/Int32',
+                 'sensor_msgs/msg/JointState', 'geometry_msgs/msg/PoseStamped',
+                 'geometry_msgs/msg/Pose', 'geometry_msgs/msg/Point',
+                 'geometry_msgs/msg/Quaternion', 'rosgraph_msgs/msg/Clock')
 JOINT_NAMES = H.all_joint_names()
-FINGER_NAMES = finger_names_both()
+FINGER_NAMES = H.finger_joint_names('left') + H.finger_joint_names('right')
 
 
 class MessageFactory:
@@ -41,15 +46,16 @@ class MessageFactory:
         self.array = array
 
     @classmethod
+    def from_loader(cls, load: Callable[[str], Any], array: Callable[[Any], Any]
+                    ) -> 'MessageFactory':
+        """Classes from ``load(type name)``, e.g. ``nodes._common.import_msg`` for rclpy."""
+        return cls({n: load(n) for n in MESSAGE_TYPES}, array)
+
+    @classmethod
     def rosbags(cls) -> 'MessageFactory':
         from ..bagio import typestore
-        types = typestore().types
-        names = ['builtin_interfaces/msg/Time', 'std_msgs/msg/Header', 'std_msgs/msg/Int32',
-                 'sensor_msgs/msg/JointState', 'geometry_msgs/msg/PoseStamped',
-                 'geometry_msgs/msg/Pose', 'geometry_msgs/msg/Point',
-                 'geometry_msgs/msg/Quaternion', 'rosgraph_msgs/msg/Clock']
-        return cls({n: types[n] for n in names},
-                   lambda x: np.asarray(x, dtype=np.float64).copy())
+        return cls.from_loader(typestore().types.__getitem__,
+                               lambda x: np.asarray(x, dtype=np.float64).copy())
 
     def time(self, stamp_ns: int):
         return self.c['builtin_interfaces/msg/Time'](sec=int(stamp_ns // 1_000_000_000),

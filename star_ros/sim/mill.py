@@ -124,7 +124,6 @@ class MillTask(Task):
         self.sigma_d = sigma0
         self.yaw_d = yaw0
         self.settle()
-        self.k = 0
         return dict(cap_friction=self.cap_friction, cap_lateral_friction=self.cap_mu,
                     finger_stiffness=kf, yaw0=yaw0, cap_angle0=cap0, sigma0=sigma0,
                     body_mass=body_mass, cap_mass=cap_mass)
@@ -143,16 +142,16 @@ class MillTask(Task):
         """(in contact, friction torque capacity sum mu N_i r_i about the mill axis)."""
         sc = self.scene
         right = sc.arms['right']
-        cs = sc.contacts(right.body, self.mill, right.links)
-        cap_xy = np.asarray(self.marker_pose()[0][:2])
-        mu = self.cap_mu * 1.0
-        capacity = 0.0
-        for c in cs:
-            if c[4] != 0:
+        mu = self.cap_mu * 1.0          # cap surface x finger surface (1.0)
+        # the cap pose first: its forward kinematics refreshes the contact points' positions
+        cap_xy = np.array(self.marker_pose()[0][:2])
+        capacity, touching = 0.0, False
+        for c in sc.contacts(right.body, self.mill, right.links):
+            if c[4] != 0:               # link 0 of the mill is the cap
                 continue
-            r = float(np.linalg.norm(np.asarray(c[6][:2]) - cap_xy))
-            capacity += mu * c[9] * r
-        touching = any(c[4] == 0 for c in cs)
+            d = np.array(c[6][:2]) - cap_xy
+            capacity += mu * c[9] * math.sqrt(d.dot(d))      # lever arm = np.linalg.norm(d)
+            touching = True
         return touching, capacity
 
     def apply(self, action) -> StepResult:
@@ -164,7 +163,7 @@ class MillTask(Task):
         q_d = np.clip(self.sigma_d * self.eig, H.FINGER_LIMITS[0], H.FINGER_LIMITS[1])
         orn = quat_mul(quat_from_axis_angle((0, 0, 1), self.yaw_d), DOWN_ORN)
         right.plan(right.x1, orn, q_d)
-        left.plan(left.x1, left.o1, left.f1)
+        left.keep()
         cap0 = self.cap_angle()
         hand_yaw0 = yaw_of(right.orn)
         stats = dict(touch=0, capacity=0.0)
@@ -193,7 +192,6 @@ class MillTask(Task):
                 phase = 2
             elif ratio < 0.2 and phase == 2:
                 phase = 1
-        self.k += 1
         return StepResult(phase, dict(capacity=mean_capacity, touch=stats['touch'],
                                       cap_turned=dcap, hand_turned=dhand,
                                       cap_friction=self.cap_friction))

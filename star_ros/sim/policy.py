@@ -11,6 +11,11 @@ from __future__ import annotations
 
 import numpy as np
 
+# transitions per episode at the most: push episodes have exactly this many, mill episodes
+# end when the hand has released the cap
+DEFAULT_MAX_STEPS = {'push': 30, 'mill': 80}
+ZERO_ACTION = (0.0, 0.0)     # the command after the last state of an episode: the robot holds
+
 
 class PushPolicy:
     def __init__(self, rng: np.random.Generator, n_steps: int = 30, step=0.01):
@@ -103,6 +108,7 @@ class MillPolicy:
 
 
 def make_policy(task: str, rng: np.random.Generator, n_steps: int | None = None):
+    n_steps = n_steps or DEFAULT_MAX_STEPS[task]
     if task == 'push':
-        return PushPolicy(rng, n_steps or 30)
-    return MillPolicy(rng, n_steps or 80)
+        return PushPolicy(rng, n_steps)
+    return MillPolicy(rng, n_steps)

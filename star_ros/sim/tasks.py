@@ -14,7 +14,8 @@ import pybullet as p
 from scipy.spatial.transform import Rotation
 
 from . import hand as H
-from .scene import SUBSTEPS, ImpedanceGains, Scene, quat_from_axis_angle, quat_mul
+from .scene import (N_ARM, N_DOF, SUBSTEPS, ImpedanceGains, Scene, quat_from_axis_angle,
+                    quat_mul)
 
 TASKS = ('push', 'mill')
 ACTION_NAMES = {'push': ('push_dx', 'push_dy'), 'mill': ('synergy_delta', 'wrist_rotation')}
@@ -54,13 +55,8 @@ class StepResult:
     info: dict = field(default_factory=dict)
 
 
-def finger_names_both() -> list[str]:
-    return H.finger_joint_names('left') + H.finger_joint_names('right')
-
-
 class Task:
     name = ''
-    n_steps_default = 30
 
     def __init__(self, scene: Scene | None = None, **overrides):
         self.scene = scene or Scene()
@@ -80,6 +76,8 @@ class Task:
         for k, body in enumerate(self._free_bodies()):
             p.resetBasePositionAndOrientation(body, [50.0 + 5 * k, 50.0, 50.0], [0, 0, 0, 1],
                                               physicsClientId=cid)
+        # one joint at a time (a batched reset leaves the broadphase in another state, and the
+        # order of getContactPoints in the next episode would depend on the episode before)
         for arm in self.scene.arms.values():
             for j in arm.dofs:
                 p.resetJointState(arm.body, j, 0.0, 0.0, physicsClientId=cid)
@@ -99,19 +97,12 @@ class Task:
 
     def observe(self) -> Observation:
         sc = self.scene
-        pos, vel, eff, fdes, ftau = [], [], [], [], []
-        for side in H.SIDES:
-            arm = sc.arms[side]
-            order = arm.arm_idx + arm.finger_idx
-            pos.append(arm.q[order])
-            vel.append(arm.qd[order])
-            eff.append(arm.tau[order] if arm.tau is not None else np.zeros(22))
-            fdes.append(arm.f1)
-            ftau.append(arm.tau[arm.finger_idx] if arm.tau is not None else np.zeros(15))
+        arms = [sc.arms[side] for side in H.SIDES]     # joint_states order: left, right
+        eff = np.array([t for arm in arms for t in (arm.tau or [0.0] * N_DOF)])
+        ftau = np.concatenate([eff[N_ARM:N_DOF], eff[N_DOF + N_ARM:]])
         right = sc.arms['right']
         hand = (tuple(right.x), tuple(right.orn))
         marker = self.marker_pose()
-        eff, ftau = np.concatenate(eff), np.concatenate(ftau)
         hand_m, marker_m = hand, marker
         nz = self.params['noise']
         rng = getattr(self, '_noise_rng', None)
@@ -127,8 +118,9 @@ class Task:
             ftau = ftau + tau_noise
             eff[7:22] += tau_noise[:15]
             eff[29:44] += tau_noise[15:]
-        return Observation(np.concatenate(pos), np.concatenate(vel), eff,
-                           np.concatenate(fdes), ftau, hand_m,
+        return Observation(np.concatenate([arm.q for arm in arms]),
+                           np.concatenate([arm.qd for arm in arms]), eff,
+                           np.concatenate([arm.f1 for arm in arms]), ftau, hand_m,
                            (tuple(right.x1), tuple(right.o1)), marker_m,
                            hand_pose_true=hand, marker_pose_true=marker)
 
@@ -147,7 +139,7 @@ class PushTask(Task):
     """Right hand pushes a filled box along +x; phases free -> stiction -> sliding."""
     name = 'push'
     DEFAULTS = dict(
-        n_steps=30, step_dx=0.01,
+        step_dx=0.01,                       # m, set-point advance per step in the pre-roll
         box_half=(0.10, 0.10, 0.09),        # m
         push_height=0.10,                   # m above the table (palm centre)
         box_mass=(3.0, 4.0),                # kg, uniform
@@ -200,10 +192,8 @@ class PushTask(Task):
         right, left = sc.arms['right'], sc.arms['left']
         for _ in range(n_pre):
             right.plan(right.x1 + np.array([prm['step_dx'], 0.0, 0.0]), right.o1, right.f1)
-            left.plan(left.x1, left.o1, left.f1)
+            left.keep()
             self.settle()
-        self.k = 0
-        self.contact_seen = False
         return dict(box_mass=mass, box_friction=mu, hand_start_x=x0, gap=gap, box_dy=dy,
                     box_start=box_pos)
 
@@ -219,8 +209,7 @@ class PushTask(Task):
         right = sc.arms['right']
         dx, dy = float(action[0]), float(action[1])
         right.plan(right.x1 + np.array([dx, dy, 0.0]), right.o1, right.f1)
-        left = sc.arms['left']
-        left.plan(left.x1, left.o1, left.f1)
+        sc.arms['left'].keep()
         box0 = np.array(self.marker_pose()[0])
         hand0 = right.x.copy()
         samples = [0, 0]          # contact samples, samples
@@ -243,7 +232,6 @@ class PushTask(Task):
             phase = 1
         else:
             phase = 0
-        self.k += 1
         return StepResult(phase, dict(box_moved=moved, hand_moved=float(np.linalg.norm(right.x - hand0)),
                                       contact_fraction=contact_fraction))
 
