@@ -145,8 +145,9 @@ def declare_parameters(node, table: Sequence[Param]) -> dict:
     from rclpy.parameter import Parameter
     values = {}
     for p in table:
+        # dynamic typing lets a double take an integer (`-p real_time_factor:=2`)
         desc = ParameterDescriptor(name=p.name, type=_PTYPE[p.type], description=p.description,
-                                   read_only=p.read_only,
+                                   read_only=p.read_only, dynamic_typing=p.type == 'double',
                                    additional_constraints=(f'one of {", ".join(p.choices)}'
                                                            if p.choices else ''))
         try:
@@ -165,6 +166,10 @@ def declare_parameters(node, table: Sequence[Param]) -> dict:
             raise StartupError(f'parameter {p.name} ({p.type}): {exc}') from exc
         if p.type.endswith('_array'):
             v = list(v) if v is not None else []
+        if p.type == 'double':
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                raise StartupError(f'parameter {p.name} (double): {v!r} is not a number')
+            v = float(v)
         values[p.name] = v
         err = check_value(p, v)
         if err:
@@ -175,7 +180,7 @@ def declare_parameters(node, table: Sequence[Param]) -> dict:
 def check_value(p: Param, v) -> str | None:
     if p.choices and v not in p.choices:
         return f'parameter {p.name}: {v!r} is not one of {", ".join(map(str, p.choices))}'
-    if p.type == 'int' and isinstance(v, int) and v < 0:
+    if p.type in ('int', 'double') and isinstance(v, (int, float)) and v < 0:
         return f'parameter {p.name}: must be >= 0, not {v}'
     return None
 

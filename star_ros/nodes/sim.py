@@ -21,7 +21,7 @@ import argparse
 import sys
 import time
 
-from ._common import Param, StartupError, node_main
+from ._common import Param, StartupError, declare_parameters, node_main
 
 NAME = 'sim'
 EXIT_LINGER = 1.0     # s of wall time between the last message and the exit (episodes > 0)
@@ -77,38 +77,6 @@ K~1 N m/rad D=0.02 N m s/rad; push box 3-4 kg, box-table friction 0.45-0.6; mill
 0.12-0.2 N m, cap surface friction 0.8-1.0."""
 
 
-def _declare(node, table) -> dict:
-    """Declare the table's parameters (as ``_common.declare_parameters`` does), except that
-    doubles accept integers too (``-p real_time_factor:=0``)."""
-    from rcl_interfaces.msg import ParameterDescriptor
-
-    from ._common import _PTYPE, check_value
-    values = {}
-    for p in table:
-        desc = ParameterDescriptor(name=p.name, type=_PTYPE[p.type], description=p.description,
-                                   read_only=p.read_only, dynamic_typing=p.type == 'double',
-                                   additional_constraints=(f'one of {", ".join(p.choices)}'
-                                                           if p.choices else ''))
-        try:
-            node.declare_parameter(p.name, p.default, desc)
-            v = node.get_parameter(p.name).value
-            if p.type.endswith('_array'):
-                v = list(v or [])
-        except Exception as exc:  # e.g. -p name:=value of the wrong type
-            raise StartupError(f'parameter {p.name} ({p.type}): {exc}') from exc
-        if p.type == 'double':
-            if isinstance(v, bool) or not isinstance(v, (int, float)):
-                raise StartupError(f'parameter {p.name} (double): {v!r} is not a number')
-            v = float(v)
-        err = check_value(p, v)
-        if err:
-            raise StartupError(err)
-        if p.type == 'double' and v < 0:
-            raise StartupError(f'parameter {p.name}: must be >= 0, not {v}')
-        values[p.name] = v
-    return values
-
-
 def make_node():
     """The rclpy node (built here so that importing this module never imports rclpy)."""
     from rclpy.node import Node
@@ -126,7 +94,7 @@ def make_node():
     class _SimNode(Node):
         def __init__(self):
             super().__init__(NAME)
-            self.p = _declare(self, PARAMS)
+            self.p = declare_parameters(self, PARAMS)
             self.task = get_task(self.p['task'])
             self.f = MessageFactory.from_loader(import_msg, lambda x: [float(v) for v in x])
             qos = output_qos(self.p['qos_depth'])
