@@ -163,6 +163,11 @@ def test_refuses_truncated_corrupt_and_foreign_files(tmp_path, fitted):
     np.savez(plain, A=np.zeros(3))
     with pytest.raises(ModelFileError, match='not a star_ros model file'):
         load_model(plain)
+    text = tmp_path / 'notes.npz'
+    text.write_text('this is not a model')
+    with pytest.raises(ModelFileError, match=r'notes\.npz: .*not an \.npz archive') as info:
+        load_model(text)
+    assert 'allow_pickle' not in str(info.value)      # never advise loading unsafely
     pickled = tmp_path / 'pickle.npz'
     with open(pickled, 'wb') as f:
         np.savez(f, __metadata__=np.array([{'a': 1}], dtype=object))

@@ -438,3 +438,24 @@ def test_raw_transition_weights_give_the_same_probabilities(fitted_star, star_da
     z0 = W0r @ phi_raw[0]
     np.testing.assert_allclose(np.exp(z0 - z0.max()) / np.exp(z0 - z0.max()).sum(),
                                np.exp(inf.initial_log_probs(p, s[:1])[0]), atol=1e-10)
+
+
+def test_arhmm_start_without_transitions_does_not_depend_on_feature_order():
+    """Trajectories of one transition each carry no transition samples: the ARHMM start then
+    takes STAR's transition probabilities at the mean features (as ``as_arhmm()``), wherever
+    the bias column sits (it used to take the weights of the last column, bias or not)."""
+    from star_ros.model.em import arhmm_params_from_star
+    from star_ros.model.data import pack, as_trajectories
+    p = synthetic.make_params(n=4, m=2, K=3, rng=3)
+    d = p.n_features
+    rng = np.random.default_rng(4)
+    p = p.replace(W=rng.normal(size=p.W.shape))
+    perm = np.r_[d - 1, np.arange(d - 1)]             # the same model, bias column first
+    q = p.replace(W=p.W[..., perm], W0=p.W0[:, perm], feature_matrix=p.feature_matrix[:, perm],
+                  feature_offset=p.feature_offset[perm], feature_mean=p.feature_mean[perm],
+                  feature_scale=p.feature_scale[perm])
+    trajs, _ = synthetic.sample_dataset(p, 5, 1, rng=5)
+    batch = pack(as_trajectories(trajs))
+    P_last, P_first = (arhmm_params_from_star(x, batch).P for x in (p, q))
+    np.testing.assert_allclose(P_first, P_last, rtol=1e-12)
+    np.testing.assert_allclose(P_last, p.as_arhmm().P, rtol=1e-12)

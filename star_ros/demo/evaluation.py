@@ -66,6 +66,11 @@ def prediction_errors(model, episodes, positions: dict[str, list[int]], n_sample
                             n_trials=len(episodes), n_samples=n_samples)
 
 
+def _phase_paths(model, episodes) -> list[np.ndarray]:
+    """The Viterbi phase path of every episode."""
+    return [np.asarray(model.predict((ep.states, ep.actions))) for ep in episodes]
+
+
 def segmentation_scores(model, episodes) -> dict:
     """Viterbi segmentation of labelled episodes against the ground truth.
 
@@ -74,15 +79,11 @@ def segmentation_scores(model, episodes) -> dict:
     permutation, and the per-step decoded paths.
     """
     true = np.concatenate([np.asarray(ep.labels) for ep in episodes])
-    paths = [np.asarray(model.predict((ep.states, ep.actions))) for ep in episodes]
+    paths = _phase_paths(model, episodes)
     pred = np.concatenate(paths)
     n_phases = max(model.n_phases, int(true.max()) + 1)
     accuracy, permutation = segmentation_accuracy(true, pred, n_phases)
     return {'accuracy': float(accuracy), 'permutation': permutation, 'paths': paths}
-
-
-def _phase_paths(model, episodes):
-    return [np.asarray(model.predict((ep.states, ep.actions))) for ep in episodes]
 
 
 def turning_phase_analysis(model, episodes, angle_index: int, rotation_index: int,

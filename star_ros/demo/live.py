@@ -27,12 +27,15 @@ LIVE_SEED_OFFSET = 5000      # held-out: the training/test bags use other seeds
 
 
 def ros_environment(domain_id: int | None = None) -> dict:
-    """Environment for the nodes: loopback discovery, a private domain, a writable ROS_HOME."""
+    """Environment for the nodes: loopback discovery, a private domain, a writable ROS_HOME.
+
+    Without ROS_DOMAIN_ID set, the domain is 50..99 (Linux allows 0..101 before the DDS
+    ports collide with the ephemeral range)."""
     env = dict(os.environ)
     home = tempfile.mkdtemp(prefix='star_ros_demo_roshome_')
     env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     env['ROS_DOMAIN_ID'] = str(domain_id if domain_id is not None
-                               else int(env.get('ROS_DOMAIN_ID', 100 + os.getpid() % 100)))
+                               else int(env.get('ROS_DOMAIN_ID', 50 + os.getpid() % 50)))
     env.setdefault('ROS_HOME', home)
     env.setdefault('ROS_LOG_DIR', os.path.join(home, 'log'))
     env['PYTHONUNBUFFERED'] = '1'

@@ -29,8 +29,8 @@ def summary(results: dict) -> dict:
     }
     if 'live' in results:
         live = results['live']
-        out['live'] = {k: live[k] for k in ('online_accuracy', 'offline_accuracy', 'n_steps',
-                                            'max_abs_diff_to_offline') if k in live}
+        out['live'] = {k: live[k] for k in ('online_accuracy', 'n_steps',
+                                            'max_abs_diff_to_offline')}
     return out
 
 

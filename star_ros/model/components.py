@@ -34,7 +34,7 @@ def softmax_regression_objective(w: np.ndarray, Phi: np.ndarray, L: np.ndarray, 
     ``f = -sum_tj L_tj log softmax(W phi_t)_j + l2/2 |W|^2`` and the analytic gradient
     ``(P * r - L)^T Phi + l2 W`` (the paper's S(P - L), rows weighted by r_t = sum_j L_tj).
     """
-    N, d = Phi.shape
+    d = Phi.shape[1]
     K = L.shape[1]
     W = w.reshape(K, d)
     Z = Phi @ W.T
@@ -56,7 +56,7 @@ def softmax_regression_hessian(w: np.ndarray, Phi: np.ndarray, L: np.ndarray, l2
                                r: Optional[np.ndarray] = None) -> np.ndarray:
     """(K*d, K*d) Hessian of :func:`softmax_regression_objective`:
     block (j, l) = Phi^T diag(r (p_j delta_jl - p_j p_l)) Phi, plus l2 I."""
-    N, d = Phi.shape
+    d = Phi.shape[1]
     K = L.shape[1]
     Z = Phi @ w.reshape(K, d).T
     Z -= _rmax(Z)[:, None]
@@ -245,7 +245,7 @@ class GaussianDynamics:
     def prepare(self, batch: PackedBatch, K: int) -> DynamicsData:
         n = batch.states.shape[1]
         A0 = self.base_A(n, K)
-        if self.mode == 'b_only' and A0.ndim == 3 and not np.allclose(A0, A0[0]):
+        if self.mode == 'b_only' and not np.allclose(A0, A0[0]):
             raise ValueError('b_only with phase-specific A is not supported; give one (n, n) A')
         A0 = A0[0]
         S, Sa, Sn = batch.states, batch.actions, batch.next_states

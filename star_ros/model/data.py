@@ -136,6 +136,10 @@ class PackedBatch:
         """(N,) time step t of every row."""
         return np.repeat(np.arange(self.max_len), self.batch_sizes)
 
+    def rank_index(self) -> np.ndarray:
+        """(N,) packed rank (index into ``order``) of the trajectory every row belongs to."""
+        return np.arange(self.n_samples) - np.repeat(self.offsets[:-1], self.batch_sizes)
+
 
 def pack(trajs: Sequence[Tuple[np.ndarray, np.ndarray]]) -> PackedBatch:
     """Pack validated trajectories (see :func:`as_trajectories`)."""

@@ -11,7 +11,8 @@ import numpy as np
 
 from .components import GaussianDynamics, DynamicsData
 from .data import PackedBatch
-from .inference import Posterior, _log_softmax, _softmax, emission_log_likelihoods, posterior, viterbi
+from .inference import (Posterior, _design, _log_softmax, _softmax, emission_log_likelihoods,
+                        posterior, std_features, viterbi)
 from .params import StarParams
 
 __all__ = ['ConvergenceMonitor', 'EMProblem', 'kmeans', 'feature_scaling',
@@ -102,14 +103,13 @@ def arhmm_params_from_star(star: StarParams, batch: PackedBatch) -> StarParams:
     if star.kind != 'star':
         raise ValueError('arhmm_params_from_star: expected STAR parameters')
     S = batch.n_seq
-    M, o = star.std_feature_map()
     K = star.n_phases
-    phi = batch.states @ M + o
+    phi = std_features(star, batch.states)
     pi = _softmax(phi[:S] @ star.W0.T).mean(0)
     if batch.n_samples > S:
         P = _softmax((phi[S:] @ star.W.reshape(K * K, -1).T).reshape(-1, K, K)).mean(0)
-    else:
-        P = _softmax(star.W[..., -1]).copy()
+    else:   # no transition samples: STAR's probabilities at the mean features
+        P = star.as_arhmm().P
     return StarParams.create(kind='arhmm', A=star.A.copy(), B=star.B.copy(), c=star.c.copy(),
                              Sigma=star.Sigma.copy(), P=P / P.sum(1, keepdims=True),
                              pi=pi / pi.sum(), feature_matrix=star.feature_matrix,
@@ -131,8 +131,7 @@ class EMProblem:
         self.phi_raw = batch.states @ self.feature_matrix + self.feature_offset
         self.bias_mask = np.asarray(bias_mask, bool)
         self.min_phase_weight = float(min_phase_weight)
-        self.Xfull = np.concatenate([batch.states, batch.actions,
-                                     np.ones((batch.n_samples, 1))], axis=1)
+        self.Xfull = _design(batch.states, batch.actions)
         self._phi_key = None
         self._work = None
 
@@ -153,6 +152,8 @@ class EMProblem:
         return emission_log_likelihoods(params, b.states, b.actions, b.next_states, self.Xfull,
                                         self._delta, self._work)
 
+    # initial_log / transition: inference.initial_log_probs / transition_probs on the
+    # standardized features cached across iterations (they change only with the scaling)
     def initial_log(self, params: StarParams) -> np.ndarray:
         S = self.batch.n_seq
         if params.kind == 'arhmm':
@@ -185,9 +186,11 @@ class EMProblem:
             upd.update(self.trans.m_step(params, phi[S:], post.xi))
         return params.replace(**upd)
 
-    def reseed(self, params: StarParams, post: Posterior, log_E: np.ndarray, rng):
+    def reseed(self, post: Posterior, log_E: np.ndarray):
         """Re-seed phases whose occupancy fell below ``min_phase_weight``; returns
-        (params, gamma, list of events) -- gamma is modified so the M-step uses the seeds."""
+        (posterior, list of events): a copy of ``post`` whose gamma (and the xi of pairs
+        ending in a seeded sample) assign the seed samples to the dead phase, so the next
+        M-step refits it there."""
         occ = post.gamma.sum(0)
         dead = np.flatnonzero(occ < self.min_phase_weight)
         if dead.size == 0 or dead.size == self.K:
@@ -220,7 +223,7 @@ class EMProblem:
         return Posterior(gamma, xi, post.log_likelihood, post.alpha), events
 
     # ------------------------------------------------------------------ the loop
-    def run(self, params: StarParams, tol: float, max_iter: int, rng,
+    def run(self, params: StarParams, tol: float, max_iter: int,
             callback: Optional[Callable] = None, monitor: ConvergenceMonitor | None = None):
         mon = monitor or ConvergenceMonitor(tol, max_iter)
         mon.n_samples = self.batch.n_samples
@@ -259,7 +262,7 @@ class EMProblem:
                 break
             if it >= max_iter:
                 break
-            post, events = self.reseed(params, post, log_E, rng)
+            post, events = self.reseed(post, log_E)
             for e in events:
                 e['iteration'] = it
                 mon.reseeded.append(e)
@@ -272,9 +275,9 @@ class EMProblem:
         return params, mon
 
     # ------------------------------------------------------------------ initialization
-    def _stickiness(self, d: int) -> tuple:
+    def _stickiness(self) -> tuple:
         """(W, W0) with a 0.9 self-transition probability through the bias feature."""
-        K = self.K
+        K, d = self.K, self.feature_matrix.shape[1]
         W = np.zeros((K, K, d))
         W0 = np.zeros((K, d))
         bias = np.flatnonzero(self.bias_mask & (self.feature_offset != 0))
@@ -286,8 +289,7 @@ class EMProblem:
         kind = kind or self.kind
         n, m = self.batch.states.shape[1], self.batch.actions.shape[1]
         dyn = self.dyn.to_params(D, n, m, self.dd)
-        d = self.feature_matrix.shape[1]
-        W, W0 = self._stickiness(d)
+        W, W0 = self._stickiness()
         K = self.K
         P = np.full((K, K), 0.1 / max(K - 1, 1)) if K > 1 else np.ones((1, 1))
         np.fill_diagonal(P, 0.9 if K > 1 else 1.0)

@@ -60,16 +60,27 @@ def _rsum(Z: np.ndarray) -> np.ndarray:
     return (Z.reshape(-1, sh[-1]) @ np.ones(sh[-1])).reshape(sh[:-1])
 
 
+def _cholesky_whitening(params: StarParams):
+    """(Linv (K, n, n), logc (K,)): L_k^{-1} with Sigma_k = L_k L_k^T, and the Gaussian log
+    normalizers -n/2 log 2 pi - log det L_k (shared by the batch and the online paths)."""
+    L = np.linalg.cholesky(params.Sigma)
+    logc = -0.5 * params.n_state * _LOG2PI - np.log(np.diagonal(L, axis1=1, axis2=2)).sum(1)
+    return np.linalg.inv(L), logc
+
+
+def _group_sum_matrix(K: int, n: int) -> np.ndarray:
+    """(K*n, K) matrix M with (z**2) @ M = -1/2 |z_k|^2 per phase block of n whitened residuals."""
+    return np.kron(np.eye(K), np.full((n, 1), -0.5))
+
+
 def whitening(params: StarParams):
     """(H (K*n, n), Q (K*n, n+m+1), logc (K,)) with L_k^{-1}(s' - mean_k) = H s'' - Q [s, a, 1]
     where s'' = s' - s and Q uses [A_k - I, B_k, c_k] (no cancellation for small steps)."""
     K, n = params.n_phases, params.n_state
     G = params.dynamics_matrix().copy()
     G[:, :, :n] -= np.eye(n)
-    L = np.linalg.cholesky(params.Sigma)
-    Linv = np.linalg.inv(L)
+    Linv, logc = _cholesky_whitening(params)
     Q = np.einsum('kij,kjp->kip', Linv, G).reshape(K * n, -1)
-    logc = -0.5 * n * _LOG2PI - np.log(np.diagonal(L, axis1=1, axis2=2)).sum(1)
     return Linv.reshape(K * n, n), Q, logc
 
 
@@ -96,7 +107,7 @@ def emission_log_likelihoods(params: StarParams, states: np.ndarray, actions: np
         np.matmul(X, Q.T, out=Z2)
         Z -= Z2
     Z *= Z
-    out = Z @ np.kron(np.eye(K), np.full((n, 1), -0.5))            # (N, K) -1/2 group sums
+    out = Z @ _group_sum_matrix(K, n)                             # (N, K)
     out += logc
     return out
 
@@ -172,9 +183,7 @@ class Posterior(NamedTuple):
 
 def _seq_sums(batch: PackedBatch, per_row: np.ndarray) -> np.ndarray:
     """Sum a per-row quantity over each sequence -> (S,) in packed (sorted) order."""
-    S = batch.n_seq
-    rank_of_row = np.arange(batch.n_samples) - np.repeat(batch.offsets[:-1], batch.batch_sizes)
-    return np.bincount(rank_of_row, weights=per_row, minlength=S)
+    return np.bincount(batch.rank_index(), weights=per_row, minlength=batch.n_seq)
 
 
 def _lse(a: np.ndarray, axis: int) -> np.ndarray:
@@ -268,10 +277,10 @@ def backward(batch: PackedBatch, trans: np.ndarray, fwd: ForwardResult) -> np.nd
     return beta
 
 
-def _posterior_log(batch, log_pi, log_trans, log_E) -> Posterior:
+def _posterior_log(batch, log_trans, log_E, fwd: ForwardResult) -> Posterior:
+    """Log-space forward-backward, from the log-space forward pass ``fwd``."""
     S = batch.n_seq
     bs, off = batch.batch_sizes, batch.offsets
-    fwd = forward_log(batch, log_pi, log_trans, log_E)
     with np.errstate(divide='ignore'):
         la = np.log(fwd.alpha)
     lb = np.zeros_like(log_E)
@@ -296,9 +305,9 @@ def posterior(batch: PackedBatch, log_pi: np.ndarray, trans: np.ndarray,
     """Forward-backward: smoothed and pairwise marginals plus log-likelihoods."""
     S = batch.n_seq
     fwd = forward(batch, log_pi, trans, log_E)
-    if fwd.E is None:   # log-space fallback was needed
+    if fwd.E is None:   # forward() fell back to log space: continue there with its result
         with np.errstate(divide='ignore'):
-            return _posterior_log(batch, log_pi, np.log(trans), log_E)
+            return _posterior_log(batch, np.log(trans), log_E, fwd)
     beta = backward(batch, trans, fwd)
     gamma = fwd.alpha * beta
     gamma /= _rsum(gamma)[:, None]
@@ -396,8 +405,7 @@ def sample_trajectories(params: StarParams, s0: np.ndarray, actions: np.ndarray,
     rho = draw(p0)
     for t in range(T):
         phases[:, t] = rho
-        x = np.concatenate([s, np.broadcast_to(actions[t], (Ns, params.n_action)),
-                            np.ones((Ns, 1))], axis=1)
+        x = _design(s, np.broadcast_to(actions[t], (Ns, params.n_action)))
         mean = np.einsum('sij,sj->si', G[rho], x)
         noise = np.einsum('sij,sj->si', L[rho], rng.standard_normal((Ns, n)))
         s = mean + noise
@@ -428,8 +436,7 @@ class _FilterCache:
         self.params, self.K, self.n, self.m = params, K, n, m
         p = n + m + 1
         G = params.dynamics_matrix()                            # (K, n, p)
-        L = np.linalg.cholesky(params.Sigma)
-        Linv = np.linalg.inv(L)
+        Linv, logc = _cholesky_whitening(params)
         Q = np.einsum('kij,kjp->kip', Linv, G)
         Hx = np.zeros((K * n, p))
         Hx[:, :n] = Linv.reshape(K * n, n)
@@ -448,10 +455,9 @@ class _FilterCache:
             self.Pdiag = np.diagonal(params.P).copy()
             self.pi = params.pi
         self.big = np.ascontiguousarray(np.vstack(blocks))
-        logc = -0.5 * n * _LOG2PI - np.log(np.diagonal(L, axis1=1, axis2=2)).sum(1)
         self.logc_max = float(logc.max())
         self.logc = logc - self.logc_max                        # <= 0: exp never overflows
-        self.Ssum = -0.5 * np.kron(np.eye(K), np.ones((n, 1)))  # (K*n, K) -1/2 group sums
+        self.Ssum = _group_sum_matrix(K, n)
         self.Sig = params.Sigma.reshape(K, n * n)
         self.ones = np.ones(1)
         self.onesx = np.ones(p)

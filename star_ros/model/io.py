@@ -35,6 +35,9 @@ __all__ = ['FORMAT_NAME', 'FORMAT_VERSION', 'ModelFileError', 'save_model', 'loa
 FORMAT_NAME = 'star_ros.model'
 FORMAT_VERSION = 1
 _META_KEY = '__metadata__'
+#: StarModel options stored under "hyperparameters" and passed back to it on loading
+_HYPERPARAMETERS = ('n_restarts', 'max_iter', 'tol', 'ridge', 'cov_floor', 'transition_l2',
+                    'pseudocount', 'min_phase_weight', 'init')
 
 
 class ModelFileError(Exception):
@@ -75,9 +78,8 @@ def save_model(path, model, metadata: Optional[Mapping] = None) -> Path:
     user = dict(getattr(model, 'metadata_', {}) or {})
     if metadata:
         user.update(metadata)
-    hyper = {k: model.get_params()[k] for k in ('n_restarts', 'max_iter', 'tol', 'ridge',
-                                                 'cov_floor', 'transition_l2', 'pseudocount',
-                                                 'min_phase_weight', 'init')}
+    options = model.get_params()
+    hyper = {k: options[k] for k in _HYPERPARAMETERS}
     doc = {
         'format': FORMAT_NAME, 'format_version': FORMAT_VERSION,
         'n_phases': p.n_phases, 'n_state': p.n_state, 'n_action': p.n_action,
@@ -112,6 +114,14 @@ def save_model(path, model, metadata: Optional[Mapping] = None) -> Path:
 def _read(path: Path):
     if not path.exists():
         raise ModelFileError(path, 'no such file')
+    try:
+        with open(path, 'rb') as f:
+            magic = f.read(4)
+    except OSError as exc:
+        raise ModelFileError(path, f'cannot read ({exc})') from None
+    if magic != b'PK\x03\x04':
+        # np.load would take any other content for a pickle and suggest loading it unsafely
+        raise ModelFileError(path, 'not a star_ros model file (not an .npz archive)')
     try:
         with np.load(path, allow_pickle=False) as z:
             names = list(z.files)
@@ -167,10 +177,7 @@ def load_model(path):
         raise ModelFileError(path, f'metadata lacks or has a bad field ({exc})') from None
     if kind not in ('star', 'arhmm') or dynamics not in ('full', 'b_only'):
         raise ModelFileError(path, f'unknown transitions {kind!r} or dynamics {dynamics!r}')
-    expected = {'A': (K, n, n), 'B': (K, n, m), 'c': (K, n), 'Sigma': (K, n, n),
-                'feature_matrix': (n, d), 'feature_offset': (d,), 'feature_mean': (d,),
-                'feature_scale': (d,)}
-    expected.update({'W': (K, K, d), 'W0': (K, d)} if kind == 'star' else {'P': (K, K), 'pi': (K,)})
+    expected = StarParams.shapes_for(kind, K, n, m, d)
     manifest = doc.get('arrays', {})
     for name, shape in expected.items():
         if name not in arrays:
@@ -203,8 +210,7 @@ def load_model(path):
         if v is not None and len(v) != size:
             raise ModelFileError(path, f'{key} has {len(v)} entries, expected {size}')
     hyper = {k: v for k, v in (doc.get('hyperparameters') or {}).items()
-             if k in ('n_restarts', 'max_iter', 'tol', 'ridge', 'cov_floor', 'transition_l2',
-                      'pseudocount', 'min_phase_weight', 'init')}
+             if k in _HYPERPARAMETERS}
     A = params.A[0] if dynamics == 'b_only' else None
     model = StarModel.from_params(params, features=spec, transitions=kind, dynamics=dynamics,
                                   A=A, offset=bool(doc.get('offset', dynamics == 'full')),

@@ -33,27 +33,26 @@ def permute_phases(p: StarParams, perm) -> StarParams:
     return p.replace(**{k: np.ascontiguousarray(v) for k, v in upd.items()})
 
 
-def _blas_limited(fn):
-    """Run a batch method with OpenBLAS limited to STAR_ROS_BLAS_THREADS (see _blas)."""
+def _blas_limited(fn, import_optimize: bool = False):
+    """Run a batch method with OpenBLAS limited to STAR_ROS_BLAS_THREADS (see _blas).
+
+    ``import_optimize``: import scipy.optimize (L-BFGS-B) first, so that blas_threads finds
+    and limits the OpenBLAS it loads too.
+    """
     import functools
 
     @functools.wraps(fn)
     def wrapper(*args, **kwargs):
+        if import_optimize:
+            import scipy.optimize  # noqa: F401
         with blas_threads():
             return fn(*args, **kwargs)
     return wrapper
 
 
 def _blas_limited_fit(fn):
-    """As _blas_limited, importing scipy.optimize first so its OpenBLAS is limited too."""
-    import functools
-
-    @functools.wraps(fn)
-    def wrapper(*args, **kwargs):
-        import scipy.optimize  # noqa: F401  (L-BFGS-B; its BLAS must be found by blas_threads)
-        with blas_threads():
-            return fn(*args, **kwargs)
-    return wrapper
+    """_blas_limited for the methods that run EM (and so L-BFGS-B)."""
+    return _blas_limited(fn, import_optimize=True)
 
 
 class NotFittedError(RuntimeError):
@@ -212,7 +211,7 @@ class StarModel:
                 p0 = self._check_init_params(self.init_params, n, m, spec)
             else:
                 p0 = self._initialize(prob, trajs, rng, mean, scale)
-            params, mon = prob.run(p0, self.tol, self.max_iter, rng, callback)
+            params, mon = prob.run(p0, self.tol, self.max_iter, callback)
             mon.initial_params = p0
             restarts.append(mon.objective_history[-1])
             if self.verbose:
@@ -253,8 +252,7 @@ class StarModel:
     def _time_order(batch, gamma) -> np.ndarray:
         """Phases sorted by their mean relative time t / T within the trajectories."""
         t = batch.time_index().astype(float)
-        rank_of_row = np.arange(batch.n_samples) - np.repeat(batch.offsets[:-1], batch.batch_sizes)
-        T = batch.lengths[batch.order][rank_of_row].astype(float)
+        T = batch.lengths[batch.order][batch.rank_index()].astype(float)
         u = (t + 0.5) / T
         occ = gamma.sum(0)
         mean_u = (gamma * u[:, None]).sum(0) / np.maximum(occ, 1e-300)
@@ -295,7 +293,7 @@ class StarModel:
         transitions = transitions or params.kind
         if transitions != params.kind:
             raise ValueError(f'params are {params.kind} parameters, transitions={transitions!r}')
-        dynamics = dynamics or kwargs.pop('dynamics', None) or 'full'
+        dynamics = dynamics or 'full'
         if features is None:
             names = kwargs.get('state_names')
             features = FeatureSpec.from_arrays(params.feature_matrix, params.feature_offset,
@@ -330,25 +328,23 @@ class StarModel:
             raise NotFittedError('this StarModel is not fitted; call fit() or from_params()')
         return p
 
-    def _batch(self, trajectories):
+    def _model_terms(self, trajectories, log_transitions: bool = False):
+        """(batch, log_pi, trans, log_E) of validated trajectories, in the argument order of
+        inf.forward / inf.posterior / inf.viterbi; ``log_transitions``: log trans (Viterbi)."""
         p = self._check_fitted()
-        trajs = as_trajectories(trajectories, p.n_state, p.n_action)
-        return pack(trajs), p
-
-    def _terms(self, batch, p):
+        batch = pack(as_trajectories(trajectories, p.n_state, p.n_action))
         S = batch.n_seq
-        log_E = inf.emission_log_likelihoods(p, batch.states, batch.actions, batch.next_states)
         log_pi = inf.initial_log_probs(p, batch.states[:S])
-        trans = inf.transition_probs(p, batch.states[S:])
-        return log_E, log_pi, trans
+        trans = (inf.transition_log_probs if log_transitions else inf.transition_probs)(
+            p, batch.states[S:])
+        log_E = inf.emission_log_likelihoods(p, batch.states, batch.actions, batch.next_states)
+        return batch, log_pi, trans, log_E
 
     @_blas_limited
     def log_likelihoods(self, trajectories) -> np.ndarray:
         """(S,) log p(s_1..s_T | s_0, a) per trajectory, input order."""
-        batch, p = self._batch(trajectories)
-        log_E, log_pi, trans = self._terms(batch, p)
-        fwd = inf.forward(batch, log_pi, trans, log_E)
-        return fwd.log_likelihood[batch.rank]
+        batch, *terms = self._model_terms(trajectories)
+        return inf.forward(batch, *terms).log_likelihood[batch.rank]
 
     def score(self, trajectories) -> float:
         """Total log-likelihood of the trajectories (sum over trajectories)."""
@@ -363,38 +359,30 @@ class StarModel:
     def filter(self, trajectory):
         """(T, K) filtered p(rho_t | s_0..s_{t+1}, a_0..a_t) (a list in, a list out)."""
         def run(trajs):
-            batch, p = self._batch(trajs)
-            log_E, log_pi, trans = self._terms(batch, p)
-            return batch.unpack(inf.forward(batch, log_pi, trans, log_E).alpha)
+            batch, *terms = self._model_terms(trajs)
+            return batch.unpack(inf.forward(batch, *terms).alpha)
         return self._single_or_many(trajectory, run)
 
     @_blas_limited
     def predict_proba(self, trajectory):
         """(T, K) smoothed p(rho_t | s_0..s_T, a) (a list in, a list out)."""
         def run(trajs):
-            batch, p = self._batch(trajs)
-            log_E, log_pi, trans = self._terms(batch, p)
-            return batch.unpack(inf.posterior(batch, log_pi, trans, log_E).gamma)
+            batch, *terms = self._model_terms(trajs)
+            return batch.unpack(inf.posterior(batch, *terms).gamma)
         return self._single_or_many(trajectory, run)
 
     @_blas_limited
     def posterior(self, trajectories):
         """Full forward-backward result on the packed batch: (batch, Posterior)."""
-        batch, p = self._batch(trajectories)
-        log_E, log_pi, trans = self._terms(batch, p)
-        return batch, inf.posterior(batch, log_pi, trans, log_E)
+        batch, *terms = self._model_terms(trajectories)
+        return batch, inf.posterior(batch, *terms)
 
     @_blas_limited
     def predict(self, trajectory):
         """(T,) Viterbi phase path (a list in, a list out)."""
         def run(trajs):
-            batch, p = self._batch(trajs)
-            S = batch.n_seq
-            log_E = inf.emission_log_likelihoods(p, batch.states, batch.actions, batch.next_states)
-            log_pi = inf.initial_log_probs(p, batch.states[:S])
-            lt = inf.transition_log_probs(p, batch.states[S:])
-            path, _ = inf.viterbi(batch, log_pi, lt, log_E)
-            return batch.unpack(path)
+            batch, *terms = self._model_terms(trajs, log_transitions=True)
+            return batch.unpack(inf.viterbi(batch, *terms).path)
         return self._single_or_many(trajectory, run)
 
     def sample(self, s0, actions, n_samples: int = 1, rng=None):
@@ -470,7 +458,7 @@ class StarModel:
             sub['pi'] = p.pi[idx] / p.pi[idx].sum()
         start = p.replace(**sub)
         start = prob.m_step(start, inf.Posterior(gamma, xi, post.log_likelihood, post.alpha))
-        params, mon = prob.run(start, new.tol, new.max_iter, np.random.default_rng(new.random_state))
+        params, mon = prob.run(start, new.tol, new.max_iter)
         new.params_ = params
         new.monitor_ = mon
         new.feature_spec_ = self.feature_spec_

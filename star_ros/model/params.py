@@ -131,16 +131,21 @@ class StarParams:
     def n_features(self) -> int:
         return self.feature_matrix.shape[1]
 
-    def expected_shapes(self) -> dict:
-        K, n, m, d = self.n_phases, self.n_state, self.n_action, self.n_features
+    @staticmethod
+    def shapes_for(kind: str, K: int, n: int, m: int, d: int) -> dict:
+        """Array name -> shape of a ``kind`` model (only the arrays that kind has)."""
         shapes = {'A': (K, n, n), 'B': (K, n, m), 'c': (K, n), 'Sigma': (K, n, n),
                   'feature_matrix': (n, d), 'feature_offset': (d,), 'feature_mean': (d,),
                   'feature_scale': (d,)}
-        if self.kind == 'star':
+        if kind == 'star':
             shapes.update(W=(K, K, d), W0=(K, d))
         else:
             shapes.update(P=(K, K), pi=(K,))
         return shapes
+
+    def expected_shapes(self) -> dict:
+        return self.shapes_for(self.kind, self.n_phases, self.n_state, self.n_action,
+                               self.n_features)
 
     def validate(self) -> None:
         """Raise ValueError on wrong shapes, non-finite values or invalid probabilities."""

@@ -7,6 +7,7 @@ from typing import Optional, Sequence
 import numpy as np
 
 from .data import as_trajectories
+from .inference import _design
 
 __all__ = ['segmentation_accuracy', 'phase_order_from_labels', 'cross_validate_n_phases', 'CVResult', 'bic',
            'find_redundant_phases', 'merge_redundant_phases']
@@ -133,8 +134,8 @@ def find_redundant_phases(model, trajectories, kl_threshold: float = 2.0,
     p = model._check_fitted()
     batch, post = model.posterior(trajectories)
     K = p.n_phases
-    G = p.dynamics_matrix()
-    X = np.concatenate([batch.states, batch.actions, np.ones((batch.n_samples, 1))], axis=1)
+    X = _design(batch.states, batch.actions)
+    means = [X @ G.T for G in p.dynamics_matrix()]     # (N, n) predicted s' per phase
     out = []
     gamma, xi = post.gamma, post.xi
     for i in range(K):
@@ -142,7 +143,7 @@ def find_redundant_phases(model, trajectories, kl_threshold: float = 2.0,
             w = gamma[:, i] + gamma[:, j]
             if w.sum() <= 0:
                 continue
-            mi, mj = X @ G[i].T, X @ G[j].T
+            mi, mj = means[i], means[j]
             kl = 0.5 * (_gauss_kl(mi, p.Sigma[i], mj, p.Sigma[j]) + _gauss_kl(mj, p.Sigma[j], mi, p.Sigma[i]))
             kl_mean = float((w * kl).sum() / w.sum())
             flips = float(xi[:, i, j].sum() + xi[:, j, i].sum())
@@ -177,8 +178,8 @@ def phase_order_from_labels(model, labelled) -> np.ndarray:
 
     ``labelled``: trajectories with ``.states``, ``.actions`` and ``.labels`` (ground truth,
     e.g. from the simulator).  Returns ``order`` such that new phase j is old phase
-    ``order[j]`` (for ``model.permute_phases``).  Phases that match no label (more phases
-    than labels) take the remaining numbers.
+    ``order[j]``, for ``star_ros.model.model.permute_phases(model.params_, order)``.  Phases
+    that match no label (more phases than labels) take the remaining numbers.
     """
     K = model.n_phases
     true = np.concatenate([np.asarray(t.labels) for t in labelled])

@@ -100,8 +100,8 @@ def load_for_estimation(model_file: str, task_spec: str = '', phase_names=()) ->
     from star_ros.model import ModelFileError, filter_init, filter_step, load_model
     try:
         model = load_model(model_file)
-    except ModelFileError as exc:
-        raise StartupError(f'model file {model_file}: {one_line(exc)}') from None
+    except ModelFileError as exc:  # its message is '<path>: <reason>'
+        raise StartupError(f'model file {one_line(exc)}') from None
     except Exception as exc:
         raise StartupError(f'model file {model_file}: not a star_ros model '
                            f'({type(exc).__name__}: {one_line(exc)})') from None
