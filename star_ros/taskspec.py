@@ -16,19 +16,86 @@ from pathlib import Path
 from typing import Any, Mapping
 
 __all__ = [
-    'Channel', 'LabelSpec', 'TaskSpec', 'TaskSpecError', 'load_task_spec', 'resolve_spec_path',
-    'JOINT_STATE', 'POSE_STAMPED', 'POSE_FIELDS', 'JOINT_FIELDS', 'ANGLE_FIELDS',
+    'Channel', 'FieldDef', 'LabelSpec', 'TaskSpec', 'TaskSpecError', 'load_task_spec',
+    'resolve_spec_path', 'field_def', 'MESSAGE_FIELDS', 'UNSTAMPED_TYPES',
+    'JOINT_STATE', 'POSE_STAMPED', 'WRENCH_STAMPED', 'TWIST_STAMPED', 'ODOMETRY',
+    'POINT_STAMPED', 'VECTOR3_STAMPED', 'FLOAT64_MULTI_ARRAY', 'FLOAT64',
+    'POSE_FIELDS', 'JOINT_FIELDS', 'ANGLE_FIELDS',
 ]
 
 JOINT_STATE = 'sensor_msgs/msg/JointState'
 POSE_STAMPED = 'geometry_msgs/msg/PoseStamped'
-# Fields a state/action channel can read, per message type.
-POSE_FIELDS = ('position.x', 'position.y', 'position.z',
-               'orientation.x', 'orientation.y', 'orientation.z', 'orientation.w',
-               'roll', 'pitch', 'yaw')
+WRENCH_STAMPED = 'geometry_msgs/msg/WrenchStamped'
+TWIST_STAMPED = 'geometry_msgs/msg/TwistStamped'
+POINT_STAMPED = 'geometry_msgs/msg/PointStamped'
+VECTOR3_STAMPED = 'geometry_msgs/msg/Vector3Stamped'
+ODOMETRY = 'nav_msgs/msg/Odometry'
+FLOAT64_MULTI_ARRAY = 'std_msgs/msg/Float64MultiArray'
+FLOAT64 = 'std_msgs/msg/Float64'
+# Types without a header: usable only with `stamp: arrival` (receive time / bag log time).
+UNSTAMPED_TYPES = (FLOAT64_MULTI_ARRAY, FLOAT64)
 ANGLE_FIELDS = ('roll', 'pitch', 'yaw')
 JOINT_FIELDS = ('position', 'velocity', 'effort')
-CHANNEL_TYPES = (JOINT_STATE, POSE_STAMPED)
+
+
+@dataclass(frozen=True)
+class FieldDef:
+    """Where a channel's value is in a message: an attribute path (``pose.position.x``), or
+    an angle (``angle`` = roll|pitch|yaw) of the quaternion at ``path``; ``kind`` 'joint'
+    (JointState column ``path``) or 'index' (element ``index`` of the sequence at ``path``)."""
+
+    path: str
+    angle: str | None = None
+    kind: str = 'scalar'          # 'scalar' | 'angle' | 'joint' | 'index'
+
+
+def _xyz(prefix: str, short: str, parts: str = 'xyz') -> dict:
+    return {f'{short}.{c}': FieldDef(f'{prefix}{short}.{c}') for c in parts}
+
+
+def _pose(prefix: str) -> dict:
+    out = {**_xyz(prefix, 'position'), **_xyz(prefix, 'orientation', 'xyzw')}
+    out.update({a: FieldDef(f'{prefix}orientation', a, 'angle') for a in ANGLE_FIELDS})
+    return out
+
+
+def _with_full_paths(fields: dict) -> dict:
+    """Every scalar field also under its full path, as `ros2 topic echo --field` writes it."""
+    out = dict(fields)
+    for f in fields.values():
+        if f.kind == 'scalar':
+            out.setdefault(f.path, f)
+    return out
+
+
+# message type -> {field name as written in a spec: FieldDef}; the short names (relative to
+# the message's pose / wrench / twist / point / vector) and, for scalars, the full paths
+_SHORT_FIELDS: dict[str, dict[str, FieldDef]] = {
+    JOINT_STATE: {f: FieldDef(f, kind='joint') for f in JOINT_FIELDS},
+    POSE_STAMPED: _pose('pose.'),
+    WRENCH_STAMPED: {**_xyz('wrench.', 'force'), **_xyz('wrench.', 'torque')},
+    TWIST_STAMPED: {**_xyz('twist.', 'linear'), **_xyz('twist.', 'angular')},
+    ODOMETRY: {**_pose('pose.pose.'), **_xyz('twist.twist.', 'linear'),
+               **_xyz('twist.twist.', 'angular')},
+    POINT_STAMPED: {c: FieldDef(f'point.{c}') for c in 'xyz'},
+    VECTOR3_STAMPED: {c: FieldDef(f'vector.{c}') for c in 'xyz'},
+    FLOAT64_MULTI_ARRAY: {'data': FieldDef('data', kind='index')},
+    FLOAT64: {'data': FieldDef('data')},
+}
+MESSAGE_FIELDS = {t: _with_full_paths(d) for t, d in _SHORT_FIELDS.items()}
+POSE_FIELDS = tuple(_SHORT_FIELDS[POSE_STAMPED])
+CHANNEL_TYPES = tuple(MESSAGE_FIELDS)
+
+
+def field_def(msgtype: str, fld: str) -> FieldDef:
+    return MESSAGE_FIELDS[msgtype][fld]
+
+
+def _field_list(msgtype: str) -> str:
+    """The short names of a type's fields (error messages)."""
+    return ', '.join(_SHORT_FIELDS[msgtype])
+
+
 # Label messages: any type with an integer ``data`` field.
 LABEL_TYPES = ('std_msgs/msg/Int32', 'std_msgs/msg/Int64', 'std_msgs/msg/UInt8',
                'std_msgs/msg/Int16', 'std_msgs/msg/Int8', 'std_msgs/msg/UInt32')
@@ -52,6 +119,8 @@ class Channel:
     joint: str | None = None
     projection: str | None = None
     unwrap: bool = False
+    index: int | None = None       # Float64MultiArray: element of ``data``
+    setpoint: bool = False         # action only: a_t = value(t+1) - value(t)
 
 
 @dataclass(frozen=True)
@@ -69,6 +138,7 @@ class TaskSpec:
     tolerance: float               # s
     episode_gap: float             # s
     topics: dict[str, str]         # relative topic name -> msgtype
+    arrival_topics: frozenset      # topics stamped by their receive / log time (`stamp: arrival`)
     state: tuple[Channel, ...]
     action: tuple[Channel, ...]
     features: list                 # terms for FeatureSpec.from_terms
@@ -93,6 +163,11 @@ class TaskSpec:
     @property
     def n_action(self) -> int:
         return len(self.action)
+
+    @property
+    def setpoint_actions(self) -> bool:
+        """True if an action is a set-point difference: step t is known only at step t+1."""
+        return any(c.setpoint for c in self.action)
 
     @property
     def phase_names(self) -> list[str] | None:
@@ -244,22 +319,34 @@ def _validate(data: dict, src: str) -> TaskSpec:
     if not topics_raw:
         raise _err(src, 'topics', 'no topics')
     topics: dict[str, str] = {}
+    arrival: set[str] = set()
     for name, entry in topics_raw.items():
         key = f'topics.{name}'
         _relative(src, key, name)
+        stamp = 'header'
         if isinstance(entry, str):
             msgtype = entry
         else:
             entry = _mapping(src, key, entry)
-            extra = [k for k in entry if k != 'type']
+            extra = [k for k in entry if k not in ('type', 'stamp')]
             if extra:
-                raise _err(src, f'{key}.{extra[0]}', 'unknown key (known: type)')
+                raise _err(src, f'{key}.{extra[0]}', 'unknown key (known: type, stamp)')
             if 'type' not in entry:
                 raise _err(src, f'{key}.type', 'missing (required)')
             msgtype = entry['type']
+            stamp = entry.get('stamp', 'header')
+            if stamp not in ('header', 'arrival'):
+                raise _err(src, f'{key}.stamp', f'must be header or arrival, not {stamp!r}')
         if msgtype not in CHANNEL_TYPES:
             raise _err(src, f'{key}.type', f'unsupported type {msgtype!r} '
                                            f'(supported: {", ".join(CHANNEL_TYPES)})')
+        if msgtype in UNSTAMPED_TYPES and stamp != 'arrival':
+            raise _err(src, f'{key}.stamp', f'{msgtype} has no header: set `stamp: arrival` to '
+                                            f'stamp it with its receive time (the node clock '
+                                            f'live, the log time in a bag), or publish a '
+                                            f'stamped type')
+        if stamp == 'arrival':
+            arrival.add(name)
         topics[name] = msgtype
 
     # step
@@ -303,7 +390,8 @@ def _validate(data: dict, src: str) -> TaskSpec:
         for i, item in enumerate(items):
             key = f'{section}[{i}]'
             item = _mapping(src, key, item)
-            allowed = ('name', 'topic', 'field', 'joint', 'projection', 'unwrap')
+            allowed = ('name', 'topic', 'field', 'joint', 'projection', 'unwrap', 'index',
+                       'setpoint')
             extra = [k for k in item if k not in allowed]
             if extra:
                 raise _err(src, f'{key}.{extra[0]}', f'unknown key (known: {", ".join(allowed)})')
@@ -322,22 +410,27 @@ def _validate(data: dict, src: str) -> TaskSpec:
             msgtype = topics[topic]
             fld = item['field']
             joint, projection = item.get('joint'), item.get('projection')
-            unwrap = item.get('unwrap', False)
-            if not isinstance(unwrap, bool):
-                raise _err(src, f'{key}.unwrap', f'must be true or false, not {unwrap!r}')
-            if msgtype == POSE_STAMPED:
-                if fld not in POSE_FIELDS:
-                    raise _err(src, f'{key}.field', f'{fld!r} is not a field of {msgtype} '
-                                                    f'(one of {", ".join(POSE_FIELDS)})')
-                if joint is not None or projection is not None:
-                    raise _err(src, f'{key}.joint' if joint is not None else f'{key}.projection',
-                               f'only for {JOINT_STATE} topics; {topic} is {msgtype}')
-                if unwrap and fld not in ANGLE_FIELDS:
-                    raise _err(src, f'{key}.unwrap', f'only for angles ({", ".join(ANGLE_FIELDS)})')
-            else:  # JointState
-                if fld not in JOINT_FIELDS:
-                    raise _err(src, f'{key}.field', f'{fld!r} is not a field of {msgtype} '
-                                                    f'(one of {", ".join(JOINT_FIELDS)})')
+            index = item.get('index')
+            for flag in ('unwrap', 'setpoint'):
+                if not isinstance(item.get(flag, False), bool):
+                    raise _err(src, f'{key}.{flag}', f'must be true or false, not {item[flag]!r}')
+            unwrap, setpoint = item.get('unwrap', False), item.get('setpoint', False)
+            if setpoint and section != 'action':
+                raise _err(src, f'{key}.setpoint', 'only for action channels (a_t = value(t+1) '
+                                                   '- value(t) of a set-point topic)')
+            fdef = MESSAGE_FIELDS[msgtype].get(fld) if isinstance(fld, str) else None
+            if fdef is None:
+                raise _err(src, f'{key}.field', f'{fld!r} is not a field of {msgtype} '
+                                                f'(one of {_field_list(msgtype)})')
+            if msgtype != JOINT_STATE and (joint is not None or projection is not None):
+                raise _err(src, f'{key}.joint' if joint is not None else f'{key}.projection',
+                           f'only for {JOINT_STATE} topics; {topic} is {msgtype}')
+            if fdef.kind != 'index' and index is not None:
+                raise _err(src, f'{key}.index', f'only for {FLOAT64_MULTI_ARRAY} topics; '
+                                                f'{topic} is {msgtype}')
+            if unwrap and fdef.kind != 'angle':
+                raise _err(src, f'{key}.unwrap', f'only for angles ({", ".join(ANGLE_FIELDS)})')
+            if fdef.kind == 'joint':
                 if (joint is None) == (projection is None):
                     raise _err(src, key, f'a {JOINT_STATE} channel needs exactly one of '
                                          f'`joint: NAME` or `projection: NAME`')
@@ -346,7 +439,12 @@ def _validate(data: dict, src: str) -> TaskSpec:
                 if projection is not None and projection not in projections:
                     raise _err(src, f'{key}.projection', f'{projection!r} is not in projections '
                                                          f'({", ".join(projections) or "none"})')
-            out.append(Channel(name, topic, fld, joint, projection, unwrap))
+            elif fdef.kind == 'index':
+                if isinstance(index, bool) or not isinstance(index, int) or index < 0:
+                    raise _err(src, f'{key}.index', f'a {msgtype} channel needs `index: N` '
+                                                    f'(an integer >= 0), not {index!r}')
+            out.append(Channel(name, topic, fld, joint, projection, unwrap, index,
+                               setpoint))
         return tuple(out)
 
     state = channels('state')
@@ -421,6 +519,7 @@ def _validate(data: dict, src: str) -> TaskSpec:
                                                  f'{model["n_phases"]}')
 
     return TaskSpec(task=task, version=int(version), trigger=trigger, period=period,
-                    tolerance=tolerance, episode_gap=episode_gap, topics=topics, state=state,
+                    tolerance=tolerance, episode_gap=episode_gap, topics=topics,
+                    arrival_topics=frozenset(arrival), state=state,
                     action=action, features=copy.deepcopy(features), projections=projections,
                     labels=labels, model=model, source=src, raw=data)
