@@ -1,6 +1,7 @@
 """The ROS bridge: ``sim`` started as its own process speaks its topics over DDS to an rclpy
 subscriber in another process (and takes its actions from an external controller)."""
 import json
+import math
 import os
 import signal
 import subprocess
@@ -21,12 +22,12 @@ from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy, HistoryPolicy
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
-from geometry_msgs.msg import PoseStamped
+from geometry_msgs.msg import PoseStamped, WrenchStamped
 from std_msgs.msg import Int32
 
 want_phases, controller, timeout = int(sys.argv[1]), sys.argv[2] == 'external', float(sys.argv[3])
 types = {'clock': Clock, 'joint_states': JointState, 'desired_joint_states': JointState,
-         'finger_torques': JointState, 'hand_pose': PoseStamped, 'desired_hand_pose': PoseStamped,
+         'finger_torques': JointState, 'wrench': WrenchStamped, 'hand_pose': PoseStamped, 'desired_hand_pose': PoseStamped,
          'marker_pose': PoseStamped, 'command': JointState, 'true_phase': Int32}
 rclpy.init()
 node = Node('sim_listener')
@@ -51,6 +52,9 @@ def make_cb(topic):
             rec.update(x=m.pose.position.x, frame=m.header.frame_id)
         elif topic == 'command':
             rec.update(name=list(m.name), position=list(m.position))
+        elif topic == 'wrench':
+            f = m.wrench.force
+            rec.update(frame=m.header.frame_id, force=[f.x, f.y, f.z])
         elif topic == 'true_phase':
             rec.update(data=m.data)
         got[topic].append(rec)
@@ -128,9 +132,13 @@ def test_sim_node_publishes_the_architecture_topics(tmp_path):
                                    '-p', 'seed:=2', '-p', 'wait_for_subscribers:=1'],
                         want_phases=40)
     assert len(got['true_phase']) >= 40, {t: len(v) for t, v in got.items()}
-    for topic in ('clock', 'joint_states', 'desired_joint_states', 'finger_torques', 'hand_pose',
-                  'desired_hand_pose', 'marker_pose', 'command'):
+    for topic in ('clock', 'joint_states', 'desired_joint_states', 'finger_torques', 'wrench',
+                  'hand_pose', 'desired_hand_pose', 'marker_pose', 'command'):
         assert len(got[topic]) >= 40, topic
+    # the wrist sensor: in the palm frame, the hand's weight (~9 N) at least, stamped per state
+    assert got['wrench'][0]['frame'] == 'right_palm'
+    assert all(8.0 < math.hypot(*w['force']) < 200.0 for w in got['wrench'])
+    assert [w['stamp'] for w in got['wrench']] == [m['stamp'] for m in got['joint_states']]
     js = got['joint_states'][0]
     assert (js['n'], js['npos'], js['neff']) == (44, 44, 44)
     assert (js['first'], js['last']) == ('left_iiwa_joint_1', 'right_little_joint_3')
@@ -171,3 +179,66 @@ def test_sim_node_exits_by_itself_after_its_episodes(tmp_path):
     rc, _, err = stop(sim, wait=60)
     assert rc == 0, err[-2000:]
     assert "done: {'episodes': 1" in err
+
+
+# Two simulated arms in ONE process (module-level SimNode, subclassed), namespaced /left and
+# /right on one executor; only /left publishes the clock, which is /clock whatever the namespace.
+TWO_ARMS = r'''
+import json, sys, time
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rosgraph_msgs.msg import Clock
+from geometry_msgs.msg import WrenchStamped
+from star_ros.nodes.sim import SimNode
+
+class CountingSim(SimNode):
+    """A subclass, as a user would write one: counts the states it published."""
+    def _publish_state(self):
+        super()._publish_state()
+        self.states = getattr(self, 'states', 0) + 1
+
+rclpy.init()
+sims = [CountingSim(namespace=ns, parameter_overrides=[
+            Parameter('real_time_factor', value=0.0), Parameter('seed', value=i),
+            Parameter('publish_clock', value=ns == 'left'),
+            Parameter('wait_for_subscribers', value=1),
+            Parameter('wait_topics', value=['wrench'])])
+        for i, ns in enumerate(('left', 'right'))]
+listener = Node('listener')
+got = {'/clock': [], '/left/wrench': [], '/right/wrench': []}
+for topic, ty in (('/clock', Clock), ('/left/wrench', WrenchStamped), ('/right/wrench', WrenchStamped)):
+    listener.create_subscription(ty, topic, lambda m, t=topic: got[t].append(1), 100)
+ex = SingleThreadedExecutor()
+for n in (*sims, listener):
+    ex.add_node(n)
+end = time.monotonic() + 60
+while time.monotonic() < end and min(len(v) for v in got.values()) < 20:
+    ex.spin_once(timeout_sec=0.05)
+graph = {ns: sorted(t for t, _ in listener.get_publisher_names_and_types_by_node('sim', '/' + ns))
+         for ns in ('left', 'right')}
+out = {'got': {k: len(v) for k, v in got.items()}, 'clock_publishers': listener.count_publishers('/clock'),
+       'graph': graph,
+       'states': [s.states for s in sims]}
+for n in sims:
+    n.close()
+    n.destroy_node()
+print(json.dumps(out))
+rclpy.try_shutdown()
+'''
+
+
+def test_two_namespaced_sims_in_one_process_share_one_absolute_clock(tmp_path):
+    env = ros_env(tmp_path)
+    proc = subprocess.run([sys.executable, '-c', TWO_ARMS], env=env, capture_output=True,
+                          text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert min(out['got'].values()) >= 20, out
+    assert out['clock_publishers'] == 1
+    left, right = out['graph']['left'], out['graph']['right']
+    assert '/clock' in left and '/clock' not in right
+    assert '/left/wrench' in left and '/left/desired_hand_pose' in left
+    assert '/right/wrench' in right and not any(t.startswith('/left/') for t in right)
+    assert all(s >= 20 for s in out['states'])

@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+import pybullet as p
 
 from . import hand as H
 from .messages import TOPICS, MessageFactory
@@ -42,6 +43,36 @@ def episode_rng(seed: int, index: int) -> np.random.Generator:
 
 
 _EIG = H.eigengrasp_vector('right')
+WRIST_JOINT = 'right_palm_joint'     # fixed joint between iiwa link 7 and the palm
+
+
+def wrist_sensor(task: Task) -> tuple[int, int, int]:
+    """(client, body, joint) of the right wrist's force/torque sensor, enabled (idempotent).
+
+    Enable it before the episode's first physics step (``task.reset`` settles): pybullet
+    computes a joint's reaction force only while its sensor is on."""
+    sc = task.scene
+    arm = sc.arms['right']
+    key = (sc.cid, arm.body)
+    joint = _WRIST_JOINTS.get(key)
+    if joint is None:
+        names = [p.getJointInfo(arm.body, j, physicsClientId=sc.cid)[1].decode()
+                 for j in range(p.getNumJoints(arm.body, physicsClientId=sc.cid))]
+        joint = names.index(WRIST_JOINT)
+        p.enableJointForceTorqueSensor(arm.body, joint, True, physicsClientId=sc.cid)
+        _WRIST_JOINTS[key] = joint
+    return sc.cid, arm.body, joint
+
+
+_WRIST_JOINTS: dict = {}
+
+
+def wrist_wrench(task: Task) -> tuple:
+    """(fx, fy, fz, tx, ty, tz) at the wrist after the last physics step: pybullet's reaction
+    force of the palm joint, in the joint (palm) frame - what a wrist F/T sensor between
+    flange and hand measures, the hand's weight included (N, N m; noise-free)."""
+    cid, body, joint = wrist_sensor(task)
+    return tuple(float(v) for v in p.getJointState(body, joint, physicsClientId=cid)[2])
 
 
 def policy_view(task: Task, obs: Observation) -> dict:
@@ -56,6 +87,7 @@ class EpisodeRecord:
     task: str
     info: dict
     observations: list = field(default_factory=list)   # T+1 Observation
+    wrenches: list = field(default_factory=list)       # T+1 wrist wrenches (wrist_wrench)
     actions: list = field(default_factory=list)        # T+1 (last = zero: the robot holds)
     phases: list = field(default_factory=list)         # T
     step_info: list = field(default_factory=list)      # T dicts (diagnostics)
@@ -63,6 +95,7 @@ class EpisodeRecord:
 
 def run_episode(task: Task, rng: np.random.Generator, max_steps: int | None = None) -> EpisodeRecord:
     """One episode driven by the exploration policy."""
+    wrist_sensor(task)
     info = task.reset(rng)
     policy = make_policy(task.name, rng, max_steps)
     rec = EpisodeRecord(task.name, info)
@@ -70,6 +103,7 @@ def run_episode(task: Task, rng: np.random.Generator, max_steps: int | None = No
     while True:
         obs = task.observe()
         rec.observations.append(obs)
+        rec.wrenches.append(wrist_wrench(task))
         action = policy(k, policy_view(task, obs))
         if action is None:
             rec.actions.append(ZERO_ACTION)
@@ -95,7 +129,7 @@ def write_episode_bag(path: str | Path, rec: EpisodeRecord, t0_ns: int,
         for k, (obs, action) in enumerate(zip(rec.observations, rec.actions)):
             t = t0_ns + k * STEP_NS
             bag.write('/clock', t, factory.clock(t))
-            for topic, msg in factory.state_messages(t, obs):
+            for topic, msg in factory.state_messages(t, obs, rec.wrenches[k]):
                 bag.write('/' + topic, t, msg)
             bag.write('/command', t, factory.command(t, action_names, action))
             if k < len(rec.phases):
@@ -133,6 +167,7 @@ def _write_one(job) -> dict:
 
 def _worker_init():
     _TASKS.clear()      # a forked worker builds its own physics client
+    _WRIST_JOINTS.clear()
 
 
 def _preload():
