@@ -258,9 +258,10 @@ class Assembler:
         self._n_intervals += 1
         n = self._n_intervals
         if n == MIN_INTERVALS or (n > MIN_INTERVALS and n % MEDIAN_EVERY == 0):
-            self.step_ns = int(np.median(self._intervals))
+            ordered = sorted(self._intervals)     # ~1 us for 31 ints (np.median: ~10 us)
+            self.step_ns = ordered[len(ordered) // 2]
         ref = self.step_ns
-        if not ref or n <= MIN_INTERVALS or 2 * dt < 3 * ref:
+        if n <= MIN_INTERVALS or 2 * dt < 3 * ref:
             return 0
         missed = int(round(dt / ref)) - 1
         self.missed_steps += missed
