@@ -23,78 +23,10 @@ __all__ = [
     'POSE_FIELDS', 'JOINT_FIELDS', 'ANGLE_FIELDS',
 ]
 
-JOINT_STATE = 'sensor_msgs/msg/JointState'
-POSE_STAMPED = 'geometry_msgs/msg/PoseStamped'
-WRENCH_STAMPED = 'geometry_msgs/msg/WrenchStamped'
-TWIST_STAMPED = 'geometry_msgs/msg/TwistStamped'
-POINT_STAMPED = 'geometry_msgs/msg/PointStamped'
-VECTOR3_STAMPED = 'geometry_msgs/msg/Vector3Stamped'
-ODOMETRY = 'nav_msgs/msg/Odometry'
-FLOAT64_MULTI_ARRAY = 'std_msgs/msg/Float64MultiArray'
-FLOAT64 = 'std_msgs/msg/Float64'
-# Types without a header: usable only with `stamp: arrival` (receive time / bag log time).
-UNSTAMPED_TYPES = (FLOAT64_MULTI_ARRAY, FLOAT64)
-ANGLE_FIELDS = ('roll', 'pitch', 'yaw')
-JOINT_FIELDS = ('position', 'velocity', 'effort')
-
-
-@dataclass(frozen=True)
-class FieldDef:
-    """Where a channel's value is in a message: an attribute path (``pose.position.x``), or
-    an angle (``angle`` = roll|pitch|yaw) of the quaternion at ``path``; ``kind`` 'joint'
-    (JointState column ``path``) or 'index' (element ``index`` of the sequence at ``path``)."""
-
-    path: str
-    angle: str | None = None
-    kind: str = 'scalar'          # 'scalar' | 'angle' | 'joint' | 'index'
-
-
-def _xyz(prefix: str, short: str, parts: str = 'xyz') -> dict:
-    return {f'{short}.{c}': FieldDef(f'{prefix}{short}.{c}') for c in parts}
-
-
-def _pose(prefix: str) -> dict:
-    out = {**_xyz(prefix, 'position'), **_xyz(prefix, 'orientation', 'xyzw')}
-    out.update({a: FieldDef(f'{prefix}orientation', a, 'angle') for a in ANGLE_FIELDS})
-    return out
-
-
-def _with_full_paths(fields: dict) -> dict:
-    """Every scalar field also under its full path, as `ros2 topic echo --field` writes it."""
-    out = dict(fields)
-    for f in fields.values():
-        if f.kind == 'scalar':
-            out.setdefault(f.path, f)
-    return out
-
-
-# message type -> {field name as written in a spec: FieldDef}; the short names (relative to
-# the message's pose / wrench / twist / point / vector) and, for scalars, the full paths
-_SHORT_FIELDS: dict[str, dict[str, FieldDef]] = {
-    JOINT_STATE: {f: FieldDef(f, kind='joint') for f in JOINT_FIELDS},
-    POSE_STAMPED: _pose('pose.'),
-    WRENCH_STAMPED: {**_xyz('wrench.', 'force'), **_xyz('wrench.', 'torque')},
-    TWIST_STAMPED: {**_xyz('twist.', 'linear'), **_xyz('twist.', 'angular')},
-    ODOMETRY: {**_pose('pose.pose.'), **_xyz('twist.twist.', 'linear'),
-               **_xyz('twist.twist.', 'angular')},
-    POINT_STAMPED: {c: FieldDef(f'point.{c}') for c in 'xyz'},
-    VECTOR3_STAMPED: {c: FieldDef(f'vector.{c}') for c in 'xyz'},
-    FLOAT64_MULTI_ARRAY: {'data': FieldDef('data', kind='index')},
-    FLOAT64: {'data': FieldDef('data')},
-}
-MESSAGE_FIELDS = {t: _with_full_paths(d) for t, d in _SHORT_FIELDS.items()}
-POSE_FIELDS = tuple(_SHORT_FIELDS[POSE_STAMPED])
-CHANNEL_TYPES = tuple(MESSAGE_FIELDS)
-
-
-def field_def(msgtype: str, fld: str) -> FieldDef:
-    return MESSAGE_FIELDS[msgtype][fld]
-
-
-def _field_list(msgtype: str) -> str:
-    """The short names of a type's fields (error messages)."""
-    return ', '.join(_SHORT_FIELDS[msgtype])
-
+from .spec_fields import (ANGLE_FIELDS, CHANNEL_TYPES, FLOAT64, FLOAT64_MULTI_ARRAY,  # noqa: F401
+                          JOINT_FIELDS, JOINT_STATE, MESSAGE_FIELDS, ODOMETRY, POINT_STAMPED,
+                          POSE_FIELDS, POSE_STAMPED, TWIST_STAMPED, UNSTAMPED_TYPES,
+                          VECTOR3_STAMPED, WRENCH_STAMPED, FieldDef, field_def, field_list)
 
 # Label messages: any type with an integer ``data`` field.
 LABEL_TYPES = ('std_msgs/msg/Int32', 'std_msgs/msg/Int64', 'std_msgs/msg/UInt8',
@@ -313,8 +245,23 @@ def _validate(data: dict, src: str) -> TaskSpec:
     version = data.get('version', 1)
     if version != 1:
         raise _err(src, 'version', f'unsupported version {version!r} (this star_ros reads 1)')
+    topics, arrival = _topics(src, data)
+    trigger, period, tolerance, episode_gap = _step(src, data, topics)
+    projections = _projections(src, data)
+    names_seen: dict[str, str] = {}
+    state = _channels(src, data, 'state', topics, projections, names_seen)
+    action = _channels(src, data, 'action', topics, projections, names_seen)
+    state_names = [c.name for c in state]
+    features = _features(src, data, state_names)
+    return TaskSpec(task=task, version=int(version), trigger=trigger, period=period,
+                    tolerance=tolerance, episode_gap=episode_gap, topics=topics,
+                    arrival_topics=frozenset(arrival), state=state,
+                    action=action, features=copy.deepcopy(features), projections=projections,
+                    labels=_labels(src, data, topics), model=_model(src, data), source=src,
+                    raw=data)
 
-    # topics
+
+def _topics(src: str, data: dict) -> tuple[dict[str, str], set[str]]:
     topics_raw = _mapping(src, 'topics', data['topics'])
     if not topics_raw:
         raise _err(src, 'topics', 'no topics')
@@ -348,8 +295,10 @@ def _validate(data: dict, src: str) -> TaskSpec:
         if stamp == 'arrival':
             arrival.add(name)
         topics[name] = msgtype
+    return topics, arrival
 
-    # step
+
+def _step(src: str, data: dict, topics: dict) -> tuple:
     step = _mapping(src, 'step', data['step'])
     unknown = [k for k in step if k not in ('trigger', 'period', 'tolerance', 'episode_gap')]
     if unknown:
@@ -369,8 +318,10 @@ def _validate(data: dict, src: str) -> TaskSpec:
     episode_gap = _number(src, 'step.episode_gap', step.get('episode_gap', 1.0), positive=True)
     if period is not None and episode_gap <= period:
         raise _err(src, 'step.episode_gap', f'must exceed step.period ({period} s)')
+    return trigger, period, tolerance, episode_gap
 
-    # projections
+
+def _projections(src: str, data: dict) -> dict[str, dict[str, float]]:
     projections: dict[str, dict[str, float]] = {}
     for pname, weights in _mapping(src, 'projections', data.get('projections') or {}).items():
         key = f'projections.{pname}'
@@ -378,80 +329,79 @@ def _validate(data: dict, src: str) -> TaskSpec:
         projections[str(pname)] = {}
         for joint, w in weights.items():
             projections[str(pname)][str(joint)] = _number(src, f'{key}.{joint}', w)
+    return projections
 
-    # state / action channels
-    names_seen: dict[str, str] = {}
 
-    def channels(section: str) -> tuple[Channel, ...]:
-        items = data[section]
-        if not isinstance(items, list) or not items:
-            raise _err(src, section, 'must be a non-empty list of channels')
-        out = []
-        for i, item in enumerate(items):
-            key = f'{section}[{i}]'
-            item = _mapping(src, key, item)
-            allowed = ('name', 'topic', 'field', 'joint', 'projection', 'unwrap', 'index',
-                       'setpoint')
-            extra = [k for k in item if k not in allowed]
-            if extra:
-                raise _err(src, f'{key}.{extra[0]}', f'unknown key (known: {", ".join(allowed)})')
-            for req in ('name', 'topic', 'field'):
-                if req not in item:
-                    raise _err(src, f'{key}.{req}', 'missing (required)')
-            name = item['name']
-            if not isinstance(name, str) or not name:
-                raise _err(src, f'{key}.name', f'must be a non-empty string, not {name!r}')
-            if name in names_seen:
-                raise _err(src, f'{key}.name', f'{name!r} is already used by {names_seen[name]}')
-            names_seen[name] = key
-            topic = item['topic']
-            if topic not in topics:
-                raise _err(src, f'{key}.topic', f'{topic!r} is not in topics ({", ".join(topics)})')
-            msgtype = topics[topic]
-            fld = item['field']
-            joint, projection = item.get('joint'), item.get('projection')
-            index = item.get('index')
-            for flag in ('unwrap', 'setpoint'):
-                if not isinstance(item.get(flag, False), bool):
-                    raise _err(src, f'{key}.{flag}', f'must be true or false, not {item[flag]!r}')
-            unwrap, setpoint = item.get('unwrap', False), item.get('setpoint', False)
-            if setpoint and section != 'action':
-                raise _err(src, f'{key}.setpoint', 'only for action channels (a_t = value(t+1) '
-                                                   '- value(t) of a set-point topic)')
-            fdef = MESSAGE_FIELDS[msgtype].get(fld) if isinstance(fld, str) else None
-            if fdef is None:
-                raise _err(src, f'{key}.field', f'{fld!r} is not a field of {msgtype} '
-                                                f'(one of {_field_list(msgtype)})')
-            if msgtype != JOINT_STATE and (joint is not None or projection is not None):
-                raise _err(src, f'{key}.joint' if joint is not None else f'{key}.projection',
-                           f'only for {JOINT_STATE} topics; {topic} is {msgtype}')
-            if fdef.kind != 'index' and index is not None:
-                raise _err(src, f'{key}.index', f'only for {FLOAT64_MULTI_ARRAY} topics; '
-                                                f'{topic} is {msgtype}')
-            if unwrap and fdef.kind != 'angle':
-                raise _err(src, f'{key}.unwrap', f'only for angles ({", ".join(ANGLE_FIELDS)})')
-            if fdef.kind == 'joint':
-                if (joint is None) == (projection is None):
-                    raise _err(src, key, f'a {JOINT_STATE} channel needs exactly one of '
-                                         f'`joint: NAME` or `projection: NAME`')
-                if joint is not None and (not isinstance(joint, str) or not joint):
-                    raise _err(src, f'{key}.joint', f'must be a joint name, not {joint!r}')
-                if projection is not None and projection not in projections:
-                    raise _err(src, f'{key}.projection', f'{projection!r} is not in projections '
-                                                         f'({", ".join(projections) or "none"})')
-            elif fdef.kind == 'index':
-                if isinstance(index, bool) or not isinstance(index, int) or index < 0:
-                    raise _err(src, f'{key}.index', f'a {msgtype} channel needs `index: N` '
-                                                    f'(an integer >= 0), not {index!r}')
-            out.append(Channel(name, topic, fld, joint, projection, unwrap, index,
-                               setpoint))
-        return tuple(out)
+def _channels(src: str, data: dict, section: str, topics: dict, projections: dict,
+              names_seen: dict) -> tuple[Channel, ...]:
+    """The state or action channels; ``names_seen`` (name -> key) spans both sections."""
+    items = data[section]
+    if not isinstance(items, list) or not items:
+        raise _err(src, section, 'must be a non-empty list of channels')
+    out = []
+    for i, item in enumerate(items):
+        key = f'{section}[{i}]'
+        item = _mapping(src, key, item)
+        allowed = ('name', 'topic', 'field', 'joint', 'projection', 'unwrap', 'index',
+                   'setpoint')
+        extra = [k for k in item if k not in allowed]
+        if extra:
+            raise _err(src, f'{key}.{extra[0]}', f'unknown key (known: {", ".join(allowed)})')
+        for req in ('name', 'topic', 'field'):
+            if req not in item:
+                raise _err(src, f'{key}.{req}', 'missing (required)')
+        name = item['name']
+        if not isinstance(name, str) or not name:
+            raise _err(src, f'{key}.name', f'must be a non-empty string, not {name!r}')
+        if name in names_seen:
+            raise _err(src, f'{key}.name', f'{name!r} is already used by {names_seen[name]}')
+        names_seen[name] = key
+        topic = item['topic']
+        if topic not in topics:
+            raise _err(src, f'{key}.topic', f'{topic!r} is not in topics ({", ".join(topics)})')
+        msgtype = topics[topic]
+        fld = item['field']
+        joint, projection = item.get('joint'), item.get('projection')
+        index = item.get('index')
+        for flag in ('unwrap', 'setpoint'):
+            if not isinstance(item.get(flag, False), bool):
+                raise _err(src, f'{key}.{flag}', f'must be true or false, not {item[flag]!r}')
+        unwrap, setpoint = item.get('unwrap', False), item.get('setpoint', False)
+        if setpoint and section != 'action':
+            raise _err(src, f'{key}.setpoint', 'only for action channels (a_t = value(t+1) '
+                                               '- value(t) of a set-point topic)')
+        fdef = MESSAGE_FIELDS[msgtype].get(fld) if isinstance(fld, str) else None
+        if fdef is None:
+            raise _err(src, f'{key}.field', f'{fld!r} is not a field of {msgtype} '
+                                            f'(one of {field_list(msgtype)})')
+        if msgtype != JOINT_STATE and (joint is not None or projection is not None):
+            raise _err(src, f'{key}.joint' if joint is not None else f'{key}.projection',
+                       f'only for {JOINT_STATE} topics; {topic} is {msgtype}')
+        if fdef.kind != 'index' and index is not None:
+            raise _err(src, f'{key}.index', f'only for {FLOAT64_MULTI_ARRAY} topics; '
+                                            f'{topic} is {msgtype}')
+        if unwrap and fdef.kind != 'angle':
+            raise _err(src, f'{key}.unwrap', f'only for angles ({", ".join(ANGLE_FIELDS)})')
+        if fdef.kind == 'joint':
+            if (joint is None) == (projection is None):
+                raise _err(src, key, f'a {JOINT_STATE} channel needs exactly one of '
+                                     f'`joint: NAME` or `projection: NAME`')
+            if joint is not None and (not isinstance(joint, str) or not joint):
+                raise _err(src, f'{key}.joint', f'must be a joint name, not {joint!r}')
+            if projection is not None and projection not in projections:
+                raise _err(src, f'{key}.projection', f'{projection!r} is not in projections '
+                                                     f'({", ".join(projections) or "none"})')
+        elif fdef.kind == 'index':
+            if isinstance(index, bool) or not isinstance(index, int) or index < 0:
+                raise _err(src, f'{key}.index', f'a {msgtype} channel needs `index: N` '
+                                                f'(an integer >= 0), not {index!r}')
+        out.append(Channel(name, topic, fld, joint, projection, unwrap, index,
+                           setpoint))
+    return tuple(out)
 
-    state = channels('state')
-    action = channels('action')
-    state_names = [c.name for c in state]
 
-    # features: passed through to FeatureSpec.from_terms; checked for names here
+def _features(src: str, data: dict, state_names: list) -> list:
+    """Passed through to FeatureSpec.from_terms; the names are checked here."""
     features = data['features']
     if not isinstance(features, list) or not features:
         raise _err(src, 'features', 'must be a non-empty list of terms')
@@ -475,10 +425,11 @@ def _validate(data: dict, src: str) -> TaskSpec:
                                                      f'({", ".join(state_names)})')
             if kind == 'diff' and len(names) != 2:
                 raise _err(src, f'{key}.diff', f'needs exactly two state names, not {arg!r}')
-
     _feature_spec(src, features, state_names)
+    return features
 
-    # labels
+
+def _labels(src: str, data: dict, topics: dict) -> LabelSpec | None:
     labels = None
     if data.get('labels') is not None:
         lab = _mapping(src, 'labels', data['labels'])
@@ -495,8 +446,10 @@ def _validate(data: dict, src: str) -> TaskSpec:
             raise _err(src, 'labels.type', f'unsupported type {ltype!r} (an integer std_msgs type: '
                                            f'{", ".join(LABEL_TYPES)})')
         labels = LabelSpec(lab['topic'], ltype)
+    return labels
 
-    # model defaults
+
+def _model(src: str, data: dict) -> dict:
     model = dict(_mapping(src, 'model', data.get('model') or {}))
     if 'n_phases' in model:
         k = model['n_phases']
@@ -517,9 +470,4 @@ def _validate(data: dict, src: str) -> TaskSpec:
         if 'n_phases' in model and len(pn) != model['n_phases']:
             raise _err(src, 'model.phase_names', f'{len(pn)} names for n_phases = '
                                                  f'{model["n_phases"]}')
-
-    return TaskSpec(task=task, version=int(version), trigger=trigger, period=period,
-                    tolerance=tolerance, episode_gap=episode_gap, topics=topics,
-                    arrival_topics=frozenset(arrival), state=state,
-                    action=action, features=copy.deepcopy(features), projections=projections,
-                    labels=labels, model=model, source=src, raw=data)
+    return model
