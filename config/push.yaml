@@ -25,7 +25,10 @@ topics:
 
 # State s_t.  `field` is a path into the message: PoseStamped -> position.x|y|z or yaw;
 # JointState -> position|velocity|effort plus `joint: NAME` (one joint) or
-# `projection: NAME` (weighted sum over joints, weights in `projections:`).
+# `projection: NAME` (weighted sum over joints, weights in `projections:`).  Other types
+# (WrenchStamped, TwistStamped, Odometry, PointStamped, Vector3Stamped, Float64MultiArray,
+# Float64) and actions from set-points (`setpoint: true`): README "Task specs" and
+# config/push_wrench.yaml.
 state:
   - {name: hand_x,    topic: hand_pose,         field: position.x}
   - {name: hand_y,    topic: hand_pose,         field: position.y}
