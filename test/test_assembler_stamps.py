@@ -53,32 +53,24 @@ def insert_after(msgs, i, extra):
     return msgs[:i + 1] + extra + msgs[i + 1:]
 
 
-@pytest.mark.parametrize('kind', ['ns', 'rclpy'])
+@pytest.mark.parametrize('kind', ['ns', 'rosbags', 'rclpy'])
 @pytest.mark.parametrize('topic', ['marker_pose', 'command'])
 def test_stray_stamps_are_counted_and_do_not_restart(eps, topic, kind):
     f = Factory(kind)
     msgs = clean_stream(eps, f)
     ref, _ = run(msgs)
     # three strays among good messages in the first episode: far past, far future, negative
-    # (negative: a rosbags/rclpy Time cannot hold it, so only the duck-typed message has one)
     at = [i for i, m in enumerate(msgs) if m[0] == 'command'][5:20:5]
     t_good = msgs[at[0]][1]
-    stamps = [t_good - 100 * S + 1, t_good + 100 * S, -5 * S if kind == 'ns' else 3]
+    stamps = [t_good - 100 * S + 1, t_good + 100 * S, -5 * S]   # Time.sec is an int32
 
     def stray(ns):
         if topic == 'command':
             return ('command', ns, f.joints(ns, ['u'], [0.7]))
         return ('marker_pose', ns, f.pose(ns, x=99.0))
-    if kind == 'ns':
-        msgs2 = msgs
-        for i, st in sorted(zip(at, stamps), reverse=True):
-            m = stray(st)
-            m[2].header.stamp.sec = st // S            # negative seconds as a bad clock writes
-            msgs2 = insert_after(msgs2, i, [m])
-    else:
-        msgs2 = msgs
-        for i, st in sorted(zip(at, stamps), reverse=True):
-            msgs2 = insert_after(msgs2, i, [stray(st)])
+    msgs2 = msgs
+    for i, st in sorted(zip(at, stamps), reverse=True):
+        msgs2 = insert_after(msgs2, i, [stray(st)])
     got, asm = run(msgs2)
     same_steps(got, ref)
     assert asm.resets == 0
