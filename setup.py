@@ -39,6 +39,7 @@ setup(
             'ros-jazzy-std-srvs',
             'ros-jazzy-sensor-msgs',
             'ros-jazzy-geometry-msgs',
+            'ros-jazzy-nav-msgs',           # Odometry in task specs
             'ros-jazzy-diagnostic-msgs',
             'ros-jazzy-rosgraph-msgs',
         ],
