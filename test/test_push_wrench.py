@@ -80,3 +80,67 @@ def test_estimator_on_a_bag_equals_the_offline_filter(dataset, tmp_path):
     # / expire would release it); every other transition's posterior is the offline one.
     assert got.shape == (len(ref) - 1, 3), (got.shape, ref.shape, err[-2000:])
     np.testing.assert_allclose(got, ref[:-1], rtol=1e-9, atol=1e-12)
+
+
+# Collects the estimator's posteriors on `phase`, whatever its message type (the posterior is
+# `posterior` of a PhaseEstimate or `data` of a Float64MultiArray), prints them as JSON.
+LISTEN = r'''
+import json, sys, time
+import rclpy
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from star_ros.nodes._common import import_msg
+want, timeout = int(sys.argv[1]), float(sys.argv[2])
+rclpy.init()
+node = rclpy.create_node('phase_listener')
+end = time.monotonic() + timeout
+types = {}
+while time.monotonic() < end and '/phase' not in types:
+    rclpy.spin_once(node, timeout_sec=0.1)
+    types = dict(node.get_topic_names_and_types())
+got = []
+def cb(m):
+    post = getattr(m, 'posterior', None)
+    got.append(list(post if post is not None else m.data))
+node.create_subscription(import_msg(types['/phase'][0]), 'phase', cb,
+                         QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
+print('ready', flush=True)
+while time.monotonic() < end and len(got) < want:
+    rclpy.spin_once(node, timeout_sec=0.05)
+print(json.dumps(got), flush=True)
+rclpy.try_shutdown()
+'''
+
+
+def test_live_sim_to_estimator_equals_the_offline_filter(dataset, tmp_path):
+    """The sim node live (episode 0 of seed 0 again, now over DDS) -> the estimator: the
+    posteriors of the offline filter on the dataset bag of the same episode."""
+    from star_ros.model import load_model
+    model = load_model(dataset['model'])
+    (ep,) = trajectories_from_bag(dataset['bags'][0], SPEC)
+    ref = np.asarray(model.filter((ep.states, ep.actions)))
+    env = ros_env(tmp_path)
+    est = start([PY, '-m', 'star_ros.nodes.estimator', '--ros-args',
+                 '-p', f'model_file:={dataset["model"]}', '-p', 'input_reliability:=reliable'],
+                env)
+    listener = start([PY, '-c', LISTEN, str(len(ref) - 1), '90'], env)
+    sim = None
+    try:
+        assert listener.stdout.readline().strip() == 'ready', listener.stderr.read()
+        sim = start([PY, '-m', 'star_ros.nodes.sim', '--ros-args', '-p', 'task:=push',
+                     '-p', 'seed:=0', '-p', 'episodes:=1', '-p', 'real_time_factor:=0',
+                     '-p', 'wait_for_subscribers:=1', '-p',
+                     'wait_topics:=[hand_pose,wrench,marker_pose,desired_hand_pose]'], env)
+        out, err_l = listener.communicate(timeout=120)
+        rc_sim, _, err_sim = stop(sim, timeout=60) if sim.poll() is None else (
+            sim.returncode, *sim.communicate())
+    finally:
+        for proc in (listener, sim):
+            if proc is not None and proc.poll() is None:
+                stop(proc)
+        rc, _, err = stop(est)
+    assert rc == 0, err
+    assert rc_sim == 0, err_sim[-2000:]
+    got = np.array(json.loads(out.strip().splitlines()[-1]))
+    # the last transition waits for a set-point that never comes (the sim stopped)
+    assert got.shape == (len(ref) - 1, 3), (got.shape, ref.shape, err[-2000:])
+    np.testing.assert_allclose(got, ref[:-1], rtol=1e-9, atol=1e-12)
