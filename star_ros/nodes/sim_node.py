@@ -1,34 +1,28 @@
-"""The simulator node, :class:`SimNode` (``ros2 run star_ros sim``; the parameters, the
-command line and the headless dataset mode are in ``star_ros.nodes.sim``, which has no rclpy).
+"""The simulator node, :class:`SimNode` (``ros2 run star_ros sim``).
+
+The parameter table, the command line and the headless dataset mode are in
+``star_ros.nodes.sim``, which imports neither rclpy nor pybullet (``--help`` is quick, and
+datasets are written on machines without ROS); ``star_ros.nodes.sim.SimNode`` is this class.
 """
 from __future__ import annotations
 
 import time
-from types import SimpleNamespace
 
 from rclpy.node import Node
 
 from ..assembler import stamp_of
+from ..sim.dataset import (FIRST_STAMP_NS, STEP_NS, episode_rng, policy_view, wrist_sensor,
+                           wrist_wrench)
+from ..sim.messages import TOPICS, MessageFactory
+from ..sim.policy import DEFAULT_MAX_STEPS, ZERO_ACTION, make_policy
+from ..sim.scene import MODEL_DT
+from ..sim.tasks import ACTION_NAMES, make_task
 from ._common import declare_parameters, import_msg, input_qos, output_qos
 from .sim import EXIT_LINGER, NAME, PARAMS
 
 __all__ = ['SimNode']
 
 _WAIT = object()         # no action yet: the external controller has not answered
-
-
-def _simulator() -> SimpleNamespace:
-    """The simulator's modules, imported when a node is built rather than with this module:
-    ``--help`` and ``--write-config`` stay quick, and pybullet's banner stays out of them."""
-    from ..sim import dataset, messages, policy, scene, tasks
-    return SimpleNamespace(
-        FIRST_STAMP_NS=dataset.FIRST_STAMP_NS, STEP_NS=dataset.STEP_NS,
-        episode_rng=dataset.episode_rng, make_task=tasks.make_task,
-        policy_view=dataset.policy_view, wrist_sensor=dataset.wrist_sensor,
-        wrist_wrench=dataset.wrist_wrench, TOPICS=messages.TOPICS,
-        MessageFactory=messages.MessageFactory, DEFAULT_MAX_STEPS=policy.DEFAULT_MAX_STEPS,
-        ZERO_ACTION=policy.ZERO_ACTION, make_policy=policy.make_policy,
-        MODEL_DT=scene.MODEL_DT, ACTION_NAMES=tasks.ACTION_NAMES)
 
 
 class SimNode(Node):
@@ -38,13 +32,12 @@ class SimNode(Node):
         """``node_kwargs`` go to ``rclpy.node.Node`` (namespace, parameter_overrides, ...)."""
         super().__init__(node_name, **node_kwargs)
         self.p = declare_parameters(self, PARAMS)
-        self.sim = _simulator()
-        self.task = self.sim.make_task(self.p['task'])    # its own physics client
-        self.f = self.sim.MessageFactory.from_loader(import_msg, lambda x: [float(v) for v in x])
+        self.task = make_task(self.p['task'])    # its own physics client
+        self.f = MessageFactory.from_loader(import_msg, lambda x: [float(v) for v in x])
         qos = output_qos(self.p['qos_depth'])
         self.external = self.p['controller'] == 'external'
         self.pubs = {}
-        for topic, msgtype in self.sim.TOPICS.items():
+        for topic, msgtype in TOPICS.items():
             if topic == 'command' and self.external:
                 continue
             if topic == 'true_phase' and not self.p['publish_true_phase']:
@@ -57,18 +50,18 @@ class SimNode(Node):
             self.pubs[topic] = self.create_publisher(import_msg(msgtype), topic, qos)
         self.last_command = None
         if self.external:
-            self.create_subscription(import_msg(self.sim.TOPICS['command']), 'command',
+            self.create_subscription(import_msg(TOPICS['command']), 'command',
                                      self._on_command, input_qos(self.p['qos_depth'],
                                                                  'reliable'))
-        self.action_names = list(self.sim.ACTION_NAMES[self.p['task']])
-        self.max_steps = self.p['max_steps'] or self.sim.DEFAULT_MAX_STEPS[self.p['task']]
-        self.clock_ns = self.sim.FIRST_STAMP_NS
+        self.action_names = list(ACTION_NAMES[self.p['task']])
+        self.max_steps = self.p['max_steps'] or DEFAULT_MAX_STEPS[self.p['task']]
+        self.clock_ns = FIRST_STAMP_NS
         self.episode = 0
         self.activity = 0
         self.stats = {'episodes': 0, 'steps': 0, 'command_timeouts': 0, 'stale_commands': 0}
         self._start_episode()
         rtf = float(self.p['real_time_factor'])
-        self.period = self.sim.MODEL_DT / rtf if rtf > 0 else 0.001
+        self.period = MODEL_DT / rtf if rtf > 0 else 0.001
         self.timer = None
         self.wait_start = time.monotonic()
         self.matched_since = None
@@ -97,10 +90,10 @@ class SimNode(Node):
 
     # -- episode machinery
     def _start_episode(self):
-        self.rng = self.sim.episode_rng(self.p['seed'], self.episode)
-        self.sim.wrist_sensor(self.task)        # on before the reset's physics steps
+        self.rng = episode_rng(self.p['seed'], self.episode)
+        wrist_sensor(self.task)        # on before the reset's physics steps
         self.info = self.task.reset(self.rng)
-        self.policy = self.sim.make_policy(self.p['task'], self.rng, self.max_steps)
+        self.policy = make_policy(self.p['task'], self.rng, self.max_steps)
         self.k = 0
         self.waiting_since = None
         self.get_logger().info(f'episode {self.episode} (seed {self.p["seed"]}): '
@@ -119,7 +112,7 @@ class SimNode(Node):
         if 'clock' in self.pubs:
             self.pubs['clock'].publish(self.f.clock(t))
         self.obs = self.task.observe()
-        for topic, msg in self.f.state_messages(t, self.obs, self.sim.wrist_wrench(self.task)):
+        for topic, msg in self.f.state_messages(t, self.obs, wrist_wrench(self.task)):
             self.pubs[topic].publish(msg)
         self.last_command = None
         self.waiting_since = time.monotonic()
@@ -139,14 +132,14 @@ class SimNode(Node):
         if time.monotonic() - self.waiting_since < self.p['command_timeout']:
             return _WAIT
         self.stats['command_timeouts'] += 1
-        return self.sim.ZERO_ACTION
+        return ZERO_ACTION
 
     def _policy_action(self):
         """The exploration policy's action (published on ``command``), None at the end."""
-        action = self.policy(self.k, self.sim.policy_view(self.task, self.obs))
+        action = self.policy(self.k, policy_view(self.task, self.obs))
         self.pubs['command'].publish(
             self.f.command(self.clock_ns, self.action_names,
-                           self.sim.ZERO_ACTION if action is None else action))
+                           ZERO_ACTION if action is None else action))
         return action
 
     def _tick(self):
@@ -164,7 +157,7 @@ class SimNode(Node):
         res = self.task.apply(action)
         self.k += 1
         self.stats['steps'] += 1
-        self.clock_ns += self.sim.STEP_NS
+        self.clock_ns += STEP_NS
         if 'true_phase' in self.pubs:
             self.pubs['true_phase'].publish(self.f.int32(res.phase))
         self.activity += 1
@@ -178,7 +171,7 @@ class SimNode(Node):
             # linger a little so that subscribers get the last messages, then exit
             self.create_timer(EXIT_LINGER, self._exit)
             return
-        self.clock_ns += self.sim.STEP_NS + int(round(self.p['episode_gap'] * 1e9))
+        self.clock_ns += STEP_NS + int(round(self.p['episode_gap'] * 1e9))
         self._start_episode()
 
     def _exit(self):
