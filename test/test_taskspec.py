@@ -98,5 +98,8 @@ def test_shipped_specs_by_name(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     assert load_task_spec('push').task == 'push'
     assert load_task_spec('mill.yaml').task == 'mill'
+    wrench = load_task_spec('push_wrench')
+    assert wrench.topics['wrench'] == 'geometry_msgs/msg/WrenchStamped'
+    assert wrench.setpoint_actions and wrench.action_names == ['push_dx', 'push_dy']
     with pytest.raises(TaskSpecError, match='nope.yaml: cannot read'):
         load_task_spec('nope.yaml')
