@@ -11,7 +11,8 @@ def main(argv=None) -> int:
     defaults = DemoConfig()
     parser = argparse.ArgumentParser(
         prog='python -m star_ros.demo',
-        description='Simulate -> bags -> train STAR and ARHMM -> evaluate -> live estimator -> report.')
+        description='Simulate -> bags -> train STAR and ARHMM -> evaluate, for every seed -> live '
+                    'estimator (first seed) -> report with the median and range over the seeds.')
     parser.add_argument('--out', type=Path, default=Path('report'),
                         help='report directory (must not hold an earlier run; default: report)')
     parser.add_argument('--force', action='store_true',
@@ -24,18 +25,24 @@ def main(argv=None) -> int:
     parser.add_argument('--samples', type=int, dest='samples_per_trial',
                         help=f'sampled trajectories per test trial ({defaults.samples_per_trial})')
     parser.add_argument('--restarts', type=int, help=f'EM restarts ({defaults.restarts})')
-    parser.add_argument('--seed', type=int, help=f'random seed ({defaults.seed})')
+    parser.add_argument('--seeds', type=int, nargs='+',
+                        help=f'seeds of the study ({" ".join(map(str, defaults.seeds))})')
+    parser.add_argument('--workers', type=int,
+                        help=f'processes running the seeds in parallel ({defaults.workers})')
+    parser.add_argument('--mill-test', type=int, help=f'held-out mill episodes ({defaults.mill_test})')
     parser.add_argument('--storage', choices=['sqlite3', 'mcap'], help='bag storage (sqlite3)')
     parser.add_argument('--no-live', dest='live', action='store_false', default=None,
-                        help='skip the live estimator part (needs rclpy)')
+                        help='skip the live estimator part (needs rclpy; runs for the first seed)')
     args = parser.parse_args(argv)
+    if args.seeds is not None:
+        args.seeds = tuple(args.seeds)
     overrides = {k: v for k, v in vars(args).items()
                  if k not in ('out', 'quick', 'force') and v is not None}
     cfg = DemoConfig.quick(**overrides) if args.quick else DemoConfig(**overrides)
     if args.out.exists() and any(args.out.iterdir()):
         if not args.force:
             parser.error(f'{args.out} is not empty: choose another --out, or pass --force')
-        if not (args.out / 'report.md').exists() and not (args.out / 'bags').exists():
+        if not (args.out / 'report.md').exists() and not (args.out / 'seeds').exists():
             parser.error(f'{args.out} does not look like a star_ros report; not removing it')
         shutil.rmtree(args.out)
     run(args.out, cfg, Progress())

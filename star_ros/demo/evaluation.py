@@ -132,3 +132,80 @@ def strongest_transition_weights(model, feature_names, phase_names, top: int = 2
     rows.sort(key=lambda r: (r['from'], r['to']))
     return [{'from': phase_names[r['from']], 'to': phase_names[r['to']],
              'features': r['features']} for r in rows]
+
+
+# ---------------------------------------------------------------------------- issue 9 metrics
+
+def tolerant_accuracy(true_paths, pred_paths, permutation, tolerance: int = 1) -> float:
+    """Share of steps whose relabelled predicted phase equals the true phase at that step or
+    at a step at most ``tolerance`` away within the same episode (a boundary placed one step
+    early or late counts as right; a wrong phase in the middle of a segment does not).
+
+    ``permutation`` maps predicted to true labels (from the strict matching, not re-optimized)."""
+    hits, total = 0, 0
+    for true, pred in zip(true_paths, pred_paths):
+        true = np.asarray(true)
+        mapped = np.asarray(permutation)[np.asarray(pred)]
+        T = len(true)
+        for t in range(T):
+            window = true[max(0, t - tolerance):min(T, t + tolerance + 1)]
+            hits += bool(np.any(window == mapped[t]))
+        total += T
+    return hits / total if total else float('nan')
+
+
+def segmentation_report(model, episodes, labels=None) -> dict:
+    """Strict and ±1-step tolerant Viterbi segmentation accuracy (``labels`` override the
+    episodes' own, e.g. relabelled with another threshold)."""
+    true = [np.asarray(ep.labels) for ep in episodes] if labels is None else labels
+    paths = _phase_paths(model, episodes)
+    n_phases = max(model.n_phases, int(max(t.max() for t in true)) + 1)
+    strict, permutation = segmentation_accuracy(np.concatenate(true), np.concatenate(paths),
+                                                n_phases)
+    return {'strict': float(strict),
+            'tolerant': float(tolerant_accuracy(true, paths, permutation, 1)),
+            'permutation': permutation, 'paths': paths}
+
+
+def predicted_phase_paths(model, episodes) -> list[np.ndarray]:
+    """The phase predicted one step ahead for every transition t: argmax of
+    p(rho_t | s_0..s_t, a_0..a_{t-1}), i.e. before s_{t+1} (the step's outcome) is seen, as
+    the live estimator's prior."""
+    paths = []
+    for ep in episodes:
+        state = model.filter_init()
+        path = []
+        states, actions = np.asarray(ep.states), np.asarray(ep.actions)
+        for t in range(len(actions)):
+            result = model.filter_step(state, states[t], actions[t])
+            path.append(int(np.argmax(result.phase_prior)))
+            state = result.state
+        paths.append(np.asarray(path))
+    return paths
+
+
+def transition_probabilities(params, states: np.ndarray, source: int) -> np.ndarray:
+    """p(rho_t = j | rho_{t-1} = source, s_t) for each row of ``states`` (STAR params)."""
+    phi = np.asarray(states) @ params.feature_matrix + params.feature_offset
+    phi = (phi - params.feature_mean) / params.feature_scale
+    logits = phi @ np.asarray(params.W)[source].T
+    logits -= logits.max(axis=1, keepdims=True)
+    prob = np.exp(logits)
+    return prob / prob.sum(axis=1, keepdims=True)
+
+
+def one_standard_error_choice(fold_loglik: dict) -> dict:
+    """The declared K rule (one standard error, paired over the CV folds): the smallest K
+    whose held-out log-likelihood per transition falls short of the best K's by no more than
+    one standard error of that shortfall over the folds (the folds are the same for every K,
+    so the per-fold difference removes the spread between folds that no K explains)."""
+    means = {k: float(np.mean(v)) for k, v in fold_loglik.items()}
+    best = max(means, key=means.get)
+    shortfall, se = {}, {}
+    for k, v in fold_loglik.items():
+        d = np.asarray(fold_loglik[best], dtype=float) - np.asarray(v, dtype=float)
+        shortfall[k] = float(d.mean())
+        se[k] = float(d.std(ddof=1) / np.sqrt(len(d))) if len(d) > 1 else 0.0
+    chosen = min(k for k in means if shortfall[k] <= se[k])
+    return {'chosen': int(chosen), 'best_mean': int(best), 'means': means,
+            'shortfall': shortfall, 'standard_errors': se}

@@ -1,4 +1,4 @@
-"""The main job: the paper's experiments end to end on the built-in simulator.
+"""The main job: the paper's experiments end to end on the built-in simulator, over seeds.
 
 simulate -> rosbag2 bags -> assemble trajectories -> train STAR and the ARHMM baseline
 (same initial parameters) -> evaluate (Fig. 4 prediction errors, segmentation, the number
@@ -8,10 +8,11 @@ a report directory (markdown, PNG plots, models, bags).
 Everything here goes through the package's own pieces: ``star_ros.sim`` writes the bags,
 ``star_ros.assembler`` turns them into trajectories exactly as the trainer does, the model
 files are the trainer's, and the live part runs the real ``sim`` and ``estimator`` nodes.
+This module holds the configuration and the helpers shared by the experiments
+(``push_study``, ``mill_study``); ``study`` runs them over the seeds and aggregates.
 """
 from __future__ import annotations
 
-import json
 import sys
 import time
 from dataclasses import asdict, dataclass
@@ -19,18 +20,9 @@ from pathlib import Path
 
 import numpy as np
 
-from star_ros.assembler import trajectories_from_bags
-from star_ros.model import StarModel, save_model
+from star_ros.model import StarModel
 from star_ros.model.model import permute_phases
-from star_ros.model.selection import (bic, cross_validate_n_phases, find_redundant_phases,
-                                      phase_order_from_labels)
-from star_ros.taskspec import load_task_spec
-
-from . import evaluation, plots
-
-# A step "turned the mill" when the measured cap angle changed by more than this: six times
-# the noise of an angle difference (the simulated cap marker has 4 mrad noise per reading).
-MILL_MIN_TURN = np.deg2rad(2.0)
+from star_ros.model.selection import phase_order_from_labels
 
 
 @dataclass
@@ -40,62 +32,43 @@ class DemoConfig:
     push_train: int = 10
     push_test: int = 10
     mill_episodes: int = 15
+    mill_test: int = 10         # held-out mill episodes (not trained on)
     samples_per_trial: int = 50
-    phase_counts: tuple = (2, 3, 4)
+    phase_counts: tuple = (2, 3, 4, 5)
     cv_folds: int = 5
     restarts: int = 10          # EM finds local optima (paper IV-B): keep the best of 10
     max_iter: int = 100
-    seed: int = 0
-    live: bool = True
+    seeds: tuple = (0, 1, 2, 3, 4)
+    workers: int = 2            # processes over seeds (one per core here)
+    live: bool = True           # the live DDS part, for the first seed only
     live_timeout: float = 60.0
     storage: str = 'sqlite3'
 
+    @property
+    def seed(self) -> int:
+        """The seed of the single-seed parts (live run, example plots)."""
+        return int(self.seeds[0])
+
     @classmethod
     def quick(cls, **kw) -> 'DemoConfig':
-        """A reduced run for tests: fewer trials and samples, same protocol."""
-        base = dict(push_train=6, push_test=4, samples_per_trial=20, cv_folds=3)
+        """A reduced run for tests: fewer trials, samples and seeds, same protocol."""
+        base = dict(push_train=6, push_test=4, mill_test=5, samples_per_trial=20, cv_folds=3,
+                    phase_counts=(2, 3, 4), seeds=(0, 1), restarts=4)
         base.update(kw)
         return cls(**base)
 
 
 class Progress:
-    """Stage-by-stage progress on stderr, with elapsed times."""
+    """Stage-by-stage progress on stderr, with elapsed times (and the seed, in a seed worker)."""
 
-    def __init__(self, stream=sys.stderr, enabled: bool = True) -> None:
-        self.stream, self.enabled, self.t0 = stream, enabled, time.monotonic()
-        self._stage_t0 = self.t0
+    def __init__(self, stream=sys.stderr, enabled: bool = True, prefix: str = '') -> None:
+        self.stream, self.enabled, self.prefix, self.t0 = stream, enabled, prefix, time.monotonic()
 
     def stage(self, text: str) -> None:
-        self._stage_t0 = time.monotonic()
-        self._print(f'[{self._elapsed()}] == {text}')
+        self._print(f'[{self._elapsed()}] {self.prefix}== {text}')
 
     def info(self, text: str) -> None:
-        self._print(f'[{self._elapsed()}]    {text}')
-
-    def em(self, label: str):
-        """An EM progress callback: an updating line on a terminal, one summary line otherwise."""
-        self._em = (label, None, None)
-        tty = self.enabled and self.stream.isatty()
-
-        def callback(iteration, log_likelihood, *_):
-            self._em = (label, iteration, log_likelihood)
-            if tty:
-                self.stream.write(f'\r[{self._elapsed()}]    {label}: EM iteration {iteration:3d} '
-                                  f'log-lik {log_likelihood:12.2f}')
-                self.stream.flush()
-        return callback
-
-    def end_line(self) -> None:
-        """Close the line of the EM fit that just finished."""
-        if not self.enabled:
-            return
-        label, iteration, log_likelihood = getattr(self, '_em', (None, None, None))
-        if self.stream.isatty():
-            self.stream.write('\n')
-        elif label is not None and iteration is not None:
-            self._print(f'[{self._elapsed()}]    {label}: {iteration + 1} EM iterations, '
-                        f'log-lik {log_likelihood:.2f}')
-        self.stream.flush()
+        self._print(f'[{self._elapsed()}] {self.prefix}   {text}')
 
     def _elapsed(self) -> str:
         return f'{time.monotonic() - self.t0:6.1f}s'
@@ -107,16 +80,18 @@ class Progress:
 
 # ---------------------------------------------------------------------------- data
 
-def simulate(out: Path, task: str, n_episodes: int, seed: int, storage: str,
+def simulate(out: Path, task: str, n_episodes: int, seed: int, cfg: DemoConfig,
              progress: Progress) -> list[Path]:
     from star_ros.sim.dataset import write_dataset
     t0 = time.monotonic()
-    bags = write_dataset(out, task, n_episodes, seed=seed, storage=storage)
+    # inside a seed worker the seeds already use the cores: simulate in this process
+    workers = 1 if cfg.workers > 1 and len(cfg.seeds) > 1 else None
+    bags = write_dataset(out, task, n_episodes, seed=seed, storage=cfg.storage, workers=workers)
     progress.info(f'{task}: {len(bags)} episodes -> {out} ({time.monotonic() - t0:.1f} s)')
     return [Path(b) for b in bags]
 
 
-def _trajs(episodes):
+def trajs_of(episodes):
     return [(ep.states, ep.actions) for ep in episodes]
 
 
@@ -136,30 +111,36 @@ def make_model(spec, n_phases: int, transitions: str, cfg: DemoConfig, seed: int
                      phase_names=phase_names, **model_options(spec, cfg, seed, n_restarts))
 
 
-def fit_star_and_arhmm(spec, train, n_phases: int, cfg: DemoConfig, progress: Progress,
-                       phase_names=None):
+def fit_star_and_arhmm(spec, train, n_phases: int, cfg: DemoConfig, seed: int,
+                       progress: Progress, phase_names=None, label: str = ''):
     """STAR and the ARHMM from the very same initial parameters (paper IV-A).
 
     Each restart draws one start; both models run EM from it (the ARHMM's transition matrix
     is the STAR start's transitions averaged over the data), and each keeps its own best
-    restart by training objective, so neither gets more tries than the other.
+    restart by training objective, so neither gets more tries than the other.  Returns
+    (STAR, ARHMM, per-restart objectives and training segmentation of both).
     """
-    trajs = _trajs(train)
+    trajs = trajs_of(train)
     best = {'star': None, 'arhmm': None}
+    restarts = {'STAR': [], 'ARHMM': []}
+    from .evaluation import segmentation_scores
     for r in range(max(1, cfg.restarts)):
-        star = make_model(spec, n_phases, 'star', cfg, cfg.seed + r, phase_names, n_restarts=1)
+        star = make_model(spec, n_phases, 'star', cfg, seed * 1000 + r, phase_names, n_restarts=1)
         start = star.initial_parameters(trajs)
-        star.fit(trajs, init_params=start, callback=progress.em(f'STAR  K={n_phases} start {r}'))
-        progress.end_line()
-        arhmm = make_model(spec, n_phases, 'arhmm', cfg, cfg.seed + r, phase_names, n_restarts=1)
-        arhmm.fit(trajs, init_params=star.arhmm_init_params(start, trajs),
-                  callback=progress.em(f'ARHMM K={n_phases} start {r}'))
-        progress.end_line()
+        star.fit(trajs, init_params=start)
+        arhmm = make_model(spec, n_phases, 'arhmm', cfg, seed * 1000 + r, phase_names, n_restarts=1)
+        arhmm.fit(trajs, init_params=star.arhmm_init_params(start, trajs))
         for kind, model in (('star', star), ('arhmm', arhmm)):
-            objective = model.training_summary_['objective']
-            if best[kind] is None or objective > best[kind].training_summary_['objective']:
+            summary = model.training_summary_
+            restarts[kind.upper()].append({
+                'objective': summary['objective'], 'n_iter': summary['n_iter'],
+                'train_segmentation': segmentation_scores(model, train)['accuracy']})
+            if best[kind] is None or summary['objective'] > best[kind].training_summary_['objective']:
                 best[kind] = model
-    return name_phases_by_labels(best['star'], train), name_phases_by_labels(best['arhmm'], train)
+    progress.info(f'{label} K={n_phases}: {cfg.restarts} EM starts each for STAR and the ARHMM; '
+                  f'STAR best objective {best["star"].training_summary_["objective"]:.1f}')
+    return (name_phases_by_labels(best['star'], train), name_phases_by_labels(best['arhmm'], train),
+            restarts)
 
 
 def name_phases_by_labels(model, labelled):
@@ -175,163 +156,25 @@ def model_metadata(spec, bags, episodes) -> dict:
             'n_transitions': int(sum(len(ep.actions) for ep in episodes))}
 
 
-# ---------------------------------------------------------------------------- experiments
-
-def push_experiment(out: Path, cfg: DemoConfig, progress: Progress) -> dict:
-    spec = load_task_spec('push')
-    progress.stage('pushing task (paper IV-A): simulate training and test trials')
-    train_bags = simulate(out / 'bags' / 'push_train', 'push', cfg.push_train, cfg.seed,
-                          cfg.storage, progress)
-    test_bags = simulate(out / 'bags' / 'push_test', 'push', cfg.push_test, cfg.seed + 1000,
-                         cfg.storage, progress)
-    train, test = trajectories_from_bags(train_bags, spec), trajectories_from_bags(test_bags, spec)
-    phase_names = spec.model.get('phase_names')
-
-    progress.stage('pushing: learn 3-phase STAR and ARHMM from the same initial parameters')
-    star, arhmm = fit_star_and_arhmm(spec, train, 3, cfg, progress, phase_names)
-    (out / 'models').mkdir(parents=True, exist_ok=True)
-    meta = model_metadata(spec, train_bags, train)
-    save_model(out / 'models' / 'push_star.npz', star, metadata=meta)
-    save_model(out / 'models' / 'push_arhmm.npz', arhmm, metadata=meta)
-
-    progress.stage(f'pushing: sample {cfg.samples_per_trial} trajectories per test trial')
-    names = spec.state_names
-    positions = {'box': [names.index('box_x'), names.index('box_y')],
-                 'hand': [names.index('hand_x'), names.index('hand_y')]}
-    rng = np.random.default_rng(cfg.seed)
-    errors = {'STAR': evaluation.prediction_errors(star, test, positions,
-                                                   cfg.samples_per_trial, rng),
-              'ARHMM': evaluation.prediction_errors(arhmm, test, positions,
-                                                    cfg.samples_per_trial, rng)}
-    plots.prediction_error_figure(errors, ['box', 'hand'], out / 'push_prediction_errors.png')
-    final = {m: {p: e.final_rms(p) for p in positions} for m, e in errors.items()}
-    for m, row in final.items():
-        progress.info(f'{m}: end-of-trajectory RMS error box {100 * row["box"]:.2f} cm, '
-                      f'hand {100 * row["hand"]:.2f} cm')
-
-    segmentation = {}
-    for m, model in (('STAR', star), ('ARHMM', arhmm)):
-        segmentation[m] = {
-            'train': evaluation.segmentation_scores(model, train)['accuracy'],
-            'test': evaluation.segmentation_scores(model, test)['accuracy'],
-        }
-        progress.info(f'{m}: segmentation accuracy train {segmentation[m]["train"]:.3f}, '
-                      f'test {segmentation[m]["test"]:.3f}')
-    example = test[0]
-    plots.posterior_figure(star.predict_proba((example.states, example.actions)), example.labels,
-                           star.phase_names, out / 'push_posterior_star.png',
-                           'STAR smoothed phase posterior, test trial 0')
-    plots.posterior_figure(arhmm.predict_proba((example.states, example.actions)),
-                           example.labels, arhmm.phase_names, out / 'push_posterior_arhmm.png',
-                           'ARHMM smoothed phase posterior, test trial 0')
-
-    progress.stage('pushing: number of phases (K = %s)' % ', '.join(map(str, cfg.phase_counts)))
-    study = phase_count_study(spec, train, test, cfg, progress)
-    plots.phase_count_figure(study['rows'], out / 'push_phase_count.png')
-
-    return {
-        'spec': spec, 'star': star, 'arhmm': arhmm, 'train': train, 'test': test,
-        'test_bags': test_bags, 'errors': errors, 'final_rms': final,
-        'segmentation': segmentation, 'phase_count': study,
-    }
-
-
-def phase_count_study(spec, train, test, cfg: DemoConfig, progress: Progress) -> dict:
-    """Fit STAR with each K: held-out log-likelihood by cross-validation over the training
-    trajectories, BIC, test segmentation, and redundant phases (paper: K=4 splits one)."""
-    cv = cross_validate_n_phases(
-        _trajs(train), list(cfg.phase_counts), n_folds=cfg.cv_folds, transitions='star',
-        **model_options(spec, cfg, cfg.seed, n_restarts=1))
-    rows = []
-    for k in cfg.phase_counts:
-        model = make_model(spec, k, 'star', cfg, cfg.seed)
-        model.fit(_trajs(train), callback=progress.em(f'STAR K={k}'))
-        progress.end_line()
-        redundant = find_redundant_phases(model, _trajs(train))
-        rows.append({
-            'n_phases': k,
-            'cv_loglik': float(cv.mean_loglik[k]),
-            'bic': float(bic(model, _trajs(train))),
-            'accuracy': evaluation.segmentation_scores(model, test)['accuracy'],
-            'redundant': [_jsonable(r) for r in redundant],
-        })
-        progress.info(f'K={k}: CV log-lik {rows[-1]["cv_loglik"]:.1f}, BIC {rows[-1]["bic"]:.1f}, '
-                      f'test accuracy {rows[-1]["accuracy"]:.3f}, '
-                      f'redundant pairs {len(redundant)}')
-    return {'rows': rows, 'chosen': int(cv.best_n_phases)}
-
-
-def mill_experiment(out: Path, cfg: DemoConfig, progress: Progress) -> dict:
-    spec = load_task_spec('mill')
-    progress.stage('pepper mill (paper IV-B): simulate grasp-twist-release episodes')
-    bags = simulate(out / 'bags' / 'mill', 'mill', cfg.mill_episodes, cfg.seed + 2000,
-                    cfg.storage, progress)
-    episodes = trajectories_from_bags(bags, spec)
-    progress.stage('pepper mill: learn a 3-phase STAR model')
-    phase_names = spec.model.get('phase_names')
-    model = make_model(spec, 3, 'star', cfg, cfg.seed, phase_names)
-    model.fit(_trajs(episodes), callback=progress.em('STAR mill'))
-    progress.end_line()
-    name_phases_by_labels(model, episodes)
-    (out / 'models').mkdir(parents=True, exist_ok=True)
-    save_model(out / 'models' / 'mill_star.npz', model,
-               metadata=model_metadata(spec, bags, episodes))
-    names = spec.state_names
-    turning = evaluation.turning_phase_analysis(
-        model, episodes, angle_index=names.index('mill_angle'),
-        rotation_index=spec.action_names.index('wrist_rotation'), min_turn=MILL_MIN_TURN)
-    progress.info(f'phase {turning["turning_phase"]} turns the mill; it holds '
-                  f'{100 * turning["fraction_in_turning_phase"]:.1f} % of the '
-                  f'{turning["turned_samples"]} samples in which the mill turned')
-    segmentation = evaluation.segmentation_scores(model, episodes)
-    progress.info(f'segmentation accuracy against the simulator: {segmentation["accuracy"]:.3f}')
-    feature_names = model.features.names
-    example = episodes[0]
-    plots.posterior_figure(model.predict_proba((example.states, example.actions)), example.labels,
-                           model.phase_names, out / 'mill_posterior.png',
-                           'Pepper mill: STAR smoothed phase posterior, episode 0',
-                           states=np.asarray(example.states)[:-1], state_names=names)
-    return {
-        'spec': spec, 'model': model, 'episodes': episodes, 'turning': turning,
-        'segmentation': segmentation,
-        'dynamics_words': evaluation.describe_dynamics(model, names, spec.action_names,
-                                                       model.phase_names),
-        'transition_weights': evaluation.strongest_transition_weights(
-            model, feature_names, model.phase_names),
-    }
-
-
-def _jsonable(obj):
+def jsonable(obj):
     if isinstance(obj, dict):
-        return {k: _jsonable(v) for k, v in obj.items()}
+        return {k: jsonable(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
+        return [jsonable(v) for v in obj]
     if isinstance(obj, np.ndarray):
         return obj.tolist()
     if isinstance(obj, np.generic):
         return obj.item()
     if hasattr(obj, '_asdict'):
-        return _jsonable(obj._asdict())
+        return jsonable(obj._asdict())
     if hasattr(obj, '__dataclass_fields__'):
-        return _jsonable(asdict(obj))
+        return jsonable(asdict(obj))
     return obj
 
 
 def run(out: Path, cfg: DemoConfig, progress: Progress | None = None) -> dict:
-    """Run every experiment, write the report directory, return the results."""
-    from . import report
-    progress = progress or Progress()
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    results = {'config': cfg}
-    results['push'] = push_experiment(out, cfg, progress)
-    results['mill'] = mill_experiment(out, cfg, progress)
-    if cfg.live:
-        from . import live
-        progress.stage('live: the estimator node against the simulator over ROS 2 (DDS)')
-        results['live'] = live.run_live(out, results['push'], cfg, progress)
-    progress.stage('report')
-    path = report.write_report(out, results)
-    (out / 'summary.json').write_text(json.dumps(report.summary(results), indent=2))
-    progress.info(f'report written to {path}')
-    return results
+    """Run every experiment for every seed, write the report directory, return the results
+    (``results['seeds'][s]``: the figures of seed s; ``results['objects']``: the fitted
+    models and data of the first seed, for the live part and the tests)."""
+    from . import study
+    return study.run_study(Path(out), cfg, progress or Progress())

@@ -99,3 +99,113 @@ def phase_count_figure(study: list[dict], path: Path) -> Path:
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+def horizon_figure(seeds: list[dict], first: dict, path: Path) -> Path:
+    """Fig. 4 as the table reports it: box RMS error per horizon, every seed and the median
+    (left); one seed's mean ± std next to its 10-90 % quantile band (right)."""
+    plt = _plt()
+    fig, axes = plt.subplots(1, 2, figsize=(11, 3.8))
+    for model, color in COLORS.items():
+        curves = np.array([f['push']['prediction'][model]['box']['rms_cm'] for f in seeds])
+        steps = np.arange(curves.shape[1])
+        for c in curves:
+            axes[0].plot(steps, c, color=color, alpha=0.3, lw=0.8)
+        axes[0].plot(steps, np.median(curves, axis=0), color=color, lw=2.2,
+                     label=f'{model} (median of {len(seeds)} seeds)')
+        e = first['push']['prediction'][model]['box']
+        mean, std = np.array(e['mean_cm']), np.array(e['std_cm'])
+        q = e['quantiles_cm']
+        axes[1].plot(steps, mean, color=color, label=f'{model} mean ± std')
+        axes[1].fill_between(steps, mean - std, mean + std, color=color, alpha=0.15)
+        axes[1].plot(steps, q['0.5'], color=color, ls='--', label=f'{model} median, 10–90 %')
+        axes[1].plot(steps, q['0.1'], color=color, ls=':', lw=0.8)
+        axes[1].plot(steps, q['0.9'], color=color, ls=':', lw=0.8)
+    axes[0].set_title('box position: RMS error per horizon')
+    axes[1].set_title(f'box position, seed {first["seed"]}: spread of the errors')
+    for ax in axes:
+        ax.set_xlabel('prediction horizon [steps]')
+        ax.set_ylabel('error [cm]')
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def breakaway_figure(seeds: list[dict], path: Path) -> Path:
+    """p(stiction -> sliding | s) against the hand lag, one curve per seed, test steps as dots."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(6, 3.8))
+    for k, f in enumerate(seeds):
+        b = f['push']['breakaway']
+        color = plt.cm.tab10(k)
+        ax.plot(b['lag_cm'], b['probability'], color=color, label=f'seed {f["seed"]}')
+        ax.plot(b['points_lag_cm'], b['points_probability'], '.', color=color, alpha=0.6)
+    ax.set_xlabel('hand lag behind the set-point, desired_x − hand_x [cm]')
+    ax.set_ylabel('p(stiction → sliding | s)')
+    ax.set_ylim(-0.02, 1.02)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def convergence_figure(seeds: list[dict], path: Path) -> Path:
+    """Log-likelihood per EM iteration of the winning starts (push STAR/ARHMM, mill STAR)."""
+    plt = _plt()
+    fig, axes = plt.subplots(1, 2, figsize=(11, 3.6))
+    for k, f in enumerate(seeds):
+        color = plt.cm.tab10(k)
+        for model, ls in (('STAR', '-'), ('ARHMM', '--')):
+            h = f['push']['convergence'][model]
+            axes[0].plot(np.arange(len(h)), h, ls, color=color, marker='.',
+                         label=f'seed {f["seed"]} {model}')
+        h = f['mill']['convergence']
+        axes[1].plot(np.arange(len(h)), h, color=color, marker='.', label=f'seed {f["seed"]}')
+    axes[0].set_title('pushing: EM log-likelihood (winning start)')
+    axes[1].set_title('pepper mill: EM log-likelihood (winning start)')
+    for ax in axes:
+        ax.set_xlabel('EM iteration')
+        ax.set_ylabel('training log-likelihood')
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=6)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def restart_figure(seeds: list[dict], path: Path) -> Path:
+    """Final objective of every EM start relative to the seed's best start; mill starts that
+    end in a split grasp are marked."""
+    plt = _plt()
+    fig, axes = plt.subplots(1, 2, figsize=(11, 3.6))
+    for k, f in enumerate(seeds):
+        for model, dx in (('STAR', -0.15), ('ARHMM', 0.15)):
+            obj = np.array([r['objective'] for r in f['push']['restarts'][model]])
+            axes[0].plot(np.full(len(obj), k + dx), obj - obj.max(), 'o',
+                         color=COLORS[model], alpha=0.6, label=model if k == 0 else None)
+        rows = f['mill']['restarts']
+        obj = np.array([r['objective'] for r in rows])
+        split = np.array([r['split_grasp'] for r in rows], dtype=bool)
+        axes[1].plot(np.full((~split).sum(), k), (obj - obj.max())[~split], 'o', color='tab:blue',
+                     alpha=0.6, label='one turning phase' if k == 0 else None)
+        axes[1].plot(np.full(split.sum(), k), (obj - obj.max())[split], 'x', color='tab:red',
+                     label='split grasp' if k == 0 else None)
+    axes[0].set_title('pushing: objective of each EM start − best')
+    axes[1].set_title('pepper mill: objective of each EM start − best')
+    for ax in axes:
+        ax.set_xticks(range(len(seeds)))
+        ax.set_xticklabels([f'seed {f["seed"]}' for f in seeds])
+        ax.set_ylabel('training objective − best')
+        ax.set_yscale('symlog', linthresh=1.0)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

@@ -1,119 +1,268 @@
-"""The demo's markdown report and its machine-readable summary."""
+"""The demo's markdown report and its machine-readable summary, over all seeds."""
 from __future__ import annotations
 
 from dataclasses import asdict
 from pathlib import Path
 
+import numpy as np
+
+from . import plots
+
 PAPER = {'star_end_rms_cm': 3.85, 'arhmm_end_rms_cm': 11.19, 'mill_firm_fraction': 0.91}
 
 
 def summary(results: dict) -> dict:
-    """The figures of the report as plain JSON-able numbers."""
-    push, mill = results['push'], results['mill']
-    out = {
-        'config': asdict(results['config']),
-        'push': {
-            'end_rms_cm': {m: {p: 100 * v for p, v in row.items()}
-                           for m, row in push['final_rms'].items()},
-            'segmentation_accuracy': push['segmentation'],
-            'phase_count': {'chosen_by_cv': push['phase_count']['chosen'],
-                            'rows': push['phase_count']['rows']},
-        },
-        'mill': {
-            'turning_phase': mill['turning']['turning_phase'],
-            'fraction_of_turned_samples_in_turning_phase':
-                mill['turning']['fraction_in_turning_phase'],
-            'turned_samples': mill['turning']['turned_samples'],
-            'segmentation_accuracy': mill['segmentation']['accuracy'],
-        },
-    }
+    """The headline figures (median, range, per seed) as plain JSON; the seeds' full figures
+    are in ``seeds/seed_<s>/figures.json``."""
+    out = {'config': asdict(results['config']), 'seeds': sorted(results['seeds']),
+           'headline': results['headline'],
+           'seconds': {'seeds': results['seconds_seeds'], 'total': results.get('seconds_total')}}
     if 'live' in results:
         live = results['live']
-        out['live'] = {k: live[k] for k in ('online_accuracy', 'n_steps',
-                                            'max_abs_diff_to_offline')}
+        out['live'] = {'seed': results['config'].seed,
+                       **{k: live[k] for k in ('online_accuracy', 'n_steps',
+                                               'max_abs_diff_to_offline')}}
     return out
 
 
-def _fmt_cm(x: float) -> str:
-    return f'{100 * x:.2f} cm'
+def _fmt(value, digits):
+    if isinstance(value, float) and float(value).is_integer() and digits == 0:
+        return f'{int(value)}'
+    return f'{value:.{digits}f}'
+
+
+def digits_of(name: str) -> int:
+    if name.startswith('push_k') or 'split_starts' in name:
+        return 0
+    return 2 if name.endswith('_cm') or 'ratio' in name else 3
+
+
+def headline_table(headline: dict, seeds) -> list[str]:
+    lines = ['| figure | ' + ' | '.join(f'seed {s}' for s in seeds) + ' | median [min – max] |',
+             '|---|' + '---|' * len(seeds) + '---|']
+    for name, h in headline.items():
+        d = digits_of(name)
+        cells = ' | '.join(_fmt(v, d) for v in h['values'])
+        lines.append(f'| {h["description"]} | {cells} | **{_fmt(h["median"], d)}** '
+                     f'[{_fmt(h["min"], d)} – {_fmt(h["max"], d)}] |')
+    return lines
+
+
+def _per_seed(results, fn) -> list:
+    return [fn(results['seeds'][s]) for s in sorted(results['seeds'])]
+
+
+def write_figures(out: Path, results: dict) -> None:
+    seeds = [results['seeds'][s] for s in sorted(results['seeds'])]
+    first = results['seeds'][results['config'].seed]
+    plots.horizon_figure(seeds, first, out / 'push_prediction_errors.png')
+    plots.breakaway_figure(seeds, out / 'push_breakaway.png')
+    plots.convergence_figure(seeds, out / 'em_convergence.png')
+    plots.restart_figure(seeds, out / 'em_restarts.png')
+    plots.phase_count_figure(first['push']['phase_count']['rows'], out / 'push_phase_count.png')
+    try:
+        from . import scenes
+        scenes.render_all(out)
+    except Exception as exc:        # rendering is illustration only: report, do not fail
+        (out / 'scenes_error.txt').write_text(f'scene rendering failed: {exc!r}\n')
+
+
+def _phase_lines(described: list[dict]) -> list[str]:
+    lines = []
+    for ph in described:
+        truth = ', '.join(f'{k} {v}' for k, v in ph['true_phases'].items()) or 'no test step'
+        trig = '; '.join(f'from {t["from"]}: ' + ', '.join(f'`{f}` {w:+.1f}' for f, w in t['features'])
+                         for t in ph['triggered_by'])
+        lines.append(f'- phase {ph["phase"]}: B {ph["B"]}; occupancy {100 * ph["occupancy"]:.0f} %; '
+                     f'test steps (Viterbi) by true phase: {truth}; entered {trig or "-"}')
+    return lines
+
+
+def push_sections(results: dict) -> list[str]:
+    cfg, seeds = results['config'], sorted(results['seeds'])
+    first = results['seeds'][cfg.seed]['push']
+    L = ['## Pushing (Section IV-A)', '',
+         f'STAR and the ARHMM, 3 phases, A = I and only B learned, from the same {cfg.restarts} '
+         f'EM starts (each keeps its best by training objective); {cfg.push_train} training and '
+         f'{cfg.push_test} test trials per seed, {cfg.samples_per_trial} sampled trajectories per '
+         'test trial under the recorded actions (Fig. 4 protocol).', '',
+         '![prediction errors](push_prediction_errors.png)', '',
+         'Left: RMS error per horizon (what the table reports), every seed thin, the median over '
+         f'seeds thick. Right: seed {cfg.seed}, mean ± std (the paper\'s display) next to the '
+         '10–90 % quantile band of the errors.', '',
+         '### Feature ablation: the paper\'s features vs the shipped ones', '',
+         'The paper\'s transition features are the hand relative to its desired position (and a '
+         'bias); `config/push.yaml` adds the box relative to the hand (`box_x - hand_x`). Both '
+         'models, same trajectories, same starts, every seed:', '',
+         '| seed | shipped: box RMS STAR / ARHMM (ratio) | paper features: box RMS STAR / ARHMM (ratio) |'
+         ' shipped: STAR seg. test | paper features: STAR seg. test |', '|---|---|---|---|---|']
+    for s in seeds:
+        p = results['seeds'][s]['push']
+        a = p['ablation']
+        L.append(f'| {s} | {p["prediction"]["STAR"]["box"]["end_rms_cm"]:.2f} / '
+                 f'{p["prediction"]["ARHMM"]["box"]["end_rms_cm"]:.2f} ({p["ratio"]["box"]:.2f}) | '
+                 f'{a["end_rms_cm"]["STAR"]["box"]:.2f} / {a["end_rms_cm"]["ARHMM"]["box"]:.2f} '
+                 f'({a["ratio"]["box"]:.2f}) | {p["segmentation"]["STAR"]["test"]:.3f} | '
+                 f'{a["segmentation"]["STAR"]["test"]:.3f} |')
+    L += ['', '### Segmentation against the simulator\'s ground truth', '',
+          'Viterbi paths, best one-to-one matching of learned to true phases; "±1" counts a step '
+          'as right when the true phase one step before or after matches (a boundary one step '
+          'off), the matching unchanged.', '',
+          '| seed | STAR train | STAR test | STAR test ±1 | ARHMM test | ARHMM test ±1 |',
+          '|---|---|---|---|---|---|']
+    for s in seeds:
+        g = results['seeds'][s]['push']['segmentation']
+        L.append(f'| {s} | {g["STAR"]["train"]:.3f} | {g["STAR"]["test"]:.3f} | '
+                 f'{g["STAR"]["test_tolerant"]:.3f} | {g["ARHMM"]["test"]:.3f} | '
+                 f'{g["ARHMM"]["test_tolerant"]:.3f} |')
+    L += ['', 'Sensitivity to the label threshold: the sliding label needs the box to move more '
+          'than a threshold in the step (the simulator uses 5 mm, half the set-point advance). '
+          'Test steps relabelled from the re-simulated physics with other thresholds (the models '
+          'unchanged), STAR test accuracy strict / ±1, median over seeds:', '',
+          '| threshold | ' + ' | '.join(f'{r["threshold_mm"]:.0f} mm' for r in
+                                         first['label_sensitivity']['rows']) + ' |',
+          '|---|' + '---|' * len(first['label_sensitivity']['rows'])]
+    for m in ('STAR', 'ARHMM'):
+        cells = []
+        for i in range(len(first['label_sensitivity']['rows'])):
+            st = np.median(_per_seed(results, lambda f: f['push']['label_sensitivity']['rows'][i][m]['strict']))
+            to = np.median(_per_seed(results, lambda f: f['push']['label_sensitivity']['rows'][i][m]['tolerant']))
+            cells.append(f'{st:.3f} / {to:.3f}')
+        L.append(f'| {m} | ' + ' | '.join(cells) + ' |')
+    L += ['', '![STAR posterior](seeds/seed_%d/push_posterior_star.png)' % cfg.seed, '']
+    L += phase_count_section(results) + push_interpretation(results)
+    return L
+
+
+def phase_count_section(results: dict) -> list[str]:
+    cfg, seeds = results['config'], sorted(results['seeds'])
+    L = ['### Number of phases', '',
+         'Declared rule: cross-validation over the training trials, folds shared by every K; the '
+         'chosen K is the smallest whose held-out log-likelihood per transition falls short of '
+         'the best K\'s by at most one standard error of that shortfall over the folds. BIC and '
+         'the plain argmax of the CV mean next to it.', '',
+         '| seed | K by 1-SE rule | K of max CV mean | K by BIC | test seg. K = ' +
+         ' / '.join(str(k) for k in cfg.phase_counts) + ' |', '|---|---|---|---|---|']
+    for s in seeds:
+        pc = results['seeds'][s]['push']['phase_count']
+        acc = ' / '.join(f'{r["accuracy"]:.2f}' for r in pc['rows'])
+        L.append(f'| {s} | {pc["chosen"]} | {pc["chosen_by_max_cv"]} | {pc["chosen_by_bic"]} | {acc} |')
+    pc = results['seeds'][cfg.seed]['push']['phase_count']
+    L += ['', f'Seed {cfg.seed} in detail:', '',
+          '| K | CV log-lik per transition | shortfall to best ± SE | BIC | test seg. | ±1 |',
+          '|---|---|---|---|---|---|']
+    for r in pc['rows']:
+        L.append(f'| {r["n_phases"]} | {r["cv_loglik"]:.2f} | {r["cv_shortfall"]:.2f} ± '
+                 f'{r["cv_shortfall_se"]:.2f} | {r["bic"]:.0f} | {r["accuracy"]:.3f} | '
+                 f'{r["accuracy_tolerant"]:.3f} |')
+    L += ['', '![phase count](push_phase_count.png)', '']
+    for k, described in pc['described'].items():
+        L += [f'Phases of the K = {k} model (seed {cfg.seed}; "entered": the strongest features of '
+              'each transition into the phase, weight relative to staying, standardized features):', '']
+        L += _phase_lines(described) + ['']
+    return L
+
+
+def push_interpretation(results: dict) -> list[str]:
+    cfg = results['config']
+    p = results['seeds'][cfg.seed]['push']
+    L = [f'### What the 3-phase STAR model says (seed {cfg.seed})', '', 'B in words:', '']
+    L += [f'- {line}' for line in p['dynamics_words']]
+    L += ['', 'Largest transition weights (standardized features, relative to staying):', '']
+    for row in p['transition_weights']:
+        L.append(f'- {row["from"]} → {row["to"]}: ' +
+                 ', '.join(f'`{f}` {w:+.2f}' for f, w in row['features']))
+    L += ['', '![breakaway](push_breakaway.png)', '',
+          'p(stiction → sliding | s) against the hand lag behind its set-point (the spring force '
+          'is Kp times it): the curve with the other state dimensions at their median over the '
+          'stiction steps, one per seed; dots: the test steps that left a Viterbi stiction step.', '']
+    return L
+
+
+def mill_sections(results: dict) -> list[str]:
+    cfg, seeds = results['config'], sorted(results['seeds'])
+    L = ['## Pepper mill (Section IV-B)', '',
+         f'3-phase STAR on {cfg.mill_episodes} training episodes per seed (best of {cfg.restarts} '
+         f'EM starts), scored on {cfg.mill_test} held-out episodes of other simulator seeds. The '
+         'turning phase is the one whose B couples the wrist rotation to the mill angle most '
+         '(from the parameters, not the labels). "Viterbi" decodes with the whole episode, so it '
+         'sees the cap turn; "predicted" is argmax p(ρ_t | s_0..s_t), the phase the filter '
+         f'expects before the step (paper: {100 * PAPER["mill_firm_fraction"]:.0f} %).', '',
+         '| seed | turned samples | firm share Viterbi | predicted | missed (wrist idle) | train Viterbi |'
+         ' seg. strict | ±1 | split-grasp starts | remedy: split starts | kept | direct best only: predicted |',
+         '|---|---|---|---|---|---|---|---|---|---|---|---|']
+    for s in seeds:
+        m = results['seeds'][s]['mill']
+        h, t, g = m['shares']['held_out'], m['shares']['train'], m['segmentation']['held_out']
+        L.append(f'| {s} | {h["turned_samples"]} | {h["viterbi_share"]:.3f} | '
+                 f'{h["predicted_share"]:.3f} | {h["predicted_missed"]} '
+                 f'({h["predicted_missed_wrist_idle"]}) | {t["viterbi_share"]:.3f} | '
+                 f'{g["strict"]:.3f} | {g["tolerant"]:.3f} | {m["split_starts"]}/{len(m["restarts"])} | '
+                 f'{m["split_starts_remedy"]}/{len(m["remedy"]["restarts"])} | {m["selected"]} | '
+                 f'{m["direct_best"]["predicted_share"]:.3f} |')
+    L += ['', '"missed (wrist idle)": turned samples the predicted phase puts elsewhere, and how '
+          'many of them had a zero wrist command (the cap still turning after the twist). A start '
+          'ends in a *split grasp* when two phases couple the wrist to the mill (second coupling '
+          '≥ 30 % of the largest). Remedy: EM with K = 4 from the same starts, then the two most '
+          'similar phases merged (`StarModel.merge_phases`) and EM continued. The split grasp often '
+          'has the better training objective among the direct K = 3 starts, so keeping the best '
+          'of them does not avoid it; the model kept ("kept") is the best training objective over '
+          'the direct and the remedied starts (no labels). "direct best only": the held-out '
+          'predicted share had only the direct starts been used.', '',
+          'Where the held-out segmentation errs (steps by commanded action; true → model phase):', '']
+    for s in seeds:
+        g = results['seeds'][s]['mill']['segmentation']['held_out']
+        L.append(f'- seed {s}: {g["n_steps"]} steps; ' +
+                 ', '.join(f'{k} {v}' for k, v in sorted(g['errors_by_action'].items())) + '; ' +
+                 ', '.join(f'{k} {v}' for k, v in sorted(g['errors_by_true_and_model_phase'].items())))
+    m = results['seeds'][cfg.seed]['mill']
+    L += ['', f'### What the mill model says (seed {cfg.seed})', '']
+    L += [f'- {line}' for line in m['dynamics_words']]
+    L += ['', 'Largest transition weights:', '']
+    for row in m['transition_weights']:
+        L.append(f'- {row["from"]} → {row["to"]}: ' +
+                 ', '.join(f'`{f}` {w:+.2f}' for f, w in row['features']))
+    L += ['', '![mill posterior](seeds/seed_%d/mill_posterior.png)' % cfg.seed, '']
+    return L
 
 
 def write_report(out: Path, results: dict) -> Path:
-    push, mill = results['push'], results['mill']
-    cfg = results['config']
-    lines = ['# star_ros: the paper\'s experiments on the built-in simulator', '']
-    lines += [
-        'Reproduction of Kroemer, van Hoof, Neumann and Peters, *Learning to Predict Phases of '
-        'Manipulation Tasks as Hidden States*, Section IV, with the pybullet simulation of the '
-        'two-arm, five-finger robot (`star_ros.sim`). All numbers below were computed by this run; '
-        'the paper\'s figures are quoted for comparison only (a simulated robot, not the real one).',
-        '',
-        f'Seed {cfg.seed}; {cfg.push_train} training and {cfg.push_test} test pushing trials; '
-        f'{cfg.mill_episodes} pepper-mill episodes; {cfg.samples_per_trial} sampled trajectories per '
-        f'test trial; EM with {cfg.restarts} restart(s), at most {cfg.max_iter} iterations.', '',
-        '## Pushing (Section IV-A)', '',
-        'STAR and the ARHMM baseline were learned with 3 phases, A known (identity) and only B '
-        'learned, from the same initial parameters. From the initial state of each test trial, '
-        f'{cfg.samples_per_trial} trajectories were sampled from each model under the recorded '
-        'actions and compared with the recorded ones.', '',
-        '![prediction errors](push_prediction_errors.png)', '',
-        '| model | end-of-trajectory RMS error, box | hand | paper (position) |',
-        '|---|---|---|---|',
-    ]
-    for m in ('STAR', 'ARHMM'):
-        row = push['final_rms'][m]
-        paper = PAPER['star_end_rms_cm' if m == 'STAR' else 'arhmm_end_rms_cm']
-        lines.append(f'| {m} | {_fmt_cm(row["box"])} | {_fmt_cm(row["hand"])} | {paper} cm |')
-    lines += ['', '### Segmentation against the simulator\'s ground-truth phases', '',
-              'Viterbi paths, accuracy under the best one-to-one matching of learned to true phases.', '',
-              '| model | training trials | test trials |', '|---|---|---|']
-    for m in ('STAR', 'ARHMM'):
-        seg = push['segmentation'][m]
-        lines.append(f'| {m} | {seg["train"]:.3f} | {seg["test"]:.3f} |')
-    lines += ['', '![STAR posterior](push_posterior_star.png)', '',
-              '![ARHMM posterior](push_posterior_arhmm.png)', '',
-              '### Number of phases', '',
-              f'Cross-validation over training trajectories chooses **K = {push["phase_count"]["chosen"]}**.', '',
-              '| K | CV held-out log-lik | BIC | test segmentation accuracy | redundant phase pairs |',
-              '|---|---|---|---|---|']
-    for row in push['phase_count']['rows']:
-        pairs = ', '.join(f'{r.get("phases", r)}' for r in row['redundant']) or 'none'
-        lines.append(f'| {row["n_phases"]} | {row["cv_loglik"]:.1f} | {row["bic"]:.1f} | '
-                     f'{row["accuracy"]:.3f} | {pairs} |')
-    lines += ['', '![phase count](push_phase_count.png)', '',
-              '## Pepper mill (Section IV-B)', '']
-    turning = mill['turning']
-    names = mill['model'].phase_names
-    lines += [
-        f'A 3-phase STAR model on {len(mill["episodes"])} grasp-twist-release episodes. The phase '
-        f'whose B couples the wrist rotation to the mill angle most is phase {turning["turning_phase"]} '
-        f'(`{names[turning["turning_phase"]]}`); it is active for '
-        f'**{100 * turning["fraction_in_turning_phase"]:.1f} %** of the {turning["turned_samples"]} '
-        f'samples in which the mill turned (paper: {100 * PAPER["mill_firm_fraction"]:.0f} %). '
-        f'Segmentation accuracy against the simulator: {mill["segmentation"]["accuracy"]:.3f}.', '',
-        'Wrist-rotation → mill-angle coupling per phase: ' + ', '.join(
-            f'{names[k]} {c:+.2f}' for k, c in enumerate(turning['coupling'])) + '.', '',
-        '### B matrices in words', '',
-    ]
-    lines += [f'- {line}' for line in mill['dynamics_words']]
-    lines += ['', '### Largest transition weights (standardized features, relative to staying)', '']
-    for row in mill['transition_weights']:
-        feats = ', '.join(f'`{f}` {w:+.2f}' for f, w in row['features'])
-        lines.append(f'- {row["from"]} → {row["to"]}: {feats}')
-    lines += ['', '![mill posterior](mill_posterior.png)', '']
+    cfg, seeds = results['config'], sorted(results['seeds'])
+    L = ['# star_ros: the paper\'s experiments on the built-in simulator', '',
+         'Reproduction of Kroemer, van Hoof, Neumann and Peters, *Learning to Predict Phases of '
+         'Manipulation Tasks as Hidden States*, Section IV, on the pybullet simulation '
+         '(`star_ros.sim`; its physics against the real hardware: `star_ros/sim/README.md`). '
+         'Every number was computed by this run; the paper\'s are quoted for comparison only.', '',
+         f'Seeds {", ".join(map(str, seeds))}; per seed {cfg.push_train} + {cfg.push_test} pushing '
+         f'trials, {cfg.mill_episodes} + {cfg.mill_test} mill episodes, {cfg.samples_per_trial} '
+         f'samples per test trial, {cfg.restarts} EM starts, at most {cfg.max_iter} iterations. '
+         f'Seeds ran in {cfg.workers} processes: {results["seconds_seeds"]:.0f} s.', '',
+         '## Headline figures', '', f'Paper: box RMS {PAPER["star_end_rms_cm"]} cm (STAR) vs '
+         f'{PAPER["arhmm_end_rms_cm"]} cm (ARHMM), ratio '
+         f'{PAPER["star_end_rms_cm"] / PAPER["arhmm_end_rms_cm"]:.2f}; mill firm share '
+         f'{100 * PAPER["mill_firm_fraction"]:.0f} %.', '']
+    L += headline_table(results['headline'], seeds) + ['']
+    L += push_sections(results) + mill_sections(results)
+    L += ['## EM convergence and restarts', '', '![convergence](em_convergence.png)', '',
+          '![restarts](em_restarts.png)', '',
+          'Left: log-likelihood per EM iteration of the winning start, every seed. Right: the '
+          'final training objective of every start, relative to the best start of its seed.', '']
+    if (out / 'scene_push_free.png').exists():
+        L += ['## Scenes (pybullet TinyRenderer, headless)', '',
+              '![push start](scene_push_free.png) ![push contact](scene_push_contact.png)', '',
+              '![mill](scene_mill_grasp.png)', '']
     if 'live' in results:
         live = results['live']
-        lines += ['## Live estimator over ROS 2', '',
-                  f'The trained pushing model ran in the `estimator` node while the `sim` node played '
-                  f'a held-out episode over Fast DDS on loopback. {live["n_steps"]} steps; online '
-                  f'(filtered) accuracy **{live["online_accuracy"]:.3f}**; the node\'s posteriors '
-                  f'differ from the offline filter on the recorded trajectory by at most '
-                  f'{live["max_abs_diff_to_offline"]:.2e}.', '',
-                  '![live](live_posterior.png)', '']
-    lines += ['## Files', '', '- `models/`: the learned models (npz + JSON metadata; '
-              '`ros2 run star_ros estimator --ros-args -p model_file:=models/push_star.npz`)',
-              '- `bags/`: the simulated rosbag2 bags (one episode each)',
-              '- `summary.json`: every figure of this report', '']
+        L += ['## Live estimator over ROS 2', '',
+              f'The pushing model of seed {cfg.seed} ran in the `estimator` node while the `sim` '
+              f'node played a held-out episode over Fast DDS on loopback. {live["n_steps"]} steps; '
+              f'online (filtered) accuracy **{live["online_accuracy"]:.3f}**; the node\'s '
+              f'posteriors differ from the offline filter by at most '
+              f'{live["max_abs_diff_to_offline"]:.2e}.', '',
+              f'![live](seeds/seed_{cfg.seed}/live_posterior.png)', '']
+    L += ['## Files', '', '- `summary.json`: the headline figures (median, range, per seed); '
+          '`seeds/seed_<s>/figures.json`: every figure of seed s',
+          '- `seeds/seed_<s>/models/`, `bags/`: the learned models and simulated bags of seed s', '']
     path = out / 'report.md'
-    path.write_text('\n'.join(lines))
+    path.write_text('\n'.join(L))
     return path

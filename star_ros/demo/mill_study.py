@@ -1,0 +1,168 @@
+"""The pepper-mill experiment (paper IV-B) for one seed, scored on held-out episodes.
+
+A 3-phase STAR model is learned from the training episodes (the best of ``cfg.restarts`` EM
+starts by training objective; every start is kept for the restart spread).  On held-out
+episodes (other seeds, never trained on): the share of the samples in which the mill turned
+that lie in the firm-grasp phase, by Viterbi (which sees the cap turn) and by the phase
+predicted one step ahead (before the turn is seen); the segmentation and where it errs.
+The split-grasp optimum (two phases that both couple the wrist to the mill) is measured over
+the starts, and so is the remedy: start EM with one phase more and merge the two most
+similar phases (``StarModel.merge_phases``), then continue EM.  The split grasp often has
+the better training objective among the direct starts, so best-of-N alone does not avoid
+it; the model kept is the best training objective over the direct and the remedied starts.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from star_ros.assembler import trajectories_from_bags
+from star_ros.model import save_model
+from star_ros.model.selection import find_redundant_phases
+from star_ros.taskspec import load_task_spec
+
+from . import evaluation, plots
+from .pipeline import (DemoConfig, Progress, jsonable, make_model, model_metadata,
+                       name_phases_by_labels, simulate, trajs_of)
+
+# A step "turned the mill" when the measured cap angle changed by more than this: six times
+# the noise of an angle difference (the simulated cap marker has 4 mrad noise per reading).
+MILL_MIN_TURN = np.deg2rad(2.0)
+# A fit couples the wrist to the mill in two phases ("split grasp") when its second-largest
+# wrist -> mill-angle coupling is at least this share of the largest.
+SPLIT_SHARE = 0.3
+
+
+def wrist_coupling(model, spec) -> np.ndarray:
+    B = model.params_.B
+    return B[:, spec.state_names.index('mill_angle'), spec.action_names.index('wrist_rotation')]
+
+
+def is_split(coupling) -> bool:
+    c = np.sort(np.asarray(coupling))[::-1]
+    return bool(c[0] > 0 and c[1] >= SPLIT_SHARE * c[0])
+
+
+def firm_shares(model, spec, episodes) -> dict:
+    """Share of turned samples in the turning phase by Viterbi and by the predicted phase;
+    each missed predicted sample classified by whether the wrist was commanded in that step."""
+    coupling = wrist_coupling(model, spec)
+    turning = int(np.argmax(coupling))
+    angle = spec.state_names.index('mill_angle')
+    wrist = spec.action_names.index('wrist_rotation')
+    viterbi = [np.asarray(p) for p in model.predict([(e.states, e.actions) for e in episodes])]
+    predicted = evaluation.predicted_phase_paths(model, episodes)
+    turned = hit_v = hit_p = carry_over = 0
+    for ep, pv, pp in zip(episodes, viterbi, predicted):
+        states, actions = np.asarray(ep.states), np.asarray(ep.actions)
+        moved = np.abs(np.diff(states[:, angle])) > MILL_MIN_TURN
+        turned += int(moved.sum())
+        hit_v += int(np.sum(moved & (pv == turning)))
+        hit_p += int(np.sum(moved & (pp == turning)))
+        missed = moved & (pp != turning)
+        carry_over += int(np.sum(missed & (np.abs(actions[:, wrist]) < 1e-9)))
+    share = (lambda h: h / turned if turned else float('nan'))
+    return {'turning_phase': turning, 'coupling': coupling.tolist(), 'turned_samples': turned,
+            'viterbi_share': share(hit_v), 'predicted_share': share(hit_p),
+            'predicted_missed': turned - hit_p, 'predicted_missed_wrist_idle': carry_over,
+            'split_grasp': is_split(coupling)}
+
+
+def segmentation_errors(model, spec, episodes) -> dict:
+    """Viterbi segmentation (strict, ±1 step) and the errors by the kind of step: what the
+    commanded action was (closing, opening, twisting, holding) and the true -> model phase."""
+    rep = evaluation.segmentation_report(model, episodes)
+    names = spec.model.get('phase_names')
+    isig, iwr = spec.action_names.index('synergy_delta'), spec.action_names.index('wrist_rotation')
+    by_action, by_pair = {}, {}
+    for ep, path in zip(episodes, rep['paths']):
+        mapped = rep['permutation'][path]
+        actions = np.asarray(ep.actions)
+        for t in np.where(mapped != ep.labels)[0]:
+            a = actions[t]
+            kind = ('twisting' if abs(a[iwr]) > 1e-9 else 'closing' if a[isig] > 1e-9
+                    else 'opening' if a[isig] < -1e-9 else 'holding')
+            by_action[kind] = by_action.get(kind, 0) + 1
+            pair = f'{names[ep.labels[t]]} -> {names[mapped[t]]}'
+            by_pair[pair] = by_pair.get(pair, 0) + 1
+    n = int(sum(len(ep.labels) for ep in episodes))
+    return {'strict': rep['strict'], 'tolerant': rep['tolerant'], 'n_steps': n,
+            'errors_by_action': by_action, 'errors_by_true_and_model_phase': by_pair}
+
+
+def fit_restarts(spec, train, cfg: DemoConfig, seed: int, n_phases: int = 3) -> list:
+    models = []
+    for r in range(max(1, cfg.restarts)):
+        model = make_model(spec, n_phases, 'star', cfg, seed * 1000 + r,
+                           spec.model.get('phase_names') if n_phases == 3 else None, n_restarts=1)
+        models.append(model.fit(trajs_of(train)))
+    return models
+
+
+def merged_from_larger(larger, train, spec):
+    """The remedy: merge the two most similar phases of a K+1 fit (continuing EM)."""
+    pairs = find_redundant_phases(larger, trajs_of(train), return_all=True)
+    i, j = pairs[0]['phases']
+    merged = larger.merge_phases(i, j, trajs_of(train))
+    merged.phase_names = spec.model.get('phase_names')
+    return merged
+
+
+def restart_rows(models, spec, held_out) -> list[dict]:
+    rows = []
+    for model in models:
+        shares = firm_shares(model, spec, held_out)
+        rows.append({'objective': model.training_summary_['objective'],
+                     'viterbi_share': shares['viterbi_share'],
+                     'predicted_share': shares['predicted_share'],
+                     'split_grasp': shares['split_grasp']})
+    return rows
+
+
+def mill_experiment(out: Path, cfg: DemoConfig, seed: int, progress: Progress) -> tuple[dict, dict]:
+    spec = load_task_spec('mill')
+    bags = simulate(out / 'bags' / 'mill', 'mill', cfg.mill_episodes, seed + 2000, cfg, progress)
+    test_bags = simulate(out / 'bags' / 'mill_test', 'mill', cfg.mill_test, seed + 3000, cfg,
+                         progress)
+    train, held_out = trajectories_from_bags(bags, spec), trajectories_from_bags(test_bags, spec)
+    starts = fit_restarts(spec, train, cfg, seed)
+    remedied = [merged_from_larger(m, train, spec) for m in fit_restarts(spec, train, cfg, seed, 4)]
+    objective = (lambda m: m.training_summary_['objective'])    # noqa: E731
+    direct_best, remedy_best = max(starts, key=objective), max(remedied, key=objective)
+    # the model kept: the best training objective over both kinds of start (no labels used)
+    model = max((direct_best, remedy_best), key=objective)
+    name_phases_by_labels(model, train)
+    (out / 'models').mkdir(parents=True, exist_ok=True)
+    save_model(out / 'models' / 'mill_star.npz', model, metadata=model_metadata(spec, bags, train))
+    shares = {'held_out': firm_shares(model, spec, held_out),
+              'train': firm_shares(model, spec, train)}
+    figures = {
+        'shares': shares,
+        'segmentation': {'held_out': segmentation_errors(model, spec, held_out),
+                         'train': segmentation_errors(model, spec, train)},
+        'restarts': restart_rows(starts, spec, held_out),
+        'remedy': {'method': 'K=4 start, merge the two most similar phases, continue EM',
+                   'restarts': restart_rows(remedied, spec, held_out),
+                   'best': firm_shares(remedy_best, spec, held_out)},
+        'direct_best': firm_shares(direct_best, spec, held_out),
+        'selected': 'remedy' if model is remedy_best else 'direct',
+        'convergence': [float(v) for v in model.monitor_.history],
+        'dynamics_words': evaluation.describe_dynamics(model, spec.state_names, spec.action_names,
+                                                       model.phase_names),
+        'transition_weights': evaluation.strongest_transition_weights(
+            model, model.features.names, model.phase_names),
+        'n_train': len(train), 'n_held_out': len(held_out),
+    }
+    h = shares['held_out']
+    progress.info(f'mill held-out: firm share Viterbi {h["viterbi_share"]:.3f}, predicted '
+                  f'{h["predicted_share"]:.3f} ({h["turned_samples"]} turned samples); '
+                  f'split-grasp starts {sum(r["split_grasp"] for r in figures["restarts"])}/'
+                  f'{len(starts)}, after the remedy '
+                  f'{sum(r["split_grasp"] for r in figures["remedy"]["restarts"])}/{len(remedied)}')
+    example = held_out[0]
+    plots.posterior_figure(model.predict_proba((example.states, example.actions)), example.labels,
+                           model.phase_names, out / 'mill_posterior.png',
+                           'Pepper mill: STAR smoothed phase posterior, held-out episode 0',
+                           states=np.asarray(example.states)[:-1], state_names=spec.state_names)
+    return jsonable(figures), {'spec': spec, 'model': model, 'train': train, 'held_out': held_out}
