@@ -1,0 +1,105 @@
+#!/usr/bin/env python3
+"""Write the README's results table from a demo run's summary.json (never by hand).
+
+    python scripts/readme_results.py                      # report/summary.json -> README.md
+    python scripts/readme_results.py --summary S --readme R
+    python scripts/readme_results.py --check              # exit 1 if README.md is out of date
+
+The table goes between the lines ``<!-- results:begin -->`` and ``<!-- results:end -->``.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+BEGIN, END = '<!-- results:begin -->', '<!-- results:end -->'
+
+
+def _range(h: dict, digits: int, scale: float = 1.0, unit: str = '') -> str:
+    f = (lambda v: f'{scale * v:.{digits}f}')   # noqa: E731
+    return f'{f(h["median"])}{unit} [{f(h["min"])}–{f(h["max"])}]'
+
+
+def _values(h: dict) -> str:
+    return ' / '.join(f'{v:.0f}' for v in h['values'])
+
+
+def table(summary: dict) -> str:
+    h = summary['headline']
+    cfg = summary['config']
+    n = len(summary['seeds'])
+    rows = [
+        ('pushing: end-of-trajectory RMS error of the box position (cm)',
+         _range(h['push_box_end_rms_star_cm'], 2), _range(h['push_box_end_rms_arhmm_cm'], 2),
+         '3.85 vs 11.19'),
+        ('pushing: box RMS ratio STAR / ARHMM, shipped features', _range(h['push_box_ratio'], 2),
+         '', '0.34'),
+        ('pushing: the same with the paper\'s features only (no box − hand distance)',
+         _range(h['push_box_ratio_paper_features'], 2), '', '0.34'),
+        ('pushing: hand RMS ratio STAR / ARHMM', _range(h['push_hand_ratio'], 2), '', ''),
+        ('pushing: test segmentation vs simulator ground truth, strict',
+         _range(h['push_seg_star_test'], 3), _range(h['push_seg_arhmm_test'], 3), '"equally well"'),
+        ('pushing: the same with a ±1-step boundary tolerance',
+         _range(h['push_seg_star_test_tolerant'], 3), _range(h['push_seg_arhmm_test_tolerant'], 3), ''),
+        ('pushing: K by the one-SE rule over CV folds / by BIC (per seed)',
+         f'{_values(h["push_k_one_se"])} / {_values(h["push_k_bic"])}', '', '3'),
+        ('pepper mill, held-out episodes: turned samples in the firm-grasp phase, Viterbi',
+         _range(h['mill_share_viterbi_held_out'], 1, 100, ' %'), '', '91 %'),
+        ('pepper mill, held-out: the same with the phase predicted one step ahead',
+         _range(h['mill_share_predicted_held_out'], 1, 100, ' %'), '', ''),
+        ('pepper mill, held-out: segmentation strict / ±1 step',
+         f'{_range(h["mill_seg_held_out"], 2)} / {_range(h["mill_seg_held_out_tolerant"], 2)}', '', ''),
+        (f'pepper mill: EM starts (of {cfg["restarts"]}) ending in a split grasp, direct / with '
+         'the K = 4 start and merge', f'{_values(h["mill_split_starts"])} / '
+         f'{_values(h["mill_split_starts_remedy"])}', '', ''),
+    ]
+    if 'live' in summary:
+        live = summary['live']
+        rows.append((f'live (seed {live["seed"]}): `estimator` node vs offline filter on the '
+                     'recorded held-out episode',
+                     f'max difference {live["max_abs_diff_to_offline"]:.1e}; online accuracy '
+                     f'{live["online_accuracy"]:.2f}', '', ''))
+    lines = [f'Median [min–max] over {n} seeds ({", ".join(map(str, summary["seeds"]))}); '
+             f'{cfg["push_train"]} + {cfg["push_test"]} pushing trials, {cfg["mill_episodes"]} '
+             f'training + {cfg["mill_test"]} held-out mill episodes per seed.', '',
+             '| experiment | STAR | ARHMM | paper |', '|---|---|---|---|']
+    lines += [f'| {a} | {b} | {c} | {d} |' for a, b, c, d in rows]
+    return '\n'.join(lines)
+
+
+def updated(readme: str, summary: dict) -> str:
+    if BEGIN not in readme or END not in readme:
+        raise SystemExit(f'readme_results: no {BEGIN} ... {END} block in the README')
+    head, rest = readme.split(BEGIN, 1)
+    _, tail = rest.split(END, 1)
+    return f'{head}{BEGIN}\n{table(summary)}\n{END}{tail}'
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--summary', type=Path, default=Path('report/summary.json'))
+    parser.add_argument('--readme', type=Path, default=Path('README.md'))
+    parser.add_argument('--check', action='store_true', help='only check that the README is current')
+    args = parser.parse_args(argv)
+    try:
+        summary = json.loads(args.summary.read_text())
+    except (OSError, ValueError) as exc:
+        raise SystemExit(f'readme_results: {args.summary}: cannot read the summary ({exc})')
+    if 'headline' not in summary:
+        raise SystemExit(f'readme_results: {args.summary}: no "headline" figures (an older demo?)')
+    old = args.readme.read_text()
+    new = updated(old, summary)
+    if args.check:
+        if new != old:
+            print(f'readme_results: {args.readme} is not up to date with {args.summary}', file=sys.stderr)
+            return 1
+        return 0
+    args.readme.write_text(new)
+    print(table(summary))
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
