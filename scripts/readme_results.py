@@ -23,7 +23,7 @@ def _range(h: dict, digits: int, scale: float = 1.0, unit: str = '') -> str:
 
 
 def _values(h: dict) -> str:
-    return ' / '.join(f'{v:.0f}' for v in h['values'])
+    return ', '.join(f'{v:.0f}' for v in h['values'])
 
 
 def table(summary: dict) -> str:
@@ -43,17 +43,17 @@ def table(summary: dict) -> str:
          _range(h['push_seg_star_test'], 3), _range(h['push_seg_arhmm_test'], 3), '"equally well"'),
         ('pushing: the same with a ±1-step boundary tolerance',
          _range(h['push_seg_star_test_tolerant'], 3), _range(h['push_seg_arhmm_test_tolerant'], 3), ''),
-        ('pushing: K by the one-SE rule over CV folds / by BIC (per seed)',
-         f'{_values(h["push_k_one_se"])} / {_values(h["push_k_bic"])}', '', '3'),
+        ('pushing: K by the one-SE rule over CV folds, per seed (by BIC)',
+         f'{_values(h["push_k_one_se"])} ({_values(h["push_k_bic"])})', '', '3'),
         ('pepper mill, held-out episodes: turned samples in the firm-grasp phase, Viterbi',
          _range(h['mill_share_viterbi_held_out'], 1, 100, ' %'), '', '91 %'),
         ('pepper mill, held-out: the same with the phase predicted one step ahead',
          _range(h['mill_share_predicted_held_out'], 1, 100, ' %'), '', ''),
         ('pepper mill, held-out: segmentation strict / ±1 step',
          f'{_range(h["mill_seg_held_out"], 2)} / {_range(h["mill_seg_held_out_tolerant"], 2)}', '', ''),
-        (f'pepper mill: EM starts (of {cfg["restarts"]}) ending in a split grasp, direct / with '
-         'the K = 4 start and merge', f'{_values(h["mill_split_starts"])} / '
-         f'{_values(h["mill_split_starts_remedy"])}', '', ''),
+        (f'pepper mill: EM starts (of {cfg["restarts"]}) ending in a split grasp, per seed (with '
+         'the remedy: K = 4 start, merge)', f'{_values(h["mill_split_starts"])} '
+         f'({_values(h["mill_split_starts_remedy"])})', '', ''),
     ]
     if 'live' in summary:
         live = summary['live']
