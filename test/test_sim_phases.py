@@ -128,3 +128,21 @@ def test_mill_episodes_vary_in_length_and_grip(mill_records):
     eig = H.eigengrasp_vector('right')
     grips = [max(eig @ o.finger_torque[15:] for o in r.observations) for r in mill_records]
     assert max(grips) - min(grips) > 0.1
+
+
+def test_push_friction_drops_to_kinetic_once_the_box_slides():
+    """pybullet has one Coulomb coefficient; the task switches the box to its kinetic
+    coefficient while it slides and back to the static one at rest (the breakaway)."""
+    import pybullet as p
+    task = get_task('push')
+    rec = run_episode(task, episode_rng(7, 0))
+    static, kinetic = rec.info['box_friction'], rec.info['kinetic_friction']
+    assert 0.75 * static - 1e-12 <= kinetic <= 0.9 * static + 1e-12
+    friction = lambda: p.getDynamicsInfo(task.box, -1, physicsClientId=task.scene.cid)[1]  # noqa: E731
+    assert rec.phases[-1] == 2 and task.sliding
+    assert friction() == pytest.approx(kinetic)        # the episode ends sliding
+    for _ in range(10):            # the set-point stops: the box comes to rest, static again
+        task.apply((0.0, 0.0))
+    assert not task.sliding and friction() == pytest.approx(static)
+    task.reset(episode_rng(7, 1))
+    assert not task.sliding and friction() == pytest.approx(task.friction[0])

@@ -53,7 +53,7 @@ def firm_shares(model, spec, episodes) -> dict:
     wrist = spec.action_names.index('wrist_rotation')
     viterbi = [np.asarray(p) for p in model.predict([(e.states, e.actions) for e in episodes])]
     predicted = evaluation.predicted_phase_paths(model, episodes)
-    turned = hit_v = hit_p = carry_over = 0
+    turned = hit_v = hit_p = carry_over = first_twist = 0
     for ep, pv, pp in zip(episodes, viterbi, predicted):
         states, actions = np.asarray(ep.states), np.asarray(ep.actions)
         moved = np.abs(np.diff(states[:, angle])) > MILL_MIN_TURN
@@ -61,11 +61,14 @@ def firm_shares(model, spec, episodes) -> dict:
         hit_v += int(np.sum(moved & (pv == turning)))
         hit_p += int(np.sum(moved & (pp == turning)))
         missed = moved & (pp != turning)
-        carry_over += int(np.sum(missed & (np.abs(actions[:, wrist]) < 1e-9)))
+        twisting = np.abs(actions[:, wrist]) > 1e-9
+        carry_over += int(np.sum(missed & ~twisting))
+        first_twist += int(np.sum(missed & twisting & ~np.r_[False, twisting[:-1]]))
     share = (lambda h: h / turned if turned else float('nan'))
     return {'turning_phase': turning, 'coupling': coupling.tolist(), 'turned_samples': turned,
             'viterbi_share': share(hit_v), 'predicted_share': share(hit_p),
             'predicted_missed': turned - hit_p, 'predicted_missed_wrist_idle': carry_over,
+            'predicted_missed_first_twist': first_twist,
             'split_grasp': is_split(coupling)}
 
 
@@ -89,6 +92,41 @@ def segmentation_errors(model, spec, episodes) -> dict:
     n = int(sum(len(ep.labels) for ep in episodes))
     return {'strict': rep['strict'], 'tolerant': rep['tolerant'], 'n_steps': n,
             'errors_by_action': by_action, 'errors_by_true_and_model_phase': by_pair}
+
+
+# friction-capacity margins of the firm label for the sensitivity study (the simulator's rule:
+# 3x the cap friction, sim/mill.py FIRM_MARGIN); never tuned toward the model
+FIRM_MARGINS = (1.0, 1.5, 2.0, 3.0, 4.0)
+
+
+def relabel_mill(step_info: list[dict], margin: float) -> np.ndarray:
+    """The simulator's mill label rule (sim/mill.py MillTask.apply) with another margin."""
+    from star_ros.sim.mill import MillTask
+    labels = []
+    for s in step_info:
+        phase = 2 if s['capacity'] >= margin * s['cap_friction'] else 1 if s['touch'] > 0 else 0
+        if s['touch'] > 0 and abs(s['hand_turned']) >= MillTask.TWIST_MIN:
+            ratio = s['cap_turned'] / s['hand_turned']
+            if ratio >= 0.5:
+                phase = 2
+            elif ratio < 0.2 and phase == 2:
+                phase = 1
+        labels.append(phase)
+    return np.asarray(labels)
+
+
+def margin_sensitivity(model, held_out, seed: int, n_episodes: int) -> dict:
+    """Held-out mill segmentation against labels made with other firm-grasp margins, from the
+    re-simulated physics of the held-out episodes (deterministic in (seed, index))."""
+    from star_ros.sim.dataset import episode_rng, get_task, run_episode
+    task = get_task('mill')
+    infos = [run_episode(task, episode_rng(seed, i)).step_info for i in range(n_episodes)]
+    rows = []
+    for margin in FIRM_MARGINS:
+        rep = evaluation.segmentation_report(model, held_out, [relabel_mill(i, margin) for i in infos])
+        rows.append({'margin': margin, 'strict': rep['strict'], 'tolerant': rep['tolerant']})
+    match = all(np.array_equal(relabel_mill(i, 3.0), ep.labels) for i, ep in zip(infos, held_out))
+    return {'rows': rows, 'resimulated_labels_match_bags': bool(match)}
 
 
 def fit_restarts(spec, train, cfg: DemoConfig, seed: int, n_phases: int = 3) -> list:
@@ -146,6 +184,7 @@ def mill_experiment(out: Path, cfg: DemoConfig, seed: int, progress: Progress) -
                    'restarts': restart_rows(remedied, spec, held_out),
                    'best': firm_shares(remedy_best, spec, held_out)},
         'direct_best': firm_shares(direct_best, spec, held_out),
+        'margin_sensitivity': margin_sensitivity(model, held_out, seed + 3000, cfg.mill_test),
         'selected': 'remedy' if model is remedy_best else 'direct',
         'convergence': [float(v) for v in model.monitor_.history],
         'dynamics_words': evaluation.describe_dynamics(model, spec.state_names, spec.action_names,

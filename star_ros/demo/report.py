@@ -188,7 +188,7 @@ def mill_sections(results: dict) -> list[str]:
          '(from the parameters, not the labels). "Viterbi" decodes with the whole episode, so it '
          'sees the cap turn; "predicted" is argmax p(ρ_t | s_0..s_t), the phase the filter '
          f'expects before the step (paper: {100 * PAPER["mill_firm_fraction"]:.0f} %).', '',
-         '| seed | turned samples | firm share Viterbi | predicted | missed (wrist idle) | train Viterbi |'
+         '| seed | turned samples | firm share Viterbi | predicted | missed (wrist idle, first twist) | train Viterbi |'
          ' seg. strict | ±1 | split-grasp starts | remedy: split starts | kept | direct best only: predicted |',
          '|---|---|---|---|---|---|---|---|---|---|---|---|']
     for s in seeds:
@@ -196,12 +196,15 @@ def mill_sections(results: dict) -> list[str]:
         h, t, g = m['shares']['held_out'], m['shares']['train'], m['segmentation']['held_out']
         L.append(f'| {s} | {h["turned_samples"]} | {h["viterbi_share"]:.3f} | '
                  f'{h["predicted_share"]:.3f} | {h["predicted_missed"]} '
-                 f'({h["predicted_missed_wrist_idle"]}) | {t["viterbi_share"]:.3f} | '
+                 f'({h["predicted_missed_wrist_idle"]}, {h.get("predicted_missed_first_twist", 0)}) | '
+                 f'{t["viterbi_share"]:.3f} | '
                  f'{g["strict"]:.3f} | {g["tolerant"]:.3f} | {m["split_starts"]}/{len(m["restarts"])} | '
                  f'{m["split_starts_remedy"]}/{len(m["remedy"]["restarts"])} | {m["selected"]} | '
                  f'{m["direct_best"]["predicted_share"]:.3f} |')
-    L += ['', '"missed (wrist idle)": turned samples the predicted phase puts elsewhere, and how '
-          'many of them had a zero wrist command (the cap still turning after the twist). A start '
+    L += ['', '"missed": turned samples the predicted phase puts elsewhere; of them, those with a '
+          'zero wrist command (the cap still turning after the twist: the orientation impedance '
+          'lags) and those at the first step of a twist (the grasp is judged firm only once the '
+          'cap has followed the wrist). A start '
           'ends in a *split grasp* when two phases couple the wrist to the mill (second coupling '
           '≥ 30 % of the largest). Remedy: EM with K = 4 from the same starts, then the two most '
           'similar phases merged (`StarModel.merge_phases`) and EM continued. The split grasp often '
@@ -215,6 +218,17 @@ def mill_sections(results: dict) -> list[str]:
         L.append(f'- seed {s}: {g["n_steps"]} steps; ' +
                  ', '.join(f'{k} {v}' for k, v in sorted(g['errors_by_action'].items())) + '; ' +
                  ', '.join(f'{k} {v}' for k, v in sorted(g['errors_by_true_and_model_phase'].items())))
+    rows0 = results['seeds'][seeds[0]]['mill']['margin_sensitivity']['rows']
+    L += ['', 'Sensitivity of the held-out segmentation to the firm-grasp label margin (the '
+          'simulator labels a step firm when the grip\'s friction capacity is at least 3x the cap '
+          'friction, or the cap followed a twisting wrist); the held-out steps relabelled from '
+          'the re-simulated physics, the models unchanged; strict / ±1, median over seeds:', '',
+          '| margin | ' + ' | '.join(f'{r["margin"]:g}x' for r in rows0) + ' |',
+          '|---|' + '---|' * len(rows0),
+          '| STAR | ' + ' | '.join(
+              f'{np.median(_per_seed(results, lambda f: f["mill"]["margin_sensitivity"]["rows"][i]["strict"])):.3f} / '
+              f'{np.median(_per_seed(results, lambda f: f["mill"]["margin_sensitivity"]["rows"][i]["tolerant"])):.3f}'
+              for i in range(len(rows0))) + ' |']
     m = results['seeds'][cfg.seed]['mill']
     L += ['', f'### What the mill model says (seed {cfg.seed})', '']
     L += [f'- {line}' for line in m['dynamics_words']]

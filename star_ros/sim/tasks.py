@@ -7,6 +7,7 @@ the transition just simulated, decided from the physics (contacts and object mot
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -143,7 +144,12 @@ class PushTask(Task):
         box_half=(0.10, 0.10, 0.09),        # m
         push_height=0.10,                   # m above the table (palm centre)
         box_mass=(3.0, 4.0),                # kg, uniform
-        box_friction=(0.45, 0.6),           # box-table Coulomb coefficient (table = 1.0)
+        box_friction=(0.45, 0.6),           # box-table static Coulomb coefficient (table = 1.0)
+        # kinetic / static friction of the box on the table (randomized; 1 = pybullet's single
+        # coefficient). Once the box slides faster than slip_speed its friction drops to the
+        # kinetic value, back to static when it is slower than stick_speed: the breakaway.
+        kinetic_ratio=(0.75, 0.9),
+        slip_speed=0.005, stick_speed=0.001,   # m/s
         hand_start_x=(0.38, 0.42),          # m, desired hand x at the first state
         pre_roll=4,                         # steps of motion before the first state
         gap=(0.03, 0.08),                   # m, desired palm face to box face at the start
@@ -174,6 +180,9 @@ class PushTask(Task):
         u = lambda r: float(rng.uniform(*r))  # noqa: E731
         mass, mu = u(prm['box_mass']), u(prm['box_friction'])
         x0, gap = u(prm['hand_start_x']), u(prm['gap'])
+        ratio = u(prm['kinetic_ratio']) if np.ndim(prm['kinetic_ratio']) else float(prm['kinetic_ratio'])
+        self.friction = (mu, ratio * mu)          # static, kinetic
+        self.sliding = False
         dy = float(rng.uniform(-prm['box_y_jitter'], prm['box_y_jitter']))
         y0, z0 = -0.42, prm['push_height']
         p.changeDynamics(self.box, -1, mass=mass, lateralFriction=mu, spinningFriction=0.0,
@@ -194,8 +203,20 @@ class PushTask(Task):
             right.plan(right.x1 + np.array([prm['step_dx'], 0.0, 0.0]), right.o1, right.f1)
             left.keep()
             self.settle()
-        return dict(box_mass=mass, box_friction=mu, hand_start_x=x0, gap=gap, box_dy=dy,
-                    box_start=box_pos)
+        return dict(box_mass=mass, box_friction=mu, kinetic_friction=ratio * mu,
+                    hand_start_x=x0, gap=gap, box_dy=dy, box_start=box_pos)
+
+    def _update_friction(self):
+        """Static friction while the box rests, kinetic once it slides (with hysteresis)."""
+        cid = self.scene.cid
+        v = p.getBaseVelocity(self.box, physicsClientId=cid)[0]
+        speed = math.hypot(v[0], v[1])
+        sliding = speed > self.params['slip_speed'] or (self.sliding and
+                                                        speed > self.params['stick_speed'])
+        if sliding != self.sliding:
+            self.sliding = sliding
+            p.changeDynamics(self.box, -1, lateralFriction=self.friction[int(sliding)],
+                             physicsClientId=cid)
 
     def _free_bodies(self):
         return [self.box]
@@ -216,6 +237,7 @@ class PushTask(Task):
         links = right.links
 
         def on_substep(k):
+            self._update_friction()
             if k % 2 == 1:
                 samples[1] += 1
                 samples[0] += bool(sc.contacts(right.body, self.box, links))
