@@ -27,6 +27,7 @@ from .pipeline import (DemoConfig, Progress, fit_star_and_arhmm, jsonable, make_
 # simulator's rule is 5 mm (half the set-point advance); never tuned toward the model
 LABEL_THRESHOLDS = (0.003, 0.004, 0.005, 0.006, 0.007, 0.008)
 QUANTILES = (0.1, 0.5, 0.9)
+MIN_OCCUPANCY = 0.02        # phases holding less of the training data are not described as sources
 
 
 def paper_feature_spec():
@@ -100,6 +101,7 @@ def describe_phases(model, episodes, spec) -> list[dict]:
     into = evaluation.strongest_transition_weights(model, model.features.names,
                                                    list(range(model.n_phases)))
     true_names = spec.model.get('phase_names') or []
+    occupancy = model.training_summary_['phase_occupancy']
     out = []
     for k in range(model.n_phases):
         mask = path == k
@@ -109,8 +111,9 @@ def describe_phases(model, episodes, spec) -> list[dict]:
             'occupancy': float(model.training_summary_['phase_occupancy'][k]),
             'viterbi_share': float(mask.mean()),
             'true_phases': {true_names[i]: int(c) for i, c in enumerate(counts) if c},
+            # weights out of a phase that holds (almost) no data say nothing: left out
             'triggered_by': [{'from': r['from'], 'features': r['features']}
-                             for r in into if r['to'] == k],
+                             for r in into if r['to'] == k and occupancy[r['from']] >= MIN_OCCUPANCY],
         })
     return out
 
@@ -164,7 +167,7 @@ def breakaway_curve(star, spec, episodes, stiction: int = 1, sliding: int = 2) -
     if not states:
         return {'lag_cm': [], 'probability': [], 'points_lag_cm': [], 'points_probability': []}
     base = np.median(np.concatenate(states), axis=0)
-    grid = np.linspace(0.0, 0.06, 61)
+    grid = np.linspace(0.0, 0.10, 101)
     sweep = np.tile(base, (len(grid), 1))
     sweep[:, ix] = sweep[:, idx] - grid
     curve = evaluation.transition_probabilities(star.params_, sweep, stiction)[:, sliding]
@@ -239,4 +242,4 @@ def feature_ablation(train_shipped, test_shipped, cfg, seed, progress) -> dict:
             'ratio': ratio, 'segmentation': segmentation}
 
 
-__all__ = ['push_experiment', 'paper_feature_spec', 'relabel', 'name_phases_by_labels']
+__all__ = ['push_experiment', 'paper_feature_spec', 'relabel', 'LABEL_THRESHOLDS']

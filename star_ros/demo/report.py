@@ -259,8 +259,10 @@ def write_report(out: Path, results: dict) -> Path:
     L += push_sections(results) + mill_sections(results)
     L += ['## EM convergence and restarts', '', '![convergence](em_convergence.png)', '',
           '![restarts](em_restarts.png)', '',
-          'Left: log-likelihood per EM iteration of the winning start, every seed. Right: the '
-          'final training objective of every start, relative to the best start of its seed.', '']
+          'Top: log-likelihood per EM iteration of the kept fit, every seed (for a mill model '
+          'from the remedy: the EM after the merge). Bottom: the final training objective of '
+          'every start relative to the best start of its seed (mill: the direct K = 3 starts, a '
+          'cross where the start ended in a split grasp).', '']
     if (out / 'scene_push_free.png').exists():
         L += ['## Scenes (pybullet TinyRenderer, headless)', '',
               '![push start](scene_push_free.png) ![push contact](scene_push_contact.png)', '',
