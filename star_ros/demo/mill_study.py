@@ -54,6 +54,8 @@ def firm_shares(model, spec, episodes) -> dict:
     viterbi = [np.asarray(p) for p in model.predict([(e.states, e.actions) for e in episodes])]
     predicted = evaluation.predicted_phase_paths(model, episodes)
     turned = hit_v = hit_p = carry_over = first_twist = 0
+    yaw = spec.state_names.index('desired_wrist_yaw')
+    missed_yaw, hit_yaw = [], []
     for ep, pv, pp in zip(episodes, viterbi, predicted):
         states, actions = np.asarray(ep.states), np.asarray(ep.actions)
         moved = np.abs(np.diff(states[:, angle])) > MILL_MIN_TURN
@@ -64,11 +66,16 @@ def firm_shares(model, spec, episodes) -> dict:
         twisting = np.abs(actions[:, wrist]) > 1e-9
         carry_over += int(np.sum(missed & ~twisting))
         first_twist += int(np.sum(missed & twisting & ~np.r_[False, twisting[:-1]]))
+        missed_yaw += states[:-1][missed, yaw].tolist()
+        hit_yaw += states[:-1][moved & (pp == turning), yaw].tolist()
     share = (lambda h: h / turned if turned else float('nan'))
     return {'turning_phase': turning, 'coupling': coupling.tolist(), 'turned_samples': turned,
             'viterbi_share': share(hit_v), 'predicted_share': share(hit_p),
             'predicted_missed': turned - hit_p, 'predicted_missed_wrist_idle': carry_over,
             'predicted_missed_first_twist': first_twist,
+            # the paper's mill features include the (absolute) desired wrist yaw: where misses lie
+            'missed_desired_wrist_yaw': missed_yaw,
+            'hit_desired_wrist_yaw_range': [min(hit_yaw), max(hit_yaw)] if hit_yaw else [],
             'split_grasp': is_split(coupling)}
 
 

@@ -218,6 +218,15 @@ def mill_sections(results: dict) -> list[str]:
         L.append(f'- seed {s}: {g["n_steps"]} steps; ' +
                  ', '.join(f'{k} {v}' for k, v in sorted(g['errors_by_action'].items())) + '; ' +
                  ', '.join(f'{k} {v}' for k, v in sorted(g['errors_by_true_and_model_phase'].items())))
+    L += ['', 'The desired wrist yaw (rad) at the predicted misses, against its range over the '
+          'turned samples predicted right (the paper\'s mill features include this absolute angle, '
+          'so the transitions can learn a dependence on it that does not carry over to held-out '
+          'episodes twisting further):', '']
+    for s in seeds:
+        h = results['seeds'][s]['mill']['shares']['held_out']
+        miss = ', '.join(f'{v:+.2f}' for v in sorted(h.get('missed_desired_wrist_yaw', []))) or 'none'
+        rng = h.get('hit_desired_wrist_yaw_range') or [float('nan')] * 2
+        L.append(f'- seed {s}: misses at {miss}; right at {rng[0]:+.2f} … {rng[1]:+.2f}')
     rows0 = results['seeds'][seeds[0]]['mill']['margin_sensitivity']['rows']
     L += ['', 'Sensitivity of the held-out segmentation to the firm-grasp label margin (the '
           'simulator labels a step firm when the grip\'s friction capacity is at least 3x the cap '
