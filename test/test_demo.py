@@ -109,6 +109,9 @@ def test_mill_turning_phase_holds_the_turned_samples_held_out(demo):
         assert held_out['turned_samples'] > 0
         assert held_out['viterbi_share'] >= 0.7
         assert held_out['predicted_share'] >= 0.7
+        ablation = f['mill']['ablation']
+        assert 'desired_wrist_yaw' not in ablation['features'] and 'synergy' in ablation['features']
+        assert 0.0 <= ablation['held_out']['predicted_share'] <= 1.0
 
 
 def test_live_estimator_matches_offline_filter(demo):

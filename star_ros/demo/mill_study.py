@@ -154,6 +154,32 @@ def merged_from_larger(larger, train, spec):
     return merged
 
 
+def fit_kept(spec, train, cfg: DemoConfig, seed: int):
+    """The direct K=3 starts and the remedied ones (K=4, merge); the model kept is the best
+    training objective over both (no labels)."""
+    starts = fit_restarts(spec, train, cfg, seed)
+    remedied = [merged_from_larger(m, train, spec) for m in fit_restarts(spec, train, cfg, seed, 4)]
+    objective = (lambda m: m.training_summary_['objective'])    # noqa: E731
+    direct_best, remedy_best = max(starts, key=objective), max(remedied, key=objective)
+    model = max((direct_best, remedy_best), key=objective)
+    return model, starts, remedied, direct_best, remedy_best
+
+
+def feature_ablation(train_bags, held_out_bags, cfg, seed) -> dict:
+    """The same procedure with the desired wrist yaw left out of the transition features
+    (config/mill_no_wrist_yaw_feature.yaml; the same trajectories, only phi(s) differs)."""
+    spec = load_task_spec('mill_no_wrist_yaw_feature')
+    train = trajectories_from_bags(train_bags, spec)
+    held_out = trajectories_from_bags(held_out_bags, spec)
+    model, starts, _, _, remedy_best = fit_kept(spec, train, cfg, seed)
+    seg = evaluation.segmentation_report(model, held_out)
+    return {'features': list(model.features.names),
+            'held_out': firm_shares(model, spec, held_out),
+            'segmentation': {'strict': seg['strict'], 'tolerant': seg['tolerant']},
+            'split_starts': sum(is_split(wrist_coupling(m, spec)) for m in starts),
+            'selected': 'remedy' if model is remedy_best else 'direct'}
+
+
 def restart_rows(models, spec, held_out) -> list[dict]:
     rows = []
     for model in models:
@@ -171,12 +197,7 @@ def mill_experiment(out: Path, cfg: DemoConfig, seed: int, progress: Progress) -
     test_bags = simulate(out / 'bags' / 'mill_test', 'mill', cfg.mill_test, seed + 3000, cfg,
                          progress)
     train, held_out = trajectories_from_bags(bags, spec), trajectories_from_bags(test_bags, spec)
-    starts = fit_restarts(spec, train, cfg, seed)
-    remedied = [merged_from_larger(m, train, spec) for m in fit_restarts(spec, train, cfg, seed, 4)]
-    objective = (lambda m: m.training_summary_['objective'])    # noqa: E731
-    direct_best, remedy_best = max(starts, key=objective), max(remedied, key=objective)
-    # the model kept: the best training objective over both kinds of start (no labels used)
-    model = max((direct_best, remedy_best), key=objective)
+    model, starts, remedied, direct_best, remedy_best = fit_kept(spec, train, cfg, seed)
     name_phases_by_labels(model, train)
     (out / 'models').mkdir(parents=True, exist_ok=True)
     save_model(out / 'models' / 'mill_star.npz', model, metadata=model_metadata(spec, bags, train))
@@ -192,6 +213,7 @@ def mill_experiment(out: Path, cfg: DemoConfig, seed: int, progress: Progress) -
                    'best': firm_shares(remedy_best, spec, held_out)},
         'direct_best': firm_shares(direct_best, spec, held_out),
         'margin_sensitivity': margin_sensitivity(model, held_out, seed + 3000, cfg.mill_test),
+        'ablation': feature_ablation(bags, test_bags, cfg, seed),
         'selected': 'remedy' if model is remedy_best else 'direct',
         'convergence': [float(v) for v in model.monitor_.history],
         'dynamics_words': evaluation.describe_dynamics(model, spec.state_names, spec.action_names,
@@ -202,7 +224,8 @@ def mill_experiment(out: Path, cfg: DemoConfig, seed: int, progress: Progress) -
     }
     h = shares['held_out']
     progress.info(f'mill held-out: firm share Viterbi {h["viterbi_share"]:.3f}, predicted '
-                  f'{h["predicted_share"]:.3f} ({h["turned_samples"]} turned samples); '
+                  f'{h["predicted_share"]:.3f} ({h["turned_samples"]} turned samples; without the '
+                  f'wrist-yaw feature {figures["ablation"]["held_out"]["predicted_share"]:.3f}); '
                   f'split-grasp starts {sum(r["split_grasp"] for r in figures["restarts"])}/'
                   f'{len(starts)}, after the remedy '
                   f'{sum(r["split_grasp"] for r in figures["remedy"]["restarts"])}/{len(remedied)}')

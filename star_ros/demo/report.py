@@ -227,6 +227,18 @@ def mill_sections(results: dict) -> list[str]:
         miss = ', '.join(f'{v:+.2f}' for v in sorted(h.get('missed_desired_wrist_yaw', []))) or 'none'
         rng = h.get('hit_desired_wrist_yaw_range') or [float('nan')] * 2
         L.append(f'- seed {s}: misses at {miss}; right at {rng[0]:+.2f} … {rng[1]:+.2f}')
+    L += ['', 'Feature ablation: the same procedure without the desired wrist yaw among the '
+          'transition features (`config/mill_no_wrist_yaw_feature.yaml`; the same trajectories):', '',
+          '| seed | predicted share: paper features | without wrist yaw | Viterbi without | '
+          'seg. strict: paper features | without | split-grasp starts without |',
+          '|---|---|---|---|---|---|---|']
+    for s in seeds:
+        m = results['seeds'][s]['mill']
+        a = m['ablation']
+        L.append(f'| {s} | {m["shares"]["held_out"]["predicted_share"]:.3f} | '
+                 f'{a["held_out"]["predicted_share"]:.3f} | {a["held_out"]["viterbi_share"]:.3f} | '
+                 f'{m["segmentation"]["held_out"]["strict"]:.3f} | {a["segmentation"]["strict"]:.3f} | '
+                 f'{a["split_starts"]}/{len(m["restarts"])} |')
     rows0 = results['seeds'][seeds[0]]['mill']['margin_sensitivity']['rows']
     L += ['', 'Sensitivity of the held-out segmentation to the firm-grasp label margin (the '
           'simulator labels a step firm when the grip\'s friction capacity is at least 3x the cap '
