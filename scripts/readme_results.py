@@ -49,6 +49,8 @@ def table(summary: dict) -> str:
          _range(h['mill_share_viterbi_held_out'], 1, 100, ' %'), '', '91 %'),
         ('pepper mill, held-out: the same with the phase predicted one step ahead',
          _range(h['mill_share_predicted_held_out'], 1, 100, ' %'), '', ''),
+        ('pepper mill, held-out: the same without the absolute wrist yaw among the features',
+         _range(h['mill_share_predicted_held_out_no_yaw'], 1, 100, ' %'), '', ''),
         ('pepper mill, held-out: segmentation strict / ±1 step',
          f'{_range(h["mill_seg_held_out"], 2)} / {_range(h["mill_seg_held_out_tolerant"], 2)}', '', ''),
         (f'pepper mill: EM starts (of {cfg["restarts"]}) ending in a split grasp, per seed (with '

@@ -157,8 +157,10 @@ def phase_count_section(results: dict) -> list[str]:
                  f'{r["accuracy_tolerant"]:.3f} |')
     L += ['', '![phase count](push_phase_count.png)', '']
     for k, described in pc['described'].items():
-        L += [f'Phases of the K = {k} model (seed {cfg.seed}; "entered": the strongest features of '
-              'each transition into the phase, weight relative to staying, standardized features):', '']
+        L += [f'Phases of the K = {k} model (seed {cfg.seed}; the other seeds\' in '
+              '`seeds/seed_<s>/figures.json`, `push.phase_count.described`; "entered": the strongest '
+              'features of each transition into the phase, weight relative to staying, standardized '
+              'features, from phases holding ≥ 2 % of the data):', '']
         L += _phase_lines(described) + ['']
     return L
 
