@@ -177,7 +177,9 @@ def push_interpretation(results: dict) -> list[str]:
     L += ['', '![breakaway](push_breakaway.png)', '',
           'p(stiction → sliding | s) against the hand lag behind its set-point (the spring force '
           'is Kp times it): the curve with the other state dimensions at their median over the '
-          'stiction steps, one per seed; dots: the test steps that left a Viterbi stiction step.', '']
+          'stiction steps, one per seed; dots: the test steps that left a Viterbi stiction step. '
+          'Coulomb\'s law puts the breakaway at a lag of mu_s m g / Kp = 4.4–7.8 cm for the '
+          'simulated boxes (3–4 kg, mu_s 0.45–0.6, Kp 300 N/m).', '']
     return L
 
 
