@@ -35,7 +35,11 @@ def main(argv=None) -> int:
                         help='skip the live estimator part (needs rclpy; runs for the first seed)')
     args = parser.parse_args(argv)
     if args.seeds is not None:
+        if len(set(args.seeds)) != len(args.seeds) or min(args.seeds) < 0:
+            parser.error(f'--seeds: distinct non-negative integers, not {args.seeds}')
         args.seeds = tuple(args.seeds)
+    if args.workers is not None and args.workers < 1:
+        parser.error(f'--workers: at least 1, not {args.workers}')
     overrides = {k: v for k, v in vars(args).items()
                  if k not in ('out', 'quick', 'force') and v is not None}
     cfg = DemoConfig.quick(**overrides) if args.quick else DemoConfig(**overrides)

@@ -13,9 +13,10 @@ This module holds the configuration and the helpers shared by the experiments
 """
 from __future__ import annotations
 
+import os
 import sys
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -39,7 +40,8 @@ class DemoConfig:
     restarts: int = 10          # EM finds local optima (paper IV-B): keep the best of 10
     max_iter: int = 100
     seeds: tuple = (0, 1, 2, 3, 4)
-    workers: int = 2            # processes over seeds (one per core here)
+    # processes over seeds: one per core, at most one per seed
+    workers: int = field(default_factory=lambda: max(1, min(5, os.cpu_count() or 1)))
     live: bool = True           # the live DDS part, for the first seed only
     live_timeout: float = 60.0
     storage: str = 'sqlite3'

@@ -73,9 +73,9 @@ def _get(tree, path):
 
 def run_seed(job) -> dict:
     """Every experiment of one seed (in a worker process); writes seeds/seed_<s>/figures.json."""
-    out, cfg, seed = job
+    out, cfg, seed, verbose = job
     from . import mill_study, push_study
-    progress = Progress(prefix=f'seed {seed}: ')
+    progress = Progress(enabled=verbose, prefix=f'seed {seed}: ')
     seed_dir = Path(out) / 'seeds' / f'seed_{seed}'
     seed_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.monotonic()
@@ -96,8 +96,8 @@ def _clear_sim_cache():
     dataset._TASKS.clear()      # a forked worker builds its own physics client
 
 
-def run_seeds(out: Path, cfg: DemoConfig) -> list[dict]:
-    jobs = [(str(out), cfg, int(s)) for s in cfg.seeds]
+def run_seeds(out: Path, cfg: DemoConfig, verbose: bool = True) -> list[dict]:
+    jobs = [(str(out), cfg, int(s), verbose) for s in cfg.seeds]
     workers = min(cfg.workers, len(jobs))
     if workers > 1 and 'fork' in mp.get_all_start_methods() and threading.active_count() == 1:
         with mp.get_context('fork').Pool(workers, initializer=_clear_sim_cache,
@@ -136,7 +136,7 @@ def run_study(out: Path, cfg: DemoConfig, progress: Progress) -> dict:
     t0 = time.monotonic()
     progress.stage(f'seeds {", ".join(map(str, cfg.seeds))} in {min(cfg.workers, len(cfg.seeds))} '
                    'processes')
-    per_seed = run_seeds(out, cfg)
+    per_seed = run_seeds(out, cfg, progress.enabled)
     results = {'config': cfg, 'seeds': {f['seed']: f for f in per_seed},
                'headline': aggregate(per_seed), 'seconds_seeds': time.monotonic() - t0}
     first = out / 'seeds' / f'seed_{cfg.seed}'
