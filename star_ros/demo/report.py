@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from . import plots
+from .report_mill import mill_sections
 
 PAPER = {'star_end_rms_cm': 3.85, 'arhmm_end_rms_cm': 11.19, 'mill_firm_fraction': 0.91}
 
@@ -180,88 +181,6 @@ def push_interpretation(results: dict) -> list[str]:
           'stiction steps, one per seed; dots: the test steps that left a Viterbi stiction step. '
           'Coulomb\'s law puts the breakaway at a lag of mu_s m g / Kp = 4.4–7.8 cm for the '
           'simulated boxes (3–4 kg, mu_s 0.45–0.6, Kp 300 N/m).', '']
-    return L
-
-
-def mill_sections(results: dict) -> list[str]:
-    cfg, seeds = results['config'], sorted(results['seeds'])
-    L = ['## Pepper mill (Section IV-B)', '',
-         f'3-phase STAR on {cfg.mill_episodes} training episodes per seed (best of {cfg.restarts} '
-         f'EM starts), scored on {cfg.mill_test} held-out episodes of other simulator seeds. The '
-         'turning phase is the one whose B couples the wrist rotation to the mill angle most '
-         '(from the parameters, not the labels). "Viterbi" decodes with the whole episode, so it '
-         'sees the cap turn; "predicted" is argmax p(ρ_t | s_0..s_t), the phase the filter '
-         f'expects before the step (paper: {100 * PAPER["mill_firm_fraction"]:.0f} %).', '',
-         '| seed | turned samples | firm share Viterbi | predicted | missed (wrist idle, first twist) | train Viterbi |'
-         ' seg. strict | ±1 | split-grasp starts | remedy: split starts | kept | direct best only: predicted |',
-         '|---|---|---|---|---|---|---|---|---|---|---|---|']
-    for s in seeds:
-        m = results['seeds'][s]['mill']
-        h, t, g = m['shares']['held_out'], m['shares']['train'], m['segmentation']['held_out']
-        L.append(f'| {s} | {h["turned_samples"]} | {h["viterbi_share"]:.3f} | '
-                 f'{h["predicted_share"]:.3f} | {h["predicted_missed"]} '
-                 f'({h["predicted_missed_wrist_idle"]}, {h.get("predicted_missed_first_twist", 0)}) | '
-                 f'{t["viterbi_share"]:.3f} | '
-                 f'{g["strict"]:.3f} | {g["tolerant"]:.3f} | {m["split_starts"]}/{len(m["restarts"])} | '
-                 f'{m["split_starts_remedy"]}/{len(m["remedy"]["restarts"])} | {m["selected"]} | '
-                 f'{m["direct_best"]["predicted_share"]:.3f} |')
-    L += ['', '"missed": turned samples the predicted phase puts elsewhere; of them, those with a '
-          'zero wrist command (the cap still turning after the twist: the orientation impedance '
-          'lags) and those at the first step of a twist (the grasp is judged firm only once the '
-          'cap has followed the wrist). A start '
-          'ends in a *split grasp* when two phases couple the wrist to the mill (second coupling '
-          '≥ 30 % of the largest). Remedy: EM with K = 4 from the same starts, then the two most '
-          'similar phases merged (`StarModel.merge_phases`) and EM continued. The split grasp often '
-          'has the better training objective among the direct K = 3 starts, so keeping the best '
-          'of them does not avoid it; the model kept ("kept") is the best training objective over '
-          'the direct and the remedied starts (no labels). "direct best only": the held-out '
-          'predicted share had only the direct starts been used.', '',
-          'Where the held-out segmentation errs (steps by commanded action; true → model phase):', '']
-    for s in seeds:
-        g = results['seeds'][s]['mill']['segmentation']['held_out']
-        L.append(f'- seed {s}: {g["n_steps"]} steps; ' +
-                 ', '.join(f'{k} {v}' for k, v in sorted(g['errors_by_action'].items())) + '; ' +
-                 ', '.join(f'{k} {v}' for k, v in sorted(g['errors_by_true_and_model_phase'].items())))
-    L += ['', 'The desired wrist yaw (rad) at the predicted misses, against its range over the '
-          'turned samples predicted right (the paper\'s mill features include this absolute angle, '
-          'so the transitions can learn a dependence on it that does not carry over to held-out '
-          'episodes twisting further):', '']
-    for s in seeds:
-        h = results['seeds'][s]['mill']['shares']['held_out']
-        miss = ', '.join(f'{v:+.2f}' for v in sorted(h.get('missed_desired_wrist_yaw', []))) or 'none'
-        rng = h.get('hit_desired_wrist_yaw_range') or [float('nan')] * 2
-        L.append(f'- seed {s}: misses at {miss}; right at {rng[0]:+.2f} … {rng[1]:+.2f}')
-    L += ['', 'Feature ablation: the same procedure without the desired wrist yaw among the '
-          'transition features (`config/mill_no_wrist_yaw_feature.yaml`; the same trajectories):', '',
-          '| seed | predicted share: paper features | without wrist yaw | Viterbi without | '
-          'seg. strict: paper features | without | split-grasp starts without |',
-          '|---|---|---|---|---|---|---|']
-    for s in seeds:
-        m = results['seeds'][s]['mill']
-        a = m['ablation']
-        L.append(f'| {s} | {m["shares"]["held_out"]["predicted_share"]:.3f} | '
-                 f'{a["held_out"]["predicted_share"]:.3f} | {a["held_out"]["viterbi_share"]:.3f} | '
-                 f'{m["segmentation"]["held_out"]["strict"]:.3f} | {a["segmentation"]["strict"]:.3f} | '
-                 f'{a["split_starts"]}/{len(m["restarts"])} |')
-    rows0 = results['seeds'][seeds[0]]['mill']['margin_sensitivity']['rows']
-    L += ['', 'Sensitivity of the held-out segmentation to the firm-grasp label margin (the '
-          'simulator labels a step firm when the grip\'s friction capacity is at least 3x the cap '
-          'friction, or the cap followed a twisting wrist); the held-out steps relabelled from '
-          'the re-simulated physics, the models unchanged; strict / ±1, median over seeds:', '',
-          '| margin | ' + ' | '.join(f'{r["margin"]:g}x' for r in rows0) + ' |',
-          '|---|' + '---|' * len(rows0),
-          '| STAR | ' + ' | '.join(
-              f'{np.median(_per_seed(results, lambda f: f["mill"]["margin_sensitivity"]["rows"][i]["strict"])):.3f} / '
-              f'{np.median(_per_seed(results, lambda f: f["mill"]["margin_sensitivity"]["rows"][i]["tolerant"])):.3f}'
-              for i in range(len(rows0))) + ' |']
-    m = results['seeds'][cfg.seed]['mill']
-    L += ['', f'### What the mill model says (seed {cfg.seed})', '']
-    L += [f'- {line}' for line in m['dynamics_words']]
-    L += ['', 'Largest transition weights:', '']
-    for row in m['transition_weights']:
-        L.append(f'- {row["from"]} → {row["to"]}: ' +
-                 ', '.join(f'`{f}` {w:+.2f}' for f, w in row['features']))
-    L += ['', '![mill posterior](seeds/seed_%d/mill_posterior.png)' % cfg.seed, '']
     return L
 
 
