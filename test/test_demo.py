@@ -109,6 +109,10 @@ def test_mill_turning_phase_holds_the_turned_samples_held_out(demo):
         assert held_out['turned_samples'] > 0
         assert held_out['viterbi_share'] >= 0.7
         assert held_out['predicted_share'] >= 0.7
+        sens = f['mill']['margin_sensitivity']
+        assert sens['resimulated_labels_match_bags']      # the relabelling rule is the simulator's
+        at_3x = [r for r in sens['rows'] if r['margin'] == 3.0][0]
+        assert at_3x['strict'] == pytest.approx(f['mill']['segmentation']['held_out']['strict'])
         ablation = f['mill']['ablation']
         assert 'desired_wrist_yaw' not in ablation['features'] and 'synergy' in ablation['features']
         assert 0.0 <= ablation['held_out']['predicted_share'] <= 1.0
@@ -120,6 +124,27 @@ def test_live_estimator_matches_offline_filter(demo):
     assert live['n_steps'] >= 20
     assert live['max_abs_diff_to_offline'] < 1e-6
     assert live['online_accuracy'] >= 0.7
+
+
+def test_readme_results_table_is_written_from_the_summary(demo, tmp_path):
+    import importlib.util
+    from pathlib import Path
+    out, _ = demo
+    path = Path(__file__).resolve().parents[1] / 'scripts' / 'readme_results.py'
+    spec = importlib.util.spec_from_file_location('readme_results', path)
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    readme = tmp_path / 'README.md'
+    readme.write_text('intro\n<!-- results:begin -->\nold table\n<!-- results:end -->\nrest\n')
+    args = ['--summary', str(out / 'summary.json'), '--readme', str(readme)]
+    assert script.main(args + ['--check']) == 1                 # out of date
+    assert script.main(args) == 0
+    text = readme.read_text()
+    assert 'old table' not in text and text.startswith('intro\n') and text.endswith('rest\n')
+    summary = json.loads((out / 'summary.json').read_text())
+    ratio = summary['headline']['push_box_ratio']
+    assert f'{ratio["median"]:.2f} [{ratio["min"]:.2f}–{ratio["max"]:.2f}]' in text
+    assert script.main(args + ['--check']) == 0
 
 
 def test_report_directory_is_complete(demo):
