@@ -1,0 +1,314 @@
+"""The controller's part of a task spec: the optional ``control:`` section.
+
+A task spec may carry ``control:`` (read here from the spec's raw dict, so the task spec
+loader need not know it); without one, the section shipped for the task below
+(:data:`DEFAULT_CONTROL`, same format) applies.  A standalone YAML file with a top-level
+``control:`` key works too.  Format::
+
+    control:
+      goal:                          # what the goal topic sets
+        topic: goal                  # relative name
+        type: geometry_msgs/msg/PoseStamped     # or std_msgs/msg/Float64
+        dims: {box_x: position.x}    # goal state dimension <- message field (data for Float64)
+        relative: false              # true: goal = value at the episode's first step + message
+        tolerance: {box_x: 0.01}     # success: |s - goal| <= tolerance on every goal dimension
+      weights: {box_x: 1.0}          # cost of (error / tolerance)^2 per goal dimension and step
+      terminal_weight: 5.0           # extra weight of the last planned state
+      action_bounds: {push_dx: [0.0, 0.02], push_dy: [0.0, 0.0]}
+      action_weight: 0.01            # cost of (action / half-range)^2 per step
+      phase_goal: {phase: firm_grasp, weight: 1.0}   # optional: cost of 1 - p(phase) per step
+      constraints:                   # per-phase constraints, soft in the planner, counted
+        - name: stiction_force_limit
+          in_phases: [stiction]      # or unless_phases: [...]
+          diff: [desired_x, hand_x]  # the quantity: diff of two states, `state:` or `action:`
+          max: 0.09                  # and/or min:, max_abs:
+          weight: 100.0
+      horizon: 10                    # planner defaults (the controller node's parameters
+      samples: 256                   #   override them)
+      iterations: 4
+
+Errors raise :class:`ControlSpecError` naming the source and the key.
+"""
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Mapping
+
+import numpy as np
+import yaml
+
+__all__ = ['Constraint', 'ControlSpec', 'ControlSpecError', 'DEFAULT_CONTROL',
+           'load_control_spec', 'GOAL_FIELDS']
+
+POSE = 'geometry_msgs/msg/PoseStamped'
+FLOAT64 = 'std_msgs/msg/Float64'
+GOAL_FIELDS = {POSE: ('position.x', 'position.y', 'position.z', 'yaw'), FLOAT64: ('data',)}
+
+DEFAULT_CONTROL = {
+    'push': {
+        'goal': {'topic': 'goal', 'type': POSE, 'dims': {'box_x': 'position.x'},
+                 'relative': False, 'tolerance': {'box_x': 0.01}},
+        'weights': {'box_x': 1.0},
+        'terminal_weight': 5.0,
+        # the training pushes only ever moved along +x: push_dy has no learned effect
+        'action_bounds': {'push_dx': [0.0, 0.02], 'push_dy': [0.0, 0.0]},
+        'action_weight': 0.01,
+        'constraints': [
+            # 0.09 m of impedance spring stretch = 27 N at K = 300 N/m (training breakaway
+            # needed at most ~0.087 m): do not ram the box while it sticks
+            {'name': 'stiction_force_limit', 'in_phases': ['stiction'],
+             'diff': ['desired_x', 'hand_x'], 'max': 0.09, 'weight': 200.0},
+        ],
+        'horizon': 10, 'samples': 256, 'iterations': 4,
+    },
+    'mill': {
+        'goal': {'topic': 'goal', 'type': FLOAT64, 'dims': {'mill_angle': 'data'},
+                 'relative': True, 'tolerance': {'mill_angle': 0.1}},
+        'weights': {'mill_angle': 1.0},
+        'terminal_weight': 5.0,
+        'action_bounds': {'synergy_delta': [-0.3, 0.3], 'wrist_rotation': [-0.14, 0.14]},
+        'action_weight': 0.01,
+        'phase_goal': {'phase': 'firm_grasp', 'weight': 2.0},
+        'constraints': [
+            # turning the wrist without a firm grasp slips over the cap (wears it, no turn)
+            {'name': 'no_turn_without_firm_grasp', 'unless_phases': ['firm_grasp'],
+             'action': 'wrist_rotation', 'max_abs': 0.02, 'weight': 200.0},
+        ],
+        'horizon': 20, 'samples': 256, 'iterations': 4,
+    },
+}
+
+
+class ControlSpecError(ValueError):
+    """A bad ``control:`` section; the message names the source and the key."""
+
+
+@dataclass(frozen=True)
+class Constraint:
+    name: str
+    phases: tuple            # phase indices where the constraint applies
+    kind: str                # 'diff' | 'state' | 'action'
+    index: tuple             # (i, j) for diff, (i,) otherwise
+    lo: float                # -inf when unbounded
+    hi: float                # +inf when unbounded
+    weight: float
+    scale: float             # normalization of the violation (its bound's magnitude, or 1)
+
+    def quantity(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        """The constrained quantity at every (..., step): states (..., H, n), actions (..., H, m)
+        (the state in which the transition starts and its action)."""
+        if self.kind == 'diff':
+            return states[..., self.index[0]] - states[..., self.index[1]]
+        if self.kind == 'state':
+            return states[..., self.index[0]]
+        return actions[..., self.index[0]]
+
+    def violation(self, states, actions) -> np.ndarray:
+        q = self.quantity(states, actions)
+        return np.maximum(q - self.hi, 0.0) + np.maximum(self.lo - q, 0.0)
+
+
+@dataclass(frozen=True)
+class ControlSpec:
+    task: str
+    goal_topic: str
+    goal_type: str
+    goal_dims: tuple          # state indices
+    goal_fields: tuple        # message fields, same order
+    relative: bool
+    tolerance: np.ndarray     # (len(goal_dims),)
+    weights: np.ndarray       # (len(goal_dims),)
+    terminal_weight: float
+    action_lo: np.ndarray     # (m,)
+    action_hi: np.ndarray
+    action_weight: float
+    constraints: tuple
+    phase_goal: int | None
+    phase_goal_weight: float
+    planner: dict = field(default_factory=dict)
+    source: str = ''
+
+    def goal_names(self, state_names) -> list[str]:
+        return [state_names[i] for i in self.goal_dims]
+
+    def reached(self, state, goal) -> bool:
+        err = np.abs(np.asarray(state)[list(self.goal_dims)] - np.asarray(goal))
+        return bool(np.all(err <= self.tolerance))
+
+
+def _err(src, key, msg):
+    return ControlSpecError(f'{src}: control.{key}: {msg}')
+
+
+def _num(src, key, v, *, positive=False):
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
+        raise _err(src, key, f'must be a finite number, not {v!r}')
+    if positive and v <= 0:
+        raise _err(src, key, f'must be > 0, not {v!r}')
+    if v < 0:
+        raise _err(src, key, f'must be >= 0, not {v!r}')
+    return float(v)
+
+
+def _signed(src, key, v):
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
+        raise _err(src, key, f'must be a finite number, not {v!r}')
+    return float(v)
+
+
+def _index(src, key, name, names, what):
+    if name not in names:
+        raise _err(src, key, f'{name!r} is not a {what} name ({", ".join(names)})')
+    return names.index(name)
+
+
+def load_control_spec(task_spec, control=None, *, phase_names=None) -> ControlSpec:
+    """The ControlSpec of a loaded TaskSpec.
+
+    ``control``: a dict (the section), a YAML path whose top level has ``control:``, or None:
+    then the task spec's raw ``control:`` section, else :data:`DEFAULT_CONTROL` for its task.
+    ``phase_names``: the model's phase names (default: the task spec's model.phase_names).
+    """
+    src = task_spec.source or task_spec.task
+    if control is None:
+        section = task_spec.raw.get('control')
+        if section is None:
+            if task_spec.task not in DEFAULT_CONTROL:
+                raise ControlSpecError(f'{src}: no control section and no shipped default for '
+                                       f'task {task_spec.task!r}')
+            section, src = DEFAULT_CONTROL[task_spec.task], f'star_ros.control ({task_spec.task})'
+    elif isinstance(control, (str, Path)):
+        path = Path(control)
+        try:
+            doc = yaml.safe_load(path.read_text())
+        except (OSError, yaml.YAMLError) as exc:
+            raise ControlSpecError(f'{path}: cannot read ({" ".join(str(exc).split())})') from None
+        if not isinstance(doc, dict) or 'control' not in doc:
+            raise ControlSpecError(f'{path}: no top-level control: section')
+        section, src = doc['control'], str(path)
+    else:
+        section = control
+    if not isinstance(section, Mapping):
+        raise ControlSpecError(f'{src}: control: must be a mapping')
+    return _parse(copy.deepcopy(dict(section)), src, task_spec,
+                  list(phase_names or task_spec.phase_names or []))
+
+
+KNOWN = ('goal', 'weights', 'terminal_weight', 'action_bounds', 'action_weight', 'constraints',
+         'phase_goal', 'horizon', 'samples', 'iterations')
+
+
+def _parse(d, src, ts, phases) -> ControlSpec:
+    unknown = [k for k in d if k not in KNOWN]
+    if unknown:
+        raise _err(src, unknown[0], f'unknown key (known: {", ".join(KNOWN)})')
+    states, actions = ts.state_names, ts.action_names
+    goal = d.get('goal')
+    if not isinstance(goal, Mapping):
+        raise _err(src, 'goal', 'missing or not a mapping')
+    gtype = goal.get('type', POSE)
+    if gtype not in GOAL_FIELDS:
+        raise _err(src, 'goal.type', f'{gtype!r} is not one of {", ".join(GOAL_FIELDS)}')
+    topic = goal.get('topic', 'goal')
+    if not isinstance(topic, str) or not topic or topic.startswith('/'):
+        raise _err(src, 'goal.topic', f'must be a relative topic name, not {topic!r}')
+    dims = goal.get('dims')
+    if not isinstance(dims, Mapping) or not dims:
+        raise _err(src, 'goal.dims', 'must map goal state names to message fields')
+    gidx, gfields = [], []
+    for name, fld in dims.items():
+        gidx.append(_index(src, f'goal.dims.{name}', name, states, 'state'))
+        if fld not in GOAL_FIELDS[gtype]:
+            raise _err(src, f'goal.dims.{name}', f'{fld!r} is not one of '
+                                                 f'{", ".join(GOAL_FIELDS[gtype])} of {gtype}')
+        gfields.append(fld)
+    gnames = list(dims)
+    tol = goal.get('tolerance') or {}
+    tolerance = np.array([_num(src, f'goal.tolerance.{n}', tol.get(n, 0.01), positive=True)
+                          for n in gnames])
+    w = d.get('weights') or {}
+    weights = np.array([_num(src, f'weights.{n}', w.get(n, 1.0)) for n in gnames])
+    bounds = d.get('action_bounds') or {}
+    lo, hi = np.full(len(actions), -np.inf), np.full(len(actions), np.inf)
+    for name, b in bounds.items():
+        i = _index(src, f'action_bounds.{name}', name, actions, 'action')
+        if not isinstance(b, (list, tuple)) or len(b) != 2:
+            raise _err(src, f'action_bounds.{name}', f'must be [low, high], not {b!r}')
+        lo[i], hi[i] = (_signed(src, f'action_bounds.{name}', v) for v in b)
+        if lo[i] > hi[i]:
+            raise _err(src, f'action_bounds.{name}', f'low {lo[i]} > high {hi[i]}')
+    missing = [actions[i] for i in range(len(actions)) if not np.isfinite(lo[i] + hi[i])]
+    if missing:
+        raise _err(src, 'action_bounds', f'every action needs bounds; missing {", ".join(missing)}')
+    constraints = tuple(_constraint(src, i, c, states, actions, phases)
+                        for i, c in enumerate(d.get('constraints') or []))
+    pg, pgw = None, 0.0
+    if d.get('phase_goal') is not None:
+        g = d['phase_goal']
+        if not isinstance(g, Mapping) or 'phase' not in g:
+            raise _err(src, 'phase_goal', 'must be {phase: NAME, weight: W}')
+        pg = _index(src, 'phase_goal.phase', g['phase'], phases, 'phase')
+        pgw = _num(src, 'phase_goal.weight', g.get('weight', 1.0))
+    planner = {}
+    for key in ('horizon', 'samples', 'iterations'):
+        if key in d:
+            v = d[key]
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise _err(src, key, f'must be an integer >= 1, not {v!r}')
+            planner[key] = v
+    return ControlSpec(task=ts.task, goal_topic=topic, goal_type=gtype, goal_dims=tuple(gidx),
+                       goal_fields=tuple(gfields), relative=bool(goal.get('relative', False)),
+                       tolerance=tolerance, weights=weights,
+                       terminal_weight=_num(src, 'terminal_weight', d.get('terminal_weight', 0.0)),
+                       action_lo=lo, action_hi=hi,
+                       action_weight=_num(src, 'action_weight', d.get('action_weight', 0.0)),
+                       constraints=constraints, phase_goal=pg, phase_goal_weight=pgw,
+                       planner=planner, source=src)
+
+
+def _constraint(src, i, c, states, actions, phases) -> Constraint:
+    key = f'constraints[{i}]'
+    if not isinstance(c, Mapping):
+        raise _err(src, key, 'must be a mapping')
+    allowed = ('name', 'in_phases', 'unless_phases', 'diff', 'state', 'action', 'min', 'max',
+               'max_abs', 'weight')
+    extra = [k for k in c if k not in allowed]
+    if extra:
+        raise _err(src, f'{key}.{extra[0]}', f'unknown key (known: {", ".join(allowed)})')
+    name = c.get('name') or f'constraint_{i}'
+    if ('in_phases' in c) == ('unless_phases' in c):
+        raise _err(src, key, 'set exactly one of in_phases: or unless_phases:')
+    listed = c.get('in_phases', c.get('unless_phases'))
+    if not isinstance(listed, list) or not listed:
+        raise _err(src, f'{key}.in_phases', 'must be a non-empty list of phase names')
+    idx = {_index(src, f'{key}.phases', p, phases, 'phase') for p in listed}
+    if 'unless_phases' in c:
+        idx = set(range(len(phases))) - idx
+    kinds = [k for k in ('diff', 'state', 'action') if k in c]
+    if len(kinds) != 1:
+        raise _err(src, key, 'set exactly one of diff: [a, b], state: NAME, action: NAME')
+    kind = kinds[0]
+    if kind == 'diff':
+        pair = c['diff']
+        if not isinstance(pair, list) or len(pair) != 2:
+            raise _err(src, f'{key}.diff', f'must be [state_a, state_b], not {pair!r}')
+        index = tuple(_index(src, f'{key}.diff', s, states, 'state') for s in pair)
+    elif kind == 'state':
+        index = (_index(src, f'{key}.state', c['state'], states, 'state'),)
+    else:
+        index = (_index(src, f'{key}.action', c['action'], actions, 'action'),)
+    lo, hi = -np.inf, np.inf
+    if 'max_abs' in c:
+        hi = _num(src, f'{key}.max_abs', c['max_abs'])
+        lo = -hi
+    if 'max' in c:
+        hi = min(hi, _signed(src, f'{key}.max', c['max']))
+    if 'min' in c:
+        lo = max(lo, _signed(src, f'{key}.min', c['min']))
+    if not (np.isfinite(lo) or np.isfinite(hi)):
+        raise _err(src, key, 'needs a bound: min:, max: or max_abs:')
+    bound = max(abs(b) for b in (lo, hi) if np.isfinite(b))
+    return Constraint(str(name), tuple(sorted(idx)), kind, index, lo, hi,
+                      _num(src, f'{key}.weight', c.get('weight', 100.0)), bound if bound > 0 else 1.0)
