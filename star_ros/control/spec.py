@@ -14,7 +14,7 @@ loader need not know it); without one, the section shipped for the task below
         tolerance: {box_x: 0.01}     # success: |s - goal| <= tolerance on every goal dimension
       weights: {box_x: 1.0}          # cost of (error / tolerance)^2 per goal dimension and step
       terminal_weight: 5.0           # extra weight of the last planned state
-      action_bounds: {push_dx: [0.0, 0.02], push_dy: [0.0, 0.0]}
+      action_bounds: {push_dx: [-0.01, 0.01], push_dy: [0.0, 0.0]}
       action_weight: 0.01            # cost of (action / half-range)^2 per step
       phase_goal: {phase: firm_grasp, weight: 1.0}   # optional: cost of 1 - p(phase) per step
       constraints:                   # per-phase constraints, soft in the planner, counted
@@ -53,7 +53,7 @@ DEFAULT_CONTROL = {
         'weights': {'box_x': 1.0},
         'terminal_weight': 5.0,
         # the training pushes only ever moved along +x: push_dy has no learned effect
-        'action_bounds': {'push_dx': [0.0, 0.02], 'push_dy': [0.0, 0.0]},
+        'action_bounds': {'push_dx': [-0.01, 0.01], 'push_dy': [0.0, 0.0]},
         'action_weight': 0.01,
         'constraints': [
             # 0.09 m of impedance spring stretch = 27 N at K = 300 N/m (training breakaway

@@ -1,0 +1,118 @@
+"""The controller node in the loop with the sim node (controller:=external) over real DDS.
+
+A STAR model is trained from simulator bags as the demo pipeline does; the controller gets its
+goal on the ``goal`` topic, the simulator runs one held-out episode driven by the controller's
+``command``s.  The DDS episode must be the headless closed loop of star_ros.control (same
+states through the same assembler, same seeded planner: the same actions), the box must end
+near the goal, plans must be well-formed, and no command may have timed out.
+"""
+import json
+import re
+import time
+
+import numpy as np
+import pytest
+
+from ros_helpers import PY, ros_env, start, stop, wait_for
+
+pytestmark = [pytest.mark.dds, pytest.mark.slow]
+
+SEED, STEPS, OFFSET = 4321, 25, 0.08
+
+
+@pytest.fixture(scope='module')
+def push_model(tmp_path_factory):
+    from control_fixtures import train_models
+    return train_models(tmp_path_factory.mktemp('ctl_model'), 'push', n_train=6)
+
+
+def headless(model_path, goal):
+    from star_ros.control import PhaseController, load_control_spec
+    from star_ros.control.closed_loop import run_episode
+    from star_ros.model import load_model
+    from star_ros.taskspec import load_task_spec
+    model = load_model(model_path)
+    spec = load_task_spec(model.metadata_['task_spec'])
+    cs = load_control_spec(spec, phase_names=model.phase_names)
+    ctl = PhaseController(model.params_, cs, seed=0)
+    return run_episode('push', spec, cs, SEED, 0, [goal], ctl, max_steps=STEPS), cs
+
+
+def test_controller_drives_the_sim_over_dds(push_model, tmp_path):
+    import rclpy
+    from geometry_msgs.msg import PoseStamped
+    from sensor_msgs.msg import JointState
+    from diagnostic_msgs.msg import DiagnosticArray
+    from star_ros_interfaces.msg import PhasePlan
+    from star_ros.nodes._common import input_qos, output_qos
+    from star_ros.sim.dataset import episode_rng, get_task
+
+    info = get_task('push').reset(episode_rng(SEED, 0))
+    goal = info['box_start'][0] + OFFSET
+    ref, cs = headless(push_model['star'], goal)
+    env = ros_env(tmp_path)
+    ctl = start([PY, '-m', 'star_ros.nodes.controller', '--ros-args', '-p',
+                 f'model_file:={push_model["star"]}', '-p', 'diagnostics_period:=0.2',
+                 '-p', 'input_reliability:=reliable'], env)
+    rclpy.init(args=['--ros-args', '-r', '__node:=control_test'])
+    node = rclpy.create_node('control_test')
+    got = {'command': [], 'plan': [], 'marker_pose': [], 'diag': []}
+    q = input_qos(200, 'reliable')
+    node.create_subscription(JointState, 'command', lambda m: got['command'].append(m), q)
+    node.create_subscription(PhasePlan, 'plan', lambda m: got['plan'].append(m), q)
+    node.create_subscription(PoseStamped, 'marker_pose', lambda m: got['marker_pose'].append(m), q)
+    node.create_subscription(DiagnosticArray, 'diagnostics', lambda m: got['diag'].append(m), q)
+    pub = node.create_publisher(PoseStamped, 'goal', output_qos(5))
+    spin = lambda: rclpy.spin_once(node, timeout_sec=0.02)  # noqa: E731
+
+    def goal_accepted():
+        spin()
+        msg = PoseStamped()
+        msg.header.frame_id = 'world'
+        msg.pose.position.x = goal
+        pub.publish(msg)
+        return any(kv.key == 'goals' and int(kv.value) > 0
+                   for d in got['diag'] for kv in d.status[0].values)
+    sim = None
+    try:
+        assert wait_for(goal_accepted, timeout=30, interval=0.05), ctl.stderr
+        sim = start([PY, '-m', 'star_ros.nodes.sim', '--ros-args', '-p', 'task:=push',
+                     '-p', 'controller:=external', '-p', 'real_time_factor:=0',
+                     '-p', f'seed:={SEED}', '-p', 'episodes:=1', '-p', f'max_steps:={STEPS}',
+                     '-p', 'wait_for_subscribers:=2', '-p', 'command_timeout:=10.0'], env)
+        end = time.monotonic() + 120
+        while sim.poll() is None and time.monotonic() < end:
+            spin()
+        for _ in range(50):
+            spin()
+        sim_rc, _, sim_err = stop(sim)
+    finally:
+        rc, _, ctl_err = stop(ctl)
+        node.destroy_node()
+        rclpy.shutdown()
+    assert sim_rc == 0, sim_err
+    assert rc == 0, ctl_err
+    done = re.search(r'done: (\{.*\})', sim_err)
+    stats = json.loads(done.group(1).replace("'", '"'))
+    assert stats['steps'] == STEPS and stats['command_timeouts'] == 0, stats
+    # one command per state, stamped with that state's stamp, within the bounds
+    stamps = [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in got['marker_pose']]
+    cmds = got['command']
+    assert len(cmds) == STEPS + 1
+    assert [c.header.stamp.sec * 10**9 + c.header.stamp.nanosec for c in cmds] == stamps
+    actions = np.array([c.position for c in cmds])
+    assert list(cmds[0].name) == ['push_dx', 'push_dy']
+    assert np.all(np.isfinite(actions))
+    assert np.all(actions >= cs.action_lo - 1e-12) and np.all(actions <= cs.action_hi + 1e-12)
+    # the DDS loop is the headless closed loop: same states, same seeded planner
+    np.testing.assert_allclose(actions[:STEPS], ref.actions, rtol=0, atol=1e-9)
+    final_box = got['marker_pose'][-1].pose.position.x
+    assert abs(final_box - goal) < 0.03, (final_box, goal)
+    # plans: horizon x sizes, phase rows are distributions, the first action is the command
+    plan = got['plan'][5]
+    H = plan.horizon
+    assert len(plan.actions) == 2 * H and len(plan.state_means) == 6 * H
+    P = np.array(plan.phase_probabilities).reshape(H, 3)
+    np.testing.assert_allclose(P.sum(1), 1.0, atol=1e-9)
+    assert list(plan.phase_names) == ['free', 'stiction', 'sliding']
+    assert np.allclose(plan.actions[:2], actions[5])
