@@ -229,6 +229,10 @@ def _parse(d, src, ts, phases) -> ControlSpec:
     tolerance = np.array([_num(src, f'goal.tolerance.{n}', tol.get(n, 0.01), positive=True)
                           for n in gnames])
     w = d.get('weights') or {}
+    for what, given in (('weights', w), ('goal.tolerance', tol)):
+        stray = [k for k in given if k not in gnames]
+        if stray:
+            raise _err(src, f'{what}.{stray[0]}', f'not a goal dimension ({", ".join(gnames)})')
     weights = np.array([_num(src, f'weights.{n}', w.get(n, 1.0)) for n in gnames])
     bounds = d.get('action_bounds') or {}
     lo, hi = np.full(len(actions), -np.inf), np.full(len(actions), np.inf)
@@ -239,7 +243,7 @@ def _parse(d, src, ts, phases) -> ControlSpec:
         lo[i], hi[i] = (_signed(src, f'action_bounds.{name}', v) for v in b)
         if lo[i] > hi[i]:
             raise _err(src, f'action_bounds.{name}', f'low {lo[i]} > high {hi[i]}')
-    missing = [actions[i] for i in range(len(actions)) if not np.isfinite(lo[i] + hi[i])]
+    missing = [actions[i] for i in range(len(actions)) if np.isinf(lo[i]) or np.isinf(hi[i])]
     if missing:
         raise _err(src, 'action_bounds', f'every action needs bounds; missing {", ".join(missing)}')
     constraints = tuple(_constraint(src, i, c, states, actions, phases)
