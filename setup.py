@@ -20,6 +20,7 @@ setup(
         ('share/ament_index/resource_index/packages', [f'resource/{PACKAGE}']),
         (f'share/{PACKAGE}', ['package.xml']),
         (f'share/{PACKAGE}/config', glob('config/*.yaml')),
+        (f'share/{PACKAGE}/launch', glob('launch/*.launch.py')),
     ],
     python_requires='>=3.10',
     install_requires=[
@@ -56,6 +57,7 @@ setup(
             'trainer = star_ros.nodes.trainer:main',
             'recorder = star_ros.nodes.recorder:main',
             'sim = star_ros.nodes.sim:main',
+            'controller = star_ros.nodes.controller:main',
         ],
     },
 )

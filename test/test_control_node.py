@@ -116,3 +116,58 @@ def test_controller_drives_the_sim_over_dds(push_model, tmp_path):
     np.testing.assert_allclose(P.sum(1), 1.0, atol=1e-9)
     assert list(plan.phase_names) == ['free', 'stiction', 'sliding']
     assert np.allclose(plan.actions[:2], actions[5])
+
+
+def test_launch_file_starts_the_controller_with_its_parameters(tmp_path):
+    launch_ros = pytest.importorskip('launch_ros', reason='launch_ros is not installed (CI)')
+    import importlib.util
+    from launch import LaunchContext
+    from launch.actions import DeclareLaunchArgument, OpaqueFunction
+    from ros_helpers import REPO
+    spec = importlib.util.spec_from_file_location('controller_launch',
+                                                  REPO / 'launch' / 'controller.launch.py')
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    ld = mod.generate_launch_description()
+    args = {a.name: a for a in ld.entities if isinstance(a, DeclareLaunchArgument)}
+    assert set(args) == {'model_file', 'params_file', 'goal', 'namespace', 'use_sim_time'}
+    assert args['params_file'].default_value[0].text.endswith('config/controller.yaml')
+    ctx = LaunchContext()
+    ctx.launch_configurations.update(model_file='m.npz', goal='[0.72]')
+    for a in args.values():
+        a.visit(ctx)
+    opaque = next(a for a in ld.entities if isinstance(a, OpaqueFunction))
+    (node,) = opaque.execute(ctx)
+    assert isinstance(node, launch_ros.actions.Node)
+    assert node.node_executable == 'controller' and node.node_package == 'star_ros'
+    assert mod.controller_overrides('m.npz', 'true', '[0.72]') == {
+        'model_file': 'm.npz', 'use_sim_time': True, 'goal': [0.72]}
+    assert mod.controller_overrides('m.npz', 'false', '') == {'model_file': 'm.npz',
+                                                               'use_sim_time': False}
+
+
+def test_parameter_table_matches_the_config_file():
+    import subprocess
+    from ros_helpers import REPO
+    p = subprocess.run([PY, '-m', 'star_ros.nodes.controller', '--write-config'],
+                       capture_output=True, text=True, cwd=REPO, timeout=60)
+    assert p.returncode == 0, p.stderr
+    assert p.stdout == (REPO / 'config' / 'controller.yaml').read_text()
+
+
+@pytest.mark.parametrize('param, message', [
+    ('model_file:=/nonexistent/m.npz', 'model file /nonexistent/m.npz: no such file'),
+    ('control_spec:={bad}', 'no top-level control: section'),
+    ('goal:=[1.0,2.0]', 'goal must be 1 finite values'),
+])
+def test_startup_errors_are_one_line(push_model, tmp_path, param, message):
+    bad = tmp_path / 'bad_control.yaml'
+    bad.write_text('weights: {box_x: 1.0}\n')
+    args = [PY, '-m', 'star_ros.nodes.controller', '--ros-args',
+            '-p', f'model_file:={push_model["star"]}', '-p', param.replace('{bad}', str(bad))]
+    proc = start(args, ros_env(tmp_path))
+    _, err = proc.communicate(timeout=60)
+    rc = proc.returncode
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert rc == 2, err
+    assert len(lines) == 1 and lines[0].startswith('controller: error: ') and message in lines[0], err
