@@ -49,7 +49,7 @@ GOAL_FIELDS = {POSE: ('position.x', 'position.y', 'position.z', 'yaw'), FLOAT64:
 DEFAULT_CONTROL = {
     'push': {
         'goal': {'topic': 'goal', 'type': POSE, 'dims': {'box_x': 'position.x'},
-                 'relative': False, 'tolerance': {'box_x': 0.01}},
+                 'relative': False, 'tolerance': {'box_x': 0.02}},
         'weights': {'box_x': 1.0},
         'terminal_weight': 5.0,
         # the training pushes only ever moved along +x: push_dy has no learned effect
@@ -70,11 +70,12 @@ DEFAULT_CONTROL = {
         'terminal_weight': 5.0,
         'action_bounds': {'synergy_delta': [-0.3, 0.3], 'wrist_rotation': [-0.14, 0.14]},
         'action_weight': 0.01,
-        'phase_goal': {'phase': 'firm_grasp', 'weight': 2.0},
+        # squeeze until the model is sure of the grasp (STAR sees it coming from the torque)
+        'phase_goal': {'phase': 'firm_grasp', 'weight': 30.0},
         'constraints': [
             # turning the wrist without a firm grasp slips over the cap (wears it, no turn)
             {'name': 'no_turn_without_firm_grasp', 'unless_phases': ['firm_grasp'],
-             'action': 'wrist_rotation', 'max_abs': 0.02, 'weight': 200.0},
+             'action': 'wrist_rotation', 'max_abs': 0.02, 'weight': 100.0},
         ],
         'horizon': 20, 'samples': 256, 'iterations': 4,
     },

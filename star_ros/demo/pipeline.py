@@ -326,6 +326,8 @@ def run(out: Path, cfg: DemoConfig, progress: Progress | None = None) -> dict:
     results = {'config': cfg}
     results['push'] = push_experiment(out, cfg, progress)
     results['mill'] = mill_experiment(out, cfg, progress)
+    from .control_study import run_from_demo     # issue 10: phase-aware MPC in closed loop
+    results['control'] = run_from_demo(out, cfg, results, progress)
     if cfg.live:
         from . import live
         progress.stage('live: the estimator node against the simulator over ROS 2 (DDS)')
