@@ -60,6 +60,7 @@ def test_shipped_control_sections_parse_against_the_task_specs():
     push = load_control_spec(push_spec())
     con = push.constraints[0]
     assert push.goal_dims == (4,) and con.phases == (1,) and con.index == (2, 0)
+    np.testing.assert_array_equal(push.nominal_action, [0.01, 0.0])
     mill = load_control_spec(load_task_spec('mill'))
     assert mill.relative and mill.constraints[0].phases == (0, 1)   # unless firm_grasp
     assert mill.phase_goal == 2
@@ -74,6 +75,7 @@ def test_shipped_control_sections_parse_against_the_task_specs():
      'control.constraints[0].phases'),
     ({'constraints': [{'in_phases': ['free'], 'state': 'box_x'}]}, 'control.constraints[0]'),
     ({'horizon': 0}, 'control.horizon'),
+    ({'nominal_action': {'push_dx': 0.5}}, 'control.nominal_action.push_dx'),
     ({'bogus': 1}, 'control.bogus'),
 ])
 def test_bad_control_sections_name_the_key(change, key):

@@ -1,7 +1,8 @@
 """Phase-aware sampling MPC: the cross-entropy method over action sequences.
 
 Every model step the planner draws ``samples`` action sequences of ``horizon`` steps around its
-current mean (warm-started from the previous plan shifted by one step), rolls the model's phase
+current mean (the control spec's nominal action at an episode's start, then the previous
+plan shifted by one step), rolls the model's phase
 mixture forward from the current state and the filter's phase prior (all sequences at once,
 :class:`~star_ros.control.rollout.ModelRollout`), scores them, refits the mean and spread to
 the best ``elite_fraction``, and after ``iterations`` rounds returns the best sequence seen;
@@ -103,7 +104,7 @@ class PhaseMPC:
         b0 = np.asarray(phase_prior, dtype=float)
         goal = np.asarray(goal, dtype=float)
         H, m = self.H, len(self.lo)
-        mean = (np.broadcast_to(self.mid, (H, m)).copy() if self.warm is None
+        mean = (np.broadcast_to(self.control.nominal_action, (H, m)).copy() if self.warm is None
                 else self.warm.copy())
         std = np.broadcast_to(self.init_std * self.half, (H, m)).copy()
         best_a, best_c = None, np.inf

@@ -16,6 +16,7 @@ loader need not know it); without one, the section shipped for the task below
       terminal_weight: 5.0           # extra weight of the last planned state
       action_bounds: {push_dx: [-0.01, 0.01], push_dy: [0.0, 0.0]}
       action_weight: 0.01            # cost of (action / half-range)^2 per step
+      nominal_action: {push_dx: 0.01}   # the planner's first mean (default: mid-range)
       phase_goal: {phase: firm_grasp, weight: 1.0}   # optional: cost of 1 - p(phase) per step
       constraints:                   # per-phase constraints, soft in the planner, counted
         - name: stiction_force_limit
@@ -55,13 +56,18 @@ DEFAULT_CONTROL = {
         # the training pushes only ever moved along +x: push_dy has no learned effect
         'action_bounds': {'push_dx': [-0.01, 0.01], 'push_dy': [0.0, 0.0]},
         'action_weight': 0.01,
+        # start planning around the demonstrated push: from standing still, random sequences
+        # around zero seldom reach the box within the horizon
+        'nominal_action': {'push_dx': 0.01},
         'constraints': [
             # 0.09 m of impedance spring stretch = 27 N at K = 300 N/m (training breakaway
             # needed at most ~0.087 m): do not ram the box while it sticks
             {'name': 'stiction_force_limit', 'in_phases': ['stiction'],
              'diff': ['desired_x', 'hand_x'], 'max': 0.09, 'weight': 200.0},
         ],
-        'horizon': 10, 'samples': 256, 'iterations': 4,
+        # the box moves only after the free and stiction phases (~10-15 steps from the start):
+        # a shorter horizon sees no effect of pushing at all
+        'horizon': 20, 'samples': 256, 'iterations': 4,
     },
     'mill': {
         'goal': {'topic': 'goal', 'type': FLOAT64, 'dims': {'mill_angle': 'data'},
@@ -125,6 +131,7 @@ class ControlSpec:
     action_lo: np.ndarray     # (m,)
     action_hi: np.ndarray
     action_weight: float
+    nominal_action: np.ndarray   # (m,) the planner's initial mean
     constraints: tuple
     phase_goal: int | None
     phase_goal_weight: float
@@ -198,7 +205,7 @@ def load_control_spec(task_spec, control=None, *, phase_names=None) -> ControlSp
 
 
 KNOWN = ('goal', 'weights', 'terminal_weight', 'action_bounds', 'action_weight', 'constraints',
-         'phase_goal', 'horizon', 'samples', 'iterations')
+         'phase_goal', 'nominal_action', 'horizon', 'samples', 'iterations')
 
 
 def _parse(d, src, ts, phases) -> ControlSpec:
@@ -247,6 +254,12 @@ def _parse(d, src, ts, phases) -> ControlSpec:
     missing = [actions[i] for i in range(len(actions)) if np.isinf(lo[i]) or np.isinf(hi[i])]
     if missing:
         raise _err(src, 'action_bounds', f'every action needs bounds; missing {", ".join(missing)}')
+    nominal = 0.5 * (lo + hi)
+    for name, v in (d.get('nominal_action') or {}).items():
+        i = _index(src, f'nominal_action.{name}', name, actions, 'action')
+        nominal[i] = _signed(src, f'nominal_action.{name}', v)
+        if not lo[i] <= nominal[i] <= hi[i]:
+            raise _err(src, f'nominal_action.{name}', f'{v} is outside the bounds [{lo[i]}, {hi[i]}]')
     constraints = tuple(_constraint(src, i, c, states, actions, phases)
                         for i, c in enumerate(d.get('constraints') or []))
     pg, pgw = None, 0.0
@@ -269,6 +282,7 @@ def _parse(d, src, ts, phases) -> ControlSpec:
                        terminal_weight=_num(src, 'terminal_weight', d.get('terminal_weight', 0.0)),
                        action_lo=lo, action_hi=hi,
                        action_weight=_num(src, 'action_weight', d.get('action_weight', 0.0)),
+                       nominal_action=nominal,
                        constraints=constraints, phase_goal=pg, phase_goal_weight=pgw,
                        planner=planner, source=src)
 

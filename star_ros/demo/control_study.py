@@ -22,6 +22,7 @@ import numpy as np
 from star_ros.assembler import trajectories_from_bags
 from star_ros.control import PhaseController, load_control_spec
 from star_ros.control.closed_loop import run_episode
+from star_ros.model import save_model
 from star_ros.taskspec import load_task_spec
 
 from .pipeline import DemoConfig, Progress, fit_star_and_arhmm, simulate
@@ -170,6 +171,10 @@ def run_control_study(out: Path, cfg: ControlStudyConfig | None = None,
             continue
         progress.stage(f'control ({task}): STAR-MPC vs ARHMM-MPC vs scripted, {n_eval} held-out goals')
         star, arhmm = trained.get(task) or train(out, task, n_train, cfg, progress)
+        (out / 'models').mkdir(exist_ok=True)
+        for kind, model in (('star', star), ('arhmm', arhmm)):
+            save_model(out / 'models' / f'control_{task}_{kind}.npz', model,
+                       metadata={'task_spec': load_task_spec(task).raw})
         study = evaluate(task, {'STAR-MPC': star, 'ARHMM-MPC': arhmm}, n_eval, steps, cfg.seed,
                          progress)
         study['figure'] = episode_figure(task, study, 0, out / f'control_{task}_episode.png')
@@ -189,8 +194,10 @@ def main(argv=None) -> int:
     ap.add_argument('--out', type=Path, default=Path('report_control'))
     ap.add_argument('--quick', action='store_true', help='fewer training and held-out episodes')
     ap.add_argument('--seed', type=int, default=0)
+    ap.add_argument('--tasks', default='push,mill', help='comma-separated: push, mill')
     args = ap.parse_args(argv)
-    cfg = (ControlStudyConfig.quick if args.quick else ControlStudyConfig)(seed=args.seed)
+    cfg = (ControlStudyConfig.quick if args.quick else ControlStudyConfig)(
+        seed=args.seed, tasks=tuple(args.tasks.split(',')))
     res = run_control_study(args.out, cfg)
     print(markdown(res['tables']), end='')
     return 0
