@@ -1,6 +1,6 @@
 """Per-step planning time of the phase-aware MPC: vectorized rollouts vs the naive loop.
 
-    PYTHONPATH=. python bench/bench_control.py [--samples 256] [--horizon 10] [--iterations 4]
+    PYTHONPATH=. python bench/bench_control.py [--samples 256] [--horizon 20] [--iterations 4]
 
 One replanning step = ``iterations`` CEM rounds of ``samples`` rollouts of ``horizon`` steps.
 The baseline, in the same process, scores the same candidates with the naive per-sample,
@@ -28,7 +28,7 @@ def best_of(fn, repeats):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('--samples', type=int, default=256)
-    ap.add_argument('--horizon', type=int, default=10)
+    ap.add_argument('--horizon', type=int, default=20)
     ap.add_argument('--iterations', type=int, default=4)
     ap.add_argument('--repeats', type=int, default=5)
     args = ap.parse_args(argv)

@@ -20,9 +20,18 @@ __all__ = ['ModelRollout', 'rollout_naive']
 
 
 def _softmax_last(z):
-    z = z - z.max(axis=-1, keepdims=True)
+    """Softmax over the last (short: K) axis, in place.  Column by column: numpy's
+    reductions over a length-3 axis cost twice the whole exp."""
+    K = z.shape[-1]
+    top = z[..., 0].copy()
+    for j in range(1, K):
+        np.maximum(top, z[..., j], out=top)
+    z -= top[..., None]
     np.exp(z, out=z)
-    z /= z.sum(axis=-1, keepdims=True)
+    total = z[..., 0].copy()
+    for j in range(1, K):
+        total += z[..., j]
+    z /= total[..., None]
     return z
 
 
