@@ -65,14 +65,18 @@ def test_controller_drives_the_sim_over_dds(push_model, tmp_path):
     pub = node.create_publisher(PoseStamped, 'goal', output_qos(5))
     spin = lambda: rclpy.spin_once(node, timeout_sec=0.02)  # noqa: E731
 
+    def counter(key):
+        return max([int(kv.value) for d in got['diag'] for kv in d.status[0].values
+                    if kv.key == key] or [0])
+
     def goal_accepted():
+        # a NaN goal is counted and refused (the goal stays unset), then the real one
         spin()
         msg = PoseStamped()
         msg.header.frame_id = 'world'
-        msg.pose.position.x = goal
+        msg.pose.position.x = float('nan') if counter('bad_goals') == 0 else goal
         pub.publish(msg)
-        return any(kv.key == 'goals' and int(kv.value) > 0
-                   for d in got['diag'] for kv in d.status[0].values)
+        return counter('goals') > 0
     sim = None
     try:
         assert wait_for(goal_accepted, timeout=30, interval=0.05), ctl.stderr
@@ -91,6 +95,7 @@ def test_controller_drives_the_sim_over_dds(push_model, tmp_path):
         node.destroy_node()
         rclpy.shutdown()
     assert sim_rc == 0, sim_err
+    assert counter('bad_goals') >= 1 and counter('held_no_goal') == 0
     assert rc == 0, ctl_err
     done = re.search(r'done: (\{.*\})', sim_err)
     stats = json.loads(done.group(1).replace("'", '"'))
