@@ -176,3 +176,76 @@ def test_startup_errors_are_one_line(push_model, tmp_path, param, message):
     lines = [line for line in err.splitlines() if line.strip()]
     assert rc == 2, err
     assert len(lines) == 1 and lines[0].startswith('controller: error: ') and message in lines[0], err
+
+
+def test_malformed_states_are_counted_and_no_nan_is_published(push_model, tmp_path):
+    """States published by the test itself: a NaN box pose is skipped and counted, its step
+    dropped (no command), every other step answered with a finite command."""
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray
+    from geometry_msgs.msg import PoseStamped
+    from sensor_msgs.msg import JointState
+    from star_ros.nodes._common import input_qos, output_qos
+    env = ros_env(tmp_path)
+    ctl = start([PY, '-m', 'star_ros.nodes.controller', '--ros-args', '-p',
+                 f'model_file:={push_model["star"]}', '-p', 'goal:=[0.7]', '-p', 'horizon:=5',
+                 '-p', 'samples:=32', '-p', 'diagnostics_period:=0.2',
+                 '-p', 'input_reliability:=reliable'], env)
+    rclpy.init()
+    node = rclpy.create_node('control_bad_input_test')
+    cmds, diags = [], []
+    node.create_subscription(JointState, 'command', cmds.append, input_qos(50, 'reliable'))
+    node.create_subscription(DiagnosticArray, 'diagnostics', diags.append, input_qos(50, 'reliable'))
+    pubs = {t: node.create_publisher(PoseStamped, t, output_qos(50))
+            for t in ('hand_pose', 'desired_hand_pose', 'marker_pose')}
+    spin = lambda: rclpy.spin_once(node, timeout_sec=0.02)  # noqa: E731
+
+    def matched():
+        spin()
+        return all(p.get_subscription_count() > 0 for p in pubs.values()) and \
+            node.count_publishers('command') > 0
+    try:
+        assert wait_for(matched, timeout=30), ctl.stderr
+        for k in range(6):
+            stamp = 10**9 + k * 10**8
+            for topic, x in (('hand_pose', 0.40), ('desired_hand_pose', 0.415),
+                             ('marker_pose', float('nan') if k == 3 else 0.55)):
+                msg = PoseStamped()
+                msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp, 10**9)
+                msg.header.frame_id = 'world'
+                msg.pose.position.x, msg.pose.position.y = x + 0.001 * k, -0.42
+                msg.pose.orientation.w = 1.0
+                pubs[topic].publish(msg)
+            want = k + 1 if k < 3 else k      # step 3 waits, then is dropped at step 4
+            assert wait_for(lambda: spin() or len(cmds) >= want, timeout=20), (k, len(cmds))
+        assert wait_for(lambda: spin() or (diags and any(
+            kv.key == 'skipped_non_finite' for kv in diags[-1].status[0].values)), timeout=10)
+    finally:
+        rc, _, err = stop(ctl)
+        node.destroy_node()
+        rclpy.shutdown()
+    assert rc == 0, err
+    stamps = [c.header.stamp.sec * 10**9 + c.header.stamp.nanosec for c in cmds]
+    assert stamps == [10**9 + k * 10**8 for k in (0, 1, 2, 4, 5)]
+    assert all(np.all(np.isfinite(c.position)) for c in cmds)
+    values = {kv.key: kv.value for kv in diags[-1].status[0].values}
+    assert values['skipped_non_finite'] == '1' and values['dropped_step_no_match:marker_pose'] == '1'
+    assert values['steps'] == '5' and values['episodes'] == '2'   # the filter restarts after the gap
+
+
+def test_goal_values_from_pose_and_float64_messages():
+    import math
+    from geometry_msgs.msg import PoseStamped
+    from std_msgs.msg import Float64
+    from star_ros.control import load_control_spec
+    from star_ros.nodes.controller import goal_values
+    from star_ros.taskspec import load_task_spec
+    push = load_control_spec(load_task_spec('push'))
+    pose = PoseStamped()
+    pose.pose.position.x = 0.71
+    assert goal_values(push, pose) == [0.71]
+    mill = load_control_spec(load_task_spec('mill'))
+    assert goal_values(mill, Float64(data=-0.5)) == [-0.5]
+    yaw = push.__class__(**{**push.__dict__, 'goal_fields': ('yaw',)})
+    pose.pose.orientation.z, pose.pose.orientation.w = math.sin(0.3), math.cos(0.3)
+    assert goal_values(yaw, pose) == pytest.approx([0.6])
