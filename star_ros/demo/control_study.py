@@ -42,6 +42,7 @@ class ControlStudyConfig:
     restarts: int = 10
     seed: int = 0
     tasks: tuple = ('push', 'mill')
+    rollout: str = 'mixture'      # the planner's phase rollout: mixture | sampled (4 particles)
 
     @classmethod
     def quick(cls, **kw) -> 'ControlStudyConfig':
@@ -69,7 +70,7 @@ def goals(task: str, n: int, seed: int) -> list[float]:
 
 
 def evaluate(task: str, models: dict, n_episodes: int, steps: int, seed: int,
-             progress: Progress) -> dict:
+             progress: Progress, rollout: str = 'mixture') -> dict:
     from star_ros.sim.dataset import episode_rng, get_task
     spec = load_task_spec(task)
     cs = load_control_spec(spec, phase_names=models['STAR-MPC'].phase_names)
@@ -82,7 +83,7 @@ def evaluate(task: str, models: dict, n_episodes: int, steps: int, seed: int,
             goal = get_task(task).reset(episode_rng(ep_seed, i))['box_start'][0] + offset
         for name in CONTROLLERS:
             ctl = (None if name == 'scripted'
-                   else PhaseController(models[name].params_, cs, seed=seed + i))
+                   else PhaseController(models[name].params_, cs, seed=seed + i, rollout=rollout))
             o = run_episode(task, spec, cs, ep_seed, i, [goal], ctl, max_steps=steps, name=name)
             outcomes[name].append(o)
         progress.info(f'{task} episode {i} (goal offset {offset:+.3f}): ' + ', '.join(
@@ -176,7 +177,7 @@ def run_control_study(out: Path, cfg: ControlStudyConfig | None = None,
             save_model(out / 'models' / f'control_{task}_{kind}.npz', model,
                        metadata={'task_spec': load_task_spec(task).raw})
         study = evaluate(task, {'STAR-MPC': star, 'ARHMM-MPC': arhmm}, n_eval, steps, cfg.seed,
-                         progress)
+                         progress, cfg.rollout)
         study['figure'] = episode_figure(task, study, 0, out / f'control_{task}_episode.png')
         results[task], tables[task] = study, study['table']
         for name, r in study['table'].items():
@@ -195,9 +196,11 @@ def main(argv=None) -> int:
     ap.add_argument('--quick', action='store_true', help='fewer training and held-out episodes')
     ap.add_argument('--seed', type=int, default=0)
     ap.add_argument('--tasks', default='push,mill', help='comma-separated: push, mill')
+    ap.add_argument('--rollout', choices=('mixture', 'sampled'), default='mixture',
+                    help='phase rollout of the planner (sampled: 4 phase paths per sequence)')
     args = ap.parse_args(argv)
     cfg = (ControlStudyConfig.quick if args.quick else ControlStudyConfig)(
-        seed=args.seed, tasks=tuple(args.tasks.split(',')))
+        seed=args.seed, tasks=tuple(args.tasks.split(',')), rollout=args.rollout)
     res = run_control_study(args.out, cfg)
     print(markdown(res['tables']), end='')
     return 0
