@@ -140,8 +140,8 @@ def episode_figure(task: str, study: dict, index: int, path: Path) -> Path:
     return path
 
 
-def markdown(tables: dict) -> str:
-    lines = ['## Phase-aware control (closed loop with the simulator)', '',
+def markdown(tables: dict, rollout: str = 'mixture') -> str:
+    lines = [f'## Phase-aware control (closed loop with the simulator; {rollout} rollout)', '',
              '| task | controller | success | final error (median / mean) | steps to goal | '
              'constraint violations (transitions) | plan ms/step (median) |',
              '|---|---|---|---|---|---|---|']
@@ -183,7 +183,7 @@ def run_control_study(out: Path, cfg: ControlStudyConfig | None = None,
         for name, r in study['table'].items():
             progress.info(f'{task} {name}: success {r["success_rate"]:.2f}, median error '
                           f'{r["final_error_median"]:.3f}, violations {r["violations"]}')
-    (out / 'control.md').write_text(markdown(tables))
+    (out / 'control.md').write_text(markdown(tables, cfg.rollout))
     (out / 'control_summary.json').write_text(json.dumps(tables, indent=2))
     results['tables'] = tables
     return results
@@ -202,7 +202,7 @@ def main(argv=None) -> int:
     cfg = (ControlStudyConfig.quick if args.quick else ControlStudyConfig)(
         seed=args.seed, tasks=tuple(args.tasks.split(',')), rollout=args.rollout)
     res = run_control_study(args.out, cfg)
-    print(markdown(res['tables']), end='')
+    print(markdown(res['tables'], cfg.rollout), end='')
     return 0
 
 
