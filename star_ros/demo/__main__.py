@@ -33,6 +33,8 @@ def main(argv=None) -> int:
     parser.add_argument('--storage', choices=['sqlite3', 'mcap'], help='bag storage (sqlite3)')
     parser.add_argument('--no-live', dest='live', action='store_false', default=None,
                         help='skip the live estimator part (needs rclpy; runs for the first seed)')
+    parser.add_argument('--no-control', dest='control', action='store_false', default=None,
+                        help='skip the closed-loop control study (STAR-MPC vs ARHMM-MPC vs scripted)')
     args = parser.parse_args(argv)
     if args.seeds is not None:
         if len(set(args.seeds)) != len(args.seeds) or min(args.seeds) < 0:

@@ -43,6 +43,7 @@ class DemoConfig:
     # processes over seeds: one per core, at most one per seed
     workers: int = field(default_factory=lambda: max(1, min(5, os.cpu_count() or 1)))
     live: bool = True           # the live DDS part, for the first seed only
+    control: bool = True        # phase-aware MPC in closed loop (issue 10), first seed's models
     live_timeout: float = 60.0
     storage: str = 'sqlite3'
 

@@ -141,6 +141,9 @@ def run_study(out: Path, cfg: DemoConfig, progress: Progress) -> dict:
                'headline': aggregate(per_seed), 'seconds_seeds': time.monotonic() - t0}
     first = out / 'seeds' / f'seed_{cfg.seed}'
     results['objects'] = load_objects(first)
+    if cfg.control:
+        from .control_study import run_from_demo   # issue 10: phase-aware MPC in closed loop
+        results['control'] = run_from_demo(first, cfg, {'push': results['objects']}, progress)
     if cfg.live:
         from . import live
         progress.stage(f'live: the estimator node against the simulator over ROS 2 (DDS), '
