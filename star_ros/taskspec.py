@@ -32,7 +32,7 @@ from .spec_fields import (ANGLE_FIELDS, CHANNEL_TYPES, FLOAT64, FLOAT64_MULTI_AR
 LABEL_TYPES = ('std_msgs/msg/Int32', 'std_msgs/msg/Int64', 'std_msgs/msg/UInt8',
                'std_msgs/msg/Int16', 'std_msgs/msg/Int8', 'std_msgs/msg/UInt32')
 TOP_KEYS = ('task', 'version', 'step', 'topics', 'projections', 'state', 'action',
-            'features', 'labels', 'model')
+            'features', 'labels', 'model', 'control')   # control: read by star_ros.control
 DYNAMICS = ('b_only', 'full')
 TRANSITIONS = ('star', 'arhmm')
 
