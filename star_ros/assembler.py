@@ -567,14 +567,16 @@ def assemble_messages(messages: Iterable[tuple[str, int, Any]], spec, *, source:
     return episodes, asm
 
 
-def load_bag(path: str | Path, spec, *, min_transitions: int = 1) -> BagResult:
+def load_bag(path: str | Path, spec, *, min_transitions: int = 1,
+             allow_partial: bool = False) -> BagResult:
     """Episodes of one bag (sqlite3 or mcap, split or not) plus what was skipped and why."""
     from . import bagio
     spec = load_task_spec(spec)
     path = Path(path)
     if not path.exists():
         raise bagio.BagError(f'{path}: no such bag')
-    available = bagio.bag_topics(path)
+    bag = bagio.open_bag(path, allow_partial=allow_partial)   # opened once, read once
+    available = bagio.bag_topics(bag)
     by_name = {t.lstrip('/'): (mt, n) for t, (mt, n) in available.items()}
     problems = []
     for topic, msgtype in spec.topics.items():
@@ -594,7 +596,7 @@ def load_bag(path: str | Path, spec, *, min_transitions: int = 1) -> BagResult:
                                  f'{by_name[spec.labels.topic][0]}, expected {spec.labels.type}; '
                                  f'the bag contains {bagio.describe_topics(available)}')
         wanted.append(spec.labels.topic)
-    stream = ((m.topic, m.log_time_ns, m.msg) for m in bagio.read_messages(path, topics=wanted))
+    stream = ((m.topic, m.log_time_ns, m.msg) for m in bagio.read_messages(bag, topics=wanted))
     episodes, asm = assemble_messages(stream, spec, source=str(path),
                                       min_transitions=min_transitions)
     result = BagResult(episodes, asm.stats(), asm.hints(), available)

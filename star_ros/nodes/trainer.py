@@ -61,6 +61,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help='keep EM\'s phase order even when the bags hold labels (default: '
                          'phases are reordered to best match the labels, so phase i is the '
                          'label i and the spec\'s phase_names apply)')
+    ap.add_argument('--allow-partial', action='store_true',
+                    help='train on bags whose storage holds fewer messages than their '
+                         'metadata lists (damaged or cut off), with a warning; default: refused')
     ap.add_argument('--quiet', action='store_true', help='no progress output')
     return ap
 
@@ -158,7 +161,8 @@ def _run(args) -> int:
     trajs, per_bag = [], []
     for b in bags:
         try:
-            res = load_bag(b, spec, min_transitions=args.min_transitions)
+            res = load_bag(b, spec, min_transitions=args.min_transitions,
+                           allow_partial=args.allow_partial)
         except bagio.BagError as exc:
             raise TrainerError(one_line(exc)) from None
         trajs.extend(res.episodes)
