@@ -13,11 +13,13 @@
     output: ''
     # rosbag2 storage plugin. (string; one of sqlite3 | mcap; read-only)
     storage: sqlite3
-    # Subscription reliability; auto: reliable if every publisher offers reliable, else best effort (like ros2 bag record). (string; one of auto | reliable | best_effort; read-only)
+    # Subscription reliability; auto: decided when the first publisher of the topic appears, reliable (and transient local) if every publisher offers it, else best effort (like ros2 bag record). (string; one of auto | reliable | best_effort; read-only)
     qos_reliability: auto
     # Subscription queue depth. (int; messages; read-only)
     qos_depth: 1000
-    # How often the graph is polled for topics whose type is not known yet. (double; s; read-only)
+    # How often the graph is polled for publishers of topics not subscribed yet. (double; s; read-only)
     discovery_period: 0.5
+    # Received messages are committed (sqlite3) or written as a chunk (mcap) at least this often: the most a SIGKILL of the recorder can lose. (double; s; read-only)
+    flush_period: 0.1
     # rclpy executor driving the node. (string; one of events | single_threaded; read-only)
     executor: events

@@ -244,7 +244,7 @@ def run_node(name: str, make_node: Callable[[], Any], argv: Sequence[str] | None
     def on_signal(signum, _frame):
         stop['sig'] = signum
 
-    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
     try:
         rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
     except Exception as exc:
