@@ -1,0 +1,274 @@
+"""bagio without DDS: installed types, per-topic count checks, damaged bags, one open per bag, repair."""
+import importlib.util
+import json
+import sqlite3
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from ros_helpers import PY, TINY_TYPES, Factory, tiny_episode, tiny_stream, write_bag
+from star_ros import bagio
+from star_ros.bag_repair import RepairError, repair_bag
+
+HAVE_INTERFACES = importlib.util.find_spec('star_ros_interfaces') is not None
+needs_interfaces = pytest.mark.skipif(not HAVE_INTERFACES,
+                                      reason='star_ros_interfaces is not installed in this env')
+
+
+def _tiny(tmp_path, name='bag', storage='sqlite3', n_eps=4, **kw):
+    rng = np.random.default_rng(5)
+    eps = [tiny_episode(rng, T=40) for _ in range(n_eps)]
+    path = tmp_path / name
+    with bagio.BagWriter(path, storage=storage, **kw) as bag:
+        for topic, mt in TINY_TYPES.items():
+            bag.add_topic('/' + topic, mt)
+        for topic, ns, msg in tiny_stream(eps, Factory('rosbags')):
+            bag.write('/' + topic, ns, msg)
+    return path
+
+
+def _spec(tmp_path):
+    from ros_helpers import TINY_SPEC
+    f = tmp_path / 'tiny.yaml'
+    f.write_text(yaml.safe_dump(TINY_SPEC, sort_keys=False))
+    return f
+
+
+def _one_line_error(exc_info):
+    msg = str(exc_info.value)
+    assert '\n' not in msg, msg
+    return msg
+
+
+# -- types -----------------------------------------------------------------------------------
+
+def test_installed_msg_files_come_from_the_ament_index():
+    files = bagio.installed_msg_files()
+    assert files['std_msgs/msg/Int32'].name == 'Int32.msg'
+    assert all(p.parent.name == 'msg' and p.parent.parent.name == name.split('/')[0]
+               for name, p in files.items())
+
+
+@needs_interfaces
+def test_star_ros_interfaces_types_are_registered_with_rosidl_hashes():
+    files = bagio.installed_msg_files()
+    for name in ('PhaseEstimate', 'PhaseChange', 'StatePrediction'):
+        mt = f'star_ros_interfaces/msg/{name}'
+        assert mt in bagio.typestore().fielddefs
+        # the hash rosidl computed at build time (share/<pkg>/msg/<Name>.json)
+        info = json.loads(files[mt].with_suffix('.json').read_text())
+        want = next(h['hash_string'] for h in info['type_hashes'] if h['type_name'] == mt)
+        assert bagio.typestore().hash_rihs01(mt) == want
+
+
+def test_a_new_msg_file_registers(tmp_path):
+    from rosbags.typesys import Stores, get_typestore
+    store = get_typestore(Stores.ROS2_JAZZY)
+    good = tmp_path / 'Reading.msg'
+    good.write_text('std_msgs/Header header\nfloat64[] values  # units\nstring label\n')
+    bad = tmp_path / 'Broken.msg'
+    bad.write_text('float64[ values\n')
+    problems = bagio.register_msg_files(
+        {'my_pkg/msg/Reading': good, 'other_pkg/msg/Broken': bad}, store)
+    assert 'my_pkg/msg/Reading' in store.fielddefs
+    assert 'other_pkg/msg/Broken' not in store.fielddefs
+    assert len(problems) == 1 and 'other_pkg/msg/Broken' in problems[0]
+
+
+@needs_interfaces
+@pytest.mark.parametrize('storage', ['sqlite3', 'mcap'])
+def test_custom_types_round_trip(tmp_path, storage):
+    T = bagio.typestore().types
+    stamp = T['builtin_interfaces/msg/Time'](sec=3, nanosec=5)
+    msg = T['star_ros_interfaces/msg/PhaseEstimate'](
+        header=T['std_msgs/msg/Header'](stamp=stamp, frame_id='w'), phase_names=['a', 'b'],
+        posterior=np.array([0.25, 0.75]), prior=np.array([0.5, 0.5]), most_likely=1,
+        switch_probability=0.1, log_likelihood=-2.5, episode=2, step=7)
+    with bagio.BagWriter(tmp_path / 'b', storage=storage) as bag:
+        bag.add_topic('/phase', 'star_ros_interfaces/msg/PhaseEstimate')
+        bag.write('/phase', 10, msg)
+    (got,) = list(bagio.read_messages(tmp_path / 'b'))
+    assert got.msgtype == 'star_ros_interfaces/msg/PhaseEstimate'
+    assert list(got.msg.phase_names) == ['a', 'b'] and got.msg.posterior.tolist() == [0.25, 0.75]
+    assert (got.msg.most_likely, got.msg.episode, got.msg.step) == (1, 2, 7)
+    # rosbags reads it too (the definition travels in the bag)
+    from rosbags.highlevel import AnyReader
+    with AnyReader([tmp_path / 'b']) as r:
+        (c, _, raw), = list(r.messages())
+        assert r.deserialize(raw, c.msgtype).step == 7
+
+
+# -- counts against metadata -------------------------------------------------------------
+
+def _zero_4k_mid_file(bag):
+    f = next(bag.glob('*.mcap'))
+    data = bytearray(f.read_bytes())
+    mid = len(data) // 2
+    data[mid:mid + 4096] = bytes(4096)
+    f.write_bytes(bytes(data))
+
+
+def test_zeroed_4k_mcap_refused_with_the_numbers_or_kept_with_allow_partial(tmp_path, caplog):
+    # chunks of ~0.1 s of writing, like the recorder's: several chunks in the file
+    bag = _tiny(tmp_path, storage='mcap', flush_period=0.0)
+    meta = bagio.bag_topics(bag)
+    assert meta['/hand_pose'][1] == 164
+    _zero_4k_mid_file(bag)
+    with pytest.raises(bagio.BagError) as exc:
+        list(bagio.read_messages(bag))
+    msg = _one_line_error(exc)
+    assert 'incomplete bag' in msg and 'topic /hand_pose: metadata lists 164 messages, ' \
+                                        'storage holds' in msg, msg
+    held = {t: int(msg.split(f'topic {t}: metadata lists ')[1].split('storage holds ')[1]
+                   .split()[0].rstrip(';')) for t in ('/hand_pose', '/command')}
+    assert all(0 < n < 164 for n in held.values()), held
+    reader = bagio.open_bag(bag, allow_partial=True)
+    with caplog.at_level('WARNING', logger='star_ros.bagio'):
+        got = list(reader.messages(['hand_pose']))
+    assert len(got) == held['/hand_pose']
+    assert any('--allow-partial' in r.message and '/hand_pose' in r.message
+               for r in caplog.records)
+
+
+def test_trainer_refuses_a_zeroed_mcap_and_allow_partial_trains_with_a_warning(tmp_path):
+    bag = _tiny(tmp_path, storage='mcap', flush_period=0.0)
+    _zero_4k_mid_file(bag)
+    spec = _spec(tmp_path)
+    args = [PY, '-m', 'star_ros.nodes.trainer', str(bag), '--task', str(spec), '--phases', '2',
+            '--restarts', '1', '--out', str(tmp_path / 'm.npz')]
+    p = subprocess.run(args, capture_output=True, text=True, timeout=120)
+    assert p.returncode == 2, p.stderr
+    lines = [l for l in p.stderr.splitlines() if l.strip()]
+    assert len(lines) == 1 and lines[0].startswith('trainer: error: ') and \
+        'metadata lists 164 messages, storage holds' in lines[0], p.stderr
+    assert not (tmp_path / 'm.npz').exists()
+    p = subprocess.run(args + ['--allow-partial'], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    assert 'incomplete bag, read anyway (--allow-partial)' in p.stderr
+    assert (tmp_path / 'm.npz').exists()
+
+
+def test_sqlite3_rows_missing_refused(tmp_path):
+    bag = _tiny(tmp_path)
+    db = sqlite3.connect(next(bag.glob('*.db3')))
+    db.execute('DELETE FROM messages WHERE id % 10 = 0 AND topic_id = 2')
+    db.commit()
+    db.close()
+    with pytest.raises(bagio.BagError) as exc:
+        list(bagio.read_messages(bag, topics=['command']))
+    assert 'topic /command: metadata lists 164 messages, storage holds 148' in _one_line_error(exc)
+    # the other topics are whole: reading them alone is fine
+    assert len(list(bagio.read_messages(bag, topics=['hand_pose']))) == 164
+
+
+# -- damaged bags: one line each ------------------------------------------------------------
+
+@pytest.mark.parametrize('damage', ['truncated', 'zeroed', 'no_metadata', 'bad_metadata',
+                                    'undecodable', 'not_a_dir', 'missing_file'])
+@pytest.mark.parametrize('storage', ['sqlite3', 'mcap'])
+def test_damaged_bags_refused_in_one_line(tmp_path, storage, damage):
+    bag = _tiny(tmp_path, storage=storage, n_eps=1)
+    f = next(p for p in bag.iterdir() if p.suffix in ('.db3', '.mcap'))
+    target = bag
+    if damage == 'truncated':
+        f.write_bytes(f.read_bytes()[:f.stat().st_size // 2])
+    elif damage == 'zeroed':
+        f.write_bytes(bytes(f.stat().st_size))
+    elif damage == 'no_metadata':
+        (bag / 'metadata.yaml').unlink()
+    elif damage == 'bad_metadata':
+        (bag / 'metadata.yaml').write_text('rosbag2_bagfile_information: [1, 2\n')
+    elif damage == 'missing_file':
+        f.unlink()
+    elif damage == 'not_a_dir':
+        target = f
+    elif damage == 'undecodable':
+        bag = tmp_path / 'garbage'
+        with bagio.BagWriter(bag, storage=storage) as w:
+            w.add_topic('/p', 'geometry_msgs/msg/PoseStamped')
+            w.write_raw('/p', 1, b'\x00\x01\x00\x00\xff\xff')
+        target = bag
+    with pytest.raises(bagio.BagError) as exc:
+        list(bagio.read_messages(target))
+    msg = _one_line_error(exc)
+    assert str(target) in msg
+    expect = {'truncated': ('incomplete', 'damaged', 'truncated'),
+              'zeroed': ('damaged', 'MCAP', 'not'), 'no_metadata': ('bag_repair',),
+              'bad_metadata': ('not rosbag2 metadata',), 'missing_file': ('missing',),
+              'not_a_dir': ('not a bag directory',), 'undecodable': ('does not decode',)}[damage]
+    assert any(e in msg for e in expect), msg
+
+
+# -- reading speed: one open per bag ------------------------------------------------------
+
+def test_load_bag_opens_each_bag_once(tmp_path, monkeypatch):
+    from star_ros.assembler import load_bag
+    bag = _tiny(tmp_path)
+    opened = []
+    real = bagio.BagReader.__init__
+
+    def counting(self, path, **kw):
+        opened.append(Path(path))
+        real(self, path, **kw)
+    monkeypatch.setattr(bagio.BagReader, '__init__', counting)
+    res = load_bag(bag, _spec(tmp_path))
+    assert len(res.episodes) == 4 and opened == [bag]
+
+
+# -- repair ------------------------------------------------------------------------------------
+
+KILLED_WRITER = r'''
+import os, sys, time
+from star_ros.bagio import BagWriter, typestore
+T = typestore().types
+w = BagWriter(sys.argv[1], storage=sys.argv[2], flush_period=0.05)
+w.add_topic('/a', 'std_msgs/msg/Int32')
+for i in range(2000):
+    w.write('/a', 1000 + i, T['std_msgs/msg/Int32'](data=i))
+    if i % 100 == 99:
+        time.sleep(0.06)      # longer than flush_period: everything so far reaches the file
+time.sleep(0.06)
+w.tick()                      # what the recorder's spin loop does while no message comes
+for i in range(2000, 2005):   # within the last flush_period: the window a kill may lose
+    w.write('/a', 1000 + i, T['std_msgs/msg/Int32'](data=i))
+os._exit(0)                   # no close(): like SIGKILL, nothing written at exit
+'''
+
+
+@pytest.mark.parametrize('storage', ['sqlite3', 'mcap'])
+def test_repair_completes_a_bag_whose_writer_died(tmp_path, storage):
+    bag = tmp_path / 'killed'
+    p = subprocess.run([PY, '-c', KILLED_WRITER, str(bag), storage], capture_output=True,
+                       text=True, timeout=60)
+    assert p.returncode == 0, p.stderr
+    assert not (bag / 'metadata.yaml').exists()
+    if storage == 'mcap':       # a torn last record, as a kill mid-write leaves
+        f = next(bag.glob('*.mcap'))
+        f.write_bytes(f.read_bytes() + b'\x06\xff\x00\x00\x00\x00\x00\x00\x00partial')
+    with pytest.raises(bagio.BagError, match='bag_repair'):
+        list(bagio.read_messages(bag))
+    out = subprocess.run([PY, '-m', 'star_ros.bag_repair', str(bag)], capture_output=True,
+                         text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert '2000 messages on 1 topic(s) (/a: 2000)' in out.stdout, out.stdout
+    vals = [m.msg.data for m in bagio.read_messages(bag)]
+    assert vals == list(range(2000))        # all flushed batches, in order, nothing doubled
+    from rosbags.highlevel import AnyReader
+    with AnyReader([bag]) as r:              # and an independent reader agrees
+        assert sum(1 for _ in r.messages()) == 2000
+    with pytest.raises(RepairError, match='has metadata.yaml already'):
+        repair_bag(bag)
+
+
+def test_repair_errors_are_one_line(tmp_path):
+    (tmp_path / 'empty').mkdir()
+    p = subprocess.run([PY, '-m', 'star_ros.bag_repair', str(tmp_path / 'empty'),
+                        str(tmp_path / 'nope')], capture_output=True, text=True, timeout=60)
+    assert p.returncode == 2
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 2 and all(l.startswith('bag_repair: error: ') for l in lines)
+    assert 'no .db3 or .mcap' in lines[0] and 'no such bag directory' in lines[1]
