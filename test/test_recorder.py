@@ -58,3 +58,57 @@ def test_help_needs_no_ros():
     p = subprocess.run([PY, '-m', 'star_ros.nodes.recorder', '--help'], capture_output=True,
                        text=True, timeout=30)
     assert p.returncode == 0 and 'qos_reliability' in p.stdout
+
+
+def test_recorder_node_is_importable_and_subclassable_in_process(tmp_path):
+    """RecorderNode is a module-level rclpy Node: a subclass runs in a process of our own,
+    beside a publisher node on one executor, and writes the bag on close()."""
+    import time as _time
+
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.parameter import Parameter
+    from std_msgs.msg import Int32
+
+    from star_ros.nodes.recorder import RecorderNode
+
+    class CountingRecorder(RecorderNode):
+        def _callback(self, resolved):
+            inner = super()._callback(resolved)
+
+            def cb(data):
+                self.seen = getattr(self, 'seen', 0) + 1
+                inner(data)
+            return cb
+
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    try:
+        out = tmp_path / 'inproc'
+        rec = CountingRecorder('inproc_recorder', namespace='arm', context=ctx,
+                               parameter_overrides=[
+                                   Parameter('topics', value=['ticks=std_msgs/msg/Int32']),
+                                   Parameter('output', value=str(out)),
+                                   Parameter('discovery_period', value=0.05)])
+        pub_node = rclpy.create_node('ticker', namespace='arm', context=ctx)
+        pub = pub_node.create_publisher(Int32, 'ticks', 10)
+        ex = SingleThreadedExecutor(context=ctx)
+        ex.add_node(rec)
+        ex.add_node(pub_node)
+        end = _time.monotonic() + 20
+        while pub.get_subscription_count() < 1 and _time.monotonic() < end:
+            rec.tick(_time.monotonic())
+            ex.spin_once(timeout_sec=0.02)
+        for i in range(20):
+            pub.publish(Int32(data=i))
+            ex.spin_once(timeout_sec=0.02)
+        while getattr(rec, 'seen', 0) < 20 and _time.monotonic() < end:
+            ex.spin_once(timeout_sec=0.02)
+        rec.close()
+        rec.destroy_node()
+        pub_node.destroy_node()
+    finally:
+        rclpy.shutdown(context=ctx)
+    assert rec.seen == 20
+    assert [m.msg.data for m in bagio.read_messages(out)] == list(range(20))
+    assert bagio.bag_topics(out) == {'/arm/ticks': ('std_msgs/msg/Int32', 20)}
