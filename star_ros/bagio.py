@@ -7,8 +7,8 @@ then rebuilds ``metadata.yaml`` (and an MCAP file's summary).  Reading (:class:`
 opens a bag once: ``metadata.yaml`` parsed with PyYAML's C loader, sqlite3 through the
 standard library, MCAP through ``star_ros.bag_mcap`` (which also reads files a kill left
 unterminated); messages decode with one process-wide typestore (:func:`typestore`: the
-Jazzy types of ``rosbags`` plus every ``.msg`` installed under the ament index, e.g.
-``star_ros_interfaces``).  Per topic, the messages the storage holds are checked against
+Jazzy types of ``rosbags``, ``star_ros_interfaces``, and any ``.msg`` installed under the
+ament index once :func:`ensure_types` asked for it).  Per topic, the messages the storage holds are checked against
 the count ``metadata.yaml`` lists: a bag that lost messages is refused with the numbers,
 or read with ``allow_partial=True`` and a warning.
 """
@@ -27,7 +27,7 @@ from typing import Any, Iterable, Iterator, Sequence
 
 __all__ = [
     'BagError', 'BagMessage', 'BagReader', 'BagWriter', 'STORAGE_FORMATS', 'TopicInfo',
-    'bag_topics', 'describe_topics', 'installed_msg_files', 'open_bag', 'qos_from_rclpy',
+    'bag_topics', 'describe_topics', 'ensure_types', 'installed_msg_files', 'open_bag', 'qos_from_rclpy',
     'read_messages', 'read_raw', 'register_msg_files', 'typestore',
 ]
 
@@ -59,38 +59,98 @@ def installed_msg_files() -> dict[str, Path]:
     return found
 
 
-def register_msg_files(files: dict[str, Path], store=None) -> list[str]:
-    """Register ``{'pkg/msg/Name': .msg path}`` types the store does not have yet; returns
-    one line per package that could not be registered (its definitions do not parse or
-    refer to unknown types)."""
+def _referenced_types(fielddefs) -> set[str]:
+    """Message type names a parsed definition refers to (nested, array and sequence fields)."""
+    out: set[str] = set()
+
+    def walk(obj):
+        if isinstance(obj, str):
+            if obj.count('/') == 2:
+                out.add(obj)
+        elif isinstance(obj, (tuple, list)):
+            for x in obj:
+                walk(x)
+    for _, fields in fielddefs.values():
+        for _, desc in fields:
+            walk(desc)
+    return out
+
+
+def register_msg_files(files: dict[str, Path], store=None, names: Iterable[str] | None = None
+                       ) -> list[str]:
+    """Register types from ``{'pkg/msg/Name': .msg path}`` that the store does not have yet
+    (all of them, or ``names`` and the types they refer to); returns one line per type that
+    could not be registered (its definition does not parse or refers to an unknown type)."""
     from rosbags.typesys import get_types_from_msg
     store = typestore() if store is None else store
-    by_pkg: dict[str, dict] = {}
+    todo = list(files if names is None else names)
+    parsed: dict[str, tuple] = {}
     problems = []
-    for name, path in files.items():
-        if name in store.fielddefs:
+    while todo:
+        name = todo.pop()
+        if name in store.fielddefs or name in parsed:
+            continue
+        path = files.get(name)
+        if path is None:
+            problems.append(f'{name}: no .msg definition installed')
             continue
         try:
-            by_pkg.setdefault(name.split('/')[0], {}).update(
-                get_types_from_msg(Path(path).read_text(), name))
-        except Exception as exc:  # a malformed .msg: skip the package, say why
+            types = get_types_from_msg(Path(path).read_text(), name)
+        except Exception as exc:  # a malformed .msg: skip the type, say why
             problems.append(f'{name} ({path}): {" ".join(str(exc).split())}')
-    for pkg, types in by_pkg.items():
-        try:
-            store.register(types)
-        except Exception as exc:
-            problems.append(f'{pkg}: {" ".join(str(exc).split())}')
+            continue
+        parsed.update(types)
+        todo.extend(_referenced_types(types))
+    # rosbags registers dangling references without complaint: keep out every type that
+    # refers (through any chain) to a type neither in the store nor parsed here
+    refs = {name: _referenced_types({name: d}) for name, d in parsed.items()}
+    bad: dict[str, str] = {}
+    changed = True
+    while changed:
+        changed = False
+        for name, wanted in refs.items():
+            if name in bad:
+                continue
+            lacking = next((r for r in sorted(wanted) if r in bad or (
+                r not in parsed and r not in store.fielddefs)), None)
+            if lacking is not None:
+                bad[name] = lacking
+                changed = True
+    problems += [f'{name}: refers to {r}, which is not available' for name, r in bad.items()]
+    good = {name: d for name, d in parsed.items() if name not in bad}
+    if good:
+        store.register(good)
     return problems
+
+
+OWN_PACKAGES = ('star_ros_interfaces',)   # registered when the typestore is made
+
+
+@functools.lru_cache(maxsize=1)
+def _installed() -> dict[str, Path]:
+    return installed_msg_files()
 
 
 @functools.lru_cache(maxsize=1)
 def typestore():
-    """The process-wide typestore: ROS 2 Jazzy types plus the installed ``.msg`` types."""
+    """The process-wide typestore: ROS 2 Jazzy types, this project's own interface types, and
+    any other installed type once :func:`ensure_types` asked for it (a full ROS install has
+    ~1000 definitions, ~2 ms each to parse: only those used are)."""
     from rosbags.typesys import Stores, get_typestore
     store = get_typestore(Stores.ROS2_JAZZY)
-    for line in register_msg_files(installed_msg_files(), store):
-        log.warning('message types not registered: %s', line)
+    own = [n for n in _installed() if n.split('/')[0] in OWN_PACKAGES]
+    for line in register_msg_files(_installed(), store, own):
+        log.warning('message type not registered: %s', line)
     return store
+
+
+def ensure_types(*msgtypes: str) -> list[str]:
+    """Register installed types (and what they refer to) that the typestore lacks; returns
+    the problems, one line per type that is not installed or does not parse."""
+    missing = [m for m in msgtypes if m not in typestore().fielddefs]
+    if not missing:
+        return []
+    return register_msg_files(_installed(), typestore(), missing)
 
 
 @functools.lru_cache(maxsize=None)
@@ -182,9 +242,10 @@ class BagWriter:
                 raise BagError(f'{self.path}: topic {topic} already has type '
                                f'{self._msgtypes[topic]}, not {msgtype}')
             return
+        problems = ensure_types(msgtype)
         if msgtype not in typestore().fielddefs:
             raise BagError(f'{self.path}: unknown message type {msgtype} for topic {topic} '
-                           f'(no .msg definition installed)')
+                           f'({"; ".join(problems) or "no .msg definition installed"})')
         self._connections[topic] = self._writer.add_connection(
             topic, msgtype, typestore=typestore(),
             offered_qos_profiles=list(offered_qos_profiles))
@@ -494,6 +555,7 @@ class BagReader:
 
     def _resolve_store(self, c: _Connection):
         main = typestore()
+        ensure_types(c.msgtype)
         if c.msgtype in main.fielddefs and (not c.digest or _installed_hash(c.msgtype) == c.digest):
             return main
         if c.definition:

@@ -79,6 +79,41 @@ def test_a_new_msg_file_registers(tmp_path):
     assert len(problems) == 1 and 'other_pkg/msg/Broken' in problems[0]
 
 
+def test_installed_types_register_on_first_use_with_what_they_refer_to(tmp_path, monkeypatch):
+    prefix = tmp_path / 'install'
+    (prefix / 'share' / 'ament_index' / 'resource_index' / 'packages').mkdir(parents=True)
+    (prefix / 'share' / 'ament_index' / 'resource_index' / 'packages' / 'probe_msgs').touch()
+    msg = prefix / 'share' / 'probe_msgs' / 'msg'
+    msg.mkdir(parents=True)
+    (msg / 'Reading.msg').write_text('std_msgs/Header header\nInner[] inner\n')
+    (msg / 'Inner.msg').write_text('float64 value  # N\n')
+    (msg / 'Orphan.msg').write_text('NotThere x\n')
+    monkeypatch.setenv('AMENT_PREFIX_PATH', str(prefix))
+    bagio._installed.cache_clear()
+    try:
+        assert 'probe_msgs/msg/Reading' not in bagio.typestore().fielddefs   # not parsed yet
+        assert bagio.ensure_types('probe_msgs/msg/Reading') == []
+        assert 'probe_msgs/msg/Inner' in bagio.typestore().fielddefs
+        problems = bagio.ensure_types('probe_msgs/msg/Orphan', 'nope_msgs/msg/X')
+        assert any('nope_msgs/msg/X: no .msg definition installed' in p for p in problems)
+        assert 'probe_msgs/msg/Orphan' not in bagio.typestore().fielddefs
+        # and a bag of the new type round-trips
+        T = bagio.typestore().types
+        with bagio.BagWriter(tmp_path / 'b') as bag:
+            bag.add_topic('/r', 'probe_msgs/msg/Reading')
+            bag.write('/r', 1, T['probe_msgs/msg/Reading'](
+                header=T['std_msgs/msg/Header'](stamp=T['builtin_interfaces/msg/Time'](
+                    sec=1, nanosec=2), frame_id=''),
+                inner=[T['probe_msgs/msg/Inner'](value=2.5)]))
+        (m,) = list(bagio.read_messages(tmp_path / 'b'))
+        assert m.msg.inner[0].value == 2.5
+        with pytest.raises(bagio.BagError, match='unknown message type probe_msgs/msg/Orphan'):
+            with bagio.BagWriter(tmp_path / 'c') as bag:
+                bag.add_topic('/o', 'probe_msgs/msg/Orphan')
+    finally:
+        bagio._installed.cache_clear()
+
+
 @needs_interfaces
 @pytest.mark.parametrize('storage', ['sqlite3', 'mcap'])
 def test_custom_types_round_trip(tmp_path, storage):

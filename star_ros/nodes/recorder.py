@@ -124,9 +124,11 @@ class RecorderNode(Node):
 
     def _check_type(self, topic, mt):
         from star_ros import bagio
+        problems = bagio.ensure_types(mt)
         if mt not in bagio.typestore().fielddefs:
-            raise StartupError(f'topic {topic}: unknown message type {mt} (no .msg definition '
-                               f'installed under the ament index)')
+            raise StartupError(f'topic {topic}: unknown message type {mt} ('
+                               + ('; '.join(problems) or 'no .msg definition installed under '
+                                  'the ament index') + ')')
         import_msg(mt)
 
     def tick(self, now):
