@@ -173,12 +173,15 @@ def _rewrite_mcap(f: Path, content, backup: bool) -> tuple[list[_Topic], tuple[i
             writer.write(conns[cid], ts, data)
             by_cid[cid].count += 1
             t_min, t_max, n = min(t_min, ts), max(t_max, ts), n + 1
-    writer.close(9, '')
+    import yaml
+    span = ((t_min if n else 0), t_max, n)
+    inner = _metadata('mcap', [f], topics, t_min, t_max, [span])['rosbag2_bagfile_information']
+    writer.close(9, yaml.safe_dump(inner, sort_keys=False).strip())   # rosbag2's 'rosbag2' record
     if backup:
         os.replace(f, f.with_name(f.name + '.unrepaired'))
     os.replace(writer.path, f)
     tmpdir.rmdir()
-    return topics, ((t_min if n else 0), t_max, n)
+    return topics, span
 
 
 def repair_mcap(bag: Path, files: list[Path], backup: bool = True) -> str:

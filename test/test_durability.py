@@ -127,6 +127,9 @@ def test_sigkill_loses_at_most_the_flush_window_and_repair_restores_the_bag(tmp_
     assert fixed.returncode == 0, fixed.stderr
     raw = [data for _, _, _, data in bagio.read_raw(bag)]
     n = len(raw)
+    from rosbags.highlevel import AnyReader
+    with AnyReader([bag]) as r:            # an independent reader agrees
+        assert [bytes(d) for _, _, d in r.messages()] == raw
     # a reliable local stream: the bag is the first n messages, byte for byte
     assert raw == [_int32_cdr(i) for i in range(n)]
     # everything published before the window preceding the kill survived
