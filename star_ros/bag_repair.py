@@ -129,12 +129,13 @@ def _summary(topics) -> str:
 
 def _digest(msgtype: str, schema) -> str:
     """RIHS01 hash of a type: from the installed typestore, else from the schema in the file."""
-    from star_ros import bagio
+    from star_ros.bag_types import ensure_types, store_from_definition, typestore
     try:
-        if schema is not None and msgtype not in bagio.typestore().fielddefs:
-            return bagio._store_from_definition(msgtype, schema.encoding,
-                                                schema.data).hash_rihs01(msgtype)
-        return bagio.typestore().hash_rihs01(msgtype)
+        ensure_types(msgtype)
+        if schema is not None and msgtype not in typestore().fielddefs:
+            return store_from_definition(msgtype, schema.encoding,
+                                         schema.data).hash_rihs01(msgtype)
+        return typestore().hash_rihs01(msgtype)
     except Exception:
         return ''
 

@@ -14,21 +14,21 @@ or read with ``allow_partial=True`` and a warning.
 """
 from __future__ import annotations
 
-import functools
-import heapq
 import logging
-import os
 import sqlite3
-import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterable, Iterator, Sequence
 
+from .bag_storage import Connection, McapStorage, Sqlite3Storage, StorageDamage
+from .bag_types import (ensure_types, installed_hash, installed_msg_files, qos_from_rclpy,
+                        register_msg_files, store_from_definition, typestore)
+
 __all__ = [
     'BagError', 'BagMessage', 'BagReader', 'BagWriter', 'STORAGE_FORMATS', 'TopicInfo',
-    'bag_topics', 'describe_topics', 'ensure_types', 'installed_msg_files', 'open_bag', 'qos_from_rclpy',
-    'read_messages', 'read_raw', 'register_msg_files', 'typestore',
+    'bag_topics', 'describe_topics', 'ensure_types', 'installed_msg_files', 'open_bag',
+    'qos_from_rclpy', 'read_messages', 'read_raw', 'register_msg_files', 'typestore',
 ]
 
 STORAGE_FORMATS = ('sqlite3', 'mcap')
@@ -38,156 +38,6 @@ log = logging.getLogger('star_ros.bagio')
 
 class BagError(RuntimeError):
     """A bag could not be read or written; the message names the bag and the reason."""
-
-
-# -- types -----------------------------------------------------------------------------------
-
-def installed_msg_files() -> dict[str, Path]:
-    """``{'pkg/msg/Name': path}`` of the ``.msg`` files of every package in the ament index
-    (``share/ament_index/resource_index/packages`` under each ``AMENT_PREFIX_PATH`` entry
-    and this interpreter's prefix, i.e. the venv)."""
-    prefixes = [p for p in os.environ.get('AMENT_PREFIX_PATH', '').split(os.pathsep) if p]
-    prefixes.append(sys.prefix)
-    found: dict[str, Path] = {}
-    for prefix in dict.fromkeys(prefixes):
-        index = Path(prefix, 'share', 'ament_index', 'resource_index', 'packages')
-        if not index.is_dir():
-            continue
-        for pkg in sorted(os.listdir(index)):
-            for f in sorted(Path(prefix, 'share', pkg, 'msg').glob('*.msg')):
-                found.setdefault(f'{pkg}/msg/{f.stem}', f)
-    return found
-
-
-def _referenced_types(fielddefs) -> set[str]:
-    """Message type names a parsed definition refers to (nested, array and sequence fields)."""
-    out: set[str] = set()
-
-    def walk(obj):
-        if isinstance(obj, str):
-            if obj.count('/') == 2:
-                out.add(obj)
-        elif isinstance(obj, (tuple, list)):
-            for x in obj:
-                walk(x)
-    for _, fields in fielddefs.values():
-        for _, desc in fields:
-            walk(desc)
-    return out
-
-
-def register_msg_files(files: dict[str, Path], store=None, names: Iterable[str] | None = None
-                       ) -> list[str]:
-    """Register types from ``{'pkg/msg/Name': .msg path}`` that the store does not have yet
-    (all of them, or ``names`` and the types they refer to); returns one line per type that
-    could not be registered (its definition does not parse or refers to an unknown type)."""
-    from rosbags.typesys import get_types_from_msg
-    store = typestore() if store is None else store
-    todo = list(files if names is None else names)
-    parsed: dict[str, tuple] = {}
-    problems = []
-    while todo:
-        name = todo.pop()
-        if name in store.fielddefs or name in parsed:
-            continue
-        path = files.get(name)
-        if path is None:
-            problems.append(f'{name}: no .msg definition installed')
-            continue
-        try:
-            types = get_types_from_msg(Path(path).read_text(), name)
-        except Exception as exc:  # a malformed .msg: skip the type, say why
-            problems.append(f'{name} ({path}): {" ".join(str(exc).split())}')
-            continue
-        parsed.update(types)
-        todo.extend(_referenced_types(types))
-    # rosbags registers dangling references without complaint: keep out every type that
-    # refers (through any chain) to a type neither in the store nor parsed here
-    refs = {name: _referenced_types({name: d}) for name, d in parsed.items()}
-    bad: dict[str, str] = {}
-    changed = True
-    while changed:
-        changed = False
-        for name, wanted in refs.items():
-            if name in bad:
-                continue
-            lacking = next((r for r in sorted(wanted) if r in bad or (
-                r not in parsed and r not in store.fielddefs)), None)
-            if lacking is not None:
-                bad[name] = lacking
-                changed = True
-    problems += [f'{name}: refers to {r}, which is not available' for name, r in bad.items()]
-    good = {name: d for name, d in parsed.items() if name not in bad}
-    if good:
-        store.register(good)
-    return problems
-
-
-OWN_PACKAGES = ('star_ros_interfaces',)   # registered when the typestore is made
-
-
-@functools.lru_cache(maxsize=1)
-def _installed() -> dict[str, Path]:
-    return installed_msg_files()
-
-
-@functools.lru_cache(maxsize=1)
-def typestore():
-    """The process-wide typestore: ROS 2 Jazzy types, this project's own interface types, and
-    any other installed type once :func:`ensure_types` asked for it (a full ROS install has
-    ~1000 definitions, ~2 ms each to parse: only those used are)."""
-    from rosbags.typesys import Stores, get_typestore
-    store = get_typestore(Stores.ROS2_JAZZY)
-    own = [n for n in _installed() if n.split('/')[0] in OWN_PACKAGES]
-    for line in register_msg_files(_installed(), store, own):
-        log.warning('message type not registered: %s', line)
-    return store
-
-
-def ensure_types(*msgtypes: str) -> list[str]:
-    """Register installed types (and what they refer to) that the typestore lacks; returns
-    the problems, one line per type that is not installed or does not parse."""
-    missing = [m for m in msgtypes if m not in typestore().fielddefs]
-    if not missing:
-        return []
-    return register_msg_files(_installed(), typestore(), missing)
-
-
-@functools.lru_cache(maxsize=None)
-def _installed_hash(msgtype: str) -> str:
-    return typestore().hash_rihs01(msgtype)
-
-
-@functools.lru_cache(maxsize=64)
-def _store_from_definition(msgtype: str, encoding: str, text: str):
-    """A typestore of the definition a bag carries (types of another version or unknown here)."""
-    from rosbags.typesys import Stores, get_types_from_idl, get_types_from_msg, get_typestore
-    store = get_typestore(Stores.EMPTY)
-    if encoding == 'ros2msg':
-        types = get_types_from_msg(text, msgtype)
-    else:
-        sep = '=' * 80 + '\n'
-        types = {}
-        for part in (text.split(sep)[1:] if text.startswith(sep + 'IDL: ') else [text]):
-            types.update(get_types_from_idl(part.split('\n', 1)[1] if part.startswith('IDL: ')
-                                            else part))
-    store.register(types)
-    return store
-
-
-def qos_from_rclpy(profile) -> Any:
-    """A ``rosbags`` Qos (what ``metadata.yaml`` stores as offered_qos_profiles) of an rclpy
-    QoSProfile, e.g. ``TopicEndpointInfo.qos_profile`` of a publisher."""
-    from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness,
-                                    QosReliability, QosTime)
-
-    def dur(d):
-        return QosTime(*divmod(int(d.nanoseconds), 1_000_000_000))
-    return Qos(QosHistory(int(profile.history)), int(profile.depth),
-               QosReliability(int(profile.reliability)), QosDurability(int(profile.durability)),
-               dur(profile.deadline), dur(profile.lifespan), QosLiveliness(int(profile.liveliness)),
-               dur(profile.liveliness_lease_duration),
-               bool(profile.avoid_ros_namespace_conventions))
 
 
 # -- writing ---------------------------------------------------------------------------------
@@ -374,106 +224,6 @@ def _read_metadata(path: Path) -> tuple[dict, dict[str, TopicInfo], list[Path]]:
     return meta, topics, files
 
 
-@dataclass
-class _Connection:
-    topic: str
-    msgtype: str
-    digest: str
-    encoding: str         # of the definition: 'ros2msg' | 'ros2idl' | ''
-    definition: str
-
-
-class _Sqlite3Storage:
-    """The ``.db3`` files of a bag (read-only, immutable: nothing is locked or written)."""
-
-    def __init__(self, files: list[Path]):
-        self.dbs = []
-        self.connections: dict[tuple[int, int], _Connection] = {}   # (file, topic id)
-        for i, f in enumerate(files):
-            db = sqlite3.connect(f'file:{f}?immutable=1', uri=True)
-            self.dbs.append(db)
-            cols = [r[1] for r in db.execute('PRAGMA table_info(topics)')]
-            defs = {}
-            if db.execute("SELECT 1 FROM sqlite_master WHERE name='message_definitions'"
-                          ).fetchone():
-                defs = {r[0]: (r[1], r[2]) for r in db.execute(
-                    'SELECT topic_type, encoding, encoded_message_definition '
-                    'FROM message_definitions')}
-            digest_col = 'type_description_hash' if 'type_description_hash' in cols else "''"
-            for tid, name, mt, digest in db.execute(
-                    f'SELECT id, name, type, {digest_col} FROM topics'):
-                enc, text = defs.get(mt, ('', ''))
-                self.connections[(i, tid)] = _Connection(name, mt, digest, enc, text)
-
-    def counts(self) -> dict[str, int]:
-        out: dict[str, int] = {}
-        for i, db in enumerate(self.dbs):
-            for tid, n in db.execute('SELECT topic_id, count(*) FROM messages GROUP BY topic_id'):
-                c = self.connections.get((i, tid))
-                if c is not None:
-                    out[c.topic] = out.get(c.topic, 0) + n
-        return out
-
-    def records(self, topics: set[str]) -> Iterator[tuple[_Connection, int, bytes]]:
-        def one(i, db):
-            ids = [tid for (j, tid), c in self.connections.items() if j == i and c.topic in topics]
-            if not ids:
-                return
-            q = (f'SELECT topic_id, timestamp, data FROM messages WHERE topic_id IN '
-                 f'({",".join("?" * len(ids))}) ORDER BY timestamp, id')
-            for tid, ts, data in db.execute(q, ids):
-                yield self.connections[(i, tid)], ts, data
-        yield from heapq.merge(*(one(i, db) for i, db in enumerate(self.dbs)),
-                               key=lambda r: r[1])
-
-    def close(self):
-        for db in self.dbs:
-            db.close()
-
-
-class _McapStorage:
-    """The ``.mcap`` files of a bag, scanned once (``star_ros.bag_mcap``)."""
-
-    def __init__(self, files: list[Path]):
-        from .bag_mcap import McapDamage, scan_mcap
-        self.connections: dict[tuple[int, int], _Connection] = {}
-        self.problems: list[str] = []
-        per_file = []
-        for i, f in enumerate(files):
-            try:
-                content = scan_mcap(f)
-            except McapDamage as exc:
-                raise BagError(str(exc)) from None
-            self.problems += [f'{f.name}: {p}' for p in content.problems]
-            for cid, ch in content.channels.items():
-                schema = content.schemas.get(ch.schema_id)
-                self.connections[(i, cid)] = _Connection(
-                    ch.topic, schema.name if schema else '', ch.metadata.get('topic_type_hash', ''),
-                    schema.encoding if schema else '', schema.data if schema else '')
-            msgs = [(ts, (i, cid), data) for cid, ts, data in content.messages
-                    if (i, cid) in self.connections]
-            msgs.sort(key=lambda r: r[0])      # stable: file order among equal log times
-            per_file.append(msgs)
-        self.messages = list(heapq.merge(*per_file, key=lambda r: r[0]))
-
-    def counts(self) -> dict[str, int]:
-        out: dict[str, int] = {}
-        for _, key, _ in self.messages:
-            t = self.connections[key].topic
-            out[t] = out.get(t, 0) + 1
-        return out
-
-    def records(self, topics: set[str]) -> Iterator[tuple[_Connection, int, bytes]]:
-        conns = self.connections
-        for ts, key, data in self.messages:
-            c = conns[key]
-            if c.topic in topics:
-                yield c, ts, data
-
-    def close(self):
-        self.messages = []
-
-
 class BagReader:
     """One open bag: its topics (``metadata.yaml``) and its messages, from one open.
 
@@ -492,11 +242,13 @@ class BagReader:
         self.metadata, self.topics, self.files = _read_metadata(self.path)
         self.storage_identifier = self.metadata['storage_identifier']
         try:
-            self._storage = (_Sqlite3Storage if self.storage_identifier == 'sqlite3'
-                             else _McapStorage)(self.files)
+            self._storage = (Sqlite3Storage if self.storage_identifier == 'sqlite3'
+                             else McapStorage)(self.files)
             self._counts = self._storage.counts()
         except sqlite3.Error as exc:
             raise BagError(f'{self.path}: bag is damaged or truncated (sqlite3: {exc})') from None
+        except StorageDamage as exc:
+            raise BagError(f'{self.path}: bag is damaged ({exc})') from None
         self._stores: dict[int, Any] = {}
         self._checked: set[str] = set()
         self.warnings: list[str] = []
@@ -546,21 +298,21 @@ class BagReader:
         except sqlite3.Error as exc:
             raise BagError(f'{self.path}: bag is damaged or truncated (sqlite3: {exc})') from None
 
-    def _store_for(self, c: _Connection):
+    def _store_for(self, c: Connection):
         key = id(c)
         store = self._stores.get(key)
         if store is None:
             store = self._stores[key] = self._resolve_store(c)
         return store
 
-    def _resolve_store(self, c: _Connection):
+    def _resolve_store(self, c: Connection):
         main = typestore()
         ensure_types(c.msgtype)
-        if c.msgtype in main.fielddefs and (not c.digest or _installed_hash(c.msgtype) == c.digest):
+        if c.msgtype in main.fielddefs and (not c.digest or installed_hash(c.msgtype) == c.digest):
             return main
         if c.definition:
             try:
-                store = _store_from_definition(c.msgtype, c.encoding, c.definition)
+                store = store_from_definition(c.msgtype, c.encoding, c.definition)
             except Exception as exc:
                 raise BagError(f'{self.path}: topic {c.topic}: the bag\'s definition of '
                                f'{c.msgtype} does not parse ({" ".join(str(exc).split())})') from None

@@ -3,15 +3,14 @@ import importlib.util
 import json
 import sqlite3
 import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 import yaml
 
-from ros_helpers import PY, TINY_TYPES, Factory, tiny_episode, tiny_stream, write_bag
-from star_ros import bagio
+from ros_helpers import PY, TINY_TYPES, Factory, tiny_episode, tiny_stream
+from star_ros import bag_types, bagio
 from star_ros.bag_repair import RepairError, repair_bag
 
 HAVE_INTERFACES = importlib.util.find_spec('star_ros_interfaces') is not None
@@ -89,7 +88,7 @@ def test_installed_types_register_on_first_use_with_what_they_refer_to(tmp_path,
     (msg / 'Inner.msg').write_text('float64 value  # N\n')
     (msg / 'Orphan.msg').write_text('NotThere x\n')
     monkeypatch.setenv('AMENT_PREFIX_PATH', str(prefix))
-    bagio._installed.cache_clear()
+    bag_types._installed.cache_clear()
     try:
         assert 'probe_msgs/msg/Reading' not in bagio.typestore().fielddefs   # not parsed yet
         assert bagio.ensure_types('probe_msgs/msg/Reading') == []
@@ -111,7 +110,7 @@ def test_installed_types_register_on_first_use_with_what_they_refer_to(tmp_path,
             with bagio.BagWriter(tmp_path / 'c') as bag:
                 bag.add_topic('/o', 'probe_msgs/msg/Orphan')
     finally:
-        bagio._installed.cache_clear()
+        bag_types._installed.cache_clear()
 
 
 @needs_interfaces
