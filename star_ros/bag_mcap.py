@@ -15,6 +15,7 @@ Only uncompressed and zstd chunks occur in rosbag2 (rosbags and rosbag2 write th
 from __future__ import annotations
 
 import struct
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -120,7 +121,7 @@ def _take(op: int, rec, out: McapContents) -> None:
 
 def _chunk_records(rec) -> memoryview:
     """The uncompressed record bytes of a chunk record."""
-    _, _, size, _ = struct.unpack_from('<QQQI', rec, 0)
+    _, _, size, crc = struct.unpack_from('<QQQI', rec, 0)
     compression, pos = _string(rec, 28)
     (n,) = _U64.unpack_from(rec, pos)
     pos += 8
@@ -137,6 +138,8 @@ def _chunk_records(rec) -> memoryview:
         raise McapDamage(f'unsupported chunk compression {compression!r}')
     if len(data) != size:
         raise McapDamage(f'chunk holds {len(data)} bytes, its header says {size}')
+    if crc and zlib.crc32(data) != crc:       # rosbag2 writes CRCs; rosbags writes 0 (none)
+        raise McapDamage('chunk CRC mismatch')
     return memoryview(data)
 
 

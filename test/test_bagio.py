@@ -168,6 +168,35 @@ def test_zeroed_4k_mcap_refused_with_the_numbers_or_kept_with_allow_partial(tmp_
                for r in caplog.records)
 
 
+def test_mcap_chunk_crcs_are_checked_when_present(tmp_path):
+    """rosbag2 (the mcap C++ library) writes chunk CRCs, rosbags writes 0: with CRCs, a
+    flipped payload byte costs its chunk and the count check says so."""
+    import struct
+    import zlib
+    from star_ros import bag_mcap
+    bag = _tiny(tmp_path, storage='mcap', n_eps=1, flush_period=0.0)
+    f = next(bag.glob('*.mcap'))
+    data = bytearray(f.read_bytes())
+    chunks = []
+    for op, rec, pos in bag_mcap._records(memoryview(data), 8, len(data)):
+        if op == bag_mcap.OP_FOOTER:
+            break
+        if op == bag_mcap.OP_CHUNK:
+            chunks.append((pos, bytes(bag_mcap._chunk_records(rec))))
+    for pos, records in chunks:             # give every chunk its CRC, as rosbag2 does
+        struct.pack_into('<I', data, pos + 9 + 24, zlib.crc32(records))
+    f.write_bytes(bytes(data))
+    assert len(list(bagio.read_raw(bag))) == 41 * 3 - 1
+    pos, records = chunks[len(chunks) // 2]
+    # chunk content: 3 u64 + u32 CRC + compression '' (u32) + records length (u64) = 40 bytes
+    data[pos + 9 + 40 + len(records) - 1] ^= 0xFF       # the last byte of its last message
+    f.write_bytes(bytes(data))
+    with pytest.raises(bagio.BagError) as exc:
+        list(bagio.read_raw(bag))
+    msg = _one_line_error(exc)
+    assert 'chunk CRC mismatch' in msg and 'storage holds' in msg, msg
+
+
 def test_trainer_refuses_a_zeroed_mcap_and_allow_partial_trains_with_a_warning(tmp_path):
     bag = _tiny(tmp_path, storage='mcap', flush_period=0.0)
     _zero_4k_mid_file(bag)
