@@ -32,6 +32,7 @@ import json, sys, time
 import rclpy
 from rclpy.qos import QoSProfile, ReliabilityPolicy, DurabilityPolicy, HistoryPolicy
 topic, count, rate, reliability, kind = sys.argv[1], int(sys.argv[2]), float(sys.argv[3]), sys.argv[4], sys.argv[5]
+wait = float(sys.argv[6]) if len(sys.argv) > 6 else 30.0
 rclpy.init()
 node = rclpy.create_node('numbered_publisher_' + topic.strip('/'))
 if kind == 'phase':
@@ -42,7 +43,7 @@ qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=50,
                  reliability=ReliabilityPolicy.RELIABLE if reliability == 'reliable'
                  else ReliabilityPolicy.BEST_EFFORT, durability=DurabilityPolicy.VOLATILE)
 pub = node.create_publisher(Msg, topic, qos)
-end = time.monotonic() + 30
+end = time.monotonic() + wait
 while pub.get_subscription_count() < 1 and time.monotonic() < end:
     rclpy.spin_once(node, timeout_sec=0.02)
 subs = [{'reliability': i.qos_profile.reliability.name.lower(),
@@ -80,8 +81,9 @@ def _recorder(tmp_path, env, storage, topics, name='bag', **params):
     return proc, out
 
 
-def _publisher(env, topic, count, rate, reliability='reliable', kind='int'):
-    return subprocess.Popen([PY, '-c', PUBLISHER, topic, str(count), str(rate), reliability, kind],
+def _publisher(env, topic, count, rate, reliability='reliable', kind='int', wait=30.0):
+    return subprocess.Popen([PY, '-c', PUBLISHER, topic, str(count), str(rate), reliability, kind,
+                             str(wait)],
                             env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
@@ -207,3 +209,24 @@ def test_auto_qos_follows_publishers_that_appear_later_and_custom_types_record(t
     if HAVE_INTERFACES:
         assert [m.msg.step for m in msgs] == list(range(200))
         assert list(msgs[7].msg.phase_names) == ['a', 'b']
+
+
+def test_a_later_publisher_with_incompatible_qos_is_reported_not_lost_quietly(tmp_path):
+    env = ros_env(tmp_path)
+    rec, bag = _recorder(tmp_path, env, 'sqlite3', '[numbers]', qos_reliability='auto')
+    first = _publisher(env, 'numbers', 100, 200, 'reliable')
+    try:
+        _wait_publishing(first)
+        _report(first)
+        # a best-effort publisher joins: the reliable subscription cannot match it
+        late = _publisher(env, 'numbers', 50, 200, 'best_effort', wait=2.0)
+        _wait_publishing(late)
+        assert _report(late)['subscriptions'] == [{'reliability': 'reliable',
+                                                   'durability': 'volatile'}]
+        time.sleep(0.5)
+    finally:
+        rc, _, err = stop(rec, signal.SIGINT)
+    assert rc == 0, err
+    assert 'offer a QoS incompatible with the reliable/volatile subscription' in err, err
+    assert 'recorder: /numbers: 1 publisher(s) with incompatible QoS were not recorded' in err, err
+    assert bagio.bag_topics(bag) == {'/numbers': ('std_msgs/msg/Int32', 100)}

@@ -19,6 +19,7 @@ from __future__ import annotations
 import sys
 import time
 
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
 
 from ._common import Param, StartupError, declare_parameters, import_msg, node_main
@@ -115,6 +116,7 @@ class RecorderNode(Node):
             raise StartupError(str(exc)) from None
         self.output = out
         self.subs = {}
+        self.incompatible: dict[str, int] = {}   # topic -> publishers whose QoS did not match
         self.pending = dict(wanted)          # topic -> type (None: not known yet)
         self._next_discovery = 0.0
         self.tick(time.monotonic())
@@ -169,11 +171,25 @@ class RecorderNode(Node):
         resolved = self.resolved[t]
         qos = subscription_qos(offered, self.p['qos_depth'], self.p['qos_reliability'])
         self.bag.add_topic(resolved, mt, [bagio.qos_from_rclpy(q) for q in offered])
-        self.subs[t] = self.create_subscription(import_msg(mt), t, self._callback(resolved),
-                                                qos, raw=True)
+        self.subs[t] = self.create_subscription(
+            import_msg(mt), t, self._callback(resolved), qos, raw=True,
+            event_callbacks=SubscriptionEventCallbacks(
+                incompatible_qos=self._on_incompatible(resolved, qos)))
         del self.pending[t]
         self.get_logger().info(f'{resolved} [{mt}]: {len(offered)} publisher(s), subscribed '
                                f'{qos.reliability.name.lower()}/{qos.durability.name.lower()}')
+
+    def _on_incompatible(self, resolved, qos):
+        def cb(info):
+            # a publisher that appeared later with a QoS our subscription cannot match: DDS
+            # delivers nothing from it, so say so (and count it) instead of losing it quietly
+            self.incompatible[resolved] = info.total_count
+            self.get_logger().warning(
+                f'{resolved}: {info.total_count} publisher(s) offer a QoS incompatible with the '
+                f'{qos.reliability.name.lower()}/{qos.durability.name.lower()} subscription '
+                f'(policy {info.last_policy_kind}); their messages are not recorded '
+                f'(qos_reliability:=best_effort matches every publisher)')
+        return cb
 
     def _callback(self, resolved):
         write = self.bag.write_raw
@@ -193,6 +209,9 @@ class RecorderNode(Node):
               file=sys.stderr)
         if self.pending:
             print(f'{NAME}: never saw a publisher on {", ".join(self.pending)}', file=sys.stderr)
+        for topic, n in sorted(self.incompatible.items()):
+            print(f'{NAME}: {topic}: {n} publisher(s) with incompatible QoS were not recorded',
+                  file=sys.stderr)
 
 
 def main(argv=None) -> int:
