@@ -94,7 +94,10 @@ def _wait_publishing(pub) -> float:
 
 
 def _report(pub) -> dict:
-    out, err = pub.communicate(timeout=60)
+    # read through the text wrapper: readline() in _wait_publishing may have buffered the rest
+    # already, which communicate() (reading the raw pipes) would not see
+    out, err = pub.stdout.read(), pub.stderr.read()
+    pub.wait(timeout=60)
     assert pub.returncode == 0, err
     return json.loads(out.strip().splitlines()[-1])
 
