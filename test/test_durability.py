@@ -40,8 +40,10 @@ if kind == 'phase':
 else:
     from std_msgs.msg import Int32 as Msg
 qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=50,
-                 reliability=ReliabilityPolicy.RELIABLE if reliability == 'reliable'
-                 else ReliabilityPolicy.BEST_EFFORT, durability=DurabilityPolicy.VOLATILE)
+                 reliability=ReliabilityPolicy.RELIABLE if reliability.startswith('reliable')
+                 else ReliabilityPolicy.BEST_EFFORT,
+                 durability=DurabilityPolicy.TRANSIENT_LOCAL if reliability.endswith('+latched')
+                 else DurabilityPolicy.VOLATILE)
 pub = node.create_publisher(Msg, topic, qos)
 end = time.monotonic() + wait
 while pub.get_subscription_count() < 1 and time.monotonic() < end:
@@ -179,12 +181,13 @@ def test_sighup_closes_the_bag_like_sigterm(tmp_path, storage):
 def test_auto_qos_follows_publishers_that_appear_later_and_custom_types_record(tmp_path):
     env = ros_env(tmp_path)
     kind = 'phase' if HAVE_INTERFACES else 'int'
-    rec, bag = _recorder(tmp_path, env, 'mcap', '[latched_free_reliable,lossy]',
+    rec, bag = _recorder(tmp_path, env, 'mcap', '[reliable,lossy,latched]',
                          qos_reliability='auto')
     time.sleep(1.0)              # the usual order: the recorder runs before any publisher
-    pubs = {'latched_free_reliable': _publisher(env, 'latched_free_reliable', 200, 200,
+    pubs = {'reliable': _publisher(env, 'reliable', 200, 200,
                                                 'reliable', kind),
-            'lossy': _publisher(env, 'lossy', 200, 200, 'best_effort', 'int')}
+            'lossy': _publisher(env, 'lossy', 200, 200, 'best_effort', 'int'),
+            'latched': _publisher(env, 'latched', 20, 200, 'reliable+latched', 'int')}
     try:
         for p in pubs.values():
             _wait_publishing(p)
@@ -197,17 +200,20 @@ def test_auto_qos_follows_publishers_that_appear_later_and_custom_types_record(t
                 p.kill()
     assert rc == 0, err
     # the recorder's subscriptions as the publishers saw them on the graph
-    assert reports['latched_free_reliable']['subscriptions'] == [
+    assert reports['reliable']['subscriptions'] == [
         {'reliability': 'reliable', 'durability': 'volatile'}]
     assert reports['lossy']['subscriptions'] == [
         {'reliability': 'best_effort', 'durability': 'volatile'}]
+    assert reports['latched']['subscriptions'] == [
+        {'reliability': 'reliable', 'durability': 'transient_local'}]
     reader = bagio.open_bag(bag)
     offered = {t: i.offered_qos_profiles[0]['reliability'] for t, i in reader.topics.items()}
-    assert offered == {'/latched_free_reliable': 'reliable', '/lossy': 'best_effort'}
-    mt = reader.topics['/latched_free_reliable'].msgtype
+    assert offered == {'/reliable': 'reliable', '/lossy': 'best_effort', '/latched': 'reliable'}
+    assert reader.topics['/latched'].offered_qos_profiles[0]['durability'] == 'transient_local'
+    mt = reader.topics['/reliable'].msgtype
     assert mt == ('star_ros_interfaces/msg/PhaseEstimate' if HAVE_INTERFACES
                   else 'std_msgs/msg/Int32')
-    msgs = list(reader.messages(['latched_free_reliable']))
+    msgs = list(reader.messages(['reliable']))
     assert len(msgs) == 200
     if HAVE_INTERFACES:
         assert [m.msg.step for m in msgs] == list(range(200))
