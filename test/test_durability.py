@@ -184,8 +184,7 @@ def test_auto_qos_follows_publishers_that_appear_later_and_custom_types_record(t
     rec, bag = _recorder(tmp_path, env, 'mcap', '[reliable,lossy,latched]',
                          qos_reliability='auto')
     time.sleep(1.0)              # the usual order: the recorder runs before any publisher
-    pubs = {'reliable': _publisher(env, 'reliable', 200, 200,
-                                                'reliable', kind),
+    pubs = {'reliable': _publisher(env, 'reliable', 200, 200, 'reliable', kind),
             'lossy': _publisher(env, 'lossy', 200, 200, 'best_effort', 'int'),
             'latched': _publisher(env, 'latched', 20, 200, 'reliable+latched', 'int')}
     try:
