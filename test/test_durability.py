@@ -144,8 +144,10 @@ def test_sigkill_loses_at_most_the_flush_window_and_repair_restores_the_bag(tmp_
     must_have = sum(1 for t in report['times'] if t <= t_kill - window)
     assert must_have > 500, (must_have, 'the publisher did not get going before the kill')
     assert n >= must_have, (n, must_have)
-    print(f'{storage}: {n} of {len(report["times"])} published survived SIGKILL '
-          f'({must_have} published more than {window:.2f} s before it)')
+    before_kill = sum(1 for t in report['times'] if t <= t_kill)
+    print(f'{storage}: {n} messages survived SIGKILL; {before_kill} had been published before '
+          f'it ({before_kill - n} = {(before_kill - n) / 1000:.3f} s at 1 kHz lost), '
+          f'{must_have} more than {window:.2f} s before it')
 
 
 @pytest.mark.parametrize('storage', ['sqlite3', 'mcap'])
