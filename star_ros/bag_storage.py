@@ -75,14 +75,21 @@ class Sqlite3Storage:
 
 
 class McapStorage:
-    """The ``.mcap`` files of a bag, scanned once (``star_ros.bag_mcap``)."""
+    """The ``.mcap`` files of a bag, scanned once, when first needed (``star_ros.bag_mcap``):
+    a reader asked only for the topic list never reads the messages."""
 
     def __init__(self, files: list[Path]):
-        from .bag_mcap import McapDamage, scan_mcap
+        self.files = files
         self.connections: dict[tuple[int, int], Connection] = {}
         self.problems: list[str] = []
+        self.messages: list | None = None
+
+    def _load(self) -> list:
+        if self.messages is not None:
+            return self.messages
+        from .bag_mcap import McapDamage, scan_mcap
         per_file = []
-        for i, f in enumerate(files):
+        for i, f in enumerate(self.files):
             try:
                 content = scan_mcap(f)
             except McapDamage as exc:
@@ -98,17 +105,19 @@ class McapStorage:
             msgs.sort(key=lambda r: r[0])      # stable: file order among equal log times
             per_file.append(msgs)
         self.messages = list(heapq.merge(*per_file, key=lambda r: r[0]))
+        return self.messages
 
     def counts(self) -> dict[str, int]:
         out: dict[str, int] = {}
-        for _, key, _ in self.messages:
+        for _, key, _ in self._load():
             t = self.connections[key].topic
             out[t] = out.get(t, 0) + 1
         return out
 
     def records(self, topics: set[str]) -> Iterator[tuple[Connection, int, bytes]]:
+        messages = self._load()
         conns = self.connections
-        for ts, key, data in self.messages:
+        for ts, key, data in messages:
             c = conns[key]
             if c.topic in topics:
                 yield c, ts, data

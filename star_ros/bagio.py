@@ -14,6 +14,7 @@ messages is refused with the numbers, or read with ``allow_partial=True`` and a 
 """
 from __future__ import annotations
 
+import contextlib
 import logging
 import sqlite3
 import time
@@ -241,17 +242,22 @@ class BagReader:
                            f'with metadata.yaml; pass the directory)')
         self.metadata, self.topics, self.files = _read_metadata(self.path)
         self.storage_identifier = self.metadata['storage_identifier']
-        try:
+        with self._storage_errors():
             self._storage = (Sqlite3Storage if self.storage_identifier == 'sqlite3'
                              else McapStorage)(self.files)
-            self._counts = self._storage.counts()
+        self._counts: dict[str, int] | None = None     # per topic, counted when first needed
+        self._stores: dict[int, Any] = {}
+        self._checked: set[str] = set()
+        self.warnings: list[str] = []
+
+    @contextlib.contextmanager
+    def _storage_errors(self):
+        try:
+            yield
         except sqlite3.Error as exc:
             raise BagError(f'{self.path}: bag is damaged or truncated (sqlite3: {exc})') from None
         except StorageDamage as exc:
             raise BagError(f'{self.path}: bag is damaged ({exc})') from None
-        self._stores: dict[int, Any] = {}
-        self._checked: set[str] = set()
-        self.warnings: list[str] = []
 
     # topics ---------------------------------------------------------------------------------
     def topic_counts(self) -> dict[str, tuple[str, int]]:
@@ -273,6 +279,9 @@ class BagReader:
         """Messages in storage against the metadata's count, per topic (see ``allow_partial``)."""
         wanted = self._select(topics) - self._checked
         self._checked |= wanted
+        if self._counts is None:
+            with self._storage_errors():
+                self._counts = self._storage.counts()
         bad = [(t, self.topics[t].count, self._counts.get(t, 0)) for t in sorted(wanted)
                if self._counts.get(t, 0) != self.topics[t].count]
         if not bad:
@@ -293,10 +302,8 @@ class BagReader:
     def _records(self, topics):
         wanted = self._select(topics)
         self.check_counts(wanted)
-        try:
+        with self._storage_errors():
             yield from self._storage.records(wanted)
-        except sqlite3.Error as exc:
-            raise BagError(f'{self.path}: bag is damaged or truncated (sqlite3: {exc})') from None
 
     def _store_for(self, c: Connection):
         key = id(c)
