@@ -282,6 +282,14 @@ class BagReader:
         if self._counts is None:
             with self._storage_errors():
                 self._counts = self._storage.counts()
+        stored = {}
+        for c in self._storage.connections.values():
+            stored.setdefault(c.topic, set()).add(c.msgtype)
+        for t in sorted(wanted):
+            if t in stored and stored[t] != {self.topics[t].msgtype}:
+                raise BagError(f'{self.path}: topic {t}: metadata.yaml lists type '
+                               f'{self.topics[t].msgtype}, the storage holds '
+                               f'{", ".join(sorted(stored[t]))}')
         bad = [(t, self.topics[t].count, self._counts.get(t, 0)) for t in sorted(wanted)
                if self._counts.get(t, 0) != self.topics[t].count]
         if not bad:

@@ -231,7 +231,7 @@ def test_sqlite3_rows_missing_refused(tmp_path):
 # -- damaged bags: one line each ------------------------------------------------------------
 
 @pytest.mark.parametrize('damage', ['truncated', 'zeroed', 'no_metadata', 'bad_metadata',
-                                    'undecodable', 'not_a_dir', 'missing_file'])
+                                    'undecodable', 'not_a_dir', 'missing_file', 'wrong_type'])
 @pytest.mark.parametrize('storage', ['sqlite3', 'mcap'])
 def test_damaged_bags_refused_in_one_line(tmp_path, storage, damage):
     bag = _tiny(tmp_path, storage=storage, n_eps=1)
@@ -247,6 +247,10 @@ def test_damaged_bags_refused_in_one_line(tmp_path, storage, damage):
         (bag / 'metadata.yaml').write_text('rosbag2_bagfile_information: [1, 2\n')
     elif damage == 'missing_file':
         f.unlink()
+    elif damage == 'wrong_type':      # metadata.yaml edited to claim another type
+        meta = bag / 'metadata.yaml'
+        meta.write_text(meta.read_text().replace('geometry_msgs/msg/PoseStamped',
+                                                 'geometry_msgs/msg/PointStamped'))
     elif damage == 'not_a_dir':
         target = f
     elif damage == 'undecodable':
@@ -262,7 +266,9 @@ def test_damaged_bags_refused_in_one_line(tmp_path, storage, damage):
     expect = {'truncated': ('incomplete', 'damaged', 'truncated'),
               'zeroed': ('damaged', 'MCAP', 'not'), 'no_metadata': ('bag_repair',),
               'bad_metadata': ('not rosbag2 metadata',), 'missing_file': ('missing',),
-              'not_a_dir': ('not a bag directory',), 'undecodable': ('does not decode',)}[damage]
+              'not_a_dir': ('not a bag directory',), 'undecodable': ('does not decode',),
+              'wrong_type': ('metadata.yaml lists type geometry_msgs/msg/PointStamped, the '
+                             'storage holds geometry_msgs/msg/PoseStamped',)}[damage]
     assert any(e in msg for e in expect), msg
 
 
