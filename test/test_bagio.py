@@ -341,3 +341,23 @@ def test_repair_errors_are_one_line(tmp_path):
     lines = p.stderr.strip().splitlines()
     assert len(lines) == 2 and all(l.startswith('bag_repair: error: ') for l in lines)
     assert 'no .db3 or .mcap' in lines[0] and 'no such bag directory' in lines[1]
+
+
+def test_a_type_neither_installed_nor_defined_in_the_bag_is_refused(tmp_path):
+    bag = tmp_path / 'ghost'
+    T = bagio.typestore().types
+    with bagio.BagWriter(bag) as w:
+        w.add_topic('/g', 'std_msgs/msg/Int32')
+        w.write('/g', 1, T['std_msgs/msg/Int32'](data=1))
+    db = sqlite3.connect(next(bag.glob('*.db3')))
+    db.execute("UPDATE topics SET type = 'ghost_msgs/msg/Ghost', type_description_hash = ''")
+    db.execute('DELETE FROM message_definitions')
+    db.commit()
+    db.close()
+    meta = bag / 'metadata.yaml'
+    meta.write_text(meta.read_text().replace('std_msgs/msg/Int32', 'ghost_msgs/msg/Ghost'))
+    with pytest.raises(bagio.BagError) as exc:
+        list(bagio.read_messages(bag))
+    assert 'topic /g: type ghost_msgs/msg/Ghost is neither installed nor defined in the bag' \
+        in _one_line_error(exc)
+    assert len(list(bagio.read_raw(bag))) == 1      # the bytes are still there, undecoded
