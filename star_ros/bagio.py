@@ -278,7 +278,6 @@ class BagReader:
     def check_counts(self, topics: Iterable[str] | None = None) -> None:
         """Messages in storage against the metadata's count, per topic (see ``allow_partial``)."""
         wanted = self._select(topics) - self._checked
-        self._checked |= wanted
         if self._counts is None:
             with self._storage_errors():
                 self._counts = self._storage.counts()
@@ -293,6 +292,7 @@ class BagReader:
         bad = [(t, self.topics[t].count, self._counts.get(t, 0)) for t in sorted(wanted)
                if self._counts.get(t, 0) != self.topics[t].count]
         if not bad:
+            self._checked |= wanted
             return
         detail = '; '.join(f'topic {t}: metadata lists {want} messages, storage holds {have}'
                            for t, want, have in bad)
@@ -303,6 +303,7 @@ class BagReader:
             raise BagError(f'{self.path}: incomplete bag: {detail}; --allow-partial reads '
                            f'what is there')
         warning = f'{self.path}: incomplete bag, read anyway (--allow-partial): {detail}'
+        self._checked |= wanted
         self.warnings.append(warning)
         log.warning('%s', warning)
 
