@@ -361,3 +361,18 @@ def test_a_type_neither_installed_nor_defined_in_the_bag_is_refused(tmp_path):
     assert 'topic /g: type ghost_msgs/msg/Ghost is neither installed nor defined in the bag' \
         in _one_line_error(exc)
     assert len(list(bagio.read_raw(bag))) == 1      # the bytes are still there, undecoded
+
+
+def test_repair_force_keeps_what_a_damaged_mcap_still_holds(tmp_path):
+    bag = _tiny(tmp_path, storage='mcap', flush_period=0.0)
+    _zero_4k_mid_file(bag)
+    with pytest.raises(bagio.BagError, match='incomplete bag') as exc:
+        list(bagio.read_raw(bag))
+    held = int(str(exc.value).split('topic /hand_pose: metadata lists 164 messages, storage holds ')
+               [1].split()[0].rstrip(';'))
+    with pytest.raises(RepairError, match='--force'):
+        repair_bag(bag)
+    line = repair_bag(bag, force=True)
+    assert 'unreadable' in line and f'/hand_pose: {held}' in line, line
+    assert len(list(bagio.read_messages(bag, topics=['hand_pose']))) == held   # no --allow-partial
+    assert next(bag.glob('*.unrepaired'))
