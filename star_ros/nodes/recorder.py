@@ -117,6 +117,7 @@ class RecorderNode(Node):
         self.output = out
         self.subs = {}
         self.incompatible: dict[str, int] = {}   # topic -> publishers whose QoS did not match
+        self.unrecordable: dict[str, str] = {}   # topic -> why its discovered type cannot be
         self.pending = dict(wanted)          # topic -> type (None: not known yet)
         self._next_discovery = 0.0
         self.tick(time.monotonic())
@@ -158,6 +159,7 @@ class RecorderNode(Node):
                     self._check_type(t, mt)
                 except StartupError as exc:
                     self.get_logger().error(f'{resolved}: not recorded: {exc}')
+                    self.unrecordable[resolved] = str(exc)
                     del self.pending[t]
                     continue
                 self.pending[t] = mt
@@ -209,6 +211,8 @@ class RecorderNode(Node):
               file=sys.stderr)
         if self.pending:
             print(f'{NAME}: never saw a publisher on {", ".join(self.pending)}', file=sys.stderr)
+        for topic, why in sorted(self.unrecordable.items()):
+            print(f'{NAME}: {topic} not recorded: {why}', file=sys.stderr)
         for topic, n in sorted(self.incompatible.items()):
             print(f'{NAME}: {topic}: {n} publisher(s) with incompatible QoS were not recorded',
                   file=sys.stderr)
