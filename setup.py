@@ -59,6 +59,7 @@ setup(
             'recorder = star_ros.nodes.recorder:main',
             'sim = star_ros.nodes.sim:main',
             'controller = star_ros.nodes.controller:main',
+            'bag_repair = star_ros.bag_repair:main',
         ],
     },
 )

@@ -1,37 +1,168 @@
-"""rosbag2 reading and writing through ``rosbags`` (pure Python, no rclpy).
+"""rosbag2 reading and writing (pure Python, no rclpy): the recorder's, the simulator's and the trainer's.
 
-One writer serves the recorder (raw CDR bytes received from DDS) and the simulator's
-headless dataset writer (messages built from the ``rosbags`` typestore).  One reader
-serves the trainer and the tests.  Both speak the Jazzy message definitions so that the
-bags are the ones ``ros2 bag`` writes: ``metadata.yaml`` plus sqlite3 or mcap storage,
-CDR little-endian payloads and the type hashes of the Jazzy types.
+Writing goes through ``rosbags``' writer with a durable layer (:class:`BagWriter`): sqlite3
+transactions are committed, and MCAP chunks written out, at least every ``flush_period``
+seconds, so a writer killed with SIGKILL loses at most that window; ``star_ros.bag_repair``
+then rebuilds ``metadata.yaml`` (and an MCAP file's summary).  Reading (:class:`BagReader`)
+opens a bag once: ``metadata.yaml`` parsed with PyYAML's C loader, sqlite3 through the
+standard library, MCAP through ``star_ros.bag_mcap`` (which also reads files a kill left
+unterminated); messages decode with one process-wide typestore (``star_ros.bag_types``:
+the Jazzy types of ``rosbags``, ``star_ros_interfaces``, and any ``.msg`` installed under
+the ament index once :func:`ensure_types` asked for it).  Per topic, the messages the
+storage holds are checked against the count ``metadata.yaml`` lists: a bag that lost
+messages is refused with the numbers, or read with ``allow_partial=True`` and a warning.
 """
 from __future__ import annotations
 
 import contextlib
-import functools
+import logging
+import sqlite3
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterable, Iterator, Sequence
 
+from .bag_storage import Connection, McapStorage, Sqlite3Storage, StorageDamage
+from .bag_types import (ensure_types, installed_hash, installed_msg_files, qos_from_rclpy,
+                        register_msg_files, store_from_definition, typestore)
+
 __all__ = [
-    'BagError', 'BagMessage', 'BagWriter', 'STORAGE_FORMATS', 'bag_topics', 'describe_topics',
-    'read_messages', 'read_raw', 'typestore',
+    'BagError', 'BagMessage', 'BagReader', 'BagWriter', 'STORAGE_FORMATS', 'TopicInfo',
+    'bag_topics', 'describe_topics', 'ensure_types', 'installed_msg_files', 'open_bag',
+    'qos_from_rclpy', 'read_messages', 'read_raw', 'register_msg_files', 'typestore',
 ]
 
 STORAGE_FORMATS = ('sqlite3', 'mcap')
+DEFAULT_FLUSH_PERIOD = 0.1      # s: the most a SIGKILL loses of what the writer was given
+log = logging.getLogger('star_ros.bagio')
 
 
 class BagError(RuntimeError):
     """A bag could not be read or written; the message names the bag and the reason."""
 
 
-@functools.lru_cache(maxsize=1)
-def typestore():
-    """The ROS 2 Jazzy typestore of ``rosbags`` (message classes, CDR codecs, hashes)."""
-    from rosbags.typesys import Stores, get_typestore
-    return get_typestore(Stores.ROS2_JAZZY)
+# -- writing ---------------------------------------------------------------------------------
 
+class BagWriter:
+    """Write a rosbag2 bag (sqlite3 or mcap) message by message, durably.
+
+    ``with BagWriter(path) as bag: bag.add_topic('/joint_states', 'sensor_msgs/msg/JointState')``
+    then ``bag.write(topic, stamp_ns, msg)`` for a rosbags message, or ``bag.write_raw`` for
+    CDR bytes received from DDS.  What was written is on disk (in the OS, not fsync'ed) at most
+    ``flush_period`` seconds later: sqlite3 in WAL mode commits a transaction, MCAP closes its
+    chunk (each chunk ≤ 1 MiB, as rosbags writes them) and flushes the file.  A long-running
+    writer calls :meth:`tick` from its loop so a pause in the input does not hold a batch back.
+    ``close()`` writes ``metadata.yaml`` (and the MCAP summary); a writer killed before that
+    leaves a bag ``star_ros.bag_repair`` completes.
+    """
+
+    def __init__(self, path: str | Path, storage: str = 'sqlite3',
+                 flush_period: float = DEFAULT_FLUSH_PERIOD) -> None:
+        from rosbags.rosbag2 import StoragePlugin, Writer
+        if storage not in STORAGE_FORMATS:
+            raise BagError(f'{path}: storage must be one of {STORAGE_FORMATS}, not {storage!r}')
+        self.path = Path(path)
+        if self.path.exists():
+            raise BagError(f'{self.path}: exists already; a bag is never overwritten')
+        plugin = StoragePlugin.SQLITE3 if storage == 'sqlite3' else StoragePlugin.MCAP
+        self.storage = storage
+        self.flush_period = float(flush_period)
+        self._writer = Writer(self.path, version=9, storage_plugin=plugin)
+        try:
+            self._writer.open()
+        except Exception as exc:
+            raise BagError(f'{self.path}: cannot create the bag ({exc})') from exc
+        if storage == 'sqlite3':
+            # WAL: a commit appends to the log without rewriting pages, and survives a kill;
+            # NORMAL: no fsync per commit (a process kill loses nothing the OS holds)
+            conn = self._writer.storage.conn
+            conn.execute('PRAGMA journal_mode=WAL')
+            conn.execute('PRAGMA synchronous=NORMAL')
+        self._connections: dict[str, Any] = {}
+        self._msgtypes: dict[str, str] = {}
+        self.counts: dict[str, int] = {}
+        self._unflushed = 0
+        self._oldest_unflushed = 0.0
+        self._closed = False
+
+    def add_topic(self, topic: str, msgtype: str, offered_qos_profiles: Sequence[Any] = ()):
+        """Declare a topic (rosbags Qos list: see :func:`qos_from_rclpy`); writing to an
+        undeclared topic is an error."""
+        if topic in self._connections:
+            if self._msgtypes[topic] != msgtype:
+                raise BagError(f'{self.path}: topic {topic} already has type '
+                               f'{self._msgtypes[topic]}, not {msgtype}')
+            return
+        problems = ensure_types(msgtype)
+        if msgtype not in typestore().fielddefs:
+            raise BagError(f'{self.path}: unknown message type {msgtype} for topic {topic} '
+                           f'({"; ".join(problems) or "no .msg definition installed"})')
+        self._connections[topic] = self._writer.add_connection(
+            topic, msgtype, typestore=typestore(),
+            offered_qos_profiles=list(offered_qos_profiles))
+        self._msgtypes[topic] = msgtype
+        self.counts[topic] = 0
+        if self.storage == 'sqlite3':
+            self._writer.storage.conn.commit()      # a killed bag still knows its topics
+
+    def write_raw(self, topic: str, log_time_ns: int, data: bytes | memoryview) -> None:
+        """Write already serialized CDR bytes (as delivered by a raw rclpy subscription)."""
+        try:
+            connection = self._connections[topic]
+        except KeyError:
+            raise BagError(f'{self.path}: topic {topic} was not added') from None
+        self._writer.write(connection, int(log_time_ns), bytes(data))
+        self.counts[topic] += 1
+        now = time.monotonic()
+        if not self._unflushed:
+            self._oldest_unflushed = now
+        self._unflushed += 1
+        if now - self._oldest_unflushed >= self.flush_period:
+            self.flush()
+
+    def write(self, topic: str, log_time_ns: int, msg: Any) -> None:
+        """Serialize a rosbags message of the topic's type and write it."""
+        data = typestore().serialize_cdr(msg, self._msgtypes[topic])
+        self.write_raw(topic, log_time_ns, data)
+
+    def tick(self, now: float | None = None) -> None:
+        """Flush if the oldest unflushed message is ``flush_period`` old (``time.monotonic``)."""
+        if self._unflushed and ((time.monotonic() if now is None else now)
+                                - self._oldest_unflushed >= self.flush_period):
+            self.flush()
+
+    def flush(self) -> None:
+        """Put everything written so far into the storage file (sqlite3 commit / MCAP chunk)."""
+        if self._closed or not self._unflushed:
+            return
+        storage = self._writer.storage
+        if self.storage == 'sqlite3':
+            storage.conn.commit()
+        else:
+            if storage.chunk.bio.tell():
+                storage.close_chunk()
+            storage.bio.flush()
+        self._unflushed = 0
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self.flush()
+        self._closed = True
+        if self.storage == 'sqlite3':
+            conn = self._writer.storage.conn
+            conn.commit()
+            conn.execute('PRAGMA journal_mode=DELETE')   # one self-contained .db3 file again
+        self._writer.close()
+
+    def __enter__(self) -> 'BagWriter':
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+# -- reading ---------------------------------------------------------------------------------
 
 @dataclass(frozen=True)
 class BagMessage:
@@ -44,89 +175,219 @@ class BagMessage:
     bag: str              # path of the bag it came from
 
 
-class BagWriter:
-    """Write a rosbag2 bag (sqlite3 or mcap) message by message.
+@dataclass(frozen=True)
+class TopicInfo:
+    """A topic as ``metadata.yaml`` lists it."""
 
-    ``with BagWriter(path) as bag: bag.add_topic('joint_states', 'sensor_msgs/msg/JointState')``
-    then ``bag.write(topic, stamp_ns, msg)`` for a rosbags message, or ``bag.write_raw`` for
-    CDR bytes received from DDS.  ``close()`` (also on ``__exit__``) writes ``metadata.yaml``;
-    everything written before is kept even if the caller dies afterwards only when close ran,
-    so long-running writers must close in their signal handlers.
+    name: str             # as recorded, e.g. '/joint_states'
+    msgtype: str
+    count: int            # messages the metadata lists
+    digest: str           # type_description_hash (RIHS01)
+    offered_qos_profiles: list
+
+
+def _yaml_load(text: str):
+    import yaml
+    return yaml.load(text, Loader=getattr(yaml, 'CSafeLoader', yaml.SafeLoader))
+
+
+def _read_metadata(path: Path) -> tuple[dict, dict[str, TopicInfo], list[Path]]:
+    meta_file = path / 'metadata.yaml'
+    if not meta_file.exists():
+        has_storage = any(path.glob('*.db3')) or any(path.glob('*.mcap'))
+        raise BagError(f'{path}: no metadata.yaml' + (
+            ' (the recorder was killed before closing the bag? '
+            f'`ros2 run star_ros bag_repair {path}` rebuilds it)' if has_storage
+            else '; not a rosbag2 bag directory'))
+    try:
+        meta = _yaml_load(meta_file.read_text())['rosbag2_bagfile_information']
+        topics = {}
+        for entry in meta['topics_with_message_count']:
+            tm = entry['topic_metadata']
+            qos = tm.get('offered_qos_profiles') or []
+            topics[tm['name']] = TopicInfo(tm['name'], tm['type'], int(entry['message_count']),
+                                           tm.get('type_description_hash', ''),
+                                           qos if isinstance(qos, list) else _yaml_load(qos) or [])
+        files = [path / Path(f).name for f in meta['relative_file_paths']]
+        storage = meta['storage_identifier']
+    except Exception as exc:  # YAML errors, missing keys, wrong shapes
+        raise BagError(f'{meta_file}: not rosbag2 metadata ({type(exc).__name__}: '
+                       f'{" ".join(str(exc).split())})') from None
+    if storage not in STORAGE_FORMATS:
+        raise BagError(f'{path}: storage {storage!r} is not supported (only {STORAGE_FORMATS})')
+    if meta.get('compression_mode') or meta.get('compression_format'):
+        raise BagError(f'{path}: compressed bags are not supported '
+                       f'({meta.get("compression_mode")} {meta.get("compression_format")}); '
+                       f'`ros2 bag convert` writes an uncompressed copy')
+    missing = [str(f) for f in files if not f.exists()]
+    if missing:
+        raise BagError(f'{path}: storage file(s) missing: {", ".join(missing)}')
+    return meta, topics, files
+
+
+class BagReader:
+    """One open bag: its topics (``metadata.yaml``) and its messages, from one open.
+
+    ``allow_partial``: a topic whose storage holds fewer (or more) messages than the metadata
+    lists is read with a warning instead of refused.
     """
 
-    def __init__(self, path: str | Path, storage: str = 'sqlite3') -> None:
-        from rosbags.rosbag2 import StoragePlugin, Writer
-        if storage not in STORAGE_FORMATS:
-            raise BagError(f'{path}: storage must be one of {STORAGE_FORMATS}, not {storage!r}')
+    def __init__(self, path: str | Path, *, allow_partial: bool = False) -> None:
         self.path = Path(path)
-        if self.path.exists():
-            raise BagError(f'{self.path}: exists already; a bag is never overwritten')
-        plugin = StoragePlugin.SQLITE3 if storage == 'sqlite3' else StoragePlugin.MCAP
-        self._writer = Writer(self.path, version=9, storage_plugin=plugin)
-        self._writer.open()
-        self._connections: dict[str, Any] = {}
-        self._msgtypes: dict[str, str] = {}
-        self.counts: dict[str, int] = {}
-        self._closed = False
+        self.allow_partial = allow_partial
+        if not self.path.exists():
+            raise BagError(f'{self.path}: no such bag')
+        if not self.path.is_dir():
+            raise BagError(f'{self.path}: not a bag directory (a rosbag2 bag is a directory '
+                           f'with metadata.yaml; pass the directory)')
+        self.metadata, self.topics, self.files = _read_metadata(self.path)
+        self.storage_identifier = self.metadata['storage_identifier']
+        with self._storage_errors():
+            self._storage = (Sqlite3Storage if self.storage_identifier == 'sqlite3'
+                             else McapStorage)(self.files)
+        self._counts: dict[str, int] | None = None     # per topic, counted when first needed
+        self._stores: dict[int, Any] = {}
+        self._checked: set[str] = set()
+        self.warnings: list[str] = []
 
-    def add_topic(self, topic: str, msgtype: str, offered_qos_profiles: Sequence[Any] = ()):
-        """Declare a topic; writing to an undeclared topic is an error."""
-        if topic in self._connections:
-            if self._msgtypes[topic] != msgtype:
-                raise BagError(f'{self.path}: topic {topic} already has type '
-                               f'{self._msgtypes[topic]}, not {msgtype}')
-            return
-        if msgtype not in typestore().fielddefs:
-            raise BagError(f'{self.path}: unknown message type {msgtype} for topic {topic}')
-        self._connections[topic] = self._writer.add_connection(
-            topic, msgtype, typestore=typestore(),
-            offered_qos_profiles=list(offered_qos_profiles))
-        self._msgtypes[topic] = msgtype
-        self.counts[topic] = 0
-
-    def write_raw(self, topic: str, log_time_ns: int, data: bytes | memoryview) -> None:
-        """Write already serialized CDR bytes (as delivered by a raw rclpy subscription)."""
+    @contextlib.contextmanager
+    def _storage_errors(self):
         try:
-            connection = self._connections[topic]
-        except KeyError:
-            raise BagError(f'{self.path}: topic {topic} was not added') from None
-        self._writer.write(connection, int(log_time_ns), bytes(data))
-        self.counts[topic] += 1
+            yield
+        except sqlite3.Error as exc:
+            raise BagError(f'{self.path}: bag is damaged or truncated (sqlite3: {exc})') from None
+        except StorageDamage as exc:
+            raise BagError(f'{self.path}: bag is damaged ({exc})') from None
 
-    def write(self, topic: str, log_time_ns: int, msg: Any) -> None:
-        """Serialize a rosbags message of the topic's type and write it."""
-        data = typestore().serialize_cdr(msg, self._msgtypes[topic])
-        self.write_raw(topic, log_time_ns, data)
+    # topics ---------------------------------------------------------------------------------
+    def topic_counts(self) -> dict[str, tuple[str, int]]:
+        """``{topic: (msgtype, message count)}`` as the metadata lists them."""
+        return {t: (i.msgtype, i.count) for t, i in self.topics.items()}
+
+    def _select(self, topics: Iterable[str] | None) -> set[str]:
+        if topics is None:
+            return set(self.topics)
+        by_name = {t.lstrip('/'): t for t in self.topics}
+        topics = list(topics)
+        missing = [t for t in topics if t.lstrip('/') not in by_name]
+        if missing:
+            raise BagError(f'{self.path}: missing topic(s) {", ".join(missing)}; '
+                           f'the bag contains {describe_topics(self.topic_counts())}')
+        return {by_name[t.lstrip('/')] for t in topics}
+
+    def check_counts(self, topics: Iterable[str] | None = None) -> None:
+        """Messages in storage against the metadata's count, per topic (see ``allow_partial``)."""
+        wanted = self._select(topics) - self._checked
+        if self._counts is None:
+            with self._storage_errors():
+                self._counts = self._storage.counts()
+        stored = {}
+        for c in self._storage.connections.values():
+            stored.setdefault(c.topic, set()).add(c.msgtype)
+        for t in sorted(wanted):
+            if t in stored and stored[t] != {self.topics[t].msgtype}:
+                raise BagError(f'{self.path}: topic {t}: metadata.yaml lists type '
+                               f'{self.topics[t].msgtype}, the storage holds '
+                               f'{", ".join(sorted(stored[t]))}')
+        bad = [(t, self.topics[t].count, self._counts.get(t, 0)) for t in sorted(wanted)
+               if self._counts.get(t, 0) != self.topics[t].count]
+        if not bad:
+            self._checked |= wanted
+            return
+        detail = '; '.join(f'topic {t}: metadata lists {want} messages, storage holds {have}'
+                           for t, want, have in bad)
+        problems = getattr(self._storage, 'problems', [])
+        if problems:
+            detail += f' ({"; ".join(problems)})'
+        if not self.allow_partial:
+            raise BagError(f'{self.path}: incomplete bag: {detail}; --allow-partial reads '
+                           f'what is there')
+        warning = f'{self.path}: incomplete bag, read anyway (--allow-partial): {detail}'
+        self._checked |= wanted
+        self.warnings.append(warning)
+        log.warning('%s', warning)
+
+    # messages -------------------------------------------------------------------------------
+    def _records(self, topics):
+        wanted = self._select(topics)
+        self.check_counts(wanted)
+        with self._storage_errors():
+            yield from self._storage.records(wanted)
+
+    def _store_for(self, c: Connection):
+        key = id(c)
+        store = self._stores.get(key)
+        if store is None:
+            store = self._stores[key] = self._resolve_store(c)
+        return store
+
+    def _resolve_store(self, c: Connection):
+        main = typestore()
+        ensure_types(c.msgtype)
+        if c.msgtype in main.fielddefs and (not c.digest or installed_hash(c.msgtype) == c.digest):
+            return main
+        if c.definition:
+            try:
+                store = store_from_definition(c.msgtype, c.encoding, c.definition)
+            except Exception as exc:
+                raise BagError(f'{self.path}: topic {c.topic}: the bag\'s definition of '
+                               f'{c.msgtype} does not parse ({" ".join(str(exc).split())})') from None
+            if c.digest and store.hash_rihs01(c.msgtype) != c.digest:
+                raise BagError(f'{self.path}: topic {c.topic}: type {c.msgtype} hash mismatch '
+                               f'(definition in the bag does not give {c.digest})')
+            return store
+        if c.msgtype in main.fielddefs:
+            return main
+        raise BagError(f'{self.path}: topic {c.topic}: type {c.msgtype} is neither installed '
+                       f'nor defined in the bag')
+
+    def messages(self, topics: Iterable[str] | None = None) -> Iterator[BagMessage]:
+        """Deserialized messages in log-time order; topic names compared without their
+        leading slash; a missing topic raises :class:`BagError` listing what the bag has."""
+        path = str(self.path)
+        for c, ts, raw in self._records(topics):
+            store = self._store_for(c)
+            try:
+                msg = store.deserialize_cdr(raw, c.msgtype)
+            except Exception as exc:
+                raise BagError(f'{self.path}: message on {c.topic} at {ts} ns does not decode '
+                               f'as {c.msgtype} ({" ".join(str(exc).split())})') from None
+            yield BagMessage(c.topic.lstrip('/'), c.msgtype, int(ts), msg, path)
+
+    def raw(self, topics: Iterable[str] | None = None) -> Iterator[tuple[str, str, int, bytes]]:
+        """``(topic, msgtype, log_time_ns, cdr_bytes)`` in log-time order, undecoded (topic
+        names keep their leading slash)."""
+        for c, ts, raw in self._records(topics):
+            yield c.topic, c.msgtype, int(ts), bytes(raw)
 
     def close(self) -> None:
-        if not self._closed:
-            self._closed = True
-            self._writer.close()
+        self._storage.close()
 
-    def __enter__(self) -> 'BagWriter':
+    def __enter__(self) -> 'BagReader':
         return self
 
     def __exit__(self, *exc) -> None:
         self.close()
 
 
-def _open_reader(paths: Sequence[Path]):
-    from rosbags.highlevel import AnyReader
-    try:
-        reader = AnyReader(list(paths), default_typestore=typestore())
-        reader.open()
-    except Exception as exc:  # rosbags raises several unrelated error types here
-        raise BagError(f'{", ".join(map(str, paths))}: not a readable rosbag2 bag ({exc})') from exc
-    return reader
+def open_bag(path: str | Path, *, allow_partial: bool = False) -> BagReader:
+    """An open :class:`BagReader` (for topics and messages from one open)."""
+    return BagReader(path, allow_partial=allow_partial)
 
 
-def bag_topics(path: str | Path) -> dict[str, tuple[str, int]]:
-    """``{topic: (msgtype, message count)}`` of one bag."""
-    reader = _open_reader([Path(path)])
+def _reader(bag) -> tuple[BagReader, bool]:
+    """(reader, whether we opened it here and must close it)."""
+    return (bag, False) if isinstance(bag, BagReader) else (BagReader(bag), True)
+
+
+def bag_topics(bag: str | Path | BagReader) -> dict[str, tuple[str, int]]:
+    """``{topic: (msgtype, message count)}`` of one bag (a path or an open reader)."""
+    reader, own = _reader(bag)
     try:
-        return {topic: (info.msgtype, info.msgcount) for topic, info in reader.topics.items()}
+        return reader.topic_counts()
     finally:
-        reader.close()
+        if own:
+            reader.close()
 
 
 def describe_topics(topics: dict[str, tuple[str, int]]) -> str:
@@ -136,65 +397,27 @@ def describe_topics(topics: dict[str, tuple[str, int]]) -> str:
     return ', '.join(f'{t} [{mt}, {n} msgs]' for t, (mt, n) in sorted(topics.items()))
 
 
-def read_messages(path: str | Path, topics: Iterable[str] | None = None) -> Iterator[BagMessage]:
-    """Deserialized messages of one bag (a directory, split or not) in log-time order.
-
-    ``topics`` restricts the topics read; topic names are compared without their leading
-    slash, so ``joint_states`` and ``/joint_states`` are the same topic.  A missing topic
-    raises :class:`BagError` listing what the bag does contain.
-    """
-    with _opened(path) as (path, reader):
-        connections = reader.connections
-        if topics is not None:
-            by_name = {t.lstrip('/'): t for t in reader.topics}
-            missing = [t for t in topics if t.lstrip('/') not in by_name]
-            if missing:
-                available = {t: (i.msgtype, i.msgcount) for t, i in reader.topics.items()}
-                raise BagError(f'{path}: missing topic(s) {", ".join(missing)}; '
-                               f'the bag contains {describe_topics(available)}')
-            wanted = {by_name[t.lstrip('/')] for t in topics}
-            connections = [c for c in connections if c.topic in wanted]
-        for connection, log_time, raw in _records(path, reader, connections):
-            try:
-                msg = reader.deserialize(raw, connection.msgtype)
-            except Exception as exc:
-                raise BagError(f'{path}: message on {connection.topic} at {log_time} ns '
-                               f'does not decode as {connection.msgtype} ({exc})') from exc
-            yield BagMessage(connection.topic.lstrip('/'), connection.msgtype,
-                             int(log_time), msg, str(path))
+def read_messages(bag: str | Path | BagReader, topics: Iterable[str] | None = None
+                  ) -> Iterator[BagMessage]:
+    """Deserialized messages of one bag (a path, or a reader from :func:`open_bag`, which is
+    left open) in log-time order; see :meth:`BagReader.messages`."""
+    reader, own = _reader(bag)
+    try:
+        yield from reader.messages(topics)
+    finally:
+        if own:
+            reader.close()
 
 
-def read_raw(path: str | Path, topics: Iterable[str] | None = None
+def read_raw(bag: str | Path | BagReader, topics: Iterable[str] | None = None
              ) -> Iterator[tuple[str, str, int, bytes]]:
     """``(topic, msgtype, log_time_ns, cdr_bytes)`` of one bag in log-time order, undecoded.
 
     For replaying a bag onto DDS exactly as recorded (rclpy publishers accept CDR bytes).
-    Topic names keep their leading slash; ``topics`` are compared without it.
     """
-    with _opened(path) as (path, reader):
-        wanted = None if topics is None else {t.lstrip('/') for t in topics}
-        connections = [c for c in reader.connections
-                       if wanted is None or c.topic.lstrip('/') in wanted]
-        for connection, log_time, raw in _records(path, reader, connections):
-            yield connection.topic, connection.msgtype, int(log_time), bytes(raw)
-
-
-@contextlib.contextmanager
-def _opened(path: str | Path):
-    """``(Path, open reader)`` of an existing bag; the reader is closed on exit."""
-    path = Path(path)
-    if not path.exists():
-        raise BagError(f'{path}: no such bag')
-    reader = _open_reader([path])
+    reader, own = _reader(bag)
     try:
-        yield path, reader
+        yield from reader.raw(topics)
     finally:
-        reader.close()
-
-
-def _records(path: Path, reader, connections) -> Iterator[tuple[Any, int, bytes]]:
-    """``reader.messages`` with storage errors as :class:`BagError`."""
-    try:
-        yield from reader.messages(connections=connections)
-    except Exception as exc:  # truncated sqlite/mcap files surface here
-        raise BagError(f'{path}: bag is damaged or truncated ({exc})') from exc
+        if own:
+            reader.close()
