@@ -52,9 +52,10 @@ def count_violations(control: ControlSpec, states, actions, phases) -> dict:
 
 
 def _observe_state(task, asm, factory, stamp_ns):
+    from star_ros.sim.dataset import wrist_wrench
     obs = task.observe()
     step = None
-    for topic, msg in factory.state_messages(stamp_ns, obs):
+    for topic, msg in factory.state_messages(stamp_ns, obs, wrist_wrench(task)):
         out = asm.push(topic, 0, msg)
         if out:
             step = out[-1]
