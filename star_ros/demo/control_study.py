@@ -55,10 +55,12 @@ def train(out: Path, task: str, n_train: int, cfg: ControlStudyConfig, progress:
     """STAR and ARHMM from the simulator's exploration bags, as the demo pipeline trains them."""
     spec = load_task_spec(task)
     seed = cfg.seed + (0 if task == 'push' else 2000)
-    bags = simulate(out / 'bags' / f'control_{task}_train', task, n_train, seed, 'sqlite3', progress)
+    demo_cfg = DemoConfig(restarts=cfg.restarts, seeds=(cfg.seed,), storage='sqlite3')
+    bags = simulate(out / 'bags' / f'control_{task}_train', task, n_train, seed, demo_cfg, progress)
     episodes = trajectories_from_bags(bags, spec)
-    demo_cfg = DemoConfig(restarts=cfg.restarts, seed=cfg.seed)
-    return fit_star_and_arhmm(spec, episodes, 3, demo_cfg, progress, spec.model.get('phase_names'))
+    star, arhmm, _restarts = fit_star_and_arhmm(spec, episodes, 3, demo_cfg, seed, progress,
+                                                spec.model.get('phase_names'))
+    return star, arhmm
 
 
 def goals(task: str, n: int, seed: int) -> list[float]:
