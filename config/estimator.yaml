@@ -9,19 +9,19 @@
     model_file: ''
     # Task spec YAML (a path, or a shipped spec by name: push, mill); empty: the spec stored in the model file metadata (task_spec) by the trainer. Setting it at runtime reloads. (string; changeable at runtime)
     task_spec: ''
-    # Names of the K phases (phase/stamped names, diagnostics); empty: from the model metadata or the task spec model.phase_names, else phase_0..phase_K-1. (string_array; read-only)
+    # Names of the K phases (PhaseEstimate.phase_names, phase/change); empty: from the model metadata or the task spec model.phase_names, else phase_0..phase_K-1. A list of another length than K is refused, at start-up and when set. (string_array; changeable at runtime)
     phase_names: []
+    # diagnostic_msgs hardware_id of the status: the robot or arm whose inputs this estimator reads (e.g. left_arm); empty: none. (string; read-only)
+    hardware_id: ''
     # Queue depth of the input subscriptions. (int; messages; read-only)
     input_qos_depth: 100
     # Reliability of the input subscriptions (sensor-data QoS is best effort; reliable needs reliable publishers). (string; one of best_effort | reliable; read-only)
     input_reliability: best_effort
     # Queue depth of the (reliable) outputs: steps a slow subscriber may lag behind before it loses any. (int; messages; read-only)
     output_qos_depth: 100
-    # Publish predicted_state/covariance (n x n, row-major). (bool; read-only)
+    # Fill StatePrediction.covariance (n x n, row-major); false leaves it empty. (bool; read-only)
     publish_covariance: true
-    # Publish phase/stamped (sensor_msgs/JointState: header.stamp = step stamp, name = phase names, position = posterior). (bool; read-only)
-    publish_stamped: true
-    # Period of the diagnostics message. (double; s; read-only)
+    # Period of the /diagnostics status (> 0). (double; s; read-only)
     diagnostics_period: 1.0
     # Steps that may wait for late messages of other topics before they are resolved with what has arrived. (int; steps; read-only)
     max_pending_steps: 8

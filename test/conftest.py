@@ -81,3 +81,20 @@ def trained_model(recorded_bags, tiny_data, tmp_path_factory):
                            '--seed', '3', '--restarts', '2'],
                           capture_output=True, text=True, timeout=120)
     return {'path': out, 'proc': proc, 'bags': bags}
+
+
+@pytest.fixture(scope='session')
+def tiny_model(tiny_data, tmp_path_factory):
+    """A STAR model of TINY_SPEC fitted in-process on the synthetic episodes (no recorder or
+    trainer in between: for the tests about the node, not the chain)."""
+    from ros_helpers import TINY_SPEC
+    from star_ros.model import StarModel, save_model
+    from star_ros.taskspec import load_task_spec
+    spec = load_task_spec(TINY_SPEC)
+    trajs = [(s, a) for s, a, _ in tiny_data['episodes']]
+    model = StarModel(n_phases=2, dynamics='b_only', features=spec.feature_spec(),
+                      random_state=0, max_iter=30).fit(trajs)
+    path = tmp_path_factory.mktemp('tiny_model') / 'tiny.npz'
+    save_model(path, model, metadata={'task_spec': spec.to_dict(),
+                                      'phase_names': ['slow', 'fast']})
+    return path

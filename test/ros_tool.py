@@ -1,7 +1,7 @@
 """Test helper process: replay bags onto DDS (exact CDR bytes) and collect a node's outputs.
 
     python test/ros_tool.py --bag B [--bag B2 ...] --out result.json [--rate 20]
-        [--outputs phase,phase/most_likely,...] [--expect N] [--quiet 1.5] [--timeout 30]
+        [--outputs phase,phase/change,...] [--expect N] [--quiet 1.5] [--timeout 30]
         [--no-wait-subs]
 
 Waits until every replayed topic has a subscriber and every output topic a publisher, plays the
@@ -20,8 +20,26 @@ import time
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), '..'))
 
 
+def _stamp(header):
+    return header.stamp.sec * 10**9 + header.stamp.nanosec
+
+
 def to_dict(msg):
     name = type(msg).__name__
+    if name == 'PhaseEstimate':
+        return {'stamp': _stamp(msg.header), 'frame_id': msg.header.frame_id,
+                'phase_names': list(msg.phase_names), 'posterior': list(msg.posterior),
+                'prior': list(msg.prior), 'most_likely': msg.most_likely,
+                'switch_probability': msg.switch_probability,
+                'log_likelihood': msg.log_likelihood, 'episode': msg.episode, 'step': msg.step}
+    if name == 'PhaseChange':
+        return {'stamp': _stamp(msg.header), 'previous': msg.previous, 'current': msg.current,
+                'previous_name': msg.previous_name, 'current_name': msg.current_name,
+                'probability': msg.probability, 'episode': msg.episode, 'step': msg.step}
+    if name == 'StatePrediction':
+        return {'stamp': _stamp(msg.header), 'state_names': list(msg.state_names),
+                'mean': list(msg.mean), 'covariance': list(msg.covariance),
+                'episode': msg.episode, 'step': msg.step}
     if name == 'Float64MultiArray':
         return {'data': list(msg.data), 'dims': [(d.label, d.size) for d in msg.layout.dim]}
     if name in ('Int32', 'Float64'):
@@ -34,19 +52,20 @@ def to_dict(msg):
         for st in msg.status:
             out.append({'name': st.name, 'level': int.from_bytes(st.level, 'little')
                         if isinstance(st.level, bytes) else int(st.level),
-                        'message': st.message, 'values': {kv.key: kv.value for kv in st.values}})
-        return {'status': out}
+                        'message': st.message, 'hardware_id': st.hardware_id,
+                        'keys': [kv.key for kv in st.values],
+                        'values': {kv.key: kv.value for kv in st.values}})
+        return {'status': out, 'stamp': _stamp(msg.header)}
     return {'repr': repr(msg)}
 
 
 OUT_TYPES = {
-    'phase': 'std_msgs/msg/Float64MultiArray',
-    'phase/most_likely': 'std_msgs/msg/Int32',
-    'phase/stamped': 'sensor_msgs/msg/JointState',
-    'predicted_state': 'std_msgs/msg/Float64MultiArray',
-    'predicted_state/covariance': 'std_msgs/msg/Float64MultiArray',
+    'phase': 'star_ros_interfaces/msg/PhaseEstimate',
+    'phase/change': 'star_ros_interfaces/msg/PhaseChange',
+    'predicted_state': 'star_ros_interfaces/msg/StatePrediction',
     'diagnostics': 'diagnostic_msgs/msg/DiagnosticArray',
 }
+TOPIC = {'diagnostics': '/diagnostics'}     # absolute; the others relative to the namespace
 
 
 def main():
@@ -54,7 +73,7 @@ def main():
     ap.add_argument('--bag', action='append', default=[])
     ap.add_argument('--out', required=True)
     ap.add_argument('--rate', type=float, default=20.0)
-    ap.add_argument('--outputs', default='phase,phase/stamped')
+    ap.add_argument('--outputs', default='phase')
     ap.add_argument('--expect', type=int, default=0)
     ap.add_argument('--quiet', type=float, default=1.5)
     ap.add_argument('--timeout', type=float, default=30.0)
@@ -96,7 +115,8 @@ def main():
             d = to_dict(msg)
             d['rx'] = time.time()
             got[o].append(d)
-        node.create_subscription(import_msg(OUT_TYPES[o]), o, cb, QoSProfile(depth=10000))
+        node.create_subscription(import_msg(OUT_TYPES[o]), TOPIC.get(o, o), cb,
+                                 QoSProfile(depth=10000))
 
     deadline = time.monotonic() + args.timeout
 
@@ -106,7 +126,7 @@ def main():
             ex.spin_once(timeout_sec=min(0.01, max(0.0, end - time.monotonic())))
 
     while time.monotonic() < deadline:
-        ok = all(node.count_publishers(o) > 0 for o in outputs)
+        ok = all(node.count_publishers(TOPIC.get(o, o)) > 0 for o in outputs)
         if not args.no_wait_subs:
             skip = {'/' + t.lstrip('/') for t in args.unwatched.split(',') if t}
             ok = ok and all(p.get_subscription_count() >= args.min_subs for t, p in pubs.items()

@@ -13,7 +13,7 @@ from ros_helpers import (PY, REPO, TINY_SPEC, TINY_TYPES, Factory, ros_env, star
 from star_ros.assembler import assemble_messages, trajectories_from_bag
 
 pytestmark = [pytest.mark.dds, pytest.mark.slow]
-OUTPUTS = 'phase,phase/stamped,phase/most_likely,predicted_state,predicted_state/covariance,diagnostics'
+OUTPUTS = 'phase,phase/change,predicted_state,diagnostics'
 
 
 def start_estimator(env, *params, params_file=None):
@@ -40,9 +40,16 @@ def offline_rows(model, episodes):
     return np.concatenate([np.asarray(model.filter((e.states, e.actions))) for e in episodes])
 
 
+def posteriors(outs):
+    """The posterior rows of `phase` (step 0 of each episode carries none)."""
+    return np.array([m['posterior'] for m in outs['phase'] if m['step'] > 0])
+
+
 def last_diag(outs):
     assert outs['diagnostics'], 'no diagnostics received'
-    return outs['diagnostics'][-1]['status'][0]
+    d = outs['diagnostics'][-1]['status'][0]
+    assert len(d['keys']) == len(set(d['keys'])), d['keys']      # no duplicate keys
+    return d
 
 
 def test_bag_replay_equals_offline_filter(trained_model, recorded_bags, tmp_path):
@@ -54,32 +61,54 @@ def test_bag_replay_equals_offline_filter(trained_model, recorded_bags, tmp_path
     bag = recorded_bags['mcap'][0]
     episodes = trajectories_from_bag(bag, model.metadata_['task_spec'])
     ref = offline_rows(model, episodes)
+    n_steps = sum(len(e.states) for e in episodes)
     env = ros_env(tmp_path)
     # reliable inputs: on this shared 2-core machine a descheduled node could otherwise drop
     # best-effort input under load, and this test is about equality, not loss
     est = start_estimator(env, f'model_file:={trained_model["path"]}', 'diagnostics_period:=0.5',
                           'input_reliability:=reliable')
     try:
-        outs = feed(tmp_path, env, [bag], expect=len(ref))
+        outs = feed(tmp_path, env, [bag], expect=n_steps)
         alive = est.poll() is None
     finally:
         rc, _, err = stop(est)
     assert alive and rc == 0, err
-    got = np.array([m['data'] for m in outs['phase']])
+    phase = outs['phase']
+    assert len(phase) == n_steps, (len(phase), n_steps, err)       # one per step, incl. step 0
+    got = posteriors(outs)
     assert got.shape == ref.shape, (got.shape, ref.shape, err)
     np.testing.assert_allclose(got, ref, rtol=1e-9, atol=1e-12)
-    assert all(m['dims'] == [['phase', 2]] for m in outs['phase'])
-    # stamps: the header stamp of step k+1 for posterior row k (step 0 has no posterior)
-    stamps = np.concatenate([e.stamps[1:] for e in episodes])
-    np.testing.assert_array_equal([m['stamp'] for m in outs['phase/stamped']], stamps)
-    assert outs['phase/stamped'][0]['name'] == ['slow', 'fast']
-    assert [m['data'] for m in outs['phase/most_likely']] == list(ref.argmax(1))
-    n_steps = sum(len(e.states) for e in episodes)
-    assert len(outs['predicted_state']) == n_steps
-    cov = outs['predicted_state/covariance'][0]
-    assert cov['dims'] == [['state', 2], ['state', 2]] and len(cov['data']) == 4
+    # every step is stamped with the header stamp of its trigger; step 0 has no posterior
+    np.testing.assert_array_equal([m['stamp'] for m in phase],
+                                  np.concatenate([e.stamps for e in episodes]))
+    assert [(m['episode'], m['step']) for m in phase] == [
+        (i + 1, k) for i, e in enumerate(episodes) for k in range(len(e.states))]
+    assert all(m['posterior'] == [] and m['most_likely'] == -1 for m in phase if m['step'] == 0)
+    assert [m['most_likely'] for m in phase if m['step'] > 0] == list(ref.argmax(1))
+    assert all(m['phase_names'] == ['slow', 'fast'] and m['frame_id'] == 'tiny' for m in phase)
+    assert all(abs(sum(m['prior']) - 1) < 1e-9 and math.isfinite(m['log_likelihood'])
+               for m in phase)
+    # phase/change: the first transition of every episode, then each change of the argmax
+    changes, k = [], 0
+    for e in episodes:
+        ml = ref[k:k + len(e.actions)].argmax(1)
+        k += len(e.actions)
+        prev = -1
+        for i, cur in enumerate(ml):
+            if cur != prev:
+                changes.append((prev, int(cur), i + 1))
+                prev = cur
+    assert [(c['previous'], c['current'], c['step']) for c in outs['phase/change']] == changes
+    assert outs['phase/change'][0]['previous_name'] == ''
+    assert outs['phase/change'][0]['current_name'] in ('slow', 'fast')
+    pred = outs['predicted_state']
+    assert len(pred) == n_steps and pred[0]['state_names'] == ['x', 'y']
+    assert len(pred[0]['mean']) == 2 and len(pred[0]['covariance']) == 4
+    assert [m['stamp'] for m in pred] == [m['stamp'] for m in phase]
     d = last_diag(outs)
     v = d['values']
+    assert d['name'] == '/estimator: phase estimation' and d['hardware_id'] == ''
+    assert outs['diagnostics'][-1]['stamp'] > 0
     assert int(v['steps']) == n_steps and int(v['episodes']) == len(episodes)
     assert v['skipped_total'] == '0' and d['level'] == 0, d
     assert math.isfinite(float(v['log_likelihood_mean'])) and 'latency_us_p99' in v
@@ -121,17 +150,19 @@ def test_bad_input_is_counted_and_skipped(trained_model, tmp_path):
     est = start_estimator(env, f'model_file:={trained_model["path"]}', 'diagnostics_period:=0.3',
                           'use_sim_time:=true', 'input_reliability:=reliable')     # stamps come from headers: no /clock needed
     try:
-        outs = feed(tmp_path, env, [bag], expect=len(ref))
+        outs = feed(tmp_path, env, [bag], expect=sum(len(e.states) for e in episodes))
         wait_for(lambda: False, timeout=0.4)
         alive = est.poll() is None
     finally:
         rc, _, err = stop(est)
     assert alive and rc == 0, err
-    got = np.array([m['data'] for m in outs['phase']])
+    got = posteriors(outs)
     assert np.all(np.isfinite(got))
     np.testing.assert_allclose(got, ref, rtol=1e-9, atol=1e-12)
-    for m in outs['predicted_state'] + outs['predicted_state/covariance']:
-        assert all(math.isfinite(x) for x in m['data'])
+    for m in outs['predicted_state']:
+        assert all(math.isfinite(x) for x in m['mean'] + m['covariance'])
+    for m in outs['phase']:
+        assert all(math.isfinite(x) for x in m['posterior'] + m['prior'])
     v = last_diag(outs)['values']
     assert v['skipped_non_finite'] == '2'          # NaN pose, inf command
     assert v['skipped_missing_joint'] == '1' and v['skipped_missing_joint:command'] == '1'
@@ -167,8 +198,21 @@ def test_startup_errors_are_one_line(tmp_path, trained_model):
                  '2 state / 1 action dimensions but the task spec'),
         'badparam': ([f'model_file:={trained_model["path"]}', 'executor:=fancy'],
                      'executor'),
+        # issue 8: a directory, a zero period, phase names of the wrong length
+        'directory': ([f'model_file:={tmp_path}'], f'model file {tmp_path}: is a directory'),
+        'period0': ([f'model_file:={trained_model["path"]}', 'diagnostics_period:=0.0'],
+                    'parameter diagnostics_period: must be > 0, not 0.0'),
+        'names': ([f'model_file:={trained_model["path"]}', 'phase_names:=[a,b,c]'],
+                  'parameter phase_names: 3 names (a, b, c) for a model of 2 phases'),
     }
     procs = {k: start_estimator(env, *v[0]) for k, v in cases.items()}
+    # a message package missing at start-up: a star_ros_interfaces without messages shadows it
+    shadow = tmp_path / 'shadow' / 'star_ros_interfaces'
+    shadow.mkdir(parents=True)
+    (shadow / '__init__.py').write_text('')
+    env_missing = dict(env, PYTHONPATH=f'{shadow.parent}:{env["PYTHONPATH"]}')
+    procs['nopkg'] = start_estimator(env_missing, f'model_file:={trained_model["path"]}')
+    cases['nopkg'] = (None, 'message package star_ros_interfaces is not installed')
     for k, p in procs.items():
         try:
             out, err = p.communicate(timeout=15)
@@ -181,29 +225,35 @@ def test_startup_errors_are_one_line(tmp_path, trained_model):
 
 
 SETTER = textwrap.dedent('''
-    import sys, time, json, rclpy
+    import sys, json, rclpy
     from rclpy.node import Node
+    from rclpy.parameter import Parameter
     from rcl_interfaces.srv import SetParameters
-    from rcl_interfaces.msg import Parameter, ParameterValue, ParameterType
     from std_srvs.srv import Trigger
     rclpy.init()
     n = Node('setter')
-    out = {}
+    out = []
     def call(cli, req):
         assert cli.wait_for_service(timeout_sec=10)
         f = cli.call_async(req)
         rclpy.spin_until_future_complete(n, f, timeout_sec=10)
         return f.result()
     sp = n.create_client(SetParameters, '/estimator/set_parameters')
-    for value in sys.argv[1:]:
-        req = SetParameters.Request(parameters=[Parameter(name='model_file', value=ParameterValue(
-            type=ParameterType.PARAMETER_STRING, string_value=value))])
+    for name, value in json.loads(sys.argv[1]):     # one set_parameters call each
+        req = SetParameters.Request(parameters=[Parameter(name, value=value).to_parameter_msg()])
         r = call(sp, req).results[0]
-        out[value] = [r.successful, r.reason]
+        out.append([name, r.successful, r.reason])
     r = call(n.create_client(Trigger, '/estimator/reset'), Trigger.Request())
-    out['reset'] = [r.success, r.message]
+    out.append(['reset', r.success, r.message])
     print(json.dumps(out))
 ''')
+
+
+def set_parameters(env, changes):
+    p = subprocess.run([PY, '-c', SETTER, json.dumps(changes)], env=env, capture_output=True,
+                       text=True, timeout=40)
+    assert p.returncode == 0, p.stderr
+    return json.loads(p.stdout.strip().splitlines()[-1])
 
 
 def test_runtime_reload_and_reset(trained_model, tiny_data, tmp_path):
@@ -216,22 +266,29 @@ def test_runtime_reload_and_reset(trained_model, tiny_data, tmp_path):
                           'executor:=single_threaded',
                           params_file=REPO / 'config' / 'estimator.yaml')
     try:
-        p = subprocess.run([PY, '-c', SETTER, str(tmp_path / 'none.npz'), str(other)], env=env,
-                           capture_output=True, text=True, timeout=40)
-        assert p.returncode == 0, p.stderr
-        res = json.loads(p.stdout.strip().splitlines()[-1])
-        outs = feed(tmp_path, env, [tiny_data['bag']], outputs='phase/stamped,diagnostics')
+        res = set_parameters(env, [['model_file', str(tmp_path / 'none.npz')],
+                                   ['model_file', str(tmp_path)],
+                                   ['model_file', str(other)],
+                                   ['phase_names', ['p', 'q', 'r']],     # K is 2: refused
+                                   ['phase_names', ['push', 'slide']]])
+        outs = feed(tmp_path, env, [tiny_data['bag']], outputs='phase,phase/change,diagnostics')
         alive = est.poll() is None
     finally:
         rc, _, err = stop(est)
     assert alive and rc == 0, err
-    assert res[str(tmp_path / 'none.npz')][0] is False
-    assert 'no such file' in res[str(tmp_path / 'none.npz')][1]
-    assert res[str(other)] == [True, '']
-    assert res['reset'][0] is True
-    assert outs['phase/stamped'][0]['name'] == ['a', 'b']       # the reloaded model's names
+    missing, directory, reload, wrong, names, reset = res
+    assert missing[1] is False and 'none.npz: no such file' in missing[2]
+    assert directory[1] is False and f'{tmp_path}: is a directory' in directory[2]
+    assert reload[1:] == [True, '']
+    assert wrong[1] is False
+    assert wrong[2] == 'parameter phase_names: 3 names (p, q, r) for a model of 2 phases'
+    assert names[1:] == [True, '']
+    assert reset[1] is True
+    assert outs['phase'][0]['phase_names'] == ['push', 'slide']       # the names set last
+    assert {c['current_name'] for c in outs['phase/change']} <= {'push', 'slide'}
     v = last_diag(outs)['values']
-    assert v['reloads'] == '1' and v['model_file'] == str(other)
+    assert v['reloads'] == '2' and v['model_file'] == str(other)
+    assert v['phase_names'] == 'push,slide'
 
 
 def test_config_files_match_the_parameter_tables():
@@ -255,41 +312,49 @@ def test_config_files_match_the_parameter_tables():
 def test_help_without_ros():
     p = subprocess.run([PY, '-m', 'star_ros.nodes.estimator', '--help'], capture_output=True,
                        text=True, timeout=30)
-    assert p.returncode == 0 and 'model_file' in p.stdout and 'phase/most_likely' in p.stdout
+    assert p.returncode == 0 and 'model_file' in p.stdout and 'phase/change' in p.stdout
+    assert 'star_ros_interfaces/PhaseEstimate' in p.stdout
 
 
 @pytest.mark.filterwarnings('ignore::DeprecationWarning')   # lark, imported by rclpy
-def test_packed_outputs_are_what_rclpy_serializes():
-    """The per-step splice into pre-serialized CDR gives rclpy's own message back."""
-    import array
+def test_packed_outputs_are_what_rclpy_serializes(tiny_model):
+    """The per-step writes into pre-serialized CDR give rclpy's own messages back."""
     from rclpy.serialization import deserialize_message
-    from sensor_msgs.msg import JointState
-    from std_msgs.msg import Float64MultiArray, MultiArrayDimension
-    from star_ros.nodes.estimator import PackedOutput
+    from star_ros_interfaces.msg import PhaseEstimate, StatePrediction
+    from star_ros.model import filter_init, filter_step, load_model
+    from star_ros.nodes.estimator_outputs import EstimateOutputs
 
     class Pub:
-        topic_name = '/test'
-
         def __init__(self):
             self.sent = []
 
         def publish(self, m):
             self.sent.append(m)
 
-    phase = Float64MultiArray()
-    phase.layout.dim = [MultiArrayDimension(label='phase', size=3, stride=3)]
-    stamped = JointState()
-    stamped.name = ['free', 'stiction', 'sliding']
-    values = np.array([0.25, 1e-300, 0.75])
-    got = {}
-    for msg, field, stamp in ((phase, 'data', False), (stamped, 'position', True)):
-        out = PackedOutput(Pub(), msg, field, 3, stamped=stamp)
-        assert out._pieces is not None               # the splice, not the fallback, is used
-        out.publish(values.tobytes(), 1_234_000_000_567)
-        got[field] = m = deserialize_message(out.pub.sent[-1], type(msg))
-        assert getattr(m, field) == array.array('d', values.tolist())
-        with pytest.raises(ValueError):
-            out.publish(values[:2].tobytes())
-    assert got['data'].layout == phase.layout
-    assert list(got['position'].name) == stamped.name
-    assert (got['position'].header.stamp.sec, got['position'].header.stamp.nanosec) == (1234, 567)
+    params = load_model(tiny_model).params_
+    pubs = Pub(), Pub(), Pub()
+    out = EstimateOutputs(*pubs, ['slow', 'fast'], ['x', 'y'], 'tiny', covariance=True)
+    assert out.packed                                  # the fast path, not the fallback
+    fs, rng = filter_init(params), np.random.default_rng(1)
+    for k in range(4):
+        res = filter_step(params, fs, rng.normal(size=2), rng.normal(size=1))
+        fs = res.state
+        ml = -1 if res.phase_posterior is None else int(res.phase_posterior.argmax())
+        stamp = 1_234_000_000_567 + k
+        out.publish_estimate(stamp, res, ml, 3, k)
+        out.publish_prediction(stamp, res.predicted_mean, res.predicted_cov, 3, k)
+        m = deserialize_message(pubs[0].sent[-1], PhaseEstimate)
+        assert (m.header.stamp.sec, m.header.stamp.nanosec) == (1234, 567 + k)
+        assert m.header.frame_id == 'tiny' and list(m.phase_names) == ['slow', 'fast']
+        assert list(m.posterior) == ([] if k == 0 else res.phase_posterior.tolist())
+        assert list(m.prior) == res.phase_prior.tolist() and m.most_likely == ml
+        assert m.switch_probability == res.switch_probability
+        assert m.log_likelihood == res.log_likelihood and (m.episode, m.step) == (3, k)
+        p = deserialize_message(pubs[1].sent[-1], StatePrediction)
+        assert list(p.mean) == res.predicted_mean.tolist()
+        assert list(p.covariance) == res.predicted_cov.ravel().tolist()
+        assert list(p.state_names) == ['x', 'y'] and (p.episode, p.step) == (3, k)
+    assert all(isinstance(b, bytes) for b in pubs[0].sent + pubs[1].sent)
+    no_cov = EstimateOutputs(*pubs, ['slow', 'fast'], ['x', 'y'], 'tiny', covariance=False)
+    no_cov.publish_prediction(5, res.predicted_mean, None, 1, 1)
+    assert list(deserialize_message(pubs[1].sent[-1], StatePrediction).covariance) == []

@@ -5,7 +5,7 @@ them in rclpy (type, default, description, read-only), prints ``--help``, writes
 ``config/<node>.yaml`` (``--write-config``) and the reference tables of ``README.md``
 (``--markdown``), and a test checks that the committed files match it.
 
-The spin loop (:func:`run_node`) installs its own SIGINT/SIGTERM handlers, drives the executor
+The spin loop (:func:`run_node`) installs its own SIGINT/SIGTERM/SIGHUP handlers, drives the executor
 with ``spin_once`` in the main thread (the only way rclpy's EventsExecutor dispatches), drains
 what is already queued after a signal, then calls the node's ``close()`` (bags are closed,
 nothing received is lost) and shuts rclpy down.  Start-up errors (:class:`StartupError`) print
@@ -22,7 +22,8 @@ import time
 from dataclasses import dataclass
 from typing import Any, Callable, Sequence
 
-__all__ = ['Param', 'StartupError', 'declare_parameters', 'default_phase_names', 'import_msg',
+__all__ = ['Param', 'StartupError', 'checked_phase_names', 'declare_parameters',
+           'default_phase_names', 'import_msg',
            'input_qos', 'one_line', 'output_qos', 'render_markdown', 'render_yaml', 'run_node',
            'split_ros_args', 'wants_help']
 
@@ -37,10 +38,25 @@ def one_line(exc) -> str:
 
 
 def default_phase_names(n_phases: int, *candidates) -> list[str]:
-    """The first non-empty list of candidates if it names all ``n_phases`` phases, else
-    ``phase_0 .. phase_<K-1>``."""
-    names = next((list(c) for c in candidates if c), [])
-    return names if len(names) == n_phases else [f'phase_{i}' for i in range(n_phases)]
+    """The first candidate list that names all ``n_phases`` phases, else
+    ``phase_0 .. phase_<K-1>`` (a candidate of the wrong length is passed over, not taken
+    as a reason to drop the others)."""
+    for c in candidates:
+        if c and len(c) == n_phases:
+            return [str(v) for v in c]
+    return [f'phase_{i}' for i in range(n_phases)]
+
+
+def checked_phase_names(n_phases: int, param, *fallbacks) -> list[str]:
+    """``param`` (the node's ``phase_names`` parameter) if set, which must name exactly
+    ``n_phases`` phases (StartupError otherwise), else :func:`default_phase_names` of the
+    fallbacks (model metadata, task spec)."""
+    if param:
+        if len(param) != n_phases:
+            raise StartupError(f'parameter phase_names: {len(param)} names '
+                               f'({", ".join(map(str, param))}) for a model of {n_phases} phases')
+        return [str(v) for v in param]
+    return default_phase_names(n_phases, *fallbacks)
 
 
 @dataclass(frozen=True)
@@ -52,6 +68,7 @@ class Param:
     units: str = ''
     read_only: bool = True    # False: may be changed at runtime (ros2 param set)
     choices: tuple = ()
+    positive: bool = False    # numbers: > 0 (else >= 0)
 
 
 _PTYPE = {'string': 4, 'int': 2, 'double': 3, 'bool': 1, 'string_array': 9,
@@ -180,18 +197,31 @@ def declare_parameters(node, table: Sequence[Param]) -> dict:
 def check_value(p: Param, v) -> str | None:
     if p.choices and v not in p.choices:
         return f'parameter {p.name}: {v!r} is not one of {", ".join(map(str, p.choices))}'
-    if p.type in ('int', 'double') and isinstance(v, (int, float)) and v < 0:
-        return f'parameter {p.name}: must be >= 0, not {v}'
+    if p.type in ('int', 'double') and isinstance(v, (int, float)):
+        if p.positive and not v > 0:
+            return f'parameter {p.name}: must be > 0, not {v}'
+        if v < 0:
+            return f'parameter {p.name}: must be >= 0, not {v}'
     return None
 
 
 def import_msg(msgtype: str):
-    """The rclpy class of ``pkg/msg/Type``."""
+    """The rclpy class of ``pkg/msg/Type``; StartupError naming what is missing."""
     try:
         pkg, kind, name = msgtype.split('/')
-        return getattr(importlib.import_module(f'{pkg}.{kind}'), name)
-    except (ValueError, ImportError, AttributeError) as exc:
-        raise StartupError(f'message type {msgtype} is not available ({exc})') from exc
+    except ValueError:
+        raise StartupError(f'message type {msgtype!r} is not of the form package/msg/Type') \
+            from None
+    try:
+        module = importlib.import_module(f'{pkg}.{kind}')
+    except ImportError as exc:
+        raise StartupError(f'message package {pkg} is not installed (needed for {msgtype}; '
+                           f'{one_line(exc)})') from None
+    try:
+        return getattr(module, name)
+    except AttributeError:
+        raise StartupError(f'message type {msgtype}: package {pkg} has no {kind} {name}') \
+            from None
 
 
 def input_qos(depth: int, reliability: str = 'best_effort'):
@@ -225,9 +255,12 @@ def _ensure_log_dir() -> None:
     os.environ['ROS_LOG_DIR'] = tempfile.mkdtemp(prefix='star_ros_log_')
 
 
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+
+
 def run_node(name: str, make_node: Callable[[], Any], argv: Sequence[str] | None = None,
              executor: str | Callable[[Any], str] = 'events') -> int:
-    """rclpy.init, build the node, spin until SIGINT/SIGTERM, drain, close, shut down.
+    """rclpy.init, build the node, spin until SIGINT/SIGTERM/SIGHUP, drain, close, shut down.
 
     ``make_node()`` may raise :class:`StartupError` (one-line reason, exit 2).  ``executor``
     is 'events' (rclpy.experimental.EventsExecutor, the cheapest) or 'single_threaded', or a
@@ -244,7 +277,8 @@ def run_node(name: str, make_node: Callable[[], Any], argv: Sequence[str] | None
     def on_signal(signum, _frame):
         stop['sig'] = signum
 
-    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    # SIGHUP (the terminal closed) ends the node like SIGTERM: drained, closed, complete
+    old = {s: signal.signal(s, on_signal) for s in STOP_SIGNALS}
     try:
         rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
     except Exception as exc:

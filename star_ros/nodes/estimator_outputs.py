@@ -1,0 +1,207 @@
+"""The estimator's typed outputs, pre-serialized: ``phase`` (star_ros_interfaces/PhaseEstimate),
+``predicted_state`` (StatePrediction) and ``phase/change`` (PhaseChange).
+
+At 1 kHz, converting a Python message to C and serializing it costs more than the filter step.
+:class:`CdrTemplate` serializes a message once with probe values in its per-step fields, finds
+where each probe landed in the CDR bytes, and per step writes the new values into that buffer
+in place (numpy views for the arrays, ``struct.pack_into`` for the scalars); the publisher gets
+the bytes, as a serialized message.  A round trip through rclpy's deserializer checks every
+template when it is built; should it not give the message back (an encoding this does not
+know), the message object itself is filled and published instead.
+"""
+from __future__ import annotations
+
+import math
+import struct
+
+import numpy as np
+
+_SCALAR = {'i32': struct.Struct('<i'), 'u64': struct.Struct('<Q'), 'f64': struct.Struct('<d')}
+_STAMP = struct.Struct('<iI')
+_NS = 1_000_000_000
+
+
+class CdrTemplate:
+    """One message type with fixed array lengths; ``slots`` are the per-step fields:
+    ``(field, kind[, length])`` with kind 'f64s' (float64 array of that length), 'i32', 'u64',
+    'f64'; ``header.stamp`` always is one."""
+
+    def __init__(self, msg, slots):
+        from rclpy.serialization import deserialize_message, serialize_message
+        self.msg, self.slots = msg, list(slots)
+        self._set_all(self._probes(0))
+        raw = bytes(serialize_message(msg))
+        offsets = _locate(raw, [_encode(kind, v) for (_, kind, *_), v in
+                                zip([('stamp', 'stamp')] + self.slots, self._probes(0))])
+        self.buf = bytearray(raw) if offsets is not None else None
+        if self.buf is not None:
+            self._stamp_at = offsets[0]
+            self.views, self._scalars = {}, {}
+            for (name, kind, *size), off in zip(self.slots, offsets[1:]):
+                if kind == 'f64s':
+                    self.views[name] = np.frombuffer(self.buf, dtype='<f8', count=size[0],
+                                                     offset=off)
+                else:
+                    self._scalars[name] = (_SCALAR[kind].pack_into, off)
+            # the check: other values written in place must deserialize to the same message
+            test = self._probes(1)
+            self._set_all(test)
+            self._write_all(test)
+            if deserialize_message(bytes(self.buf), type(msg)) != msg:
+                self.buf = None
+
+    # probe values: distinct per slot and per round, never produced by accident
+    def _probes(self, rnd: int):
+        out = [1_234_567_891_987_654_321 - rnd * 7_000_000_011]
+        for i, (_, kind, *size) in enumerate(self.slots):
+            if kind == 'f64s':
+                out.append(math.pi * (1 + rnd) + 1000.5 * i + np.arange(size[0]) * math.e)
+            elif kind == 'f64':
+                out.append(-math.pi * (i + 17.25) - rnd)
+            elif kind == 'i32':
+                out.append(0x5A5A_0000 + 131 * i - rnd)
+            else:
+                out.append(0x0123_4567_89AB_0000 + 257 * i + rnd)
+        return out
+
+    def _set_all(self, values):
+        st = self.msg.header.stamp
+        st.sec, st.nanosec = divmod(values[0], _NS)
+        for (name, kind, *_), v in zip(self.slots, values[1:]):
+            setattr(self.msg, name, v.tolist() if kind == 'f64s' else v)
+
+    def _write_all(self, values):
+        self.stamp(values[0])
+        for (name, kind, *_), v in zip(self.slots, values[1:]):
+            if kind == 'f64s':
+                self.views[name][:] = v
+            else:
+                self.scalar(name, v)
+
+    @property
+    def packed(self) -> bool:
+        """True: per-step values go into the pre-serialized bytes (the fast path)."""
+        return self.buf is not None
+
+    def stamp(self, ns: int) -> None:
+        _STAMP.pack_into(self.buf, self._stamp_at, *divmod(ns, _NS))
+
+    def scalar(self, name: str, value) -> None:
+        pack_into, off = self._scalars[name]
+        pack_into(self.buf, off, value)
+
+
+def _encode(kind, value) -> bytes:
+    if kind == 'stamp':
+        return _STAMP.pack(*divmod(value, _NS))
+    if kind == 'f64s':
+        return np.asarray(value, dtype='<f8').tobytes()
+    return _SCALAR[kind].pack(value)
+
+
+def _locate(raw: bytes, probes) -> list | None:
+    """Offsets of each probe in ``raw`` (each occurring exactly once), or None."""
+    offsets = []
+    for probe in probes:
+        i = raw.find(probe)
+        if i < 0 or raw.find(probe, i + 1) >= 0:
+            return None
+        offsets.append(i)
+    return offsets
+
+
+class EstimateOutputs:
+    """The per-step messages of one loaded model (K phases, n state dimensions)."""
+
+    def __init__(self, pub_phase, pub_pred, pub_change, phase_names, state_names, frame_id,
+                 covariance: bool):
+        from star_ros_interfaces.msg import PhaseChange, PhaseEstimate, StatePrediction
+        K, n = len(phase_names), len(state_names)
+        self.pub_phase, self.pub_pred, self.pub_change = pub_phase, pub_pred, pub_change
+        self.names = list(phase_names)
+        scalars = [('switch_probability', 'f64'), ('log_likelihood', 'f64'),
+                   ('episode', 'u64'), ('step', 'u64')]
+
+        def estimate(with_posterior):
+            m = PhaseEstimate()
+            m.header.frame_id = frame_id
+            m.phase_names = list(phase_names)
+            m.most_likely = -1
+            slots = ([('posterior', 'f64s', K), ('most_likely', 'i32')] if with_posterior
+                     else [])
+            return CdrTemplate(m, slots + [('prior', 'f64s', K)] + scalars)
+        # step 0 of an episode has no posterior (an empty array): a template of its own
+        self.first, self.estimate = estimate(False), estimate(True)
+        p = StatePrediction()
+        p.header.frame_id = frame_id
+        p.state_names = list(state_names)
+        self.prediction = CdrTemplate(p, [('mean', 'f64s', n)]
+                                      + ([('covariance', 'f64s', n * n)] if covariance else [])
+                                      + [('episode', 'u64'), ('step', 'u64')])
+        self.covariance = covariance
+        self.change = PhaseChange()
+        self.change.header.frame_id = frame_id
+
+    @property
+    def packed(self) -> bool:
+        return self.first.packed and self.estimate.packed and self.prediction.packed
+
+    def publish_estimate(self, stamp_ns, res, most_likely, episode, step) -> None:
+        """``res``: the FilterResult (checked finite by the caller); ``most_likely``: the
+        argmax of its posterior (-1 without one)."""
+        post = res.phase_posterior
+        t = self.first if post is None else self.estimate
+        if t.buf is None:
+            self._publish_object(t, stamp_ns, res, episode, step)
+            return
+        t.stamp(stamp_ns)
+        if post is not None:
+            t.views['posterior'][:] = post
+            t.scalar('most_likely', most_likely)
+        t.views['prior'][:] = res.phase_prior
+        t.scalar('switch_probability', float(res.switch_probability))
+        t.scalar('log_likelihood', float(res.log_likelihood))
+        t.scalar('episode', episode)
+        t.scalar('step', step)
+        self.pub_phase.publish(bytes(t.buf))
+
+    def _publish_object(self, t, stamp_ns, res, episode, step):
+        m = t.msg
+        m.header.stamp.sec, m.header.stamp.nanosec = divmod(stamp_ns, _NS)
+        if res.phase_posterior is not None:
+            m.posterior = res.phase_posterior.tolist()
+            m.most_likely = int(res.phase_posterior.argmax())
+        m.prior = res.phase_prior.tolist()
+        m.switch_probability = float(res.switch_probability)
+        m.log_likelihood = float(res.log_likelihood)
+        m.episode, m.step = episode, step
+        self.pub_phase.publish(m)
+
+    def publish_prediction(self, stamp_ns, mean, cov, episode, step) -> None:
+        """``cov``: (n, n) or None when covariance is off (checked finite by the caller)."""
+        t = self.prediction
+        if t.buf is None:
+            m = t.msg
+            m.header.stamp.sec, m.header.stamp.nanosec = divmod(stamp_ns, _NS)
+            m.mean = mean.tolist()
+            m.covariance = cov.ravel().tolist() if cov is not None else []
+            m.episode, m.step = episode, step
+            self.pub_pred.publish(m)
+            return
+        t.stamp(stamp_ns)
+        t.views['mean'][:] = mean
+        if cov is not None:
+            t.views['covariance'][:] = cov.ravel()
+        t.scalar('episode', episode)
+        t.scalar('step', step)
+        self.pub_pred.publish(bytes(t.buf))
+
+    def publish_change(self, stamp_ns, previous, current, probability, episode, step) -> None:
+        m = self.change
+        m.header.stamp.sec, m.header.stamp.nanosec = divmod(stamp_ns, _NS)
+        m.previous, m.current = previous, current
+        m.previous_name = self.names[previous] if previous >= 0 else ''
+        m.current_name = self.names[current]
+        m.probability = float(probability)
+        m.episode, m.step = episode, step
+        self.pub_change.publish(m)
