@@ -65,7 +65,7 @@ def test_bag_replay_equals_offline_filter(trained_model, recorded_bags, tmp_path
     env = ros_env(tmp_path)
     # reliable inputs: on this shared 2-core machine a descheduled node could otherwise drop
     # best-effort input under load, and this test is about equality, not loss
-    est = start_estimator(env, f'model_file:={trained_model["path"]}', 'diagnostics_period:=0.5',
+    est = start_estimator(env, f'model_file:={trained_model["path"]}', 'diagnostics_period:=1.0',
                           'input_reliability:=reliable')
     try:
         outs = feed(tmp_path, env, [bag], expect=n_steps)
