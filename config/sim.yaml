@@ -27,6 +27,8 @@
     command_timeout: 2.0
     # Publish the ground-truth phase on `true_phase`. (bool; read-only)
     publish_true_phase: true
+    # Publish the sim time on /clock (absolute, whatever the namespace); false for all but one of several simulators in one graph (e.g. two arms under /left and /right). (bool; read-only)
+    publish_clock: true
     # History depth of the publishers and the command subscription. (int; read-only)
     qos_depth: 50
     # Before the first step, wait until each topic of wait_topics has at least this many matched subscriptions (0: start at once; messages published before a subscriber matched are lost to it). (int; read-only)

@@ -98,3 +98,22 @@ def tiny_model(tiny_data, tmp_path_factory):
     save_model(path, model, metadata={'task_spec': spec.to_dict(),
                                       'phase_names': ['slow', 'fast']})
     return path
+
+
+@pytest.fixture(scope='session')
+def push_model(tmp_path_factory):
+    """A quick STAR model of the shipped push spec (3 simulated episodes, 10 EM iterations):
+    good enough to run the estimator on the simulator's topics, not to segment well."""
+    from star_ros.assembler import trajectories_from_bags
+    from star_ros.model import StarModel, save_model
+    from star_ros.sim.dataset import write_dataset
+    from star_ros.taskspec import load_task_spec
+    d = tmp_path_factory.mktemp('push_model')
+    bags = write_dataset(d / 'bags', 'push', 3, seed=1, workers=1)
+    spec = load_task_spec('push')
+    eps = trajectories_from_bags(bags, spec)
+    model = StarModel(n_phases=3, dynamics='b_only', features=spec.feature_spec(),
+                      random_state=0, max_iter=10).fit([(e.states, e.actions) for e in eps])
+    path = d / 'push.npz'
+    save_model(path, model, metadata={'task_spec': spec.to_dict()})
+    return path

@@ -44,6 +44,9 @@ PARAMS = [
     Param('command_timeout', 'double', 2.0,
           'External controller: wall time to wait for a command per step.', units='s'),
     Param('publish_true_phase', 'bool', True, 'Publish the ground-truth phase on `true_phase`.'),
+    Param('publish_clock', 'bool', True,
+          'Publish the sim time on /clock (absolute, whatever the namespace); false for all '
+          'but one of several simulators in one graph (e.g. two arms under /left and /right).'),
     Param('qos_depth', 'int', 50, 'History depth of the publishers and the command subscription.'),
     Param('wait_for_subscribers', 'int', 0,
           'Before the first step, wait until each topic of wait_topics has at least this many '
@@ -105,7 +108,11 @@ def make_node():
                     continue
                 if topic == 'true_phase' and not self.p['publish_true_phase']:
                     continue
-                self.pubs[topic] = self.create_publisher(import_msg(msgtype), topic, qos)
+                if topic == 'clock' and not self.p['publish_clock']:
+                    continue
+                # rclpy's time source listens on /clock: never namespaced
+                self.pubs[topic] = self.create_publisher(
+                    import_msg(msgtype), '/clock' if topic == 'clock' else topic, qos)
             self.last_command = None
             if self.external:
                 self.create_subscription(import_msg(TOPICS['command']), 'command',
@@ -166,7 +173,8 @@ def make_node():
         def _publish_state(self):
             """State s_k: the clock and the sensor topics; then wait for its action."""
             t = self.clock_ns
-            self.pubs['clock'].publish(self.f.clock(t))
+            if 'clock' in self.pubs:
+                self.pubs['clock'].publish(self.f.clock(t))
             self.obs = self.task.observe()
             for topic, msg in self.f.state_messages(t, self.obs):
                 self.pubs[topic].publish(msg)
