@@ -10,8 +10,8 @@ from ros_helpers import PY, ros_env, start, stop
 pytestmark = [pytest.mark.dds, pytest.mark.slow,
               pytest.mark.filterwarnings('ignore::DeprecationWarning')]
 
-ARMS = {'left': {'max_steps': 12, 'seed': 3, 'publish_clock': 'true'},
-        'right': {'max_steps': 18, 'seed': 4, 'publish_clock': 'false'}}
+ARMS = {'left': {'max_steps': 18, 'seed': 3, 'publish_clock': 'true'},
+        'right': {'max_steps': 12, 'seed': 4, 'publish_clock': 'false'}}
 
 
 def test_two_namespaced_arms_with_sim_time(push_model, tmp_path):
