@@ -218,10 +218,17 @@ def import_msg(msgtype: str):
         raise StartupError(f'message package {pkg} is not installed (needed for {msgtype}; '
                            f'{one_line(exc)})') from None
     try:
-        return getattr(module, name)
+        cls = getattr(module, name)
     except AttributeError:
         raise StartupError(f'message type {msgtype}: package {pkg} has no {kind} {name}') \
             from None
+    try:    # the C type support is loaded on first use: fail here, in one line, not there
+        cls.__class__.__import_type_support__()
+    except Exception as exc:
+        raise StartupError(f'message package {pkg} is not installed completely: its type '
+                           f'support does not load ({type(exc).__name__}: {one_line(exc)})') \
+            from None
+    return cls
 
 
 def input_qos(depth: int, reliability: str = 'best_effort'):
