@@ -2,8 +2,11 @@
 
 ``sim`` plays a held-out pushing episode, ``estimator`` runs the trained STAR model on the
 sim's topics, and ``recorder`` records the inputs, the ground truth and the estimator's
-``phase`` output to a bag.  Afterwards the bag is assembled exactly as the trainer does and
-the offline filter is run on that trajectory: the node's posteriors must be the same.
+``phase`` output (star_ros_interfaces/PhaseEstimate) to a bag.  Afterwards the bag is
+assembled exactly as the trainer does and the offline filter is run on that trajectory: the
+node's posteriors must be the same.  The nodes are those of ``launch/sim_demo.launch.py``
+(both take them from ``star_ros.nodes.graphs.sim_demo``); they are started with Popen here
+because ``launch`` is not on the package registry.
 """
 from __future__ import annotations
 
@@ -22,7 +25,6 @@ from star_ros.assembler import trajectories_from_bag
 
 from . import plots
 
-PHASE_TYPE = 'std_msgs/msg/Float64MultiArray'
 LIVE_SEED_OFFSET = 5000      # held-out: the training/test bags use other seeds
 
 
@@ -42,12 +44,10 @@ def ros_environment(domain_id: int | None = None) -> dict:
     return env
 
 
-def _node(module: str, params: dict, env: dict, log: Path) -> subprocess.Popen:
-    args = [sys.executable, '-m', f'star_ros.nodes.{module}', '--ros-args']
-    for key, value in params.items():
-        args += ['-p', f'{key}:={value}']
-    return subprocess.Popen(args, env=env, stdout=log.open('w'), stderr=subprocess.STDOUT,
-                            start_new_session=True)
+def _node(spec, env: dict, log: Path) -> subprocess.Popen:
+    """One node of ``star_ros.nodes.graphs`` as ``python -m`` (what ``ros2 run`` runs)."""
+    return subprocess.Popen(spec.command(sys.executable), env=env, stdout=log.open('w'),
+                            stderr=subprocess.STDOUT, start_new_session=True)
 
 
 def _stop(proc: subprocess.Popen, timeout: float = 10.0) -> int:
@@ -69,32 +69,29 @@ def run_live(out: Path, push: dict, cfg, progress) -> dict:
     logs = out / 'logs'
     logs.mkdir(parents=True, exist_ok=True)
     env = ros_environment()
-    config = Path(spec.source)
-    recorder = _node('recorder', {
-        'task_spec': config, 'output': bag,
-        'topics': f"['phase:{PHASE_TYPE}']"}, env, logs / 'recorder.log')
-    estimator = _node('estimator', {'model_file': model_file, 'use_sim_time': 'true'},
-                      env, logs / 'estimator.log')
-    sim = None
+    from star_ros.nodes.graphs import sim_demo
+    nodes = {n.executable: n for n in sim_demo(
+        str(model_file), task='push', seed=cfg.seed + LIVE_SEED_OFFSET, episodes=1,
+        real_time_factor=2.0, bag=str(bag), task_spec=str(Path(spec.source)))}
+    # estimator and recorder first: the sim holds its first step until both have matched its
+    # topics, so no message of the episode is lost to discovery
+    procs = {name: _node(nodes[name], env, logs / f'{name}.log')
+             for name in ('recorder', 'estimator')}
     try:
-        # The sim holds its first step until estimator and recorder have matched its topics,
-        # so no message of the episode is lost to discovery.
-        sim = _node('sim', {'task': 'push', 'episodes': 1, 'seed': cfg.seed + LIVE_SEED_OFFSET,
-                            'real_time_factor': 2.0, 'wait_for_subscribers': 2,
-                            'wait_timeout': 30.0}, env, logs / 'sim.log')
+        procs['sim'] = _node(nodes['sim'], env, logs / 'sim.log')
         progress.info('sim, estimator and recorder started; the simulator plays a held-out '
                       'episode once both subscribers have matched')
-        sim.wait(cfg.live_timeout)
-        for name, proc in (('estimator', estimator), ('recorder', recorder)):
-            if proc.poll() is not None:
+        procs['sim'].wait(cfg.live_timeout)
+        for name in ('estimator', 'recorder'):
+            if procs[name].poll() is not None:
                 raise RuntimeError(f'live demo: the {name} exited early (status '
-                                   f'{proc.returncode}); see {logs / (name + ".log")}')
+                                   f'{procs[name].returncode}); see {logs / (name + ".log")}')
         time.sleep(1.0)    # let the last outputs reach the recorder
     finally:
-        if sim is not None:
-            _stop(sim)
-        _stop(estimator)
-        rc = _stop(recorder)
+        for name in ('sim', 'estimator'):
+            if name in procs:
+                _stop(procs[name])
+        rc = _stop(procs['recorder'])
     if rc not in (0, None) or not (bag / 'metadata.yaml').exists():
         raise RuntimeError(f'live demo: the recorder did not close {bag} (exit {rc}); '
                            f'see {logs / "recorder.log"}')
@@ -102,8 +99,9 @@ def run_live(out: Path, push: dict, cfg, progress) -> dict:
     if len(episodes) != 1:
         raise RuntimeError(f'live demo: expected one episode in {bag}, found {len(episodes)}')
     episode = episodes[0]
-    online = np.array([np.asarray(m.msg.data, dtype=float)
-                       for m in bagio.read_messages(bag, topics=['phase'])])
+    # PhaseEstimate: step 0 of the episode carries no posterior (no transition seen yet)
+    online = np.array([np.asarray(m.msg.posterior, dtype=float)
+                       for m in bagio.read_messages(bag, topics=['phase']) if m.msg.step > 0])
     offline = star.filter((episode.states, episode.actions))
     n = min(len(online), len(offline))
     if n == 0:

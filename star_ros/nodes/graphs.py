@@ -38,7 +38,7 @@ def _arg(value) -> str:
     if isinstance(value, bool):
         return 'true' if value else 'false'
     if isinstance(value, (list, tuple)):
-        return '[' + ','.join(map(str, value)) + ']'
+        return '[' + ','.join(f"'{v}'" for v in value) + ']'     # YAML: quoted items
     return str(value)
 
 
