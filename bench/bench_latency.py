@@ -3,10 +3,10 @@
 Three processes on loopback: this driver publishes ``joint_states`` (sensor_msgs/JointState,
 header stamp = send time) at --rate Hz and subscribes to the node's outputs; the node under test
 is (a) ``star_ros estimator`` with a small STAR model whose task spec steps on every
-``joint_states`` message, or (b) a bare echo node (same executor, same QoS) that republishes
-every input on ``phase`` and ``phase/stamped`` without assembling or filtering.  Latency =
-receive time of ``phase/stamped`` minus the input's stamp (``phase`` is published just before it
-in the same callback; its order-matched latency is printed too).  Loss = inputs without output.
+``joint_states`` message, or (b) a bare echo node (same executor, same QoS) that answers every
+input with one ``phase`` message of the same type (star_ros_interfaces/PhaseEstimate, K = 3,
+pre-built, the input's stamp copied) without assembling or filtering.  Latency = receive time
+of ``phase`` minus its header stamp (= the input's stamp).  Loss = inputs without output.
 For the estimator the driver also reads ``latency_us_p50`` of its last ``diagnostics`` message
 (callback entry to last publish inside the node), which the machine's load moves less.
 
@@ -64,33 +64,26 @@ def make_model(path: Path) -> None:
 
 
 def echo_main(executor: str) -> int:
-    """The bare echo node: joint_states -> phase (Float64MultiArray) + phase/stamped."""
-    import array
+    """The bare echo node: joint_states -> phase (one PhaseEstimate per input, stamp copied)."""
     import rclpy
     from rclpy.node import Node
     from rclpy.signals import SignalHandlerOptions
     from sensor_msgs.msg import JointState
-    from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+    from star_ros_interfaces.msg import PhaseEstimate
     from star_ros.nodes._common import input_qos, output_qos
     stop = []
     signal.signal(signal.SIGINT, lambda *a: stop.append(1))
     signal.signal(signal.SIGTERM, lambda *a: stop.append(1))
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
     node = Node('echo')
-    pub = node.create_publisher(Float64MultiArray, 'phase', output_qos(10))
-    pub_st = node.create_publisher(JointState, 'phase/stamped', output_qos(10))
-    m = Float64MultiArray()
-    m.layout.dim = [MultiArrayDimension(label='phase', size=3, stride=3)]
-    st = JointState()
-    st.name = ['a', 'b', 'c']
-    data = array.array('d', [0.2, 0.3, 0.5])
+    pub = node.create_publisher(PhaseEstimate, 'phase', output_qos(10))
+    m = PhaseEstimate(phase_names=['a', 'b', 'c'], posterior=[0.2, 0.3, 0.5],
+                      prior=[0.2, 0.3, 0.5], most_likely=2)
+    m.header.frame_id = 'bench'
 
     def cb(msg):
-        m.data = data
+        m.header.stamp = msg.header.stamp
         pub.publish(m)
-        st.header.stamp = msg.header.stamp
-        st.position = data
-        pub_st.publish(st)
     node.create_subscription(JointState, 'joint_states', cb, input_qos(100))
     if executor == 'events':
         from rclpy.experimental import EventsExecutor
@@ -107,35 +100,30 @@ def echo_main(executor: str) -> int:
 
 
 def drive(label: str, rate: float, seconds: float, warmup: int = 300):
-    """Publish joint_states at `rate`, collect phase/stamped and phase; return figures."""
+    """Publish joint_states at `rate`, collect phase; return figures."""
     from rclpy.node import Node
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from diagnostic_msgs.msg import DiagnosticArray
     from sensor_msgs.msg import JointState
-    from std_msgs.msg import Float64MultiArray
+    from star_ros_interfaces.msg import PhaseEstimate
     from rclpy.experimental import EventsExecutor
     node = Node(f'bench_driver_{label}')
     ex = EventsExecutor()
     ex.add_node(node)
     pub = node.create_publisher(JointState, 'joint_states',
                                 QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
-    rx_st, rx_ph = {}, []
+    rx = {}
 
-    def on_st(msg):
-        rx_st[msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec] = time.time_ns()
-
-    def on_ph(msg):
-        rx_ph.append(time.time_ns())
+    def on_phase(msg):
+        rx[msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec] = time.time_ns()
     diag = {}
 
     def on_diag(msg):
         diag.update((kv.key, kv.value) for kv in msg.status[0].values)
-    node.create_subscription(JointState, 'phase/stamped', on_st, QoSProfile(depth=10000))
-    node.create_subscription(Float64MultiArray, 'phase', on_ph, QoSProfile(depth=10000))
-    node.create_subscription(DiagnosticArray, 'diagnostics', on_diag, QoSProfile(depth=10))
+    node.create_subscription(PhaseEstimate, 'phase', on_phase, QoSProfile(depth=10000))
+    node.create_subscription(DiagnosticArray, '/diagnostics', on_diag, QoSProfile(depth=10))
     end = time.monotonic() + 20
     while time.monotonic() < end and not (pub.get_subscription_count() > 0 and
-                                          node.count_publishers('phase/stamped') > 0 and
                                           node.count_publishers('phase') > 0):
         ex.spin_once(timeout_sec=0.05)
     t_end = time.monotonic() + 0.5
@@ -172,21 +160,13 @@ def drive(label: str, rate: float, seconds: float, warmup: int = 300):
     node.destroy_node()
     in_node = float(diag.get('latency_us_p50', 'nan'))   # the last 2000 steps: no warm-up
     meas = sent[warmup:]
-    lat = np.array([rx_st[s] - s for s in meas if s in rx_st]) / 1e3
+    lat = np.array([rx[s] - s for s in meas if s in rx]) / 1e3
     lost = len(meas) - lat.size
-    # `phase`: the estimator publishes no posterior for the very first step of an episode
-    offset = len(rx_ph) - len(sent)
-    ph = None
-    if -1 <= offset <= 0 and lost == 0:
-        k0 = -offset
-        ph = np.array([rx_ph[i - k0] - sent[i] for i in range(warmup, len(sent))]) / 1e3
     return {'label': label, 'sent': len(meas), 'lost': lost, 'send_rate': n / t_send,
             'late_sends': late,
             'p50': float(np.percentile(lat, 50)) if lat.size else float('nan'),
             'p99': float(np.percentile(lat, 99)) if lat.size else float('nan'),
             'max': float(lat.max()) if lat.size else float('nan'),
-            'phase_p50': float(np.percentile(ph, 50)) if ph is not None else float('nan'),
-            'phase_p99': float(np.percentile(ph, 99)) if ph is not None else float('nan'),
             'in_node': in_node}
 
 
@@ -245,12 +225,12 @@ def main() -> int:
           f'{args.seconds:.0f} s per node over DDS (executor {args.executor}, '
           f'{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f}):')
     head = (f'{"node":>10} {"round":>5} {"sent":>6} {"lost":>5} {"p50 us":>8} {"p99 us":>8} '
-            f'{"max us":>8} {"phase p50":>9} {"phase p99":>9} {"node CPU":>8} {"late tx":>7} '
+            f'{"max us":>8} {"node CPU":>8} {"late tx":>7} '
             f'{"in-node p50":>11}')
     print(head)
     for r in results:
         print(f'{r["label"]:>10} {r["round"]:>5} {r["sent"]:>6} {r["lost"]:>5} {r["p50"]:>8.0f} '
-              f'{r["p99"]:>8.0f} {r["max"]:>8.0f} {r["phase_p50"]:>9.0f} {r["phase_p99"]:>9.0f} '
+              f'{r["p99"]:>8.0f} {r["max"]:>8.0f} '
               f'{r["cpu"]:>7.0%} {r["late_sends"]:>7} {r["in_node"]:>11.0f}')
     summary = {}
     for label in nodes:
@@ -266,7 +246,7 @@ def main() -> int:
                  if label == 'estimator' else ''))
     e, x = summary['echo'], summary['estimator']
     print(f'estimator/echo: p50 {x["p50"] / e["p50"]:.2f}x, p99 {x["p99"] / e["p99"]:.2f}x '
-          f'(target <= 1.2x); estimator loss {x["lost"]} (target 0)')
+          f'(target <= 1.1x); estimator loss {x["lost"]} (target 0)')
     return 0
 
 

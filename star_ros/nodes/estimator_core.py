@@ -12,6 +12,8 @@ from typing import Any
 
 import numpy as np
 
+from star_ros.model import filter_init, filter_step
+
 from ._common import StartupError, checked_phase_names, declare_parameters, import_msg, one_line
 from .estimator_diag import DiagnosticsState, assembler_counts, latency_values
 
@@ -42,7 +44,7 @@ def load_for_estimation(model_file: str, task_spec: str = '', phase_names=()) ->
         raise StartupError(f'model file {model_file}: is a directory')
     if not os.path.isfile(model_file):
         raise StartupError(f'model file {model_file}: no such file')
-    from star_ros.model import ModelFileError, filter_init, filter_step, load_model
+    from star_ros.model import ModelFileError, load_model
     try:
         model = load_model(model_file)
     except ModelFileError as exc:  # its message is '<path>: <reason>'
@@ -190,7 +192,6 @@ class EstimatorCore:
 
     # -- per step ------------------------------------------------------------------------
     def _step(self, step, t0):
-        from star_ros.model import filter_init, filter_step
         params = self.lm.params
         fs = self.fs
         if fs is None or step.new_episode:

@@ -37,12 +37,23 @@ class CdrTemplate:
         if self.buf is not None:
             self._stamp_at = offsets[0]
             self.views, self._scalars = {}, {}
+            fmt, pos, first = '<', None, None
             for (name, kind, *size), off in zip(self.slots, offsets[1:]):
                 if kind == 'f64s':
                     self.views[name] = np.frombuffer(self.buf, dtype='<f8', count=size[0],
                                                      offset=off)
+                    continue
+                self._scalars[name] = (_SCALAR[kind].pack_into, off)
+                # all scalars in one pack_into when they follow each other (padding between)
+                if first is None:
+                    first, pos = off, off
+                if fmt is not None and off >= pos:
+                    fmt += 'x' * (off - pos) + _SCALAR[kind].format[1:]
+                    pos = off + _SCALAR[kind].size
                 else:
-                    self._scalars[name] = (_SCALAR[kind].pack_into, off)
+                    fmt = None
+            self._pack_scalars = (struct.Struct(fmt).pack_into, first) \
+                if fmt is not None and first is not None else None
             # the check: other values written in place must deserialize to the same message
             test = self._probes(1)
             self._set_all(test)
@@ -89,6 +100,15 @@ class CdrTemplate:
     def scalar(self, name: str, value) -> None:
         pack_into, off = self._scalars[name]
         pack_into(self.buf, off, value)
+
+    def scalars(self, *values) -> None:
+        """Every scalar slot, in slot order."""
+        if self._pack_scalars is not None:
+            pack_into, off = self._pack_scalars
+            pack_into(self.buf, off, *values)
+        else:
+            for name, v in zip(self._scalars, values):
+                self.scalar(name, v)
 
 
 def _encode(kind, value) -> bytes:
@@ -155,14 +175,12 @@ class EstimateOutputs:
             self._publish_object(t, stamp_ns, res, episode, step)
             return
         t.stamp(stamp_ns)
+        t.views['prior'][:] = res.phase_prior
         if post is not None:
             t.views['posterior'][:] = post
-            t.scalar('most_likely', most_likely)
-        t.views['prior'][:] = res.phase_prior
-        t.scalar('switch_probability', float(res.switch_probability))
-        t.scalar('log_likelihood', float(res.log_likelihood))
-        t.scalar('episode', episode)
-        t.scalar('step', step)
+            t.scalars(most_likely, res.switch_probability, res.log_likelihood, episode, step)
+        else:
+            t.scalars(res.switch_probability, res.log_likelihood, episode, step)
         self.pub_phase.publish(bytes(t.buf))
 
     def _publish_object(self, t, stamp_ns, res, episode, step):
@@ -192,8 +210,7 @@ class EstimateOutputs:
         t.views['mean'][:] = mean
         if cov is not None:
             t.views['covariance'][:] = cov.ravel()
-        t.scalar('episode', episode)
-        t.scalar('step', step)
+        t.scalars(episode, step)
         self.pub_pred.publish(bytes(t.buf))
 
     def publish_change(self, stamp_ns, previous, current, probability, episode, step) -> None:
