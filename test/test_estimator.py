@@ -309,9 +309,13 @@ def test_config_files_match_the_parameter_tables():
         'README.md: paste `python -m star_ros.nodes.sim --markdown`'
 
 
-def test_help_without_ros():
+def test_help_without_ros(tmp_path):
+    """--help answers without rclpy.init (which would create the ROS log directory)."""
+    import os
+    log = tmp_path / 'never'
     p = subprocess.run([PY, '-m', 'star_ros.nodes.estimator', '--help'], capture_output=True,
-                       text=True, timeout=30)
+                       text=True, timeout=30, env=dict(os.environ, ROS_LOG_DIR=str(log)))
+    assert not log.exists()
     assert p.returncode == 0 and 'model_file' in p.stdout and 'phase/change' in p.stdout
     assert 'star_ros_interfaces/PhaseEstimate' in p.stdout
 

@@ -28,7 +28,7 @@ def test_levels_follow_the_last_period():
     assert level == WARN and msg == ('3 steps missed in the last period (gaps in the trigger '
                                      'stamps); 2 messages/steps skipped in the last period')
     assert run(s, 6.0, 250, errors=1, missed=3, skipped=2)[0] == OK
-    assert run(s, 7.0, 260, non_finite=1)[:2] == (
+    assert run(s, 7.0, 260, errors=1, missed=3, skipped=2, non_finite=1)[:2] == (
         WARN, '1 non-finite outputs withheld in the last period')
 
 
