@@ -63,10 +63,11 @@ def test_bag_replay_equals_offline_filter(trained_model, recorded_bags, tmp_path
     ref = offline_rows(model, episodes)
     n_steps = sum(len(e.states) for e in episodes)
     env = ros_env(tmp_path)
-    # reliable inputs: on this shared 2-core machine a descheduled node could otherwise drop
-    # best-effort input under load, and this test is about equality, not loss
+    # reliable inputs with a deep queue: on this shared 2-core machine a descheduled node
+    # could otherwise drop input under load (best effort, or a full KEEP_LAST history), and
+    # this test is about equality, not loss
     est = start_estimator(env, f'model_file:={trained_model["path"]}', 'diagnostics_period:=1.0',
-                          'input_reliability:=reliable')
+                          'input_reliability:=reliable', 'input_qos_depth:=2000')
     try:
         outs = feed(tmp_path, env, [bag], expect=n_steps)
         alive = est.poll() is None
@@ -74,13 +75,14 @@ def test_bag_replay_equals_offline_filter(trained_model, recorded_bags, tmp_path
         rc, _, err = stop(est)
     assert alive and rc == 0, err
     phase = outs['phase']
-    assert len(phase) == n_steps, (len(phase), n_steps, err)       # one per step, incl. step 0
+    want = np.concatenate([e.stamps for e in episodes])
+    missing = sorted(set(want.tolist()) - {m['stamp'] for m in phase})
+    assert len(phase) == n_steps, (len(phase), n_steps, missing, last_diag(outs), err)
     got = posteriors(outs)
     assert got.shape == ref.shape, (got.shape, ref.shape, err)
     np.testing.assert_allclose(got, ref, rtol=1e-9, atol=1e-12)
     # every step is stamped with the header stamp of its trigger; step 0 has no posterior
-    np.testing.assert_array_equal([m['stamp'] for m in phase],
-                                  np.concatenate([e.stamps for e in episodes]))
+    np.testing.assert_array_equal([m['stamp'] for m in phase], want)
     assert [(m['episode'], m['step']) for m in phase] == [
         (i + 1, k) for i, e in enumerate(episodes) for k in range(len(e.states))]
     assert all(m['posterior'] == [] and m['most_likely'] == -1 for m in phase if m['step'] == 0)
@@ -147,8 +149,10 @@ def test_bad_input_is_counted_and_skipped(trained_model, tmp_path):
     episodes, asm = assemble_messages(msgs, TINY_SPEC)
     ref = offline_rows(model, episodes)
     env = ros_env(tmp_path)
+    # stamps come from headers: no /clock needed
     est = start_estimator(env, f'model_file:={trained_model["path"]}', 'diagnostics_period:=0.3',
-                          'use_sim_time:=true', 'input_reliability:=reliable')     # stamps come from headers: no /clock needed
+                          'use_sim_time:=true', 'input_reliability:=reliable',
+                          'input_qos_depth:=2000')
     try:
         outs = feed(tmp_path, env, [bag], expect=sum(len(e.states) for e in episodes))
         wait_for(lambda: False, timeout=0.4)

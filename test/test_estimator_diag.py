@@ -96,7 +96,7 @@ def test_missed_steps_are_counted_and_warned(tiny_model, tmp_path):
     env = ros_env(tmp_path)
     est = start([PY, '-m', 'star_ros.nodes.estimator', '--ros-args', '-p',
                  f'model_file:={tiny_model}', '-p', 'diagnostics_period:=0.2',
-                 '-p', 'input_reliability:=reliable'], env)
+                 '-p', 'input_reliability:=reliable', '-p', 'input_qos_depth:=2000'], env)
     try:
         outs = feed(tmp_path, env, [bag], outputs='phase,diagnostics', rate=10.0)
     finally:

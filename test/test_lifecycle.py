@@ -26,7 +26,8 @@ def test_lifecycle_transitions(tiny_model, tiny_data, tmp_path):
     env = ros_env(tmp_path)
     node = start([PY, '-m', 'star_ros.nodes.estimator_lifecycle', '--ros-args',
                   '-p', f'model_file:={tmp_path / "missing.npz"}',
-                  '-p', 'input_reliability:=reliable', '-p', 'diagnostics_period:=0.2'], env)
+                  '-p', 'input_reliability:=reliable', '-p', 'input_qos_depth:=2000',
+                  '-p', 'diagnostics_period:=0.2'], env)
     try:
         first = drive(env, [['get'], ['configure'], ['get'],
                             ['set', 'model_file', str(tiny_model)],
