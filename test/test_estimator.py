@@ -363,6 +363,19 @@ def test_packed_outputs_are_what_rclpy_serializes(tiny_model):
         assert list(p.covariance) == res.predicted_cov.ravel().tolist()
         assert list(p.state_names) == ['x', 'y'] and (p.episode, p.step) == (3, k)
     assert all(isinstance(b, bytes) for b in pubs[0].sent + pubs[1].sent)
+    # exactly the CDR bytes, as an independent (strict) reader sees them: rosbags
+    from rosbags.typesys import Stores, get_typestore, get_types_from_msg
+    ts = get_typestore(Stores.ROS2_JAZZY)
+    for name in ('PhaseEstimate', 'StatePrediction'):
+        text = (REPO / 'interfaces' / 'star_ros_interfaces' / 'msg' / f'{name}.msg').read_text()
+        ts.register(get_types_from_msg(text, f'star_ros_interfaces/msg/{name}'))
+    first = ts.deserialize_cdr(pubs[0].sent[0], 'star_ros_interfaces/msg/PhaseEstimate')
+    assert first.posterior.size == 0 and first.most_likely == -1
+    assert first.header.frame_id == 'tiny'
+    for raw in pubs[0].sent[1:]:
+        ts.deserialize_cdr(raw, 'star_ros_interfaces/msg/PhaseEstimate')
+    for raw in pubs[1].sent:
+        ts.deserialize_cdr(raw, 'star_ros_interfaces/msg/StatePrediction')
     no_cov = EstimateOutputs(*pubs, ['slow', 'fast'], ['x', 'y'], 'tiny', covariance=False)
     no_cov.publish_prediction(5, res.predicted_mean, None, 1, 1)
     assert list(deserialize_message(pubs[1].sent[-1], StatePrediction).covariance) == []

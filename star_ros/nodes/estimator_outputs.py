@@ -30,7 +30,7 @@ class CdrTemplate:
         from rclpy.serialization import deserialize_message, serialize_message
         self.msg, self.slots = msg, list(slots)
         self._set_all(self._probes(0))
-        raw = bytes(serialize_message(msg))
+        raw = _exact(bytes(serialize_message(msg)), msg)
         offsets = _locate(raw, [_encode(kind, v) for (_, kind, *_), v in
                                 zip([('stamp', 'stamp')] + self.slots, self._probes(0))])
         self.buf = bytearray(raw) if offsets is not None else None
@@ -109,6 +109,22 @@ class CdrTemplate:
         else:
             for name, v in zip(self._scalars, values):
                 self.scalar(name, v)
+
+
+def _exact(raw: bytes, msg) -> bytes:
+    """``raw`` cut to the message's CDR length: rmw_fastrtps's serialize reports a length up
+    to 8 bytes too long for some layouts (an empty float64 sequence after a string), and
+    published as is those bytes are a message that strict readers (rosbags) refuse."""
+    from rclpy.serialization import deserialize_message
+    n = len(raw)
+    while n > 4:
+        try:
+            if deserialize_message(raw[:n - 1], type(msg)) != msg:
+                break
+        except Exception:       # too short: the deserializer runs out of bytes
+            break
+        n -= 1
+    return raw[:n]
 
 
 def _encode(kind, value) -> bytes:
