@@ -22,7 +22,8 @@ import sys
 from rclpy.node import Node
 
 from ._common import Param, node_main
-from .estimator_core import EstimatorCore, LoadedModel, load_for_estimation
+from .estimator_core import EstimatorCore
+from .estimator_model import LoadedModel, load_for_estimation
 
 __all__ = ['EstimatorNode', 'LoadedModel', 'PARAMS', 'load_for_estimation', 'main']
 

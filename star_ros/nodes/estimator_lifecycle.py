@@ -21,7 +21,8 @@ from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
 
 from ._common import StartupError, node_main
 from .estimator import INTRO, NAME, PARAMS, TOPICS
-from .estimator_core import EstimatorCore, load_for_estimation
+from .estimator_core import EstimatorCore
+from .estimator_model import load_for_estimation
 
 SUMMARY = __doc__.split('\n\n')[1]
 
