@@ -64,6 +64,19 @@ def test_lifecycle_transitions(tiny_model, tiny_data, tmp_path):
                           ['activate', True], ['get', 'active']]
 
 
+PROBE = """
+import time, rclpy
+rclpy.init()
+n = rclpy.create_node('probe')
+end = time.monotonic() + 20
+names = []
+while time.monotonic() < end and '/estimator/reset' not in names:
+    rclpy.spin_once(n, timeout_sec=0.1)
+    names = [s for s, _ in n.get_service_names_and_types()]
+print(sorted(names))
+"""
+
+
 def test_plain_estimator_has_no_lifecycle(tiny_model, tmp_path):
     """The plain node (the default) is active from the start and offers no lifecycle."""
     env = ros_env(tmp_path)
@@ -71,10 +84,10 @@ def test_plain_estimator_has_no_lifecycle(tiny_model, tmp_path):
                   '-p', f'model_file:={tiny_model}'], env)
     try:
         got = drive(env, [['count', 'pub', '/phase', 1]])
-        probe = subprocess.run(
-            [PY, '-c', 'import rclpy, sys, time; rclpy.init(); n = rclpy.create_node("probe");'
-             'time.sleep(1.5); print(sorted(s for s, _ in n.get_service_names_and_types()))'],
-            env=env, capture_output=True, text=True, timeout=30)
+        # services of one node are discovered together: once ~/reset shows, a lifecycle
+        # service would show too
+        probe = subprocess.run([PY, '-c', PROBE], env=env, capture_output=True, text=True,
+                               timeout=40)
     finally:
         rc, _, err = stop(node)
     assert rc == 0, err
