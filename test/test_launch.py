@@ -111,6 +111,7 @@ def test_estimator_launch_namespace_and_sim_time(prefix, tiny_model, tmp_path, g
     try:
         name = '/left/estimator: phase estimation'
         ok = graph.spin(40, lambda: name in graph.status)
+        graph.spin(10, lambda: '/left/estimator' in graph.names())
         names = graph.names()
     finally:
         rc, log = finish(proc)
@@ -169,6 +170,7 @@ def test_sim_demo_launch_runs_an_episode(prefix, push_model, tmp_path, graph):
         return [e for e, s in steps.items() if s == list(range(31))]
     try:
         ok = graph.spin(60, whole_episode)
+        graph.spin(10, lambda: {'/estimator', '/sim'} <= graph.names())   # names: discovery
         names = graph.names()
     finally:
         rc, log = finish(proc)
