@@ -170,6 +170,51 @@ def drive(label: str, rate: float, seconds: float, warmup: int = 300):
             'in_node': in_node}
 
 
+def breakdown(model: Path, rate: float, n: int = 2000) -> None:
+    """Where the time of one step goes: an EstimatorNode in this process, driven directly at
+    `rate` (idle between steps, as at 1 kHz over DDS), with a matched subscriber on `phase`."""
+    import rclpy
+    from rclpy.parameter import Parameter
+    from rclpy.qos import QoSProfile
+    from sensor_msgs.msg import JointState
+    from star_ros_interfaces.msg import PhaseEstimate
+    import star_ros.nodes.estimator_core as core
+    from star_ros.nodes.estimator import EstimatorNode
+    node = EstimatorNode(parameter_overrides=[Parameter('model_file', value=str(model))])
+    spent = {'assembler': [], 'filter_step': [], 'publish phase': []}
+
+    def timed(key, fn):
+        def wrapper(*a):
+            t = time.perf_counter_ns()
+            r = fn(*a)
+            spent[key].append(time.perf_counter_ns() - t)
+            return r
+        return wrapper
+    core.filter_step = timed('filter_step', core.filter_step)
+    node.out.publish_estimate = timed('publish phase', node.out.publish_estimate)
+    node.asm.push = timed('assembler', node.asm.push)
+    cb = node._callback('joint_states')
+    listener = rclpy.create_node('bench_listener')
+    listener.create_subscription(PhaseEstimate, 'phase', lambda m: None, QoSProfile(depth=10000))
+    end = time.monotonic() + 10
+    while time.monotonic() < end and node.pubs['phase'].get_subscription_count() == 0:
+        time.sleep(0.05)
+    time.sleep(0.5)
+    msg = JointState()
+    msg.name = JOINTS
+    for i in range(n):
+        msg.position = [0.6 * (i % 600) / 600, 0.1, 0, 0, 0, 0, 0]
+        msg.velocity = [0.01, 0, 0, 0, 0, 0, 0]
+        msg.header.stamp.sec, msg.header.stamp.nanosec = 100 + i // 1000, (i % 1000) * 1_000_000
+        cb(msg)
+        time.sleep(1.0 / rate)
+    parts = ', '.join(f'{k} {np.percentile(v, 50) / 1e3:.0f}' for k, v in spent.items())
+    print(f'in-process step at {rate:.0f} Hz (p50 us, load average {os.getloadavg()[0]:.2f}): '
+          f'whole callback {np.percentile(list(node.lat_us), 50):.0f}; {parts}')
+    listener.destroy_node()
+    node.destroy_node()
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     ap.add_argument('--rate', type=float, default=1000.0)
@@ -177,6 +222,8 @@ def main() -> int:
     ap.add_argument('--rounds', type=int, default=3)
     ap.add_argument('--executor', default='events', choices=['events', 'single_threaded'])
     ap.add_argument('--echo', action='store_true', help=argparse.SUPPRESS)
+    ap.add_argument('--breakdown', action='store_true',
+                    help='also time the parts of one step in this process')
     args = ap.parse_args()
     if args.echo:
         return echo_main(args.executor)
@@ -220,6 +267,8 @@ def main() -> int:
                 except subprocess.TimeoutExpired:
                     os.killpg(proc.pid, signal.SIGKILL)
                     proc.wait()
+    if args.breakdown:
+        breakdown(model, args.rate)
     rclpy.try_shutdown()
     print(f'input -> phase latency at {args.rate:.0f} Hz, {args.rounds} rounds x '
           f'{args.seconds:.0f} s per node over DDS (executor {args.executor}, '
