@@ -63,7 +63,7 @@ def test_estimator_on_a_bag_equals_the_offline_filter(dataset, tmp_path):
     out = tmp_path / 'feed.json'
     try:
         args = [PY, str(REPO / 'test' / 'ros_tool.py'), '--out', str(out), '--outputs', 'phase',
-                '--rate', '40', '--expect', str(len(ref) - 1), '--quiet', '2.0',
+                '--rate', '40', '--expect', str(len(ref)), '--quiet', '2.0',
                 '--timeout', '60', '--unwatched', UNWATCHED]
         for b in bags:
             args += ['--bag', str(b)]
@@ -73,17 +73,18 @@ def test_estimator_on_a_bag_equals_the_offline_filter(dataset, tmp_path):
         rc, _, err = stop(est)
     assert feed.returncode == 0, feed.stderr
     assert alive and rc == 0, err
-    got = np.array([m.get('posterior', m.get('data')) for m in
-                    json.loads(out.read_text())['outputs']['phase']])
+    got = np.array([m['posterior'] for m in json.loads(out.read_text())['outputs']['phase']
+                    if m['step'] > 0])
     # Actions from set-points: step t is complete when the set-point of t+1 arrives, so live
-    # the last step of the last episode waits for a message that never comes (Assembler.flush
-    # / expire would release it); every other transition's posterior is the offline one.
-    assert got.shape == (len(ref) - 1, 3), (got.shape, ref.shape, err[-2000:])
-    np.testing.assert_allclose(got, ref[:-1], rtol=1e-9, atol=1e-12)
+    # the last step of the last episode waits for a message that never comes; the estimator
+    # releases it once the inputs have been quiet for episode_gap, and its posterior (which
+    # does not need the missing action) is the offline one too.
+    assert got.shape == (len(ref), 3), (got.shape, ref.shape, err[-2000:])
+    np.testing.assert_allclose(got, ref, rtol=1e-9, atol=1e-12)
 
 
-# Collects the estimator's posteriors on `phase`, whatever its message type (the posterior is
-# `posterior` of a PhaseEstimate or `data` of a Float64MultiArray), prints them as JSON.
+# Collects the estimator's posteriors on `phase` (PhaseEstimate; step 0 of an episode carries
+# none), prints them as JSON.
 LISTEN = r'''
 import json, sys, time
 import rclpy
@@ -99,8 +100,8 @@ while time.monotonic() < end and '/phase' not in types:
     types = dict(node.get_topic_names_and_types())
 got = []
 def cb(m):
-    post = getattr(m, 'posterior', None)
-    got.append(list(post if post is not None else m.data))
+    if m.step > 0:
+        got.append(list(m.posterior))
 node.create_subscription(import_msg(types['/phase'][0]), 'phase', cb,
                          QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
 print('ready', flush=True)
@@ -122,7 +123,7 @@ def test_live_sim_to_estimator_equals_the_offline_filter(dataset, tmp_path):
     est = start([PY, '-m', 'star_ros.nodes.estimator', '--ros-args',
                  '-p', f'model_file:={dataset["model"]}', '-p', 'input_reliability:=reliable'],
                 env)
-    listener = start([PY, '-c', LISTEN, str(len(ref) - 1), '90'], env)
+    listener = start([PY, '-c', LISTEN, str(len(ref)), '90'], env)
     sim = None
     try:
         assert listener.stdout.readline().strip() == 'ready', listener.stderr.read()
@@ -141,6 +142,7 @@ def test_live_sim_to_estimator_equals_the_offline_filter(dataset, tmp_path):
     assert rc == 0, err
     assert rc_sim == 0, err_sim[-2000:]
     got = np.array(json.loads(out.strip().splitlines()[-1]))
-    # the last transition waits for a set-point that never comes (the sim stopped)
-    assert got.shape == (len(ref) - 1, 3), (got.shape, ref.shape, err[-2000:])
-    np.testing.assert_allclose(got, ref[:-1], rtol=1e-9, atol=1e-12)
+    # the last step waits for a set-point that never comes (the sim stopped) until the
+    # inputs have been quiet for episode_gap; then its posterior is published as well
+    assert got.shape == (len(ref), 3), (got.shape, ref.shape, err[-2000:])
+    np.testing.assert_allclose(got, ref, rtol=1e-9, atol=1e-12)

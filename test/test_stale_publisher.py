@@ -61,7 +61,7 @@ def test_a_second_publisher_on_another_clock_costs_no_posterior(tiny_data, tmp_p
     assert feed.returncode == 0, feed.stderr
     assert alive and rc == 0, err
     outs = json.loads(out.read_text())['outputs']
-    got = np.array([m.get('posterior', m.get('data')) for m in outs['phase']])
+    got = np.array([m['posterior'] for m in outs['phase'] if m['step'] > 0])
     assert got.shape == ref.shape, (got.shape, ref.shape)
     np.testing.assert_allclose(got, ref, rtol=1e-9, atol=1e-12)
     values = outs['diagnostics'][-1]['status'][0]['values']

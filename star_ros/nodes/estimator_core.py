@@ -91,6 +91,9 @@ class EstimatorCore:
         from .estimator_outputs import EstimateOutputs
         self.lm = lm
         self.asm = Assembler(lm.spec, max_pending=max(1, self.p['max_pending_steps']))
+        # header-less inputs (`stamp: arrival` in the spec) are stamped by the node clock
+        self._arrival_topics = lm.spec.arrival_topics
+        self._idle = (self.activity, time.monotonic())   # (activity seen, since) for _flush_idle
         self.fs = None
         self.out = EstimateOutputs(self.pubs['phase'], self.pubs['predicted_state'],
                                    self.pubs['phase/change'], lm.phase_names,
@@ -115,7 +118,9 @@ class EstimatorCore:
             t0 = time.perf_counter_ns()
             self.activity += 1
             try:
-                for step in self.asm.push(topic, 0, msg):
+                stamp = (self.get_clock().now().nanoseconds
+                         if topic in self._arrival_topics else 0)
+                for step in self.asm.push(topic, stamp, msg):
                     self._step(step, t0)
             except Exception as exc:   # a bug must not take the node down: count, reset
                 self.counters['internal_errors'] += 1
@@ -165,7 +170,7 @@ class EstimatorCore:
                 out.publish_change(stamp, self.last_ml, ml, post[ml], ep, k)
                 self.last_ml = ml
             self.lls.append(res.log_likelihood)
-        if self.want_pred:
+        if self.want_pred and step.action_known:
             mean = res.predicted_mean
             cov = res.predicted_cov if out.covariance else None
             if math.isfinite(mean.sum() + (cov.sum() if cov is not None else 0.0)):
@@ -214,10 +219,26 @@ class EstimatorCore:
     # -- diagnostics ---------------------------------------------------------------------
     def tick(self, now):
         """Called by the spin loop (run_node); publishes diagnostics when due."""
+        if self.running:
+            self._flush_idle(now)
         if self.running and now >= self._next_diag:
             period = float(self.p['diagnostics_period'])
             self._next_diag = max(self._next_diag + period, now + 0.5 * period)
             self.pubs['diagnostics'].publish(self.diagnostics(now, period))
+
+    def _flush_idle(self, now):
+        """When the inputs have been quiet for longer than the spec's episode_gap (monotonic
+        time, whatever the stamps' clock), resolve what still waits: steps waiting for late
+        topics and the last step of a set-point action, which only the next set-point would
+        complete (its action is then unknown: no prediction is published for it)."""
+        seen, since = self._idle
+        if self.activity != seen:
+            self._idle = (self.activity, now)
+        elif since is not None and now - since > self.lm.spec.episode_gap:
+            self._idle = (seen, None)           # once per quiet spell
+            t0 = time.perf_counter_ns()
+            for step in self.asm.flush():
+                self._step(step, t0)
 
     def diagnostics(self, now, period):
         from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
