@@ -63,7 +63,7 @@ def test_estimator_on_a_bag_equals_the_offline_filter(dataset, tmp_path):
     out = tmp_path / 'feed.json'
     try:
         args = [PY, str(REPO / 'test' / 'ros_tool.py'), '--out', str(out), '--outputs', 'phase',
-                '--rate', '40', '--expect', str(len(ref)), '--quiet', '2.0',
+                '--rate', '40', '--expect', str(len(ref) + len(episodes)), '--quiet', '2.0',
                 '--timeout', '60', '--unwatched', UNWATCHED]
         for b in bags:
             args += ['--bag', str(b)]
