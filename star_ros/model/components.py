@@ -205,6 +205,7 @@ class DynamicsData(NamedTuple):
     floor: np.ndarray      # (n,) covariance floor (absolute, from the data scale)
     XY: np.ndarray         # (N, p+n) [X, Y] for the weighted sufficient statistics
     x_mean: np.ndarray     # (p,) centring of the regressors (0 for the bias, and without offset)
+    x_scale: np.ndarray    # (p,) root mean square of each regressor column (1 for a zero column)
 
 
 class GaussianDynamics:
@@ -259,8 +260,17 @@ class GaussianDynamics:
             # with an intercept, regress on centred regressors: translation invariant, and the
             # ridge scales with each regressor's variance, not with its mean (metres from an
             # arbitrary origin)
+            raw_rms = np.sqrt(np.mean(X[:, :-1] ** 2, axis=0))
             x_mean[:-1] = X[:, :-1].mean(0)
             X[:, :-1] -= x_mean[:-1]
+            # A regressor that is constant over the data (a constant action, e.g. the push
+            # task's push_dx = 0.01 in every step) is collinear with the offset: centred it is
+            # pure round-off (~1e-17).  Left in, its ridge (scaled by that round-off's mean
+            # square) vanishes and the normal equations become singular to working precision,
+            # so the "M-step" fits round-off and decreases the objective.  Its coefficient is
+            # not identifiable beside the offset: make the column exactly zero (coefficient 0).
+            const = np.sqrt(np.mean(X[:, :-1] ** 2, axis=0)) <= 1e-10 * raw_rms
+            X[:, :-1][:, const] = 0.0
         ms = np.mean(X * X, axis=0)
         ms = np.where(ms > 1e-300, ms, 1.0)
         ridge = self.ridge * ms
@@ -270,7 +280,7 @@ class GaussianDynamics:
             ref = 1.0
         ys = np.maximum(ys, 1e-6 * ref)
         return DynamicsData(X, Y, ridge, self.cov_floor * ys, np.concatenate([X, Y], axis=1),
-                            x_mean)
+                            x_mean, np.sqrt(ms))
 
     # ---------------------------------------------------------------- parameters <-> D
     def coefficients(self, params: StarParams, dd: DynamicsData) -> np.ndarray:
@@ -317,11 +327,27 @@ class GaussianDynamics:
         else:
             XY = dd.XY
         M = (XY * w[:, None]).T @ XY
-        wsum = float(w.sum())
-        Sxx = M[:p, :p] + np.diag(dd.ridge)
-        Syx = M[p:, :p]
-        D = np.linalg.solve(Sxx, Syx.T).T
-        C = (M[p:, p:] - D @ Syx.T) / max(wsum, 1e-300)
+        return self.solve_moments(M, float(w.sum()), dd)
+
+    def solve_moments(self, M: np.ndarray, wsum: float, dd: DynamicsData):
+        """(D, Sigma) from the weighted second moments M = [X Y]^T diag(w) [X Y].
+
+        The normal equations are solved with every regressor column scaled to unit root mean
+        square (the ridge is then ``ridge`` pseudo-samples on every column): the same
+        solution, but with a condition number bounded by the data instead of by the ratio
+        of the columns' units (1e-9 m of a nearly fixed set-point beside a unit offset).
+        """
+        p = dd.X.shape[1]
+        sc = dd.x_scale
+        Sxx = M[:p, :p] / np.outer(sc, sc)
+        Sxx[np.diag_indices(p)] += dd.ridge / (sc * sc)
+        Syx = M[p:, :p] / sc
+        try:
+            from scipy.linalg import cho_factor, cho_solve
+            D = cho_solve(cho_factor(Sxx), Syx.T).T / sc
+        except np.linalg.LinAlgError:
+            D = np.linalg.lstsq(Sxx, Syx.T, rcond=None)[0].T / sc
+        C = (M[p:, p:] - D @ M[p:, :p].T) / max(wsum, 1e-300)
         return D, self.floor_cov(0.5 * (C + C.T), dd.floor)
 
     @staticmethod
