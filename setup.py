@@ -25,6 +25,7 @@ setup(
     install_requires=[
         'numpy>=1.24',
         'scipy>=1.10',
+        'threadpoolctl>=3.1',
         'pyyaml>=6.0',
         'rosbags>=0.10',
         'pybullet>=3.2.5',

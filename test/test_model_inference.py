@@ -318,13 +318,13 @@ def test_model_package_imports_no_ros_and_stays_light():
 
 
 def test_blas_thread_limit_is_scoped():
-    from star_ros.model import _blas
-    import scipy.optimize  # noqa: F401  (load scipy's OpenBLAS too)
-    with _blas.blas_threads(1):
-        libs = _blas._find()
-        inside = [g() for _, g in libs]
-    before = [g() for _, g in libs]
-    with _blas.blas_threads(1):
-        pass
-    assert [g() for _, g in libs] == before
+    from star_ros.model import threads
+    ctl = threads.blas_controller()
+    blas = [i for i in ctl.info() if i['user_api'] == 'blas']
+    assert blas, 'no BLAS found'
+    before = [i['num_threads'] for i in blas]
+    with threads.blas_threads(1):
+        inside = [i['num_threads'] for i in ctl.select(user_api='blas').info()]
+    after = [i['num_threads'] for i in threads.blas_controller().select(user_api='blas').info()]
+    assert after == before
     assert all(x == 1 for x in inside)

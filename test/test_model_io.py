@@ -71,7 +71,10 @@ def test_round_trip_identical_predictions(tmp_path, data, fitted):
     # inspectable without star_ros: plain npz + JSON, no pickle
     with np.load(path, allow_pickle=False) as z:
         doc = json.loads(str(z['__metadata__'][()]))
-        assert set(z.files) >= {'A', 'B', 'Sigma', 'feature_matrix'}
+        assert set(z.files) >= {'dynamics.A', 'dynamics.B', 'dynamics.Sigma',
+                                'features.feature_matrix'}
+        assert {'transitions.W', 'initial.W0'} <= set(z.files) if fitted.transitions == 'star' \
+            else {'transitions.P', 'initial.pi'} <= set(z.files)
     assert doc['format'] == 'star_ros.model' and doc['format_version'] == FORMAT_VERSION
     assert doc['n_phases'] == 3 and doc['n_state'] == 4 and doc['n_action'] == 2
     assert doc['feature_spec']['terms'][0] == {'diff': ['hand_x', 'desired_x']}
@@ -85,9 +88,9 @@ def test_round_trip_identical_predictions(tmp_path, data, fitted):
 def test_refuses_other_version(tmp_path, fitted):
     good = tmp_path / 'good.npz'
     save_model(good, fitted)
-    bad = tmp_path / 'v2.npz'
-    _rewrite(good, bad, meta=lambda d: d.update(format_version=2))
-    with pytest.raises(ModelFileError, match=r'v2\.npz: format version 2 is not supported'):
+    bad = tmp_path / 'v3.npz'
+    _rewrite(good, bad, meta=lambda d: d.update(format_version=3))
+    with pytest.raises(ModelFileError, match=r'v3\.npz: format version 3 is not supported'):
         load_model(bad)
     other = tmp_path / 'other.npz'
     _rewrite(good, other, meta=lambda d: d.update(format='something.else'))
@@ -100,11 +103,11 @@ def test_refuses_wrong_shapes_and_missing_arrays(tmp_path, fitted):
     save_model(good, fitted)
     p = fitted.params_
     bad = tmp_path / 'shape.npz'
-    _rewrite(good, bad, arrays={'B': np.zeros((2, 4, 2))})
+    _rewrite(good, bad, arrays={'dynamics.B': np.zeros((2, 4, 2))})
     with pytest.raises(ModelFileError, match=r"shape\.npz: array 'B' has shape \(2, 4, 2\), expected \(3, 4, 2\)"):
         load_model(bad)
     bad = tmp_path / 'missing.npz'
-    _rewrite(good, bad, drop=('Sigma',))
+    _rewrite(good, bad, drop=('dynamics.Sigma',))
     with pytest.raises(ModelFileError, match="missing array 'Sigma'"):
         load_model(bad)
     bad = tmp_path / 'k.npz'
@@ -112,7 +115,7 @@ def test_refuses_wrong_shapes_and_missing_arrays(tmp_path, fitted):
     with pytest.raises(ModelFileError, match=r"expected \(4, 4, 4\)"):
         load_model(bad)
     bad = tmp_path / 'checksum.npz'
-    _rewrite(good, bad, arrays={'A': p.A + 1e-3})
+    _rewrite(good, bad, arrays={'dynamics.A': p.A + 1e-3})
     with pytest.raises(ModelFileError, match="'A' does not match its checksum"):
         load_model(bad)
     bad = tmp_path / 'names.npz'
@@ -129,7 +132,7 @@ def test_refuses_wrong_shapes_and_missing_arrays(tmp_path, fitted):
 
     def drop_sums(d):
         d['arrays'] = {}
-    _rewrite(good, bad, arrays={'Sigma': S}, meta=drop_sums)
+    _rewrite(good, bad, arrays={'dynamics.Sigma': S}, meta=drop_sums)
     with pytest.raises(ModelFileError, match='invalid parameters .*Sigma contains NaN'):
         load_model(bad)
 

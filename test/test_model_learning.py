@@ -308,9 +308,13 @@ def test_fitted_attributes_and_names(star_data, fitted_star):
     assert m.params_.kind == 'star' and m.n_state_ == 6 and m.n_action_ == 2
     mean, scale = m.feature_scaling_
     assert mean.shape == scale.shape == (7,) and scale[-1] == 1.0 and mean[-1] == 0.0
-    assert m.phase_names == ['phase0', 'phase1', 'phase2']
-    assert m.state_names == [f's{i}' for i in range(6)]
-    assert m.features.names[-1] == 'bias'
+    assert m.phase_names == m.phase_names_ == ['phase0', 'phase1', 'phase2']
+    assert m.state_names == m.state_names_ == [f's{i}' for i in range(6)]
+    assert m.feature_spec_.names[-1] == 'bias'
+    # fit leaves the constructor arguments as given
+    given = m.get_params()
+    assert given['features'] is None and given['phase_names'] is None
+    assert given['state_names'] is None and given['offset'] is None and m.offset_ is True
     assert m.monitor_.history and m.monitor_.n_iter >= 1
     assert m.training_summary_['n_transitions'] == 2000
 
@@ -428,14 +432,15 @@ def test_raw_transition_weights_give_the_same_probabilities(fitted_star, star_da
     p = fitted_star.params_
     _, trajs, _ = star_data
     s = trajs[0][0]
-    Wr, W0r = p.raw_transition_weights()
+    Wr, W0r, Wc, W0c = p.raw_transition_weights()
+    assert not Wc.any() and not W0c.any()          # folded into the bias column
     phi_raw = s @ p.feature_matrix + p.feature_offset
     from star_ros.model import inference as inf
-    z = np.einsum('ijd,td->tij', Wr, phi_raw)
+    z = np.einsum('ijd,td->tij', Wr, phi_raw) + Wc
     P = np.exp(z - z.max(-1, keepdims=True))
     P /= P.sum(-1, keepdims=True)
     np.testing.assert_allclose(P, inf.transition_probs(p, s), atol=1e-10)
-    z0 = W0r @ phi_raw[0]
+    z0 = W0r @ phi_raw[0] + W0c
     np.testing.assert_allclose(np.exp(z0 - z0.max()) / np.exp(z0 - z0.max()).sum(),
                                np.exp(inf.initial_log_probs(p, s[:1])[0]), atol=1e-10)
 

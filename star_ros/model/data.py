@@ -24,7 +24,7 @@ class TrajectoryError(ValueError):
     """Malformed trajectory input; the message names the trajectory index."""
 
 
-def _is_single(obj: Any) -> bool:
+def is_single(obj: Any) -> bool:
     if hasattr(obj, 'states') and hasattr(obj, 'actions'):
         return True
     if isinstance(obj, tuple) and len(obj) == 2:
@@ -81,7 +81,7 @@ def as_trajectory(obj: Any, index: int = 0, n_state: int | None = None,
 def as_trajectories(trajs: Any, n_state: int | None = None,
                     n_action: int | None = None) -> List[Tuple[np.ndarray, np.ndarray]]:
     """Validate a list of trajectories (a single trajectory is accepted too)."""
-    if _is_single(trajs):
+    if is_single(trajs):
         trajs = [trajs]
     if isinstance(trajs, np.ndarray) or not isinstance(trajs, Iterable):
         raise TrajectoryError('expected a list of trajectories ((states, actions) pairs)')

@@ -37,9 +37,10 @@ def transition_drivers(params: StarParams, feature_names: Sequence[str], top: in
     act on the standardized features, so they compare across features of different units.
     Rows come strongest first.  An ARHMM (no state-dependent transitions) gives ``[]``.
     """
-    if params.W is None:
+    W = params.transitions.logit_weights(params.component_arrays)
+    if W is None:
         return []
-    W = np.asarray(params.W)
+    W = np.asarray(W)
     K = W.shape[0]
     keep = [f for f, name in enumerate(feature_names) if not (skip_bias and name == 'bias')]
     rows = []

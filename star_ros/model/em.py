@@ -9,10 +9,10 @@ from typing import Callable, List, Optional
 
 import numpy as np
 
-from .components import GaussianDynamics, DynamicsData
+from .components import DynamicsData, GaussianDynamics, emission_log_likelihoods
 from .data import PackedBatch
-from .inference import (Posterior, _design, _log_softmax, _softmax, emission_log_likelihoods,
-                        posterior, std_features, viterbi)
+from .hmm import Posterior, posterior, viterbi
+from .numerics import design
 from .params import StarParams
 
 __all__ = ['ConvergenceMonitor', 'EMProblem', 'kmeans', 'feature_scaling',
@@ -61,69 +61,35 @@ def feature_scaling(phi_raw: np.ndarray, bias_mask: np.ndarray):
     return mean, scale
 
 
-def kmeans(X: np.ndarray, K: int, rng, n_init: int = 3, n_iter: int = 30,
-           max_fit: int = 5000) -> np.ndarray:
-    """k-means++ / Lloyd on at most ``max_fit`` random points; returns labels of all (N,)."""
+def kmeans(X: np.ndarray, K: int, rng, max_fit: int = 5000) -> np.ndarray:
+    """k-means++ (scipy's kmeans2) on at most ``max_fit`` random points; labels of all (N,)."""
+    from scipy.cluster.vq import kmeans2, vq
     N = X.shape[0]
     Xf = X[rng.choice(N, max_fit, replace=False)] if N > max_fit else X
-    Nf = Xf.shape[0]
-    x2 = (Xf * Xf).sum(1)
-    best, best_inertia = None, np.inf
-    for _ in range(n_init):
-        C = [Xf[rng.integers(Nf)]]
-        d2 = ((Xf - C[0]) ** 2).sum(1)
-        for _k in range(1, K):
-            tot = d2.sum()
-            C.append(Xf[rng.choice(Nf, p=d2 / tot)] if tot > 0 else Xf[rng.integers(Nf)])
-            d2 = np.minimum(d2, ((Xf - C[-1]) ** 2).sum(1))
-        C = np.array(C)
-        for _it in range(n_iter):
-            D = x2[:, None] - 2 * Xf @ C.T + (C * C).sum(1)[None]
-            lab = D.argmin(1)
-            onehot = np.eye(K)[lab]
-            cnt = onehot.sum(0)
-            newC = (onehot.T @ Xf) / np.maximum(cnt, 1)[:, None]
-            empty = cnt == 0
-            if empty.any():
-                newC[empty] = Xf[rng.integers(Nf, size=int(empty.sum()))]
-            if np.allclose(newC, C):
-                C = newC
-                break
-            C = newC
-        D = x2[:, None] - 2 * Xf @ C.T + (C * C).sum(1)[None]
-        inertia = D.min(1).sum()
-        if inertia < best_inertia:
-            best, best_inertia = C, inertia
-    D = -2 * X @ best.T + (best * best).sum(1)[None]
-    return D.argmin(1)
+    C, _ = kmeans2(Xf, K, iter=30, minit='++', missing='raise', rng=rng)
+    return vq(X, C, check_finite=False)[0].astype(np.int64)
 
 
 def arhmm_params_from_star(star: StarParams, batch: PackedBatch) -> StarParams:
-    """ARHMM parameters with STAR's dynamics and the data-averaged STAR transition probabilities."""
-    if star.kind != 'star':
-        raise ValueError('arhmm_params_from_star: expected STAR parameters')
-    S = batch.n_seq
-    K = star.n_phases
-    phi = std_features(star, batch.states)
-    pi = _softmax(phi[:S] @ star.W0.T).mean(0)
-    if batch.n_samples > S:
-        P = _softmax((phi[S:] @ star.W.reshape(K * K, -1).T).reshape(-1, K, K)).mean(0)
-    else:   # no transition samples: STAR's probabilities at the mean features
-        P = star.as_arhmm().P
-    return StarParams.create(kind='arhmm', A=star.A.copy(), B=star.B.copy(), c=star.c.copy(),
-                             Sigma=star.Sigma.copy(), P=P / P.sum(1, keepdims=True),
-                             pi=pi / pi.sum(), feature_matrix=star.feature_matrix,
-                             feature_offset=star.feature_offset, feature_mean=star.feature_mean,
-                             feature_scale=star.feature_scale)
+    """ARHMM parameters with ``star``'s dynamics and its data-averaged transition
+    probabilities (any state-dependent transitions)."""
+    if not star.transitions.state_dependent:
+        raise ValueError('arhmm_params_from_star: expected state-dependent transitions')
+    return star.arhmm_from_batch(batch)
 
 
 class EMProblem:
-    """Everything EM needs about one data set, computed once: design matrices, features."""
+    """Everything EM needs about one data set, computed once: design matrices, features.
 
-    def __init__(self, batch: PackedBatch, K: int, kind: str, dynamics: GaussianDynamics,
-                 initial, transitions, feature_matrix, feature_offset, bias_mask,
+    ``transitions`` and ``initial`` are component instances (components/base.py) with their
+    hyperparameters, ``dynamics`` a GaussianDynamics; no branch here knows their kind.
+    """
+
+    def __init__(self, batch: PackedBatch, K: int, dynamics: GaussianDynamics, initial,
+                 transitions, feature_matrix, feature_offset, bias_mask,
                  min_phase_weight: float = 1.0):
-        self.batch, self.K, self.kind = batch, K, kind
+        self.batch, self.K = batch, K
+        self.kind = transitions.name
         self.dyn, self.initial, self.trans = dynamics, initial, transitions
         self.dd: DynamicsData = dynamics.prepare(batch, K)
         self.feature_matrix = np.asarray(feature_matrix, float)
@@ -131,12 +97,13 @@ class EMProblem:
         self.phi_raw = batch.states @ self.feature_matrix + self.feature_offset
         self.bias_mask = np.asarray(bias_mask, bool)
         self.min_phase_weight = float(min_phase_weight)
-        self.Xfull = _design(batch.states, batch.actions)
+        self.Xfull = design(batch.states, batch.actions)
         self._phi_key = None
         self._work = None
 
     # ------------------------------------------------------------------ model terms
     def std_phi(self, params: StarParams) -> np.ndarray:
+        """Standardized features of every row, cached (they change only with the scaling)."""
         key = (params.feature_mean.tobytes(), params.feature_scale.tobytes())
         if key != self._phi_key:
             self._phi = (self.phi_raw - params.feature_mean) / params.feature_scale
@@ -152,24 +119,17 @@ class EMProblem:
         return emission_log_likelihoods(params, b.states, b.actions, b.next_states, self.Xfull,
                                         self._delta, self._work)
 
-    # initial_log / transition: inference.initial_log_probs / transition_probs on the
-    # standardized features cached across iterations (they change only with the scaling)
     def initial_log(self, params: StarParams) -> np.ndarray:
-        S = self.batch.n_seq
-        if params.kind == 'arhmm':
-            return np.broadcast_to(np.log(params.pi), (S, self.K))
-        return _log_softmax(self.std_phi(params)[:S] @ params.W0.T)
+        return self.initial.log_probs(params.component_arrays,
+                                      self.std_phi(params)[:self.batch.n_seq])
 
     def transition(self, params: StarParams) -> np.ndarray:
-        if params.kind == 'arhmm':
-            return params.P
-        S, K = self.batch.n_seq, self.K
-        z = (self.std_phi(params)[S:] @ params.W.reshape(K * K, -1).T).reshape(-1, K, K)
-        return _softmax(z)
+        return self.trans.probs(params.component_arrays, self.std_phi(params)[self.batch.n_seq:])
 
     def log_prior(self, params: StarParams) -> float:
-        return (self.dyn.log_prior(params, self.dd) + self.initial.log_prior(params)
-                + self.trans.log_prior(params))
+        comp = params.component_arrays
+        return (self.dyn.log_prior(params, self.dd) + self.initial.log_prior(comp)
+                + self.trans.log_prior(comp))
 
     # ------------------------------------------------------------------ E and M
     def e_step(self, params: StarParams):
@@ -180,10 +140,11 @@ class EMProblem:
     def m_step(self, params: StarParams, post: Posterior) -> StarParams:
         S = self.batch.n_seq
         phi = self.std_phi(params)
+        comp = params.component_arrays
         upd = self.dyn.m_step(params, self.dd, post.gamma)
-        upd.update(self.initial.m_step(params, phi[:S], post.gamma[:S]))
+        upd.update(self.initial.m_step(comp, phi[:S], post.gamma[:S]))
         if self.batch.n_samples > S:
-            upd.update(self.trans.m_step(params, phi[S:], post.xi))
+            upd.update(self.trans.m_step(comp, phi[S:], post.xi))
         return params.replace(**upd)
 
     def reseed(self, post: Posterior, log_E: np.ndarray):
@@ -275,29 +236,20 @@ class EMProblem:
         return params, mon
 
     # ------------------------------------------------------------------ initialization
-    def _stickiness(self) -> tuple:
-        """(W, W0) with a 0.9 self-transition probability through the bias feature."""
-        K, d = self.K, self.feature_matrix.shape[1]
-        W = np.zeros((K, K, d))
-        W0 = np.zeros((K, d))
-        bias = np.flatnonzero(self.bias_mask & (self.feature_offset != 0))
-        if bias.size and K > 1:
-            W[np.arange(K), np.arange(K), bias[0]] = math.log(9.0 * (K - 1)) / self.feature_offset[bias[0]]
-        return W, W0
-
-    def base_params(self, mean, scale, D, Sigma, kind=None) -> StarParams:
-        kind = kind or self.kind
+    def base_params(self, mean, scale, D, Sigma) -> StarParams:
+        """Parameters with dynamics D (internal coefficients) and the components' neutral,
+        sticky start (p(stay) = 0.9 through the bias feature where the kind allows)."""
         n, m = self.batch.states.shape[1], self.batch.actions.shape[1]
+        K, d = self.K, self.feature_matrix.shape[1]
         dyn = self.dyn.to_params(D, n, m, self.dd)
-        W, W0 = self._stickiness()
-        K = self.K
-        P = np.full((K, K), 0.1 / max(K - 1, 1)) if K > 1 else np.ones((1, 1))
-        np.fill_diagonal(P, 0.9 if K > 1 else 1.0)
-        return StarParams.create(kind=kind, A=dyn['A'], B=dyn['B'], c=dyn['c'], Sigma=Sigma,
-                                 W=W, W0=W0, P=P, pi=np.full(K, 1.0 / K),
+        bias = np.flatnonzero(self.bias_mask & (self.feature_offset != 0))
+        comp = self.trans.default_arrays(K, d, int(bias[0]) if bias.size else None,
+                                         float(self.feature_offset[bias[0]]) if bias.size else 1.0)
+        comp.update(self.initial.default_arrays(K, d))
+        return StarParams.create(kind=self.kind, A=dyn['A'], B=dyn['B'], c=dyn['c'], Sigma=Sigma,
                                  feature_matrix=self.feature_matrix,
                                  feature_offset=self.feature_offset, feature_mean=mean,
-                                 feature_scale=scale)
+                                 feature_scale=scale, **comp)
 
     def init_random(self, rng, mean, scale) -> StarParams:
         """The paper's initialization: random B (and offsets) around a global fit."""
@@ -338,7 +290,7 @@ class EMProblem:
         N = dd.X.shape[0]
         S = b.n_seq
         logP = np.log(np.where(np.eye(K, dtype=bool), 0.9, 0.1 / max(K - 1, 1))) if K > 1 \
-            else np.zeros((1, 1))
+            else np.zeros((1, 1))    # the sticky chain of the segmentation
         log_pi = np.full((S, K), -math.log(K))
         score = -np.inf
         for _ in range(n_refine):

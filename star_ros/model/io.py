@@ -1,18 +1,24 @@
 """Model files: an ``.npz`` of the parameter arrays plus one JSON metadata document.
 
-The archive holds the arrays of :class:`StarParams` under their names and ``__metadata__``,
-a 0-d unicode array with the JSON document::
+Format version 2 (written): every component's arrays under ``<component>.<name>``
+(``dynamics.A``, ``features.feature_matrix``, ``transitions.W``, ``initial.W0``, ...) and
+``__metadata__``, a 0-d unicode array with the JSON document::
 
-    {"format": "star_ros.model", "format_version": 1, "n_phases": K, "n_state": n,
-     "n_action": m, "n_features": d, "transitions": "star"|"arhmm", "dynamics": "full"|"b_only",
-     "offset": bool, "feature_spec": {"terms": [...], "state_names": [...]},
+    {"format": "star_ros.model", "format_version": 2, "n_phases": K, "n_state": n,
+     "n_action": m, "n_features": d,
+     "components": {"transitions": "star"|"arhmm"|"recurrent", "initial": "softmax"|"vector",
+                    "dynamics": {"mode": "full"|"b_only", "offset": bool}},
+     "feature_spec": {"terms": [...], "state_names": [...]},
      "state_names": [...], "action_names": [...], "phase_names": [...],
-     "hyperparameters": {...}, "training_summary": {...}, "arrays": {name: {"shape", "sha256"}},
+     "hyperparameters": {...}, "training_summary": {...}, "arrays": {key: {"shape", "sha256"}},
      "metadata": {... user dict, e.g. "task_spec" ...}}
 
-Loading uses ``np.load(allow_pickle=False)``; any other version, a missing or mis-shaped
-array, a checksum mismatch or a truncated/corrupt file raises :class:`ModelFileError` naming
-the file and the reason.  Saving is atomic (temporary file + rename).
+Version 1 (read): flat array names (``A``, ``W``, ``P``, ...) and ``"transitions"``,
+``"dynamics"``, ``"offset"`` at the top level.  Loading uses ``np.load(allow_pickle=False)``;
+any other version, a missing or mis-shaped array, a checksum mismatch or a truncated/corrupt
+file raises :class:`ModelFileError` naming the file and the reason.  Saving is atomic
+(temporary file + rename) and the file gets the mode the umask gives (like any file the
+user writes), not the private mode of the temporary file.
 """
 from __future__ import annotations
 
@@ -27,13 +33,15 @@ from typing import Any, Mapping, Optional
 import numpy as np
 
 from .features import FeatureSpec, FeatureSpecError
+from .components import DYNAMICS_ARRAYS, initial_class, transitions_class
 from .params import StarParams
 
-__all__ = ['FORMAT_NAME', 'FORMAT_VERSION', 'ModelFileError', 'save_model', 'load_model',
+__all__ = ['FORMAT_NAME', 'FORMAT_VERSION', 'READABLE_VERSIONS', 'ModelFileError', 'save_model', 'load_model',
            'read_metadata']
 
 FORMAT_NAME = 'star_ros.model'
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+READABLE_VERSIONS = (1, 2)
 _META_KEY = '__metadata__'
 #: StarModel options stored under "hyperparameters" and passed back to it on loading
 _HYPERPARAMETERS = ('n_restarts', 'max_iter', 'tol', 'ridge', 'cov_floor', 'transition_l2',
@@ -69,12 +77,40 @@ def _jsonable(x: Any):
     return x
 
 
+_FEATURE_ARRAYS = ('feature_matrix', 'feature_offset', 'feature_mean', 'feature_scale')
+
+
+def _groups(kind: str) -> dict:
+    """Array name -> component group of a ``kind`` model (the version-2 key prefix)."""
+    trans = transitions_class(kind)
+    out = {k: 'dynamics' for k in DYNAMICS_ARRAYS}
+    out.update({k: 'features' for k in _FEATURE_ARRAYS})
+    out.update({k: 'transitions' for k in trans.shapes(2, 1)})
+    out.update({k: 'initial' for k in initial_class(trans.initial).shapes(2, 1)})
+    return out
+
+
+def _umask() -> int:
+    try:
+        with open('/proc/self/status') as f:
+            for line in f:
+                if line.startswith('Umask:'):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError):
+        pass
+    mask = os.umask(0o022)          # no /proc: read it the portable way (not thread-safe)
+    os.umask(mask)
+    return mask
+
+
 def save_model(path, model, metadata: Optional[Mapping] = None) -> Path:
     """Write a fitted StarModel; ``metadata`` (JSON-serializable dict) comes back as
     ``load_model(path).metadata_``."""
     path = Path(path)
     p: StarParams = model._check_fitted()
-    arrays = {k: np.ascontiguousarray(v, dtype=np.float64) for k, v in p.arrays().items()}
+    groups = _groups(p.kind)
+    arrays = {f'{groups[k]}.{k}': np.ascontiguousarray(v, dtype=np.float64)
+              for k, v in p.arrays().items()}
     user = dict(getattr(model, 'metadata_', {}) or {})
     if metadata:
         user.update(metadata)
@@ -83,8 +119,10 @@ def save_model(path, model, metadata: Optional[Mapping] = None) -> Path:
     doc = {
         'format': FORMAT_NAME, 'format_version': FORMAT_VERSION,
         'n_phases': p.n_phases, 'n_state': p.n_state, 'n_action': p.n_action,
-        'n_features': p.n_features, 'transitions': p.kind, 'dynamics': model.dynamics,
-        'offset': bool(model.offset), 'feature_spec': model.feature_spec_.to_dict(),
+        'n_features': p.n_features,
+        'components': {'transitions': p.kind, 'initial': p.initial.name,
+                       'dynamics': {'mode': model.dynamics, 'offset': bool(model.offset_)}},
+        'feature_spec': model.feature_spec_.to_dict(),
         'state_names': list(model.state_names), 'action_names': list(model.action_names),
         'phase_names': list(model.phase_names), 'hyperparameters': hyper,
         'training_summary': getattr(model, 'training_summary_', {}) or {},
@@ -101,6 +139,7 @@ def save_model(path, model, metadata: Optional[Mapping] = None) -> Path:
     try:
         with os.fdopen(fd, 'wb') as f:
             np.savez(f, **arrays)
+        os.chmod(tmp, 0o666 & ~_umask())     # mkstemp's 0600 would hide it from other users
         os.replace(tmp, path)
     except OSError as exc:
         try:
@@ -149,36 +188,68 @@ def _read(path: Path):
 
 
 def read_metadata(path) -> dict:
-    """The JSON metadata document of a model file (validated format and version)."""
+    """The JSON metadata document of a model file (validated format and version; a version-1
+    document is returned in the version-2 layout)."""
     path = Path(path)
-    doc, _ = _read(path)
-    _check_version(path, doc)
-    return doc
+    doc, arrays = _read(path)
+    return _upgrade(path, doc, arrays)[0]
 
 
 def _check_version(path, doc) -> None:
     if doc.get('format') != FORMAT_NAME:
         raise ModelFileError(path, f"format is {doc.get('format')!r}, expected {FORMAT_NAME!r}")
-    if doc.get('format_version') != FORMAT_VERSION:
+    if doc.get('format_version') not in READABLE_VERSIONS:
         raise ModelFileError(path, f"format version {doc.get('format_version')!r} is not supported "
-                                   f'(this star_ros reads version {FORMAT_VERSION})')
+                                   f'(this star_ros reads versions '
+                                   f'{", ".join(map(str, READABLE_VERSIONS))})')
+
+
+def _upgrade(path, doc, arrays):
+    """(doc, arrays by plain name) in the version-2 layout, from a version-1 or -2 file."""
+    _check_version(path, doc)
+    manifest = doc.get('arrays') or {}
+    if doc['format_version'] == 1:
+        try:
+            doc = dict(doc, components={
+                'transitions': doc['transitions'],
+                'dynamics': {'mode': doc['dynamics'],
+                             'offset': bool(doc.get('offset', doc['dynamics'] == 'full'))}})
+        except KeyError as exc:
+            raise ModelFileError(path, f'metadata lacks the field {exc}') from None
+        return doc, arrays, {k: v for k, v in manifest.items()}
+    plain, plain_manifest = {}, {}
+    for key, a in arrays.items():
+        group, _, name = key.partition('.')
+        if not name:
+            raise ModelFileError(path, f'array {key!r} has no component prefix')
+        plain[name] = a
+        if key in manifest:
+            plain_manifest[name] = manifest[key]
+    return doc, plain, plain_manifest
 
 
 def load_model(path):
-    """Read a model file written by :func:`save_model` -> a fitted StarModel."""
+    """Read a model file written by :func:`save_model` (version 2, or version 1) -> a fitted
+    StarModel."""
     from .model import StarModel
     path = Path(path)
     doc, arrays = _read(path)
-    _check_version(path, doc)
+    doc, arrays, manifest = _upgrade(path, doc, arrays)
     try:
         K, n, m, d = (int(doc[k]) for k in ('n_phases', 'n_state', 'n_action', 'n_features'))
-        kind, dynamics = doc['transitions'], doc['dynamics']
-    except (KeyError, TypeError, ValueError) as exc:
+        comp = doc['components']
+        kind, dynamics = comp['transitions'], comp['dynamics']['mode']
+        offset = bool(comp['dynamics'].get('offset', dynamics == 'full'))
+    except (KeyError, TypeError, ValueError, AttributeError) as exc:
         raise ModelFileError(path, f'metadata lacks or has a bad field ({exc})') from None
-    if kind not in ('star', 'arhmm') or dynamics not in ('full', 'b_only'):
-        raise ModelFileError(path, f'unknown transitions {kind!r} or dynamics {dynamics!r}')
+    try:
+        transitions_class(kind)
+    except ValueError:
+        kind = None
+    if kind is None or dynamics not in ('full', 'b_only'):
+        raise ModelFileError(path, f'unknown transitions {comp.get("transitions")!r} or '
+                                   f'dynamics {dynamics!r}')
     expected = StarParams.shapes_for(kind, K, n, m, d)
-    manifest = doc.get('arrays', {})
     for name, shape in expected.items():
         if name not in arrays:
             raise ModelFileError(path, f'missing array {name!r}')
@@ -213,7 +284,7 @@ def load_model(path):
              if k in _HYPERPARAMETERS}
     A = params.A[0] if dynamics == 'b_only' else None
     model = StarModel.from_params(params, features=spec, transitions=kind, dynamics=dynamics,
-                                  A=A, offset=bool(doc.get('offset', dynamics == 'full')),
+                                  A=A, offset=offset,
                                   state_names=doc.get('state_names'),
                                   action_names=doc.get('action_names'),
                                   phase_names=doc.get('phase_names'), **hyper)

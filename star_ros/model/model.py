@@ -1,58 +1,40 @@
 """StarModel: the sklearn/hmmlearn-style estimator around the components, inference and EM."""
 from __future__ import annotations
 
+import functools
 import time
 from typing import Any, Callable, Optional, Sequence
 
 import numpy as np
 
+from . import hmm
 from . import inference as inf
-from .components import (GaussianDynamics, InitialSoftmax, InitialVector, TransitionsMatrix,
-                         TransitionsSoftmax)
-from ._blas import blas_threads
-from .data import as_trajectories, pack, _is_single
-from .em import ConvergenceMonitor, EMProblem, arhmm_params_from_star, feature_scaling
+from .components import GaussianDynamics, TRANSITIONS, initial_class, transitions_class
+from .data import as_trajectories, is_single, pack
+from .em import ConvergenceMonitor, EMProblem, feature_scaling
 from .features import FeatureSpec
+from .online import OnlineFilter
 from .params import StarParams
+from .threads import blas_threads
 
 __all__ = ['StarModel', 'NotFittedError', 'permute_phases']
 
 
 def permute_phases(p: StarParams, perm) -> StarParams:
-    """Parameters with phase ``perm[k]`` renamed to phase k (same model)."""
-    perm = np.asarray(perm)
-    if sorted(perm.tolist()) != list(range(p.n_phases)):
-        raise ValueError(f'permute_phases: {perm.tolist()} is not a permutation of 0..{p.n_phases - 1}')
-    upd = {k: getattr(p, k)[perm] for k in ('A', 'B', 'c', 'Sigma')}
-    if p.kind == 'star':
-        upd['W'] = p.W[perm][:, perm]
-        upd['W0'] = p.W0[perm]
-    else:
-        upd['P'] = p.P[perm][:, perm]
-        upd['pi'] = p.pi[perm]
-    return p.replace(**{k: np.ascontiguousarray(v) for k, v in upd.items()})
+    """Parameters with phase ``perm[k]`` renamed to phase k (same model).
+
+    Kept for existing callers; a fitted model is renumbered with
+    :meth:`StarModel.permute_phases`, which keeps all its fitted attributes consistent."""
+    return p.permuted(perm)
 
 
-def _blas_limited(fn, import_optimize: bool = False):
-    """Run a batch method with OpenBLAS limited to STAR_ROS_BLAS_THREADS (see _blas).
-
-    ``import_optimize``: import scipy.optimize (L-BFGS-B) first, so that blas_threads finds
-    and limits the OpenBLAS it loads too.
-    """
-    import functools
-
+def _blas_limited(fn):
+    """Run a batch method inside :func:`threads.blas_threads` (BLAS limited, see there)."""
     @functools.wraps(fn)
     def wrapper(*args, **kwargs):
-        if import_optimize:
-            import scipy.optimize  # noqa: F401
         with blas_threads():
             return fn(*args, **kwargs)
     return wrapper
-
-
-def _blas_limited_fit(fn):
-    """_blas_limited for the methods that run EM (and so L-BFGS-B)."""
-    return _blas_limited(fn, import_optimize=True)
 
 
 class NotFittedError(RuntimeError):
@@ -60,16 +42,20 @@ class NotFittedError(RuntimeError):
 
 
 class StarModel:
-    """STAR (state-dependent transitions) or ARHMM phase model of manipulation trajectories.
+    """Phase model of manipulation trajectories: STAR (state-dependent transitions), the
+    ARHMM, or any registered transitions component.
 
     Parameters
     ----------
     n_phases : K.
-    transitions : 'star' (softmax of phi(s), the paper's model) or 'arhmm' (a K x K matrix).
+    transitions : a registered transitions component: 'star' (per source phase a softmax of
+        phi(s), the paper's model), 'arhmm' (a K x K matrix), 'recurrent' (destination-only
+        softmax of phi(s)).
     dynamics : 'full' (learn [A B c]) or 'b_only' (A fixed: ``A``, default identity).
     A : the fixed A of 'b_only' ((n, n)).
-    features : FeatureSpec of phi(s); default [s, 1].
-    offset : learn the per-phase offset c_k (default: True for 'full', False for 'b_only').
+    features : FeatureSpec of phi(s); default [s, 1] (the fitted spec is ``feature_spec_``).
+    offset : learn the per-phase offset c_k (default None: True for 'full', False for
+        'b_only'; the value used is ``offset_``).
     init : 'kmeans' (segment-and-regress, default) or 'random' (the paper's random B).
     init_params : StarParams to start EM from (overrides ``init``; use
         :meth:`arhmm_init_params` to give an ARHMM the same start as a STAR model).
@@ -77,12 +63,23 @@ class StarModel:
     max_iter, tol : EM stops when the penalized objective gains < tol per transition.
     ridge : ridge of the dynamics regressions (pseudo-samples, scaled per regressor).
     cov_floor : covariance floor relative to the mean square of s' - A s per dimension.
-    transition_l2 : L2 on the (standardized-feature) softmax weights (STAR).
+    transition_l2 : L2 on the (standardized-feature) softmax weights.
     pseudocount : Dirichlet pseudo-count of the ARHMM transition matrix and initial vector.
     min_phase_weight : phases with fewer expected samples are re-seeded (reported in monitor_).
     random_state : seed / Generator.
-    state_names, action_names, phase_names : carried into model files.
+    state_names, action_names, phase_names : carried into model files (defaults filled in
+        the fitted ``state_names_``, ``action_names_``, ``phase_names_``).
+
+    Constructor arguments are stored as given and never changed by :meth:`fit`
+    (:meth:`get_params` / :meth:`set_params`, sklearn style); what fitting decides ends in
+    ``_``.  For existing callers ``phase_names``/``state_names``/``action_names`` read the
+    fitted names once the model is fitted (see the ``*_names`` properties).
     """
+
+    _PARAM_NAMES = ('n_phases', 'transitions', 'dynamics', 'A', 'features', 'offset', 'init',
+                    'init_params', 'n_restarts', 'max_iter', 'tol', 'ridge', 'cov_floor',
+                    'transition_l2', 'pseudocount', 'min_phase_weight', 'random_state',
+                    'state_names', 'action_names', 'phase_names', 'phase_order', 'verbose')
 
     def __init__(self, n_phases: int = 3, transitions: str = 'star', dynamics: str = 'full',
                  A=None, features: Optional[FeatureSpec] = None, offset: Optional[bool] = None,
@@ -94,54 +91,84 @@ class StarModel:
                  action_names: Optional[Sequence[str]] = None,
                  phase_names: Optional[Sequence[str]] = None, phase_order: Optional[str] = 'time',
                  verbose: bool = False):
-        if transitions not in ('star', 'arhmm'):
-            raise ValueError(f"transitions must be 'star' or 'arhmm', not {transitions!r}")
-        if dynamics not in ('full', 'b_only'):
-            raise ValueError(f"dynamics must be 'full' or 'b_only', not {dynamics!r}")
-        if init not in ('kmeans', 'random'):
-            raise ValueError(f"init must be 'kmeans' or 'random', not {init!r}")
-        if int(n_phases) < 1:
-            raise ValueError('n_phases must be >= 1')
-        self.n_phases = int(n_phases)
-        self.transitions = transitions
-        self.dynamics = dynamics
-        self.A = None if A is None else np.array(A, dtype=float)
-        self.features = features
-        self.offset = (dynamics == 'full') if offset is None else bool(offset)
-        self.init = init
-        self.init_params = init_params
-        self.n_restarts = int(n_restarts)
-        self.max_iter = int(max_iter)
-        self.tol = float(tol)
-        self.ridge = float(ridge)
-        self.cov_floor = float(cov_floor)
-        self.transition_l2 = float(transition_l2)
-        self.pseudocount = float(pseudocount)
-        self.min_phase_weight = float(min_phase_weight)
-        self.random_state = random_state
-        self.state_names = None if state_names is None else list(state_names)
-        self.action_names = None if action_names is None else list(action_names)
-        self.phase_names = None if phase_names is None else list(phase_names)
-        if phase_order not in ('time', None):
-            raise ValueError(f"phase_order must be 'time' or None, not {phase_order!r}")
-        self.phase_order = phase_order
-        self.verbose = verbose
         self.metadata_: dict = {}
+        self.set_params(n_phases=n_phases, transitions=transitions, dynamics=dynamics, A=A,
+                        features=features, offset=offset, init=init, init_params=init_params,
+                        n_restarts=n_restarts, max_iter=max_iter, tol=tol, ridge=ridge,
+                        cov_floor=cov_floor, transition_l2=transition_l2,
+                        pseudocount=pseudocount, min_phase_weight=min_phase_weight,
+                        random_state=random_state, state_names=state_names,
+                        action_names=action_names, phase_names=phase_names,
+                        phase_order=phase_order, verbose=verbose)
 
     # ================================================================= configuration
     def get_params(self) -> dict:
-        """Constructor arguments (sklearn style)."""
-        keys = ('n_phases', 'transitions', 'dynamics', 'A', 'features', 'offset', 'init',
-                'init_params', 'n_restarts', 'max_iter', 'tol', 'ridge', 'cov_floor',
-                'transition_l2', 'pseudocount', 'min_phase_weight', 'random_state',
-                'state_names', 'action_names', 'phase_names', 'phase_order', 'verbose')
-        return {k: getattr(self, k) for k in keys}
+        """Constructor arguments as given (sklearn style)."""
+        return {k: self.__dict__[k] for k in self._PARAM_NAMES}
+
+    def set_params(self, **params) -> 'StarModel':
+        """Set constructor arguments (validated); the fitted attributes are left alone."""
+        unknown = set(params) - set(self._PARAM_NAMES)
+        if unknown:
+            raise ValueError(f'set_params: unknown parameter(s) {sorted(unknown)}')
+        if 'transitions' in params:
+            transitions_class(params['transitions'])          # ValueError naming the choices
+        if params.get('dynamics', 'full') not in ('full', 'b_only'):
+            raise ValueError(f"dynamics must be 'full' or 'b_only', not {params['dynamics']!r}")
+        if params.get('init', 'kmeans') not in ('kmeans', 'random'):
+            raise ValueError(f"init must be 'kmeans' or 'random', not {params['init']!r}")
+        if 'n_phases' in params and int(params['n_phases']) < 1:
+            raise ValueError('n_phases must be >= 1')
+        if params.get('phase_order', 'time') not in ('time', None):
+            raise ValueError(f"phase_order must be 'time' or None, not {params['phase_order']!r}")
+        casts = {'n_phases': int, 'n_restarts': int, 'max_iter': int, 'tol': float,
+                 'ridge': float, 'cov_floor': float, 'transition_l2': float,
+                 'pseudocount': float, 'min_phase_weight': float}
+        for k, v in params.items():
+            if k in casts:
+                v = casts[k](v)
+            elif k == 'A' and v is not None:
+                v = np.array(v, dtype=float)
+            elif k in ('state_names', 'action_names', 'phase_names') and v is not None:
+                v = list(v)
+            elif k == 'offset' and v is not None:
+                v = bool(v)
+            self.__dict__[k] = v
+        return self
+
+    # the names read the fitted names once fitted (existing callers read model.phase_names)
+    def _names(self, key):
+        fitted = self.__dict__.get(key + '_')
+        return list(fitted) if fitted is not None else self.__dict__.get(key)
+
+    state_names = property(lambda self: self._names('state_names'),
+                           lambda self, v: self.set_params(state_names=v))
+    action_names = property(lambda self: self._names('action_names'),
+                            lambda self, v: self.set_params(action_names=v))
+    phase_names = property(lambda self: self._names('phase_names'),
+                           lambda self, v: self._set_phase_names(v))
+
+    def _set_phase_names(self, names):
+        self.set_params(phase_names=names)
+        if names is not None and 'phase_names_' in self.__dict__:
+            self.__dict__['phase_names_'] = self._checked_names(names, self.n_phases, 'phase_names')
+
+    @staticmethod
+    def _checked_names(names, size, what):
+        names = [str(x) for x in names]
+        if len(names) != size:
+            raise ValueError(f'{what} has {len(names)} entries, expected {size}')
+        return names
+
+    def _offset(self) -> bool:
+        return (self.dynamics == 'full') if self.offset is None else bool(self.offset)
 
     def _components(self):
-        dyn = GaussianDynamics(self.dynamics, self.A, self.offset, self.ridge, self.cov_floor)
-        if self.transitions == 'star':
-            return dyn, InitialSoftmax(self.transition_l2), TransitionsSoftmax(self.transition_l2)
-        return dyn, InitialVector(self.pseudocount), TransitionsMatrix(self.pseudocount)
+        dyn = GaussianDynamics(self.dynamics, self.A, self._offset(), self.ridge, self.cov_floor)
+        trans = transitions_class(self.transitions)(l2=self.transition_l2,
+                                                    pseudocount=self.pseudocount)
+        init = initial_class(trans.initial)(l2=self.transition_l2, pseudocount=self.pseudocount)
+        return dyn, init, trans
 
     def _feature_spec(self, n: int) -> FeatureSpec:
         if self.features is not None:
@@ -149,15 +176,14 @@ class StarModel:
                 raise ValueError(f'features are declared over {self.features.n_state} state dims, '
                                  f'data has {n}')
             return self.features
-        names = self.state_names if self.state_names and len(self.state_names) == n else n
-        return FeatureSpec.all_states(names)
+        names = self.__dict__['state_names']
+        return FeatureSpec.all_states(names if names and len(names) == n else n)
 
     def _problem(self, batch) -> EMProblem:
-        n = batch.states.shape[1]
-        spec = self._feature_spec(n)
+        spec = self._feature_spec(batch.states.shape[1])
         dyn, ini, tr = self._components()
-        return EMProblem(batch, self.n_phases, self.transitions, dyn, ini, tr, spec.matrix,
-                         spec.offset, spec.bias_mask, self.min_phase_weight)
+        return EMProblem(batch, self.n_phases, dyn, ini, tr, spec.matrix, spec.offset,
+                         spec.bias_mask, self.min_phase_weight)
 
     def _check_init_params(self, p: StarParams, n: int, m: int, spec: FeatureSpec) -> StarParams:
         if not isinstance(p, StarParams):
@@ -171,7 +197,7 @@ class StarModel:
         return p
 
     # ================================================================= fitting
-    @_blas_limited_fit
+    @_blas_limited
     def initial_parameters(self, trajectories, random_state=None) -> StarParams:
         """The parameters EM would start from (``init``), without running EM."""
         trajs = as_trajectories(trajectories)
@@ -184,9 +210,9 @@ class StarModel:
     def arhmm_init_params(self, star_params: StarParams, trajectories) -> StarParams:
         """ARHMM start equivalent to ``star_params``: same dynamics, data-averaged transitions."""
         batch = pack(as_trajectories(trajectories))
-        return arhmm_params_from_star(star_params, batch)
+        return star_params.arhmm_from_batch(batch)
 
-    @_blas_limited_fit
+    @_blas_limited
     def fit(self, trajectories, callback: Optional[Callable[[int, float], Any]] = None,
             init_params: Optional[StarParams] = None) -> 'StarModel':
         """Fit by EM.  ``callback(iteration, log_likelihood)`` is called once per E-step.
@@ -194,8 +220,7 @@ class StarModel:
         ``init_params`` (or the constructor's) starts the first restart from given parameters;
         ``initial_params_`` holds the start of the winning restart afterwards.
         """
-        if init_params is not None:
-            self.init_params = init_params
+        init_params = self.init_params if init_params is None else init_params
         t0 = time.perf_counter()
         trajs = as_trajectories(trajectories)
         n, m = trajs[0][0].shape[1], trajs[0][1].shape[1]
@@ -207,8 +232,8 @@ class StarModel:
         best = None
         restarts = []
         for r in range(max(1, self.n_restarts)):
-            if self.init_params is not None and r == 0:
-                p0 = self._check_init_params(self.init_params, n, m, spec)
+            if init_params is not None and r == 0:
+                p0 = self._check_init_params(init_params, n, m, spec)
             else:
                 p0 = self._initialize(prob, trajs, rng, mean, scale)
             params, mon = prob.run(p0, self.tol, self.max_iter, callback)
@@ -224,17 +249,16 @@ class StarModel:
             post, _ = prob.e_step(params)
         if self.phase_order == 'time' and self.n_phases > 1:
             perm = self._time_order(batch, post.gamma)
-            params = permute_phases(params, perm)
-            post = inf.Posterior(post.gamma[:, perm], post.xi[:, perm][:, :, perm],
+            params = params.permuted(perm)
+            post = hmm.Posterior(post.gamma[:, perm], post.xi[:, perm][:, :, perm],
                                  post.log_likelihood, post.alpha[:, perm])
         self.initial_params_ = mon.initial_params
-        if self.features is None:
-            self.features = spec
         self.params_ = params
         self.monitor_ = mon
         self.feature_spec_ = spec
         self.feature_scaling_ = (params.feature_mean.copy(), params.feature_scale.copy())
         self.n_state_, self.n_action_, self.n_features_ = n, m, spec.dim
+        self.offset_ = self._offset()
         self._set_names(n, m)
         occ = post.gamma.sum(0)
         self.training_summary_ = {
@@ -243,7 +267,7 @@ class StarModel:
             'n_iter': int(mon.n_iter), 'converged': bool(mon.converged),
             'restart_objectives': [float(x) for x in restarts],
             'phase_occupancy': (occ / occ.sum()).tolist(), 'reseeded': list(mon.reseeded),
-            'init': 'init_params' if self.init_params is not None else self.init,
+            'init': 'init_params' if init_params is not None else self.init,
             'fit_seconds': time.perf_counter() - t0,
         }
         return self
@@ -275,14 +299,40 @@ class StarModel:
         return sub.init_kmeans(rng, mean, scale)
 
     def _set_names(self, n: int, m: int) -> None:
-        if self.state_names is None or len(self.state_names) != n:
-            fs = getattr(self, 'feature_spec_', None)
-            self.state_names = list(fs.state_names) if fs is not None and fs.n_state == n \
-                else [f's{i}' for i in range(n)]
-        if self.action_names is None or len(self.action_names) != m:
-            self.action_names = [f'a{i}' for i in range(m)]
-        if self.phase_names is None or len(self.phase_names) != self.n_phases:
-            self.phase_names = [f'phase{k}' for k in range(self.n_phases)]
+        """Fitted names: the given ones, else the feature spec's / defaults."""
+        given = self.__dict__
+        fs = getattr(self, 'feature_spec_', None)
+        self.state_names_ = (list(given['state_names'])
+                             if given['state_names'] and len(given['state_names']) == n
+                             else list(fs.state_names) if fs is not None and fs.n_state == n
+                             else [f's{i}' for i in range(n)])
+        self.action_names_ = (list(given['action_names'])
+                              if given['action_names'] and len(given['action_names']) == m
+                              else [f'a{i}' for i in range(m)])
+        self.phase_names_ = (list(given['phase_names'])
+                             if given['phase_names'] and len(given['phase_names']) == self.n_phases
+                             else [f'phase{k}' for k in range(self.n_phases)])
+
+    def permute_phases(self, order, phase_names: Optional[Sequence[str]] = None) -> 'StarModel':
+        """Renumber the phases in place: new phase k is old phase ``order[k]``.
+
+        Everything fitted follows: ``params_``, ``initial_params_``, the training summary's
+        ``phase_occupancy`` and the phase names (unless new ``phase_names`` are given, e.g.
+        label names after aligning the phases to labels).  Returns self.
+        """
+        p = self._check_fitted()
+        order = np.asarray(order)
+        self.params_ = p.permuted(order)
+        init = getattr(self, 'initial_params_', None)
+        if init is not None:
+            self.initial_params_ = init.permuted(order)
+        occ = (getattr(self, 'training_summary_', None) or {}).get('phase_occupancy')
+        if occ is not None:
+            self.training_summary_['phase_occupancy'] = [occ[int(k)] for k in order]
+        names = self.phase_names_
+        self.phase_names_ = (self._checked_names(phase_names, self.n_phases, 'phase_names')
+                             if phase_names is not None else [names[int(k)] for k in order])
+        return self
 
     @classmethod
     def from_params(cls, params: StarParams, features: Optional[FeatureSpec] = None,
@@ -318,6 +368,7 @@ class StarModel:
                                                               params.n_features)
         model.monitor_ = ConvergenceMonitor(model.tol, model.max_iter)
         model.training_summary_ = {}
+        model.offset_ = bool(offset)
         model._set_names(params.n_state, params.n_action)
         return model
 
@@ -344,14 +395,14 @@ class StarModel:
     def log_likelihoods(self, trajectories) -> np.ndarray:
         """(S,) log p(s_1..s_T | s_0, a) per trajectory, input order."""
         batch, *terms = self._model_terms(trajectories)
-        return inf.forward(batch, *terms).log_likelihood[batch.rank]
+        return hmm.hmm_filter(batch, *terms).log_likelihood[batch.rank]
 
     def score(self, trajectories) -> float:
         """Total log-likelihood of the trajectories (sum over trajectories)."""
         return float(self.log_likelihoods(trajectories).sum())
 
     def _single_or_many(self, trajectories, fn):
-        if _is_single(trajectories):
+        if is_single(trajectories):
             return fn([trajectories])[0]
         return fn(trajectories)
 
@@ -360,7 +411,7 @@ class StarModel:
         """(T, K) filtered p(rho_t | s_0..s_{t+1}, a_0..a_t) (a list in, a list out)."""
         def run(trajs):
             batch, *terms = self._model_terms(trajs)
-            return batch.unpack(inf.forward(batch, *terms).alpha)
+            return batch.unpack(hmm.hmm_filter(batch, *terms).alpha)
         return self._single_or_many(trajectory, run)
 
     @_blas_limited
@@ -368,21 +419,21 @@ class StarModel:
         """(T, K) smoothed p(rho_t | s_0..s_T, a) (a list in, a list out)."""
         def run(trajs):
             batch, *terms = self._model_terms(trajs)
-            return batch.unpack(inf.posterior(batch, *terms).gamma)
+            return batch.unpack(hmm.hmm_smoother(batch, *terms).gamma)
         return self._single_or_many(trajectory, run)
 
     @_blas_limited
     def posterior(self, trajectories):
         """Full forward-backward result on the packed batch: (batch, Posterior)."""
         batch, *terms = self._model_terms(trajectories)
-        return batch, inf.posterior(batch, *terms)
+        return batch, hmm.hmm_smoother(batch, *terms)
 
     @_blas_limited
     def predict(self, trajectory):
         """(T,) Viterbi phase path (a list in, a list out)."""
         def run(trajs):
             batch, *terms = self._model_terms(trajs, log_transitions=True)
-            return batch.unpack(inf.viterbi(batch, *terms).path)
+            return batch.unpack(hmm.hmm_viterbi(batch, *terms).path)
         return self._single_or_many(trajectory, run)
 
     def sample(self, s0, actions, n_samples: int = 1, rng=None):
@@ -392,90 +443,28 @@ class StarModel:
         """
         return inf.sample_trajectories(self._check_fitted(), s0, actions, n_samples, rng)
 
+    def online_filter(self) -> OnlineFilter:
+        """An :class:`OnlineFilter` of the fitted parameters (for live use)."""
+        return OnlineFilter(self._check_fitted())
+
     def filter_init(self) -> inf.FilterState:
         return inf.filter_init(self._check_fitted())
 
     def filter_step(self, fs: inf.FilterState, s_k, a_k) -> inf.FilterResult:
-        return inf.filter_step(self.params_, fs, s_k, a_k)
+        return fs.filter.update(fs, s_k, a_k)
 
     # ================================================================= model size
     def n_free_parameters(self) -> int:
         """Free parameters (for BIC): dynamics coefficients, covariances, transitions."""
         p = self._check_fitted()
         K, n, m, d = p.n_phases, p.n_state, p.n_action, p.n_features
-        ncoef = (n if self.dynamics == 'full' else 0) + m + (1 if self.offset else 0)
-        k = K * (n * ncoef + n * (n + 1) // 2)
-        if p.kind == 'star':
-            k += K * (K - 1) * d + (K - 1) * d
-        else:
-            k += K * (K - 1) + (K - 1)
-        return k
+        dyn, init, trans = self._components()
+        return dyn.n_free(K, n, m) + trans.n_free(K, d) + init.n_free(K, d)
 
     # ================================================================= merging
-    @_blas_limited_fit
+    @_blas_limited
     def merge_phases(self, i: int, j: int, trajectories, max_iter: Optional[int] = None) -> 'StarModel':
-        """Merge phases i and j into one (index min(i, j)); returns a new fitted model.
-
-        The merged phase's responsibilities are the sum of i's and j's under the current
-        model; one M-step gives the merged parameters, then EM continues (``max_iter``,
-        default the model's).  The new model's ``merge_report_`` describes the merge.
-        """
-        from .selection import bic
-        p = self._check_fitted()
-        K = p.n_phases
-        if not (0 <= i < K and 0 <= j < K and i != j):
-            raise ValueError(f'merge_phases: need two distinct phases in 0..{K - 1}, got {i}, {j}')
-        keep, drop = min(i, j), max(i, j)
-        batch, post = self.posterior(trajectories)
-        ll_before = float(post.log_likelihood.sum())
-        bic_before = bic(self, trajectories)
-        idx = [k for k in range(K) if k != drop]
-        gamma = post.gamma.copy()
-        gamma[:, keep] += gamma[:, drop]
-        gamma = gamma[:, idx]
-        xi = post.xi.copy()
-        xi[:, keep, :] += xi[:, drop, :]
-        xi[:, :, keep] += xi[:, :, drop]
-        xi = xi[:, idx][:, :, idx]
-        kw = self.get_params()
-        kw.update(n_phases=K - 1, init_params=None,
-                  phase_names=[self.phase_names[k] if k != keep else
-                               f'{self.phase_names[keep]}+{self.phase_names[drop]}' for k in idx]
-                  if self.phase_names else None)
-        if max_iter is not None:
-            kw['max_iter'] = int(max_iter)
-        new = StarModel(**kw)
-        new.features = self.feature_spec_
-        prob = new._problem(batch)
-        sub = {name: getattr(p, name) for name in ('A', 'B', 'c', 'Sigma')}
-        sub = {k: v[idx] for k, v in sub.items()}
-        if p.kind == 'star':
-            sub['W'] = p.W[idx][:, idx]
-            sub['W0'] = p.W0[idx]
-        else:
-            P = p.P[idx][:, idx]
-            sub['P'] = P / P.sum(1, keepdims=True)
-            sub['pi'] = p.pi[idx] / p.pi[idx].sum()
-        start = p.replace(**sub)
-        start = prob.m_step(start, inf.Posterior(gamma, xi, post.log_likelihood, post.alpha))
-        params, mon = prob.run(start, new.tol, new.max_iter)
-        new.params_ = params
-        new.monitor_ = mon
-        new.feature_spec_ = self.feature_spec_
-        new.feature_scaling_ = (params.feature_mean.copy(), params.feature_scale.copy())
-        new.n_state_, new.n_action_, new.n_features_ = self.n_state_, self.n_action_, self.n_features_
-        new.state_names, new.action_names = list(self.state_names), list(self.action_names)
-        new._set_names(self.n_state_, self.n_action_)
-        new.training_summary_ = dict(getattr(self, 'training_summary_', {}))
-        new.training_summary_.update(log_likelihood=float(mon.history[-1]), n_iter=mon.n_iter,
-                                     converged=mon.converged, merged=[int(keep), int(drop)])
-        bic_after = bic(new, trajectories)
-        new.merge_report_ = {
-            'merged': [int(keep), int(drop)], 'new_phase': int(keep),
-            'phase_map': {int(k): (int(idx.index(k)) if k in idx else int(keep)) for k in range(K)},
-            'log_likelihood_before': ll_before, 'log_likelihood_after': float(mon.history[-1]),
-            'bic_before': float(bic_before), 'bic_after': float(bic_after),
-            'n_iter': int(mon.n_iter), 'phase_names': list(new.phase_names),
-        }
-        new.training_summary_['merge_report'] = new.merge_report_
-        return new
+        """Merge phases i and j into one (index min(i, j)); returns a new fitted model
+        (see :func:`star_ros.model.merge.merge_phases`)."""
+        from .merge import merge_phases
+        return merge_phases(self, i, j, trajectories, max_iter)

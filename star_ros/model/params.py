@@ -1,71 +1,81 @@
-"""StarParams: the named parameter arrays of a STAR or ARHMM model.
+"""StarParams: the named parameter arrays of a phase model.
 
-Shapes (K phases, n state dims, m action dims, d features):
+Every model has the dynamics arrays and the feature map; the transition and initial-phase
+components own the rest (their names come from the components, see ``components/base.py``):
 
 =================  =============  ============================================================
 ``A``              (K, n, n)      dynamics  s' ~ N(A_k s + B_k a + c_k, Sigma_k)
 ``B``              (K, n, m)
 ``c``              (K, n)         zeros when the model has no offset
 ``Sigma``          (K, n, n)      symmetric positive definite
-``W``              (K, K, d)      STAR only: p(rho_t=j | rho_{t-1}=i, s_t) = softmax_j(W[i, j] . phi~(s_t))
-``W0``             (K, d)         STAR only: p(rho_0=j | s_0) = softmax_j(W0[j] . phi~(s_0))
-``P``              (K, K)         ARHMM only: row-stochastic transition matrix
-``pi``             (K,)           ARHMM only: initial phase probabilities
+``W``              (K, K, d)      'star': p(rho_t=j | rho_{t-1}=i, s_t) = softmax_j(W[i, j] . phi~(s_t))
+``W0``             (K, d)         'star', 'recurrent': p(rho_0=j | s_0) = softmax_j(W0[j] . phi~(s_0))
+``P``              (K, K)         'arhmm': row-stochastic transition matrix
+``pi``             (K,)           'arhmm': initial phase probabilities
+``R``              (K, d)         'recurrent': p(rho_t=j | s_t) = softmax_j(R[j] . phi~(s_t))
 ``feature_matrix`` (n, d)         raw features phi(s) = s @ feature_matrix + feature_offset
 ``feature_offset`` (d,)
 ``feature_mean``   (d,)           standardization: phi~(s) = (phi(s) - feature_mean) / feature_scale
 ``feature_scale``  (d,)           (the bias column has mean 0, scale 1)
 =================  =============  ============================================================
 
-``W`` and ``W0`` act on the *standardized* features phi~; :meth:`StarParams.raw_transition_weights`
-converts them to weights on the raw features (same probabilities).
+``kind`` is the name of the transitions component ('star', 'arhmm', 'recurrent'); arrays a
+kind does not have read as None (``params.P`` of a STAR model).  Weights act on the
+*standardized* features; :meth:`StarParams.raw_transition_weights` converts them.
 """
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass
-from typing import Optional
+from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
-__all__ = ['StarParams']
+from .components import DYNAMICS_ARRAYS, GaussianDynamics, initial_class, transitions_class
+from .components import dynamics_matrix as _dynamics_matrix
 
-_ARRAYS = ('A', 'B', 'c', 'Sigma', 'W', 'W0', 'P', 'pi',
-           'feature_matrix', 'feature_offset', 'feature_mean', 'feature_scale')
+__all__ = ['StarParams', 'RawTransitionWeights']
+
+_FEATURE_ARRAYS = ('feature_matrix', 'feature_offset', 'feature_mean', 'feature_scale')
 
 
 def _arr(x):
     return None if x is None else np.array(x, dtype=float)
 
 
+class RawTransitionWeights(NamedTuple):
+    """Logits on the raw features phi(s): ``W[i, j] . phi(s) + W_const[i, j]`` (and the same
+    for the initial model); the constants are zero when folded into a bias column."""
+    W: np.ndarray
+    W0: np.ndarray
+    W_const: np.ndarray
+    W0_const: np.ndarray
+
+
 @dataclass(frozen=True, eq=False)
 class StarParams:
-    kind: str                 # 'star' | 'arhmm'
+    kind: str                 # transitions component: 'star' | 'arhmm' | 'recurrent'
     A: np.ndarray
     B: np.ndarray
     c: np.ndarray
     Sigma: np.ndarray
-    W: Optional[np.ndarray]
-    W0: Optional[np.ndarray]
-    P: Optional[np.ndarray]
-    pi: Optional[np.ndarray]
     feature_matrix: np.ndarray
     feature_offset: np.ndarray
     feature_mean: np.ndarray
     feature_scale: np.ndarray
-
-    ARRAY_NAMES = _ARRAYS
+    component_arrays: dict = field(default_factory=dict)   # transitions' and initial's arrays
 
     # ------------------------------------------------------------------ construction
     @classmethod
-    def create(cls, *, A, B, Sigma, c=None, W=None, W0=None, P=None, pi=None,
-               feature_matrix=None, feature_offset=None, feature_mean=None,
-               feature_scale=None, features=None, kind=None) -> 'StarParams':
+    def create(cls, *, A, B, Sigma, c=None, feature_matrix=None, feature_offset=None,
+               feature_mean=None, feature_scale=None, features=None, kind=None,
+               **component_arrays) -> 'StarParams':
         """Build and validate parameters; missing pieces get neutral defaults.
 
-        ``kind`` defaults to 'star' if ``W`` is given, else 'arhmm'.  ``features`` (a
-        FeatureSpec) supplies ``feature_matrix``/``feature_offset``; without either, phi(s)=[s, 1].
-        ``feature_mean``/``feature_scale`` default to 0/1 (weights on raw features).
+        ``kind`` defaults to 'star' if ``W`` is given, else 'arhmm'.  The component arrays
+        (``W``, ``W0``, ``P``, ``pi``, ``R``) are keywords; those of other kinds must be None.
+        ``features`` (a FeatureSpec) supplies ``feature_matrix``/``feature_offset``; without
+        either, phi(s) = [s, 1].  ``feature_mean``/``feature_scale`` default to 0/1.
         """
         A, B, Sigma = _arr(A), _arr(B), _arr(Sigma)
         if A.ndim != 3:
@@ -74,7 +84,9 @@ class StarParams:
         if c is None:
             c = np.zeros((K, n))
         if kind is None:
-            kind = 'star' if W is not None else 'arhmm'
+            kind = 'star' if component_arrays.get('W') is not None else 'arhmm'
+        trans = transitions_class(kind)()
+        init = initial_class(trans.initial)()
         if features is not None:
             feature_matrix, feature_offset = features.matrix, features.offset
         if feature_matrix is None:
@@ -82,37 +94,54 @@ class StarParams:
             feature_offset = np.r_[np.zeros(n), 1.0]
         feature_matrix = _arr(feature_matrix)
         d = feature_matrix.shape[1]
-        if feature_offset is None:
-            feature_offset = np.zeros(d)
-        if feature_mean is None:
-            feature_mean = np.zeros(d)
-        if feature_scale is None:
-            feature_scale = np.ones(d)
-        if kind == 'star':
-            if W is None:
-                W = np.zeros((K, K, d))
-            if W0 is None:
-                W0 = np.zeros((K, d))
-            P = pi = None
-        elif kind == 'arhmm':
-            if P is None:
-                P = np.full((K, K), 1.0 / K)
-            if pi is None:
-                pi = np.full(K, 1.0 / K)
-            W = W0 = None
-        else:
-            raise ValueError(f"kind must be 'star' or 'arhmm', not {kind!r}")
-        p = cls(kind, A, B, _arr(c), Sigma, _arr(W), _arr(W0), _arr(P), _arr(pi),
-                feature_matrix, _arr(feature_offset), _arr(feature_mean), _arr(feature_scale))
+        feature_offset = np.zeros(d) if feature_offset is None else feature_offset
+        feature_mean = np.zeros(d) if feature_mean is None else feature_mean
+        feature_scale = np.ones(d) if feature_scale is None else feature_scale
+        own = {**trans.shapes(K, d), **init.shapes(K, d)}
+        arrays = {}
+        for name, value in component_arrays.items():
+            if value is None:
+                continue
+            if name not in own:
+                raise ValueError(f'{name} is not a parameter of a {kind} model '
+                                 f'(it has {sorted(own)})')
+            arrays[name] = _arr(value)
+        defaults = {**trans.default_arrays(K, d), **init.default_arrays(K, d)}
+        for name in own:
+            arrays.setdefault(name, defaults[name])
+        p = cls(kind, A, B, _arr(c), Sigma, feature_matrix, _arr(feature_offset),
+                _arr(feature_mean), _arr(feature_scale), arrays)
         p.validate()
         return p
 
     def replace(self, **changes) -> 'StarParams':
+        """A copy with the named arrays (of any component) replaced."""
+        comp = {k: changes.pop(k) for k in list(changes) if k in self.component_arrays}
+        if comp:
+            changes['component_arrays'] = {**self.component_arrays, **comp}
         return dataclasses.replace(self, **changes)
 
     def copy(self) -> 'StarParams':
-        return self.replace(**{k: (None if getattr(self, k) is None else getattr(self, k).copy())
-                               for k in _ARRAYS})
+        return StarParams(self.kind, **{k: getattr(self, k).copy()
+                                        for k in DYNAMICS_ARRAYS + _FEATURE_ARRAYS},
+                          component_arrays={k: v.copy() for k, v in self.component_arrays.items()})
+
+    # ------------------------------------------------------------------ components
+    @property
+    def transitions(self):
+        """The transitions component (default hyperparameters: for inference)."""
+        return transitions_class(self.kind)()
+
+    @property
+    def initial(self):
+        """The initial-phase component (default hyperparameters: for inference)."""
+        return initial_class(transitions_class(self.kind).initial)()
+
+    def __getattr__(self, name):
+        # component arrays read as attributes; those of other kinds as None
+        if name in ('W', 'W0', 'P', 'pi', 'R'):
+            return self.component_arrays.get(name)
+        raise AttributeError(name)
 
     # ------------------------------------------------------------------ shapes
     @property
@@ -134,13 +163,12 @@ class StarParams:
     @staticmethod
     def shapes_for(kind: str, K: int, n: int, m: int, d: int) -> dict:
         """Array name -> shape of a ``kind`` model (only the arrays that kind has)."""
+        trans = transitions_class(kind)
         shapes = {'A': (K, n, n), 'B': (K, n, m), 'c': (K, n), 'Sigma': (K, n, n),
                   'feature_matrix': (n, d), 'feature_offset': (d,), 'feature_mean': (d,),
                   'feature_scale': (d,)}
-        if kind == 'star':
-            shapes.update(W=(K, K, d), W0=(K, d))
-        else:
-            shapes.update(P=(K, K), pi=(K,))
+        shapes.update(trans.shapes(K, d))
+        shapes.update(initial_class(trans.initial).shapes(K, d))
         return shapes
 
     def expected_shapes(self) -> dict:
@@ -149,12 +177,11 @@ class StarParams:
 
     def validate(self) -> None:
         """Raise ValueError on wrong shapes, non-finite values or invalid probabilities."""
-        if self.kind not in ('star', 'arhmm'):
-            raise ValueError(f"kind must be 'star' or 'arhmm', not {self.kind!r}")
         if self.B.ndim != 3:
             raise ValueError(f'B must have shape (K, n, m), got {self.B.shape}')
+        arrays = self.arrays()
         for name, shape in self.expected_shapes().items():
-            arr = getattr(self, name)
+            arr = arrays.get(name)
             if arr is None:
                 raise ValueError(f'{name} is required for a {self.kind} model')
             if arr.shape != shape:
@@ -163,18 +190,9 @@ class StarParams:
                 raise ValueError(f'{name} contains NaN or inf')
         if np.any(self.feature_scale <= 0):
             raise ValueError('feature_scale must be positive')
-        sym = np.abs(self.Sigma - np.swapaxes(self.Sigma, 1, 2)).max()
-        if sym > 1e-8 * max(1e-300, np.abs(self.Sigma).max()):
-            raise ValueError('Sigma must be symmetric')
-        try:
-            np.linalg.cholesky(self.Sigma)
-        except np.linalg.LinAlgError:
-            raise ValueError('Sigma must be positive definite') from None
-        if self.kind == 'arhmm':
-            if np.any(self.P < 0) or np.any(np.abs(self.P.sum(1) - 1) > 1e-8):
-                raise ValueError('P must be row-stochastic')
-            if np.any(self.pi < 0) or abs(self.pi.sum() - 1) > 1e-8:
-                raise ValueError('pi must be a probability vector')
+        GaussianDynamics.validate(arrays)
+        self.transitions.validate(self.component_arrays)
+        self.initial.validate(self.component_arrays)
 
     # ------------------------------------------------------------------ helpers
     def std_feature_map(self):
@@ -183,60 +201,93 @@ class StarParams:
         o = (self.feature_offset - self.feature_mean) / self.feature_scale
         return M, o
 
-    def raw_transition_weights(self):
-        """(W_raw (K,K,d), W0_raw (K,d)) acting on raw phi(s); STAR only.
+    def std_features(self, states: np.ndarray) -> np.ndarray:
+        """(N, d) standardized features phi~(s)."""
+        M, o = self.std_feature_map()
+        return states @ M + o
 
-        w . phi~ = w . (phi - mu)/sc = (w/sc) . phi - (w/sc) . mu; the constant goes to the
-        bias column (if the spec has one; otherwise it is returned as a separate column sum
-        folded into nothing and the raw weights are only equivalent up to that constant).
+    def permuted(self, perm) -> 'StarParams':
+        """The same model with phase ``perm[k]`` renamed to phase k."""
+        perm = np.asarray(perm)
+        if sorted(perm.tolist()) != list(range(self.n_phases)):
+            raise ValueError(f'permute_phases: {perm.tolist()} is not a permutation of '
+                             f'0..{self.n_phases - 1}')
+        upd = GaussianDynamics.permute(self.arrays(), perm)
+        comp = {**self.transitions.permute(self.component_arrays, perm),
+                **self.initial.permute(self.component_arrays, perm)}
+        return dataclasses.replace(self, component_arrays=comp, **upd)
+
+    def raw_transition_weights(self) -> RawTransitionWeights:
+        """Logits on the raw features phi(s) giving the same probabilities (weight models).
+
+        w . phi~ = w . (phi - mu)/sc = (w/sc) . phi - (w/sc) . mu: the constant goes to the
+        bias column when the spec has one, else it is returned in ``W_const``/``W0_const``
+        (so ``W . phi + W_const`` always equals the standardized logits).
         """
-        if self.kind != 'star':
-            raise ValueError('raw_transition_weights: only STAR models have transition weights')
+        W = self.transitions.logit_weights(self.component_arrays)
+        W0 = self.component_arrays.get('W0')
+        if W is None or W0 is None:
+            raise ValueError(f'raw_transition_weights: a {self.kind} model has no transition '
+                             'weights')
         sc, mu = self.feature_scale, self.feature_mean
         bias = np.flatnonzero(np.all(self.feature_matrix == 0, axis=0) & (self.feature_offset != 0))
         out = []
-        for w in (self.W, self.W0):
+        for w in (W, W0):
             wr = w / sc
             const = -(wr * mu).sum(-1)
             if bias.size:
                 wr = wr.copy()
                 wr[..., bias[0]] += const / self.feature_offset[bias[0]]
-            out.append(wr)
-        return tuple(out)
+                const = np.zeros_like(const)
+            out.append((wr, const))
+        return RawTransitionWeights(out[0][0], out[1][0], out[0][1], out[1][1])
 
     def as_arhmm(self, trajectories=None) -> 'StarParams':
         """ARHMM parameters with the same dynamics (a fair common start, paper IV-A).
 
-        With ``trajectories`` the transition matrix and initial vector are the STAR
-        probabilities averaged over the data; without, they are the STAR probabilities at the
-        mean feature vector (standardized features = 0, i.e. only the bias weights act).
-        An ARHMM is returned unchanged.
+        With ``trajectories`` the transition matrix and initial vector are this model's
+        probabilities averaged over the data (:meth:`arhmm_from_batch`); without, they are
+        its probabilities at the mean feature vector (standardized features = 0: only the
+        bias weights act).  An ARHMM is returned unchanged.
         """
         if self.kind == 'arhmm':
             return self
         if trajectories is not None:
             from .data import as_trajectories, pack
-            from .em import arhmm_params_from_star
-            return arhmm_params_from_star(self, pack(as_trajectories(trajectories)))
+            return self.arhmm_from_batch(pack(as_trajectories(trajectories)))
         M, o = self.std_feature_map()
-        phi0 = o - 0.0                       # phi~ at the mean: the bias column(s) only
-        phi0 = np.where(np.all(self.feature_matrix == 0, axis=0), phi0, 0.0)
+        phi = np.where(np.all(self.feature_matrix == 0, axis=0), o, 0.0)[None]
+        P = self.transitions.probs(self.component_arrays, phi)
+        return self._arhmm(P[0] if P.ndim == 3 else P,
+                           self.initial.probs(self.component_arrays, phi)[0])
 
-        def sm(z):
-            z = np.exp(z - z.max(-1, keepdims=True))
-            return z / z.sum(-1, keepdims=True)
+    def arhmm_from_batch(self, batch) -> 'StarParams':
+        """ARHMM with this model's transition and initial probabilities averaged over a
+        packed batch (:mod:`star_ros.model.data`)."""
+        S = batch.n_seq
+        phi = self.std_features(batch.states)
+        pi = self.initial.probs(self.component_arrays, phi[:S]).mean(0)
+        if batch.n_samples == S:      # no transition samples: at the mean features
+            return self.as_arhmm().replace(pi=pi / pi.sum())
+        P = self.transitions.probs(self.component_arrays, phi[S:])
+        return self._arhmm(P.mean(0) if P.ndim == 3 else P, pi)
+
+    def _arhmm(self, P, pi) -> 'StarParams':
         return StarParams.create(kind='arhmm', A=self.A.copy(), B=self.B.copy(), c=self.c.copy(),
-                                 Sigma=self.Sigma.copy(), P=sm(self.W @ phi0), pi=sm(self.W0 @ phi0),
-                                 feature_matrix=self.feature_matrix,
+                                 Sigma=self.Sigma.copy(), P=P / P.sum(1, keepdims=True),
+                                 pi=pi / pi.sum(), feature_matrix=self.feature_matrix,
                                  feature_offset=self.feature_offset,
                                  feature_mean=self.feature_mean, feature_scale=self.feature_scale)
 
     def dynamics_matrix(self) -> np.ndarray:
         """(K, n, n+m+1): [A_k B_k c_k], the mean of s' is this times [s, a, 1]."""
-        return np.concatenate([self.A, self.B, self.c[:, :, None]], axis=2)
+        return _dynamics_matrix(self.A, self.B, self.c)
 
     def arrays(self) -> dict:
-        return {k: getattr(self, k) for k in _ARRAYS if getattr(self, k) is not None}
+        """All arrays by name (dynamics, features, then the components')."""
+        out = {k: getattr(self, k) for k in DYNAMICS_ARRAYS + _FEATURE_ARRAYS}
+        out.update(self.component_arrays)
+        return out
 
     def allclose(self, other: 'StarParams', **kw) -> bool:
         if self.kind != other.kind:
@@ -244,3 +295,4 @@ class StarParams:
         a, b = self.arrays(), other.arrays()
         return a.keys() == b.keys() and all(
             a[k].shape == b[k].shape and np.allclose(a[k], b[k], **kw) for k in a)
+

@@ -7,7 +7,7 @@ from typing import Optional, Sequence
 import numpy as np
 
 from .data import as_trajectories
-from .inference import _design
+from .numerics import design
 
 __all__ = ['segmentation_accuracy', 'phase_order_from_labels', 'cross_validate_n_phases', 'CVResult', 'bic',
            'find_redundant_phases', 'merge_redundant_phases']
@@ -134,7 +134,7 @@ def find_redundant_phases(model, trajectories, kl_threshold: float = 2.0,
     p = model._check_fitted()
     batch, post = model.posterior(trajectories)
     K = p.n_phases
-    X = _design(batch.states, batch.actions)
+    X = design(batch.states, batch.actions)
     means = [X @ G.T for G in p.dynamics_matrix()]     # (N, n) predicted s' per phase
     out = []
     gamma, xi = post.gamma, post.xi

@@ -116,8 +116,8 @@ def report(model, spec, trajs, phase_names, file=None) -> dict:
             print(f'      {s:>18}: ' + ' '.join(f'{v:+9.4f}' for v in B[k, i]), file=file)
         out['phases'].append({'name': phase_names[k], 'occupancy': float(occ[k]),
                               'B': B[k].tolist()})
-    if p.kind == 'star':
-        rows = transition_drivers(p, list(model.features.names), top=3)
+    if p.transitions.state_dependent:
+        rows = transition_drivers(p, list(model.feature_spec_.names), top=3)
         print('  largest transition weights (i -> j: feature weight, relative to staying, on '
               'standardized features):', file=file)
         for row in rows[:max(3, K)]:
@@ -189,7 +189,6 @@ def _run(args) -> int:
         spec.phase_names)
 
     from star_ros.model import StarModel, save_model
-    from star_ros.model.model import permute_phases
     from star_ros.model.selection import phase_order_from_labels
     kw = {k: v for k, v in (('n_restarts', args.restarts), ('max_iter', args.max_iter),
                             ('tol', args.tol)) if v is not None}
@@ -213,7 +212,8 @@ def _run(args) -> int:
             order = None
             print(f'{NAME}: warning: phases not aligned to the labels ({exc})', file=sys.stderr)
         if order is not None:
-            model.params_ = permute_phases(model.params_, order)
+            # phase i becomes label i, so the spec's names (label names) apply as given
+            model.permute_phases(order, phase_names=names)
             aligned = True
     hist = list(model.monitor_.history)
     metadata = {

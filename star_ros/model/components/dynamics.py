@@ -1,12 +1,9 @@
-"""Model components: each has its log-probabilities, an M-step and the log-prior (penalty)
-that its M-step maximizes together with the expected complete-data log-likelihood, so the
-penalized objective  log p(data | theta) + sum of penalties  never decreases under EM.
+"""Per-phase affine Gaussian dynamics: s' ~ N(A_k s + B_k a + c_k, Sigma_k).
 
-- :class:`InitialSoftmax`     STAR   p(rho_0 = j | s_0) = softmax_j(W0[j] . phi~(s_0))
-- :class:`InitialVector`      ARHMM  p(rho_0 = j) = pi_j
-- :class:`TransitionsSoftmax` STAR   p(rho_t = j | rho_{t-1} = i, s_t) = softmax_j(W[i, j] . phi~(s_t))
-- :class:`TransitionsMatrix`  ARHMM  p(rho_t = j | rho_{t-1} = i) = P_ij
-- :class:`GaussianDynamics`   both   s' ~ N(A_k s + B_k a + c_k, Sigma_k), 'full' or 'b_only'
+The dynamics component owns the arrays ``A`` (K, n, n), ``B`` (K, n, m), ``c`` (K, n) and
+``Sigma`` (K, n, n): their log-likelihoods (:func:`emission_log_likelihoods`), M-step (from
+weighted second moments, so shards can be summed), prior (matrix-normal ridge), permutation
+and parameter count.  ``mode='full'`` learns [A B (c)]; ``'b_only'`` keeps A fixed.
 """
 from __future__ import annotations
 
@@ -14,186 +11,57 @@ from typing import NamedTuple, Optional
 
 import numpy as np
 
-from .data import PackedBatch
-from .params import StarParams
-from .inference import _rmax
+from ..data import PackedBatch
+from ..numerics import cholesky_whitening, design, group_sum_matrix
 
-__all__ = ['softmax_regression_objective', 'softmax_regression_hessian', 'fit_softmax_regression', 'InitialSoftmax',
-           'InitialVector', 'TransitionsSoftmax', 'TransitionsMatrix', 'GaussianDynamics',
-           'DynamicsData']
+__all__ = ['GaussianDynamics', 'DynamicsData', 'DYNAMICS_ARRAYS', 'emission_log_likelihoods',
+           'whitening', 'dynamics_matrix']
+
+DYNAMICS_ARRAYS = ('A', 'B', 'c', 'Sigma')
 
 
-# ============================================================================ logistic regression
-def softmax_regression_objective(w: np.ndarray, Phi: np.ndarray, L: np.ndarray, l2: float,
-                                 r: Optional[np.ndarray] = None):
-    """Negative weighted log-likelihood of a multinomial logistic regression plus L2.
+def dynamics_matrix(A, B, c) -> np.ndarray:
+    """(K, n, n+m+1): [A_k B_k c_k], the mean of s' is this times [s, a, 1]."""
+    return np.concatenate([A, B, c[:, :, None]], axis=2)
 
-    ``w`` flat (K*d,) = W (K, d) row-major; ``Phi`` (N, d) features; ``L`` (N, K) weights
-    (soft counts, the E-step's pairwise marginals for one source phase); ``r`` optionally
-    the precomputed row sums of L.  Returns ``(f, grad)`` with
-    ``f = -sum_tj L_tj log softmax(W phi_t)_j + l2/2 |W|^2`` and the analytic gradient
-    ``(P * r - L)^T Phi + l2 W`` (the paper's S(P - L), rows weighted by r_t = sum_j L_tj).
+
+def whitening(A, B, c, Sigma):
+    """(H (K*n, n), Q (K*n, n+m+1), logc (K,)) with L_k^{-1}(s' - mean_k) = H s'' - Q [s, a, 1]
+    where s'' = s' - s and Q uses [A_k - I, B_k, c_k] (no cancellation for small steps)."""
+    K, n = A.shape[0], A.shape[1]
+    G = dynamics_matrix(A, B, c)
+    G[:, :, :n] -= np.eye(n)
+    Linv, logc = cholesky_whitening(Sigma)
+    Q = np.einsum('kij,kjp->kip', Linv, G).reshape(K * n, -1)
+    return Linv.reshape(K * n, n), Q, logc
+
+
+def emission_log_likelihoods(params, states: np.ndarray, actions: np.ndarray,
+                             next_states: np.ndarray, X: Optional[np.ndarray] = None,
+                             delta: Optional[np.ndarray] = None, work=None) -> np.ndarray:
+    """(N, K) log N(s_{t+1}; A_k s_t + B_k a_t + c_k, Sigma_k) for all samples and phases.
+
+    ``params``: anything with ``A, B, c, Sigma``.  Optional precomputed inputs: ``X`` the
+    design [s, a, 1] (N, n+m+1), ``delta`` = s' - s, ``work`` two (N, K*n) scratch arrays.
     """
-    d = Phi.shape[1]
-    K = L.shape[1]
-    W = w.reshape(K, d)
-    Z = Phi @ W.T
-    Z -= _rmax(Z)[:, None]
-    E = np.exp(Z)
-    se = E @ np.ones(K)
-    Z -= np.log(se)[:, None]                       # log p
-    f = -float(np.vdot(L, Z)) + 0.5 * l2 * float(np.dot(w, w))
-    if r is None:
-        r = L @ np.ones(K)
-    E *= (r / se)[:, None]
-    E -= L
-    g = E.T @ Phi
-    g += l2 * W
-    return f, g.ravel()
-
-
-def softmax_regression_hessian(w: np.ndarray, Phi: np.ndarray, L: np.ndarray, l2: float,
-                               r: Optional[np.ndarray] = None) -> np.ndarray:
-    """(K*d, K*d) Hessian of :func:`softmax_regression_objective`:
-    block (j, l) = Phi^T diag(r (p_j delta_jl - p_j p_l)) Phi, plus l2 I."""
-    d = Phi.shape[1]
-    K = L.shape[1]
-    Z = Phi @ w.reshape(K, d).T
-    Z -= _rmax(Z)[:, None]
-    P = np.exp(Z)
-    P /= (P @ np.ones(K))[:, None]
-    if r is None:
-        r = L @ np.ones(K)
-    H = np.empty((K, d, K, d))
-    for j in range(K):
-        for l in range(j, K):
-            c = -(r * P[:, j] * P[:, l])
-            if j == l:
-                c += r * P[:, j]
-            B = (Phi.T * c) @ Phi
-            H[j, :, l, :] = B
-            H[l, :, j, :] = B.T
-    H = H.reshape(K * d, K * d)
-    H[np.diag_indices_from(H)] += l2
-    return H
-
-
-def fit_softmax_regression(Phi: np.ndarray, L: np.ndarray, W_init: np.ndarray, l2: float,
-                           maxiter: int = 50, prune: float = 1e-12):
-    """Maximize the weighted softmax log-likelihood -> W (K, d).
-
-    L-BFGS (scipy) with the analytic gradient, warm-started at ``W_init`` and preconditioned
-    by the Cholesky factor of the exact Hessian at the start (u = R w), which makes the
-    problem nearly isotropic: a handful of iterations instead of tens.  Rows whose total
-    weight is below ``prune`` are dropped (their contribution is below round-off).  Never
-    returns a point worse than ``W_init``.
-    """
-    L = np.ascontiguousarray(L)
-    r = L @ np.ones(L.shape[1])
-    keep = r > prune
-    if not keep.all():
-        Phi, L, r = Phi[keep], L[keep], r[keep]
-    w0 = np.asarray(W_init, dtype=float).ravel()
-    if Phi.shape[0] == 0:
-        return np.zeros_like(W_init) if l2 > 0 else np.array(W_init, dtype=float)
-    f0, _ = softmax_regression_objective(w0, Phi, L, l2, r)
-    # preconditioner: the Hessian at the start, from at most ~4000 rows (any SPD matrix is a
-    # valid preconditioner; a subsample gives its shape at a fraction of the cost)
-    N = Phi.shape[0]
-    step = max(1, N // 4000)
-    if step > 1:
-        H = softmax_regression_hessian(w0, Phi[::step], L[::step], 0.0, r[::step])
-        H *= r.sum() / r[::step].sum()
-        H[np.diag_indices_from(H)] += l2
+    K, n = params.A.shape[0], params.A.shape[1]
+    H, Q, logc = whitening(params.A, params.B, params.c, params.Sigma)
+    if X is None:
+        X = design(states, actions)
+    if delta is None:
+        delta = next_states - states
+    if work is None:
+        Z = delta @ H.T
+        Z -= X @ Q.T                                               # (N, K*n) whitened residuals
     else:
-        H = softmax_regression_hessian(w0, Phi, L, l2, r)
-    H[np.diag_indices_from(H)] += 1e-10 * max(1e-300, np.trace(H) / H.shape[0])
-    try:
-        R = np.linalg.cholesky(H).T                    # H = R^T R, R upper triangular
-    except np.linalg.LinAlgError:
-        R = np.diag(np.sqrt(np.maximum(np.diag(H), 1e-12)))
-    Rinv = np.linalg.inv(R)
-
-    def fun(u):
-        f, g = softmax_regression_objective(Rinv @ u, Phi, L, l2, r)
-        return f, Rinv.T @ g
-
-    from scipy.optimize import minimize      # imported on first use: keeps `import` light
-    res = minimize(fun, R @ w0, jac=True, method='L-BFGS-B',
-                   options={'maxiter': maxiter, 'gtol': 1e-5, 'ftol': 1e-12})
-    w = Rinv @ res.x
-    if not np.all(np.isfinite(w)) or not (res.fun <= f0):
-        return np.array(W_init, dtype=float)
-    return w.reshape(W_init.shape)
-
-
-# ============================================================================ initial phase
-class InitialSoftmax:
-    """STAR initial-phase model; M-step: weighted softmax regression on phi~(s_0)."""
-
-    def __init__(self, l2: float = 0.1):
-        self.l2 = float(l2)
-
-    def m_step(self, params: StarParams, phi0: np.ndarray, gamma0: np.ndarray) -> dict:
-        W0 = fit_softmax_regression(phi0, gamma0, params.W0, self.l2)
-        return {'W0': W0}
-
-    def log_prior(self, params: StarParams) -> float:
-        return -0.5 * self.l2 * float(np.sum(params.W0 ** 2))
-
-
-class InitialVector:
-    """ARHMM initial-phase vector; M-step: normalized counts + pseudo-count (Dirichlet MAP)."""
-
-    def __init__(self, pseudocount: float = 1e-2):
-        self.alpha = float(pseudocount)
-
-    def m_step(self, params: StarParams, phi0, gamma0: np.ndarray) -> dict:
-        cnt = gamma0.sum(0) + self.alpha
-        return {'pi': cnt / cnt.sum()}
-
-    def log_prior(self, params: StarParams) -> float:
-        if self.alpha == 0:
-            return 0.0
-        return self.alpha * float(np.sum(np.log(params.pi)))
-
-
-# ============================================================================ transitions
-class TransitionsSoftmax:
-    """STAR transitions; M-step: one weighted softmax regression per source phase."""
-
-    def __init__(self, l2: float = 0.1, maxiter: int = 50):
-        self.l2 = float(l2)
-        self.maxiter = int(maxiter)
-
-    def m_step(self, params: StarParams, phi: np.ndarray, xi: np.ndarray) -> dict:
-        """``phi`` (N-S, d) standardized features of s_t for t >= 1, ``xi`` (N-S, K, K)."""
-        K = params.n_phases
-        W = np.empty_like(params.W)
-        # xi from posterior() is a (N-S, K, K) view of a source-major (K, N-S, K) array, so
-        # xi[:, i, :] is contiguous
-        for i in range(K):
-            W[i] = fit_softmax_regression(phi, xi[:, i, :], params.W[i], self.l2, self.maxiter)
-        return {'W': W}
-
-    def log_prior(self, params: StarParams) -> float:
-        return -0.5 * self.l2 * float(np.sum(params.W ** 2))
-
-
-class TransitionsMatrix:
-    """ARHMM transitions; M-step: expected transition counts + pseudo-count."""
-
-    def __init__(self, pseudocount: float = 1e-2):
-        self.alpha = float(pseudocount)
-
-    def m_step(self, params: StarParams, phi, xi: np.ndarray) -> dict:
-        cnt = xi.sum(0) + self.alpha
-        return {'P': cnt / cnt.sum(1, keepdims=True)}
-
-    def log_prior(self, params: StarParams) -> float:
-        if self.alpha == 0:
-            return 0.0
-        return self.alpha * float(np.sum(np.log(params.P)))
+        Z, Z2 = work
+        np.matmul(delta, H.T, out=Z)
+        np.matmul(X, Q.T, out=Z2)
+        Z -= Z2
+    Z *= Z
+    out = Z @ group_sum_matrix(K, n)                              # (N, K)
+    out += logc
+    return out
 
 
 # ============================================================================ dynamics
@@ -283,7 +151,7 @@ class GaussianDynamics:
                             x_mean, np.sqrt(ms))
 
     # ---------------------------------------------------------------- parameters <-> D
-    def coefficients(self, params: StarParams, dd: DynamicsData) -> np.ndarray:
+    def coefficients(self, params, dd: DynamicsData) -> np.ndarray:
         """(K, n, p) internal regression coefficients D of params (centred regressors)."""
         n = params.n_state
         blocks = []
@@ -363,7 +231,7 @@ class GaussianDynamics:
         S = Sw * f[:, None] * f[None, :]
         return 0.5 * (S + S.T)
 
-    def m_step(self, params: StarParams, dd: DynamicsData, gamma: np.ndarray) -> dict:
+    def m_step(self, params, dd: DynamicsData, gamma: np.ndarray) -> dict:
         K, n, m = params.n_phases, params.n_state, params.n_action
         Ds, Sig = [], []
         for k in range(K):
@@ -374,10 +242,33 @@ class GaussianDynamics:
         out['Sigma'] = np.array(Sig)
         return out
 
-    def log_prior(self, params: StarParams, dd: DynamicsData) -> float:
+    def log_prior(self, params, dd: DynamicsData) -> float:
         D = self.coefficients(params, dd)
         tot = 0.0
         for k in range(params.n_phases):
             M = (D[k] * dd.ridge) @ D[k].T
             tot += -0.5 * float(np.trace(np.linalg.solve(params.Sigma[k], M)))
         return tot
+
+    # ---------------------------------------------------------------- structure
+    @staticmethod
+    def permute(arrays: dict, perm) -> dict:
+        """The dynamics arrays with phase ``perm[k]`` renamed to phase k."""
+        return {k: np.ascontiguousarray(arrays[k][perm]) for k in DYNAMICS_ARRAYS}
+
+    def n_free(self, K: int, n: int, m: int) -> int:
+        """Free parameters: the learned coefficient blocks and the covariances."""
+        ncoef = (n if self.mode == 'full' else 0) + m + (1 if self.offset else 0)
+        return K * (n * ncoef + n * (n + 1) // 2)
+
+    @staticmethod
+    def validate(arrays: dict) -> None:
+        """Raise ValueError unless Sigma is symmetric positive definite."""
+        Sigma = arrays['Sigma']
+        sym = np.abs(Sigma - np.swapaxes(Sigma, 1, 2)).max()
+        if sym > 1e-8 * max(1e-300, np.abs(Sigma).max()):
+            raise ValueError('Sigma must be symmetric')
+        try:
+            np.linalg.cholesky(Sigma)
+        except np.linalg.LinAlgError:
+            raise ValueError('Sigma must be positive definite') from None

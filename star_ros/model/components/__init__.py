@@ -1,0 +1,16 @@
+"""Components of the phase model: initial-phase models, transitions, dynamics (see base)."""
+from .base import (INITIAL_MODELS, TRANSITIONS, InitialModel, Transitions, initial_class,
+                   register_initial, register_transitions, transitions_class)
+from .dynamics import (DYNAMICS_ARRAYS, DynamicsData, GaussianDynamics, dynamics_matrix,
+                       emission_log_likelihoods, whitening)
+from .initial import SoftmaxInitial, VectorInitial
+from .softmax_regression import (fit_softmax_regression, softmax_regression_hessian,
+                                 softmax_regression_objective)
+from .transitions import RecurrentTransitions, StarTransitions, StationaryTransitions
+
+__all__ = ['INITIAL_MODELS', 'TRANSITIONS', 'InitialModel', 'Transitions', 'initial_class',
+           'register_initial', 'register_transitions', 'transitions_class', 'DYNAMICS_ARRAYS',
+           'DynamicsData', 'GaussianDynamics', 'dynamics_matrix', 'emission_log_likelihoods',
+           'whitening', 'SoftmaxInitial', 'VectorInitial', 'fit_softmax_regression',
+           'softmax_regression_hessian', 'softmax_regression_objective',
+           'RecurrentTransitions', 'StarTransitions', 'StationaryTransitions']

@@ -1,0 +1,237 @@
+"""HMM inference on arrays only (dynamax-style): filter, smoother and Viterbi over
+log-likelihood arrays in the packed layout of :mod:`star_ros.model.data`.
+
+Inputs (N rows, S sequences; rows ``0..S-1`` are the t = 0 samples, rows ``S..N-1`` have a
+predecessor ``batch.prev_index[row - S]``):
+
+- ``log_E``  (N, K)       log p(s_{t+1} | s_t, a_t, rho_t = k)
+- ``log_pi`` (S, K)       log p(rho_0 = k | s_0)            (rows in packed = sorted order)
+- ``trans``  (N-S, K, K)  p(rho_t = j | rho_{t-1} = i, s_t)  for rows S..N-1, or (K, K) for
+  a stationary matrix (probabilities for filter/smoother, logs for Viterbi).
+
+The recursions run in probability space with per-step normalization (emissions shifted by
+their row maximum before exponentiation), exact up to round-off for any length; if a
+normalizer underflows to 0 (extreme parameters) they fall back to log space, silently (no
+numpy warnings: the fallback is the intended path for such inputs).
+"""
+from __future__ import annotations
+
+from typing import NamedTuple, Optional
+
+import numpy as np
+
+from .data import PackedBatch
+from .numerics import logsumexp, row_max, row_sum
+
+__all__ = ['ForwardResult', 'Posterior', 'ViterbiResult', 'hmm_filter', 'hmm_smoother',
+           'hmm_viterbi', 'forward', 'forward_log', 'backward', 'posterior', 'viterbi',
+           'sequence_sums']
+
+
+class ForwardResult(NamedTuple):
+    alpha: np.ndarray           # (N, K) filtered p(rho_t | s_0..s_{t+1}, a_0..a_t)
+    log_norm: np.ndarray        # (N,)  log p(s_{t+1} | s_0..s_t, a_0..a_t)
+    log_likelihood: np.ndarray  # (S,)  per sequence, packed (sorted) order
+    # internals reused by the backward pass (probability-space path only)
+    E: Optional[np.ndarray] = None      # (N, K) exp(log_E - rowmax)
+    scale: Optional[np.ndarray] = None  # (N,) normalizers of the scaled recursion
+
+
+class Posterior(NamedTuple):
+    gamma: np.ndarray           # (N, K)       p(rho_t | whole sequence)
+    xi: np.ndarray              # (N-S, K, K)  p(rho_{t-1}=i, rho_t=j | whole sequence), rows S..N-1
+    log_likelihood: np.ndarray  # (S,) packed order
+    alpha: np.ndarray           # (N, K) filtered
+
+
+def sequence_sums(batch: PackedBatch, per_row: np.ndarray) -> np.ndarray:
+    """Sum a per-row quantity over each sequence -> (S,) in packed (sorted) order."""
+    return np.bincount(batch.rank_index(), weights=per_row, minlength=batch.n_seq)
+
+
+def forward_log(batch: PackedBatch, log_pi: np.ndarray, log_trans: np.ndarray,
+                log_E: np.ndarray) -> ForwardResult:
+    """Log-space forward recursion (reference and fallback). ``log_trans`` like ``trans``."""
+    with np.errstate(divide='ignore', invalid='ignore', over='ignore', under='ignore'):
+        return _forward_log(batch, log_pi, log_trans, log_E)
+
+
+def _forward_log(batch, log_pi, log_trans, log_E) -> ForwardResult:
+    S, N = batch.n_seq, batch.n_samples
+    bs, off = batch.batch_sizes, batch.offsets
+    la = np.empty_like(log_E)
+    lnorm = np.empty(N)
+    a0 = log_pi + log_E[:S]
+    lnorm[:S] = logsumexp(a0, 1)
+    la[:S] = a0 - lnorm[:S, None]
+    const = log_trans.ndim == 2
+    for t in range(1, bs.shape[0]):
+        b, o, op = bs[t], off[t], off[t - 1]
+        lt = log_trans if const else log_trans[o - S:o - S + b]
+        a = logsumexp(la[op:op + b, :, None] + lt, 1) + log_E[o:o + b]
+        lnorm[o:o + b] = logsumexp(a, 1)
+        la[o:o + b] = a - lnorm[o:o + b, None]
+    with np.errstate(invalid='ignore'):
+        alpha = np.exp(la)
+    return ForwardResult(alpha, lnorm, sequence_sums(batch, lnorm))
+
+
+def forward(batch: PackedBatch, log_pi: np.ndarray, trans: np.ndarray,
+            log_E: np.ndarray) -> ForwardResult:
+    """Filtered phase posteriors and log-likelihoods of a packed batch.
+
+    ``trans`` holds probabilities (not logs): (N-S, K, K) or (K, K).
+    """
+    S, N = batch.n_seq, batch.n_samples
+    bs, off = batch.batch_sizes.tolist(), batch.offsets.tolist()
+    m = row_max(log_E)
+    with np.errstate(under='ignore'):
+        E = np.exp(log_E - m[:, None])
+    alpha = np.empty_like(E)
+    scale = np.empty(N)
+    with np.errstate(under='ignore'):
+        a0 = np.exp(log_pi) * E[:S]
+    c = a0.sum(1)
+    scale[:S] = c
+    alpha[:S] = a0 / c[:, None]
+    const = trans.ndim == 2
+    einsum = np.einsum
+    ones = np.ones(E.shape[1])
+    matmul, divide = np.matmul, np.divide
+    with np.errstate(divide='ignore', invalid='ignore'):
+        for t in range(1, len(bs)):
+            b = bs[t]
+            o = off[t]
+            op = off[t - 1]
+            if const:
+                a = alpha[op:op + b] @ trans
+            else:
+                a = einsum('bi,bij->bj', alpha[op:op + b], trans[o - S:o - S + b])
+            a *= E[o:o + b]
+            c = matmul(a, ones, out=scale[o:o + b])
+            divide(a, c[:, None], out=alpha[o:o + b])
+    if not np.all(scale > 0) or not np.all(np.isfinite(scale)):
+        with np.errstate(divide='ignore'):
+            lt = np.log(trans)
+        return forward_log(batch, log_pi, lt, log_E)
+    lnorm = np.log(scale) + m
+    return ForwardResult(alpha, lnorm, sequence_sums(batch, lnorm), E, scale)
+
+
+def backward(batch: PackedBatch, trans: np.ndarray, fwd: ForwardResult) -> np.ndarray:
+    """(N, K) scaled backward messages beta~_t = p(s_{t+2..} | rho_t, ...) / p(s_{t+2..} | past)."""
+    S = batch.n_seq
+    bs, off = batch.batch_sizes.tolist(), batch.offsets.tolist()
+    E, scale = fwd.E, fwd.scale
+    beta = np.ones_like(E)
+    const = trans.ndim == 2
+    einsum, matmul = np.einsum, np.matmul
+    transT = trans.T if const else None
+    for t in range(len(bs) - 1, 0, -1):
+        b = bs[t]
+        o = off[t]
+        op = off[t - 1]
+        v = E[o:o + b] * beta[o:o + b]
+        v /= scale[o:o + b, None]
+        if const:
+            matmul(v, transT, out=beta[op:op + b])
+        else:
+            einsum('bij,bj->bi', trans[o - S:o - S + b], v, out=beta[op:op + b])
+    return beta
+
+
+def _posterior_log(batch, log_trans, log_E, fwd: ForwardResult) -> Posterior:
+    """Log-space forward-backward, from the log-space forward pass ``fwd``."""
+    S = batch.n_seq
+    bs, off = batch.batch_sizes, batch.offsets
+    with np.errstate(divide='ignore'):
+        la = np.log(fwd.alpha)
+    lb = np.zeros_like(log_E)
+    const = log_trans.ndim == 2
+    for t in range(bs.shape[0] - 1, 0, -1):
+        b, o, op = bs[t], off[t], off[t - 1]
+        lt = log_trans if const else log_trans[o - S:o - S + b]
+        v = log_E[o:o + b] + lb[o:o + b] - fwd.log_norm[o:o + b, None]
+        lb[op:op + b] = logsumexp(lt + v[:, None, :], 2)
+    lg = la + lb
+    gamma = np.exp(lg - logsumexp(lg, 1)[:, None])
+    pi_ = batch.prev_index
+    lt = log_trans[None] if const else log_trans
+    lx = (la[pi_][:, :, None] + lt + (log_E[S:] + lb[S:] - fwd.log_norm[S:, None])[:, None, :])
+    xi = np.exp(lx)
+    xi /= xi.sum((1, 2), keepdims=True)
+    return Posterior(gamma, xi, fwd.log_likelihood, fwd.alpha)
+
+
+def posterior(batch: PackedBatch, log_pi: np.ndarray, trans: np.ndarray,
+              log_E: np.ndarray) -> Posterior:
+    """Forward-backward: smoothed and pairwise marginals plus log-likelihoods."""
+    S = batch.n_seq
+    fwd = forward(batch, log_pi, trans, log_E)
+    if fwd.E is None:   # forward() fell back to log space: continue there with its result
+        with np.errstate(divide='ignore', invalid='ignore', over='ignore', under='ignore'):
+            return _posterior_log(batch, np.log(trans), log_E, fwd)
+    beta = backward(batch, trans, fwd)
+    gamma = fwd.alpha * beta
+    gamma /= row_sum(gamma)[:, None]
+    v = fwd.E[S:] * beta[S:]
+    v /= fwd.scale[S:, None]
+    a_prev = fwd.alpha[batch.prev_index]
+    # xi_t(i, j) = alpha_{t-1}(i) P_t(i, j) E_t(j) beta_t(j) / c_t: sums to 1 by construction.
+    # Stored source-major (K, N-S, K) so that each source phase's block is contiguous for
+    # the M-step; returned as the (N-S, K, K) view.
+    K = v.shape[1]
+    xs = np.empty((K, v.shape[0], K))
+    for i in range(K):
+        Pi = trans[i][None, :] if trans.ndim == 2 else trans[:, i, :]
+        np.multiply(Pi, v, out=xs[i])
+        xs[i] *= a_prev[:, i, None]
+    xi = xs.transpose(1, 0, 2)
+    return Posterior(gamma, xi, fwd.log_likelihood, fwd.alpha)
+
+
+class ViterbiResult(NamedTuple):
+    path: np.ndarray        # (N,) int, most probable phase of every row (packed layout)
+    log_prob: np.ndarray    # (S,) log p(best path, s_1..s_T | s_0, a), packed (sorted) order
+
+
+def viterbi(batch: PackedBatch, log_pi: np.ndarray, log_trans: np.ndarray,
+            log_E: np.ndarray) -> ViterbiResult:
+    """Most probable phase paths (max-product in log space)."""
+    S, N = batch.n_seq, batch.n_samples
+    bs, off = batch.batch_sizes, batch.offsets
+    K = log_E.shape[1]
+    delta = np.empty_like(log_E)
+    bp = np.zeros((N, K), dtype=np.int64)
+    delta[:S] = log_pi + log_E[:S]
+    const = log_trans.ndim == 2
+    for t in range(1, bs.shape[0]):
+        b, o, op = bs[t], off[t], off[t - 1]
+        lt = log_trans if const else log_trans[o - S:o - S + b]
+        sc = delta[op:op + b, :, None] + lt
+        arg = sc.argmax(1)
+        bp[o:o + b] = arg
+        delta[o:o + b] = np.take_along_axis(sc, arg[:, None, :], 1)[:, 0, :] + log_E[o:o + b]
+    path = np.empty(N, dtype=np.int64)
+    best = np.empty(S)
+    Tmax = bs.shape[0]
+    for t in range(Tmax - 1, -1, -1):
+        b, o = bs[t], off[t]
+        nb = bs[t + 1] if t + 1 < Tmax else 0
+        # continuing sequences: follow the back-pointer of their successor
+        if nb:
+            on = off[t + 1]
+            path[o:o + nb] = bp[on + np.arange(nb), path[on:on + nb]]
+        if b > nb:   # sequences ending at t
+            d = delta[o + nb:o + b]
+            path[o + nb:o + b] = d.argmax(1)
+            best[nb:b] = d.max(1)
+    return ViterbiResult(path, best)
+
+
+
+
+#: dynamax-style names
+hmm_filter = forward
+hmm_smoother = posterior
+hmm_viterbi = viterbi

@@ -1,0 +1,214 @@
+"""Online phase filter: one update per model step, for the live estimator.
+
+``OnlineFilter(params)`` does all the precomputation once (one matrix maps x = [s, a, 1] to
+everything a step needs) and owns it; it keeps no reference to anything a caller might
+change.  Use it statefully (``f.step(s, a)``; ``f.reset()`` at an episode start) or
+functionally (``f.update(state, s, a)`` with the immutable :class:`FilterState` of the last
+result).  For k >= 1 the posterior over rho_{k-1} equals row k-1 of the offline filter.
+"""
+from __future__ import annotations
+
+import math
+from typing import NamedTuple, Optional
+
+import numpy as np
+
+from .numerics import cholesky_whitening, group_sum_matrix, softmax
+
+__all__ = ['OnlineFilter', 'FilterState', 'FilterResult']
+
+_exp = np.exp
+_concat = np.concatenate
+_isfinite = math.isfinite
+_mlog = math.log
+
+
+class FilterState(NamedTuple):
+    """Filter state after ``step`` messages (immutable; arrays are the filter's own copies)."""
+    step: int                       # number of messages consumed so far
+    prior: Optional[np.ndarray]     # (K,) p(rho_{step-1} | s_0..s_{step-1}, a_0..a_{step-2})
+    whitened: Optional[np.ndarray]  # (K*n,) L_k^{-1} (predicted mean of s_step), internal
+    filter: 'OnlineFilter'          # the filter that made it
+
+
+class FilterResult:
+    """Result of one filter update (read-only attributes).
+
+    ``state``               the FilterState to pass to the next update
+    ``phase_posterior``     (K,) p(rho_{k-1} | s_0..s_k, a_0..a_{k-1}); None at k = 0
+    ``phase_prior``         (K,) p(rho_k | s_0..s_k, a_0..a_{k-1}): the phase of the next transition
+    ``predicted_mean``      (n,) E[s_{k+1} | s_0..s_k, a_0..a_k] (phase mixture)
+    ``predicted_cov``       (n, n) Cov[s_{k+1} | ...] of the mixture (computed on first access)
+    ``switch_probability``  p(rho_k != rho_{k-1} | s_0..s_k, a_0..a_{k-1}); 0 at k = 0
+    ``log_likelihood``      log p(s_k | s_0..s_{k-1}, a_0..a_{k-1}); 0 at k = 0
+    """
+
+    __slots__ = ('state', 'phase_posterior', 'phase_prior', 'predicted_mean',
+                 'switch_probability', 'log_likelihood', '_mus', '_cov')
+
+    def __init__(self, state, phase_posterior, phase_prior, predicted_mean, switch_probability,
+                 log_likelihood, mus=None):
+        self.state = state
+        self.phase_posterior = phase_posterior
+        self.phase_prior = phase_prior
+        self.predicted_mean = predicted_mean
+        self.switch_probability = switch_probability
+        self.log_likelihood = log_likelihood
+        self._mus = mus
+        self._cov = None
+
+    @property
+    def predicted_cov(self) -> np.ndarray:
+        if self._cov is None:
+            f = self.state.filter
+            w, mus = self.phase_prior, self._mus
+            dm = mus - self.predicted_mean
+            cov = (w @ f.sigma_rows).reshape(f.n, f.n)
+            cov += (dm.T * w) @ dm
+            self._cov = cov
+        return self._cov
+
+    def as_dict(self) -> dict:
+        return {k: getattr(self, k) for k in (
+            'state', 'phase_posterior', 'phase_prior', 'predicted_mean', 'predicted_cov',
+            'switch_probability', 'log_likelihood')}
+
+    def __repr__(self) -> str:
+        return (f'FilterResult(step={self.state.step}, phase_posterior={self.phase_posterior}, '
+                f'switch_probability={self.switch_probability:.4g}, '
+                f'log_likelihood={self.log_likelihood:.6g})')
+
+
+class OnlineFilter:
+    """Precomputed one-step phase filter of ``params`` (any registered transitions).
+
+    The matrix ``big`` maps x = [s, a, 1] to: rows [0, Kn) predicted means G_k x;
+    [Kn, 2Kn) their whitened versions L_k^{-1} G_k x (kept for the next step); [2Kn, 3Kn)
+    L_k^{-1} s (the whitened current state); state-dependent transitions only: [3Kn, 3Kn+K^2)
+    transition logits and [3Kn+K^2, 3Kn+K^2+K) initial logits.
+    """
+
+    def __init__(self, params):
+        K, n, m = params.n_phases, params.n_state, params.n_action
+        self.params = params
+        self.K, self.n, self.m = K, n, m
+        p = n + m + 1
+        G = params.dynamics_matrix()                            # (K, n, p)
+        Linv, logc = cholesky_whitening(params.Sigma)
+        Q = np.einsum('kij,kjp->kip', Linv, G)
+        Hx = np.zeros((K * n, p))
+        Hx[:, :n] = Linv.reshape(K * n, n)
+        blocks = [G.reshape(K * n, p), Q.reshape(K * n, p), Hx]
+        M, o = params.std_feature_map()                          # phi~ = s @ M + o
+        comp = params.component_arrays
+        W = params.transitions.logit_weights(comp)
+        self.state_dependent = W is not None
+        if self.state_dependent:
+            W0 = comp['W0']
+            for Wr in (W.reshape(K * K, -1), W0):
+                Bk = np.zeros((Wr.shape[0], p))
+                Bk[:, :n] = Wr @ M.T
+                Bk[:, -1] = Wr @ o
+                blocks.append(Bk)
+            self.P = self.P_diag = self.pi = None
+        else:
+            self.P = np.array(comp['P'])
+            self.P_diag = np.diagonal(self.P).copy()
+            self.pi = np.array(comp['pi'])
+        self.big = np.ascontiguousarray(np.vstack(blocks))
+        self.logc_max = float(logc.max())
+        self.logc = logc - self.logc_max                        # <= 0: exp never overflows
+        self.group_sum = group_sum_matrix(K, n)
+        self.sigma_rows = params.Sigma.reshape(K, n * n).copy()
+        self._one = np.ones(1)
+        self._ones_x = np.ones(p)
+        self._ones_K = np.ones(K)
+        Kn = K * n
+        self._sl_mu, self._sl_wq, self._sl_h = slice(0, Kn), slice(Kn, 2 * Kn), slice(2 * Kn, 3 * Kn)
+        self._sl_lg = slice(3 * Kn, 3 * Kn + K * K)
+        self._sl_l0 = slice(3 * Kn + K * K, 3 * Kn + K * K + K)
+        self._sl_diag = slice(None, None, K + 1)
+        self._state = self.initial_state()
+
+    # ------------------------------------------------------------------ stateful use
+    def reset(self) -> None:
+        """Start a new episode."""
+        self._state = self.initial_state()
+
+    def step(self, s_k, a_k) -> FilterResult:
+        """Consume model step k (state ``s_k`` and the action ``a_k`` applied in it)."""
+        res = self.update(self._state, s_k, a_k)
+        self._state = res.state
+        return res
+
+    @property
+    def state(self) -> FilterState:
+        return self._state
+
+    # ------------------------------------------------------------------ functional use
+    def initial_state(self) -> FilterState:
+        return FilterState(0, None, None, self)
+
+    def update(self, fs: FilterState, s_k, a_k) -> FilterResult:
+        """The result of consuming step k after state ``fs``.  Raises ValueError on a wrong
+        shape or a non-finite state/action (``fs`` is unchanged)."""
+        s = np.asarray(s_k, dtype=float)
+        a = np.asarray(a_k, dtype=float)
+        if s.shape != (self.n,) or a.shape != (self.m,):
+            raise ValueError(f'filter_step: state must have shape ({self.n},) and action '
+                             f'({self.m},), got {s.shape} and {a.shape}')
+        x = _concat((s, a, self._one))
+        if not _isfinite(x @ self._ones_x):
+            raise ValueError(f'filter_step: non-finite state or action at step {fs.step}')
+        out = self.big @ x
+        if fs.step == 0:
+            post, ll, switch = None, 0.0, 0.0
+            if self.state_dependent:
+                z = out[self._sl_l0]
+                z = _exp(z - z.max())
+                prior = z / z.sum()
+            else:
+                prior = self.pi.copy()
+        else:
+            post, ll = self._posterior(fs, out)
+            prior, switch = self._predict(post, out)
+        mus = out[self._sl_mu].reshape(self.K, self.n)
+        return FilterResult(FilterState(fs.step + 1, prior, out[self._sl_wq], self), post,
+                            prior, prior @ mus, switch, ll, mus)
+
+    def _posterior(self, fs: FilterState, out: np.ndarray):
+        z = out[self._sl_h] - fs.whitened
+        z *= z
+        lk = z @ self.group_sum
+        lk += self.logc                          # log N(s_k | phase) - logc_max  (<= 0)
+        with np.errstate(under='ignore'):
+            w = _exp(lk)
+        w *= fs.prior
+        tot = w @ self._ones_K
+        if tot > 1e-250:
+            ll = self.logc_max + _mlog(tot)
+        else:                                    # s_k is an extreme outlier: log space
+            with np.errstate(divide='ignore', under='ignore'):
+                lw = np.log(fs.prior) + lk
+                mx = lw.max()
+                w = _exp(lw - mx)
+            tot = w.sum()
+            ll = float(self.logc_max + mx + _mlog(tot))
+        return w / tot, ll
+
+    def _predict(self, post: np.ndarray, out: np.ndarray):
+        if not self.state_dependent:
+            return post @ self.P, 1.0 - float(post @ self.P_diag)
+        K = self.K
+        Lg = out[self._sl_lg]
+        with np.errstate(under='ignore', divide='ignore', invalid='ignore'):
+            E = _exp(Lg - Lg.max())                       # one shift for all rows ...
+            Em = E.reshape(K, K)
+            v = post / (Em @ self._ones_K)
+            prior = v @ Em
+            switch = 1.0 - float(v @ E[self._sl_diag])
+        if not _isfinite(switch):                         # ... unless a row underflowed
+            Em = softmax(Lg.reshape(K, K))
+            prior = post @ Em
+            switch = 1.0 - float(post @ Em.diagonal())
+        return prior, switch

@@ -1,0 +1,38 @@
+"""BLAS thread limit for the batch methods (threadpoolctl).
+
+The EM workload is skinny matrix products (N x 15 by 15) and tiny solves: multi-threaded
+BLAS gains nothing there and, on a small shared machine, loses several-fold to thread
+contention.  :func:`blas_threads` limits every BLAS loaded in the process to
+``STAR_ROS_BLAS_THREADS`` threads (default 1; 0 leaves them alone) inside a ``with`` block and
+restores the previous counts afterwards.  The controller is built once (finding the loaded
+libraries costs milliseconds; limiting them then costs microseconds).
+"""
+from __future__ import annotations
+
+import contextlib
+import os
+
+__all__ = ['blas_threads', 'blas_controller']
+
+_controller = None
+
+
+def blas_controller():
+    """The process's threadpoolctl controller (scipy.optimize's BLAS loaded first)."""
+    global _controller
+    if _controller is None:
+        import scipy.optimize  # noqa: F401  (loads scipy's bundled BLAS)
+        from threadpoolctl import ThreadpoolController
+        _controller = ThreadpoolController()
+    return _controller
+
+
+@contextlib.contextmanager
+def blas_threads(n: int | None = None):
+    if n is None:
+        n = int(os.environ.get('STAR_ROS_BLAS_THREADS', '1') or 0)
+    if n <= 0:
+        yield
+        return
+    with blas_controller().limit(limits=n, user_api='blas'):
+        yield
