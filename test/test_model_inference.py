@@ -29,6 +29,9 @@ def random_params(kind, K, rng, n=3, m=2):
     if kind == 'star':
         return StarParams.create(kind='star', W=rng.normal(0, 1.5, (K, K, d)),
                                  W0=rng.normal(0, 1.5, (K, d)), **kw)
+    if kind == 'recurrent':
+        return StarParams.create(kind='recurrent', R=rng.normal(0, 1.5, (K, d)),
+                                 W0=rng.normal(0, 1.5, (K, d)), **kw)
     P = rng.dirichlet(np.ones(K), size=K)
     return StarParams.create(kind='arhmm', P=P, pi=rng.dirichlet(np.ones(K)), **kw)
 
@@ -55,6 +58,9 @@ def ref_terms(p: StarParams, states, actions):
     if p.kind == 'star':
         log_pi = lsm(p.W0 @ phi(states[0]))
         logP = np.array([[lsm(p.W[i] @ phi(states[t])) for i in range(K)] for t in range(T)])
+    elif p.kind == 'recurrent':      # destination-only: every source row the same
+        log_pi = lsm(p.W0 @ phi(states[0]))
+        logP = np.array([[lsm(p.R @ phi(states[t])) for i in range(K)] for t in range(T)])
     else:
         log_pi = np.log(p.pi)
         logP = np.repeat(np.log(p.P)[None], T, 0)
@@ -89,7 +95,8 @@ def brute_force(p, states, actions):
     return dict(ll=ll, gamma=gamma, xi=xi, alpha=alpha, viterbi=best, viterbi_lp=lp.max())
 
 
-CASES = [('star', 2), ('star', 3), ('arhmm', 2), ('arhmm', 3)]
+CASES = [('star', 2), ('star', 3), ('arhmm', 2), ('arhmm', 3), ('recurrent', 2),
+         ('recurrent', 3)]
 
 
 @pytest.mark.parametrize('kind,K', CASES)
@@ -189,9 +196,6 @@ def test_filter_step_loop_equals_offline_filter(kind, K):
         cov = sum(w[j] * (p.Sigma[j] + np.outer(mus[j] - mean, mus[j] - mean)) for j in range(K))
         np.testing.assert_allclose(res.predicted_mean, mean, atol=1e-12)
         np.testing.assert_allclose(res.predicted_cov, cov, atol=1e-12)
-        if 1 <= k <= len(a) - 1:
-            # one-step predictive density of s_k matches the mixture
-            pass
     assert abs(total - bf['ll']) < 1e-9
 
 
@@ -225,8 +229,15 @@ def test_log_space_fallback_when_probabilities_underflow():
     s = np.array([[-1.0], [-1.0], [4.0], [9.0]])        # the jump of 5 needs phase 1 at t=1 ...
     a = np.zeros((3, 1))                                 # ... but x_1 = -1 forbids it
     model = StarModel.from_params(p)
-    ll = model.score([(s, a)])
-    g = model.predict_proba((s, a))
+    import warnings
+    with warnings.catch_warnings():
+        warnings.simplefilter('error')              # the fallback prints no numpy warnings
+        ll = model.score([(s, a)])
+        g = model.predict_proba((s, a))
+        model.predict((s, a))
+        f = model.online_filter()
+        for k in range(len(a)):
+            f.step(s[k], a[k])
     assert np.isfinite(ll) and np.all(np.isfinite(g))
     np.testing.assert_allclose(g.sum(1), 1.0)
     bf = brute_force(p, s, a)

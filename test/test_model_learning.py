@@ -68,7 +68,7 @@ def test_softmax_regression_fit_is_stationary_and_never_worse():
 
 
 # ------------------------------------------------------------------ EM monotone
-@pytest.mark.parametrize('transitions', ['star', 'arhmm'])
+@pytest.mark.parametrize('transitions', ['star', 'arhmm', 'recurrent'])
 @pytest.mark.parametrize('dynamics', ['full', 'b_only'])
 @pytest.mark.parametrize('K,init', [(3, 'random'), (5, 'kmeans'), (5, 'random')])
 def test_em_objective_monotone_on_random_data(transitions, dynamics, K, init):
