@@ -10,6 +10,7 @@ from typing import Callable, List, Optional
 import numpy as np
 
 from .components import DynamicsData, GaussianDynamics, emission_log_likelihoods
+from .components.softmax_regression import feature_products
 from .data import PackedBatch
 from .hmm import Posterior, posterior, viterbi
 from .numerics import design
@@ -110,6 +111,17 @@ class EMProblem:
             self._phi_key = key
         return self._phi
 
+    def std_phi2(self, params: StarParams):
+        """Pairwise products of the standardized features of rows S..N-1 (the softmax
+        Hessians), cached like :meth:`std_phi`; None for state-independent transitions."""
+        if not self.trans.state_dependent:
+            return None
+        phi = self.std_phi(params)
+        if getattr(self, '_phi2_of', None) is not phi:
+            self._phi2 = feature_products(phi[self.batch.n_seq:])
+            self._phi2_of = phi
+        return self._phi2
+
     def log_emissions(self, params: StarParams) -> np.ndarray:
         b = self.batch
         if self._work is None:
@@ -144,7 +156,7 @@ class EMProblem:
         upd = self.dyn.m_step(params, self.dd, post.gamma)
         upd.update(self.initial.m_step(comp, phi[:S], post.gamma[:S]))
         if self.batch.n_samples > S:
-            upd.update(self.trans.m_step(comp, phi[S:], post.xi))
+            upd.update(self.trans.m_step(comp, phi[S:], post.xi, phi2=self.std_phi2(params)))
         return params.replace(**upd)
 
     def reseed(self, post: Posterior, log_E: np.ndarray):

@@ -286,12 +286,31 @@ class StarModel:
     #: (whole trajectories); EM then uses all data
     init_max_samples = 20000
 
+    #: the initialization cuts trajectories longer than twice this into pieces of this many
+    #: transitions: its segmentation loops over time steps, so one 20,000-step sequence would
+    #: cost 100x a 200-step one where 100 pieces cost the same as 100 sequences (a cut only
+    #: drops one sticky transition of the segmentation)
+    init_piece_length = 200
+
     def _initialize(self, prob: EMProblem, trajs, rng, mean, scale) -> StarParams:
-        if prob.batch.n_samples > self.init_max_samples:
+        L = self.init_piece_length
+        if any(a.shape[0] > 2 * L for _, a in trajs):
+            pieces = []
+            for s, a in trajs:
+                T = a.shape[0]
+                cuts = range(0, T, L) if T > 2 * L else [0]
+                for c in cuts:
+                    end = T if (T <= 2 * L or c + L >= T) else c + L
+                    if end - c >= 1:
+                        pieces.append((s[c:end + 1], a[c:end]))
+            trajs = pieces
+        if sum(a.shape[0] for _, a in trajs) > self.init_max_samples:
             order = rng.permutation(len(trajs))
             lens = np.array([trajs[i][1].shape[0] for i in order])
             k = int(np.searchsorted(np.cumsum(lens), self.init_max_samples)) + 1
             sub = self._problem(pack([trajs[i] for i in order[:k]]))
+        elif len(trajs) != prob.batch.n_seq:
+            sub = self._problem(pack(trajs))
         else:
             sub = prob
         if self.init == 'random':

@@ -8,7 +8,7 @@ import numpy as np
 from ..numerics import row_max
 
 __all__ = ['softmax_regression_objective', 'softmax_regression_hessian',
-           'fit_softmax_regression']
+           'fit_softmax_regression', 'feature_products']
 
 
 def softmax_regression_objective(w: np.ndarray, Phi: np.ndarray, L: np.ndarray, l2: float,
@@ -39,78 +39,124 @@ def softmax_regression_objective(w: np.ndarray, Phi: np.ndarray, L: np.ndarray, 
     return f, g.ravel()
 
 
+def feature_products(Phi: np.ndarray) -> np.ndarray:
+    """(N, d(d+1)/2) products phi_a phi_b (a <= b) of every row: with them every Hessian
+    block of :func:`softmax_regression_hessian` is one matrix product (shared by all source
+    phases and Newton iterations of an M-step)."""
+    d = Phi.shape[1]
+    iu = np.triu_indices(d)
+    return np.ascontiguousarray(Phi[:, iu[0]] * Phi[:, iu[1]])
+
+
 def softmax_regression_hessian(w: np.ndarray, Phi: np.ndarray, L: np.ndarray, l2: float,
-                               r: Optional[np.ndarray] = None) -> np.ndarray:
-    """(K*d, K*d) Hessian of :func:`softmax_regression_objective`:
-    block (j, l) = Phi^T diag(r (p_j delta_jl - p_j p_l)) Phi, plus l2 I."""
+                               r: Optional[np.ndarray] = None, P: Optional[np.ndarray] = None,
+                               Phi2: Optional[np.ndarray] = None) -> np.ndarray:
+    """(K*d, K*d) exact Hessian of :func:`softmax_regression_objective`:
+    block (j, l) = Phi^T diag(r (p_j delta_jl - p_j p_l)) Phi, plus l2 I.
+
+    All K^2 blocks come from one product ``Phi2^T C`` with ``Phi2`` the pairwise feature
+    products (:func:`feature_products`) and ``C`` (N, K^2) the row weights; ``P`` (the
+    softmax at ``w``) and ``Phi2`` may be given when already computed.
+    """
     d = Phi.shape[1]
     K = L.shape[1]
-    Z = Phi @ w.reshape(K, d).T
-    Z -= row_max(Z)[:, None]
-    P = np.exp(Z)
-    P /= (P @ np.ones(K))[:, None]
+    if P is None:
+        Z = Phi @ w.reshape(K, d).T
+        Z -= row_max(Z)[:, None]
+        P = np.exp(Z)
+        P /= (P @ np.ones(K))[:, None]
     if r is None:
         r = L @ np.ones(K)
-    H = np.empty((K, d, K, d))
-    for j in range(K):
-        for l in range(j, K):
-            c = -(r * P[:, j] * P[:, l])
-            if j == l:
-                c += r * P[:, j]
-            B = (Phi.T * c) @ Phi
-            H[j, :, l, :] = B
-            H[l, :, j, :] = B.T
-    H = H.reshape(K * d, K * d)
+    if Phi2 is None:
+        Phi2 = feature_products(Phi)
+    rP = P * r[:, None]
+    C = -(rP[:, :, None] * P[:, None, :]).reshape(-1, K * K)
+    C[:, ::K + 1] += rP
+    T = Phi2.T @ C                                            # (d(d+1)/2, K*K)
+    iu = np.triu_indices(d)
+    blocks = np.empty((d, d, K * K))
+    blocks[iu] = T
+    blocks[iu[1], iu[0]] = T
+    H = blocks.reshape(d, d, K, K).transpose(2, 0, 3, 1).reshape(K * d, K * d)
     H[np.diag_indices_from(H)] += l2
     return H
 
 
 def fit_softmax_regression(Phi: np.ndarray, L: np.ndarray, W_init: np.ndarray, l2: float,
-                           maxiter: int = 50, prune: float = 1e-12):
-    """Maximize the weighted softmax log-likelihood -> W (K, d).
+                           maxiter: int = 50, prune: float = 1e-12,
+                           Phi2: Optional[np.ndarray] = None):
+    """Maximize the weighted softmax log-likelihood (minus the L2 penalty) -> W (K, d).
 
-    L-BFGS (scipy) with the analytic gradient, warm-started at ``W_init`` and preconditioned
-    by the Cholesky factor of the exact Hessian at the start (u = R w), which makes the
-    problem nearly isotropic: a handful of iterations instead of tens.  Rows whose total
-    weight is below ``prune`` are dropped (their contribution is below round-off).  Never
-    returns a point worse than ``W_init``.
+    Newton's method with the exact (K*d)^2 Hessian and a backtracking (Armijo) line search,
+    warm-started at ``W_init``: the objective is convex, so every accepted step decreases
+    it and the iteration converges quadratically (2-4 steps from an EM warm start).  Rows
+    whose total weight is below ``prune`` are dropped (their contribution is below
+    round-off); ``Phi2`` (:func:`feature_products` of all rows) may be passed in to share it
+    between calls.  Never returns a point worse than ``W_init``.
     """
     L = np.ascontiguousarray(L)
     r = L @ np.ones(L.shape[1])
     keep = r > prune
     if not keep.all():
         Phi, L, r = Phi[keep], L[keep], r[keep]
-    w0 = np.asarray(W_init, dtype=float).ravel()
+        if Phi2 is not None:
+            Phi2 = Phi2[keep]
+    w = np.asarray(W_init, dtype=float).ravel().copy()
     if Phi.shape[0] == 0:
         return np.zeros_like(W_init) if l2 > 0 else np.array(W_init, dtype=float)
-    f0, _ = softmax_regression_objective(w0, Phi, L, l2, r)
-    # preconditioner: the Hessian at the start, from at most ~4000 rows (any SPD matrix is a
-    # valid preconditioner; a subsample gives its shape at a fraction of the cost)
-    N = Phi.shape[0]
-    step = max(1, N // 4000)
-    if step > 1:
-        H = softmax_regression_hessian(w0, Phi[::step], L[::step], 0.0, r[::step])
-        H *= r.sum() / r[::step].sum()
-        H[np.diag_indices_from(H)] += l2
-    else:
-        H = softmax_regression_hessian(w0, Phi, L, l2, r)
-    H[np.diag_indices_from(H)] += 1e-10 * max(1e-300, np.trace(H) / H.shape[0])
-    try:
-        R = np.linalg.cholesky(H).T                    # H = R^T R, R upper triangular
-    except np.linalg.LinAlgError:
-        R = np.diag(np.sqrt(np.maximum(np.diag(H), 1e-12)))
-    Rinv = np.linalg.inv(R)
-
-    def fun(u):
-        f, g = softmax_regression_objective(Rinv @ u, Phi, L, l2, r)
-        return f, Rinv.T @ g
-
-    from scipy.optimize import minimize      # imported on first use: keeps `import` light
-    res = minimize(fun, R @ w0, jac=True, method='L-BFGS-B',
-                   options={'maxiter': maxiter, 'gtol': 1e-5, 'ftol': 1e-12})
-    w = Rinv @ res.x
-    if not np.all(np.isfinite(w)) or not (res.fun <= f0):
+    if Phi2 is None:
+        Phi2 = feature_products(Phi)
+    K, d = L.shape[1], Phi.shape[1]
+    f, g, P = _objective_and_probs(w, Phi, L, l2, r)
+    f_init = f
+    jitter = 1e-10 * max(1.0, float(r.sum()))
+    H = None
+    for _ in range(maxiter):
+        if H is None:
+            H = softmax_regression_hessian(w, Phi, L, l2, r, P, Phi2)
+            H[np.diag_indices_from(H)] += jitter         # l2 = 0: the softmax's flat direction
+            fresh = True
+        try:
+            step = np.linalg.solve(H, g)
+        except np.linalg.LinAlgError:
+            break
+        decrement = float(g @ step)
+        if not decrement > 1e-12 * max(1.0, abs(f)):
+            # converged (measured with the last Hessian: near the optimum it barely changes,
+            # and a fresh one would cost more than the whole remaining gain)
+            break
+        if not fresh:                                    # a real step ahead: exact Hessian
+            H = None
+            continue
+        t = 1.0
+        for _ in range(40):
+            w_new = w - t * step
+            f_new, g_new, P_new = _objective_and_probs(w_new, Phi, L, l2, r)
+            if f_new <= f - 1e-4 * t * decrement:
+                break
+            t *= 0.5
+        else:
+            break
+        w, f, g, P = w_new, f_new, g_new, P_new
+        fresh = False
+    if not (np.all(np.isfinite(w)) and f <= f_init):
         return np.array(W_init, dtype=float)
-    return w.reshape(W_init.shape)
+    return w.reshape(K, d)
 
 
+def _objective_and_probs(w, Phi, L, l2, r):
+    """(f, grad, softmax probabilities) of :func:`softmax_regression_objective`."""
+    d = Phi.shape[1]
+    K = L.shape[1]
+    Z = Phi @ w.reshape(K, d).T
+    Z -= row_max(Z)[:, None]
+    E = np.exp(Z)
+    se = E @ np.ones(K)
+    E /= se[:, None]                                # P
+    Z -= np.log(se)[:, None]                        # log P
+    f = -float(np.vdot(L, Z)) + 0.5 * l2 * float(np.dot(w, w))
+    G = E * r[:, None]
+    G -= L
+    g = G.T @ Phi
+    g += l2 * w.reshape(K, d)
+    return f, g.ravel(), E

@@ -13,7 +13,7 @@ import numpy as np
 
 from ..numerics import log_softmax, softmax
 from .base import Transitions, register_transitions
-from .softmax_regression import fit_softmax_regression
+from .softmax_regression import feature_products, fit_softmax_regression
 
 __all__ = ['StarTransitions', 'StationaryTransitions', 'RecurrentTransitions']
 
@@ -57,12 +57,16 @@ class StarTransitions(Transitions):
         K = arrays['W'].shape[0]
         return softmax((phi @ arrays['W'].reshape(K * K, -1).T).reshape(-1, K, K))
 
-    def m_step(self, arrays, phi, xi):
-        """``phi`` (N-S, d) features of s_t for t >= 1, ``xi`` (N-S, K, K) pair marginals."""
+    def m_step(self, arrays, phi, xi, phi2=None):
+        """``phi`` (N-S, d) features of s_t for t >= 1, ``xi`` (N-S, K, K) pair marginals;
+        ``phi2`` optionally their :func:`feature_products` (constant over EM iterations)."""
         W0 = arrays['W']
         W = np.empty_like(W0)
+        if phi2 is None:
+            phi2 = feature_products(phi)       # shared by the K regressions' Hessians
         for i in range(W0.shape[0]):
-            W[i] = fit_softmax_regression(phi, xi[:, i, :], W0[i], self.l2, self.maxiter)
+            W[i] = fit_softmax_regression(phi, xi[:, i, :], W0[i], self.l2, self.maxiter,
+                                          Phi2=phi2)
         return {'W': W}
 
     def log_prior(self, arrays):
@@ -108,7 +112,7 @@ class StationaryTransitions(Transitions):
     def probs(arrays, phi):
         return arrays['P']
 
-    def m_step(self, arrays, phi, xi):
+    def m_step(self, arrays, phi, xi, phi2=None):
         cnt = xi.sum(0) + self.pseudocount
         return {'P': cnt / cnt.sum(1, keepdims=True)}
 
@@ -165,9 +169,10 @@ class RecurrentTransitions(Transitions):
         p = softmax(phi @ arrays['R'].T)
         return np.ascontiguousarray(np.broadcast_to(p[:, None, :], (phi.shape[0], K, K)))
 
-    def m_step(self, arrays, phi, xi):
+    def m_step(self, arrays, phi, xi, phi2=None):
         dest = np.ascontiguousarray(xi.sum(1))
-        return {'R': fit_softmax_regression(phi, dest, arrays['R'], self.l2, self.maxiter)}
+        return {'R': fit_softmax_regression(phi, dest, arrays['R'], self.l2, self.maxiter,
+                                            Phi2=phi2)}
 
     def log_prior(self, arrays):
         return -0.5 * self.l2 * float(np.sum(arrays['R'] ** 2))
