@@ -1,13 +1,17 @@
 """Benchmark of the STAR model core (prints figures, asserts nothing).
 
 Synthetic STAR data: n=6 states, m=2 actions, K=3 phases, phi(s) = [s, 1], full dynamics,
-200-step sequences (star_ros.model.synthetic).  Reports filter_step time, forward-backward
-time per 200 steps (single sequence and amortized over a batch), EM time per iteration and
-whole-fit time for 50 and 500 sequences (in process, and start-up included in a fresh
-interpreter), peak memory (tracemalloc), held-out log-likelihood of the fit vs the true
-parameters, and a naive per-sequence reference implementation measured in the same process.
+200-step sequences (star_ros.model.synthetic, noise 1e-2: EM needs 8-10 iterations).  Every
+figure comes with a baseline measured in the same process: a naive per-sequence reference
+(scipy logpdf + logsumexp recursions), hmmlearn's compiled recursions when hmmlearn is
+installed (optional, ``pip install hmmlearn``), and for the EM iteration a floor: the same
+arithmetic as a handful of large numpy operations without any per-step Python.  Reported:
+the online filter step, single-sequence forward-backward / filter / Viterbi, the batched
+E-step, one EM iteration (E + M) on 500 sequences, whole fits, the initialization of one
+20,000-step sequence against the same data in 100 pieces, start-up, peak memory.
 
-Timings are medians over repeats (the machine may be shared).  Usage:
+Timings are medians over repeats, wall and CPU (the machine may be shared: the load is
+printed).  Usage:
     .venv/bin/python bench/bench_model.py [--quick]
 """
 from __future__ import annotations
@@ -28,12 +32,14 @@ from scipy.stats import multivariate_normal
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from star_ros.model import StarModel, filter_init, filter_step, synthetic  # noqa: E402
+from star_ros.model import OnlineFilter, StarModel, filter_init, filter_step, synthetic  # noqa: E402
+from star_ros.model import hmm  # noqa: E402
 from star_ros.model import inference as inf  # noqa: E402
 from star_ros.model.data import as_trajectories, pack  # noqa: E402
-from star_ros.model._blas import blas_threads  # noqa: E402
+from star_ros.model.threads import blas_threads  # noqa: E402
 
-TARGETS = {'filter_step_us': 20.0, 'fb_ms_per_200': 0.1, 'em_iter_500_s': 0.1, 'fit_50_s': 2.0}
+TARGETS = {'filter_step_us': 10.0, 'fb_ms_per_200': 0.1, 'em_iter_500_s': 0.1, 'fit_50_s': 2.0}
+NOISE = 1e-2
 
 
 def med(ts):
@@ -142,6 +148,105 @@ def bench_filter_step(p, traj, repeat):
     return med(ts) * 1e6, med(ts_cov) * 1e6, med(tn) * 1e6, min(ts) * 1e6
 
 
+def bench_online_filter(p, traj, repeat):
+    """OnlineFilter.step per message (the estimator's path), min and median over episodes."""
+    s, a = traj
+    T = a.shape[0]
+    f = OnlineFilter(p)
+    ts = []
+    for _ in range(repeat):
+        f.reset()
+        t0 = time.perf_counter()
+        for k in range(T):
+            f.step(s[k], a[k])
+        ts.append((time.perf_counter() - t0) / T)
+    return med(ts) * 1e6, min(ts) * 1e6
+
+
+def bench_single_sequence(p, traj, repeat):
+    """One 200-step sequence: smoother / filter / Viterbi of the model (terms included), the
+    recursions alone on arrays, and hmmlearn's compiled recursions on the same arrays (a
+    stationary matrix: hmmlearn has no state-dependent transitions)."""
+    model = StarModel.from_params(p)
+    out = {'smoother': timeit(lambda: model.predict_proba(traj), repeat) * 1e3,
+           'filter': timeit(lambda: model.filter(traj), repeat) * 1e3,
+           'viterbi': timeit(lambda: model.predict(traj), repeat) * 1e3}
+    one = pack(as_trajectories([traj]))
+    log_pi, trans, log_E = terms_for(p, one)
+    P = trans.mean(0)
+    P /= P.sum(1, keepdims=True)
+    pi = np.exp(log_pi[0])
+    out['rec_smoother'] = timeit(lambda: hmm.hmm_smoother(one, log_pi, P, log_E), repeat) * 1e3
+    out['rec_filter'] = timeit(lambda: hmm.hmm_filter(one, log_pi, P, log_E), repeat) * 1e3
+    logP = np.log(P)
+    out['rec_viterbi'] = timeit(lambda: hmm.hmm_viterbi(one, log_pi, logP, log_E), repeat) * 1e3
+    try:
+        from hmmlearn import _hmmc
+    except ImportError:
+        return out
+    frame = np.exp(log_E - log_E.max(1, keepdims=True))
+
+    def hl_smoother():
+        ll, fwd, sc = _hmmc.forward_scaling(pi, P, frame)
+        bwd = _hmmc.backward_scaling(pi, P, frame, sc)
+        _hmmc.compute_scaling_xi_sum(fwd, P, bwd, frame)
+        g = fwd * bwd
+        return g / g.sum(1, keepdims=True)
+    out['hmmlearn_smoother'] = timeit(hl_smoother, repeat) * 1e3
+    out['hmmlearn_filter'] = timeit(lambda: _hmmc.forward_scaling(pi, P, frame), repeat) * 1e3
+    out['hmmlearn_viterbi'] = timeit(lambda: _hmmc.viterbi(np.log(pi), logP, log_E), repeat) * 1e3
+    return out
+
+
+def em_floor(prob, params, n_newton):
+    """Seconds of the EM iteration's arithmetic as a few large numpy operations (no per-step
+    or per-phase Python): the emission products, the transition softmax, the E-step's
+    products over (N, K, K), the dynamics moments and the Newton products on the rows each
+    source phase keeps.  A floor for this implementation's operation count on this machine."""
+    b = prob.batch
+    N, K = b.n_samples, prob.K
+    X, delta = prob.Xfull, b.next_states - b.states
+    H, Q, logc = (np.ones((K * b.states.shape[1], d)) for d in (b.states.shape[1], X.shape[1], 1))
+    phi = prob.std_phi(params)
+    W = params.W.reshape(K * K, -1)
+    xi = np.full((N, K, K), 1.0 / (K * K))
+    XY = prob.dd.XY
+    phi2 = prob.std_phi2(params)
+    keep = max(1, N // K)                    # rows per source phase (posteriors are peaked)
+    C = np.ones((keep, K * K))
+
+    def work():
+        Z = delta @ H.T - X @ Q.T
+        Z *= Z
+        Z @ np.ones((Z.shape[1], K))
+        E = np.exp(phi @ W.T)                                          # transition softmax
+        E /= E.sum(1, keepdims=True)
+        for _ in range(4):                                             # alpha, beta, xi, gamma
+            np.multiply(xi, E.reshape(N, K, K), out=xi)
+        for _ in range(K):                                             # dynamics moments
+            (XY * xi[:, 0, :1]).T @ XY
+        for _ in range(K * n_newton):                                  # Newton: Hessian + obj
+            phi2[:keep].T @ C
+            np.exp(phi[:keep] @ W[:K].T)
+    return timeit(work, 5)
+
+
+def bench_init_linear(p, repeat):
+    """Initialization of one 20,000-step sequence against the same amount of data as 100
+    sequences of 200 steps (CPU seconds)."""
+    long_tr, _ = synthetic.sample_dataset(p, 1, 20000, rng=7)
+    pieces, _ = synthetic.sample_dataset(p, 100, 200, rng=7)
+    out = {}
+    for name, data in (('long', long_tr), ('pieces', pieces)):
+        ts = []
+        for r in range(repeat):
+            c0 = time.process_time()
+            StarModel(3, random_state=r).initial_parameters(data)
+            ts.append(time.process_time() - c0)
+        out[name] = med(ts)
+    return out
+
+
 def terms_for(p, batch):
     S = batch.n_seq
     log_E = inf.emission_log_likelihoods(p, batch.states, batch.actions, batch.next_states)
@@ -193,12 +298,14 @@ def bench_fit(trajs, repeat_fit, **kw):
 
 
 def bench_em_iteration(trajs, model, repeat):
-    """Warm EM iterations (E-step + M-step) from the fitted parameters."""
+    """EM iterations (E-step + M-step) from the fit's initialization: real EM work, the
+    iterations of a fit.  Returns medians (wall, E-step wall, CPU), the min, and the floor."""
     batch = pack(as_trajectories(trajs))
     prob = model._problem(batch)
-    params = model.params_
+    start = model.initial_params_
     ts, te, tc = [], [], []
     with blas_threads():
+        params = start
         for _ in range(repeat):
             t0, c0 = time.perf_counter(), time.process_time()
             post, _ = prob.e_step(params)
@@ -207,7 +314,8 @@ def bench_em_iteration(trajs, model, repeat):
             ts.append(time.perf_counter() - t0)
             tc.append(time.process_time() - c0)
             te.append(t1 - t0)
-    return med(ts), med(te), med(tc), min(ts)
+        floor = em_floor(prob, params, n_newton=3)
+    return med(ts), med(te), med(tc), min(ts), floor
 
 
 def fit_in_fresh_interpreter(trajs, repeat):
@@ -257,17 +365,32 @@ def main(argv=None):
     R = 3 if args.quick else 7
     print(f'star_ros.model benchmark  (numpy {np.__version__}, {os.cpu_count()} CPUs, '
           f'load {os.getloadavg()[0]:.2f}; medians of repeats)')
-    p = synthetic.make_params(n=6, m=2, K=3, dynamics='full', rng=0)
+    p = synthetic.make_params(n=6, m=2, K=3, dynamics='full', noise=NOISE, rng=0)
     train500, lab500 = synthetic.sample_dataset(p, 500, 200, rng=1)
     train50 = train500[:50]
     test, _ = synthetic.sample_dataset(p, 50, 200, rng=2)
-    print('data: n=6, m=2, K=3, phi=[s, 1], full STAR, 200-step sequences')
+    print(f'data: n=6, m=2, K=3, phi=[s, 1], full STAR, 200-step sequences, noise {NOISE}')
 
     us, us_cov, us_naive, us_min = bench_filter_step(p, train500[0], 10 * R)
-    print('\n[filter_step]  per message (200-step episode)')
-    print(f'  filter_step                     {us:8.1f} us   (min {us_min:.1f}; target <= {TARGETS["filter_step_us"]:.0f} us)')
+    of, of_min = bench_online_filter(p, train500[0], 10 * R)
+    print('\n[online filter]  per message (200-step episode)')
+    print(f'  OnlineFilter.step               {of:8.1f} us   (min {of_min:.1f}; target <= {TARGETS["filter_step_us"]:.0f} us)')
+    print(f'  filter_step (function wrapper)  {us:8.1f} us   (min {us_min:.1f})')
     print(f'  filter_step + predicted_cov     {us_cov:8.1f} us   (covariance is computed on access)')
-    print(f'  naive reference                 {us_naive:8.1f} us   (x{us_naive / us:.0f})')
+    print(f'  naive reference                 {us_naive:8.1f} us   (x{us_naive / of:.0f})')
+
+    with blas_threads():
+        one = bench_single_sequence(p, train500[0], 5 * R)
+    print('\n[single sequence]  one 200-step sequence, ms')
+    print('  model method (terms incl.)   smoother {smoother:6.3f}  filter {filter:6.3f}  viterbi {viterbi:6.3f}'.format(**one))
+    print('  recursions on arrays         smoother {rec_smoother:6.3f}  filter {rec_filter:6.3f}  viterbi {rec_viterbi:6.3f}'.format(**one))
+    if 'hmmlearn_smoother' in one:
+        print('  hmmlearn (compiled), same    smoother {hmmlearn_smoother:6.3f}  filter {hmmlearn_filter:6.3f}  viterbi {hmmlearn_viterbi:6.3f}'.format(**one))
+        print('  ratio recursions / hmmlearn  smoother {:6.1f}  filter {:6.1f}  viterbi {:6.1f}'.format(
+            one['rec_smoother'] / one['hmmlearn_smoother'], one['rec_filter'] / one['hmmlearn_filter'],
+            one['rec_viterbi'] / one['hmmlearn_viterbi']))
+    else:
+        print('  (hmmlearn not installed: no compiled baseline)')
 
     with blas_threads():
         fb = bench_forward_backward(p, train500, R)
@@ -287,12 +410,13 @@ def main(argv=None):
     n_test = sum(a.shape[0] for _, a in test)
     for name, tr, rep in (('50', train50, R), ('500', train500, max(2, R // 2))):
         model, fit_s, fit_c, it_s, n_it = bench_fit(tr, rep)
-        warm, estep, warm_cpu, warm_min = bench_em_iteration(tr, model, 3 * R)
+        it, estep, it_cpu, it_min, floor = bench_em_iteration(tr, model, 8)
         gap = (true_model.score(test) - model.score(test)) / n_test
         print(f'  {name:>3} sequences: fit {fit_s:7.3f} s wall, {fit_c:7.3f} s CPU '
               f'({np.median(n_it):.0f} iterations after the k-means/segment-and-regress init)')
-        print(f'       EM iteration: {it_s * 1e3:7.1f} ms during fit; warm {warm * 1e3:7.1f} ms wall '
-              f'(min {warm_min * 1e3:6.1f}), {warm_cpu * 1e3:7.1f} ms CPU; E-step {estep * 1e3:6.1f} ms')
+        print(f'       EM iteration (first 8 from the init): {it * 1e3:7.1f} ms wall (min {it_min * 1e3:6.1f}), '
+              f'{it_cpu * 1e3:7.1f} ms CPU; E-step {estep * 1e3:6.1f} ms; floor {floor * 1e3:6.1f} ms '
+              f'(x{it_min / floor:.1f} of the floor)')
         print(f'       held-out log-lik per transition: fit {model.score(test) / n_test:9.4f}, '
               f'true {true_model.score(test) / n_test:9.4f}  (gap {gap:+.4f} nats)')
         if name == '500':
@@ -304,6 +428,10 @@ def main(argv=None):
             naive_estep = (time.perf_counter() - t0) / 20 * len(tr)
             print(f'       naive per-sequence E-step, 500 sequences: {naive_estep:6.2f} s '
                   f'(extrapolated from 20; x{naive_estep / estep:.0f} vs batched E-step)')
+
+    lin = bench_init_linear(p, max(1, R // 3))
+    print(f'\n[initialization]  one 20,000-step sequence {lin["long"]:6.2f} s CPU, the same amount '
+          f'as 100 x 200 steps {lin["pieces"]:6.2f} s CPU (x{lin["long"] / lin["pieces"]:.2f}; target <= 2)')
 
     wall, imp, fit = fit_in_fresh_interpreter(train50, R)
     print(f'\n[start-up]  fresh interpreter, 50 sequences: wall {wall:6.3f} s '

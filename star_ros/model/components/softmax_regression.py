@@ -5,6 +5,8 @@ from typing import Optional
 
 import numpy as np
 
+from scipy.linalg import cho_factor, cho_solve
+
 from ..numerics import row_max
 
 __all__ = ['softmax_regression_objective', 'softmax_regression_hessian',
@@ -89,7 +91,9 @@ def fit_softmax_regression(Phi: np.ndarray, L: np.ndarray, W_init: np.ndarray, l
 
     Newton's method with the exact (K*d)^2 Hessian and a backtracking (Armijo) line search,
     warm-started at ``W_init``: the objective is convex, so every accepted step decreases
-    it and the iteration converges quadratically (2-4 steps from an EM warm start).  Rows
+    it.  A Hessian's Cholesky factor is reused for further steps while they contract the
+    Newton decrement at least 4-fold (each reuse costs one pass over the rows instead of a
+    Hessian); otherwise, or after a shortened step, a fresh exact Hessian is taken.  Rows
     whose total weight is below ``prune`` are dropped (their contribution is below
     round-off); ``Phi2`` (:func:`feature_products` of all rows) may be passed in to share it
     between calls.  Never returns a point worse than ``W_init``.
@@ -110,23 +114,22 @@ def fit_softmax_regression(Phi: np.ndarray, L: np.ndarray, W_init: np.ndarray, l
     f, g, P = _objective_and_probs(w, Phi, L, l2, r)
     f_init = f
     jitter = 1e-10 * max(1.0, float(r.sum()))
-    H = None
+    factor, last_decrement = None, None
     for _ in range(maxiter):
-        if H is None:
+        if factor is None:
             H = softmax_regression_hessian(w, Phi, L, l2, r, P, Phi2)
             H[np.diag_indices_from(H)] += jitter         # l2 = 0: the softmax's flat direction
+            try:
+                factor = cho_factor(H)
+            except np.linalg.LinAlgError:
+                break
             fresh = True
-        try:
-            step = np.linalg.solve(H, g)
-        except np.linalg.LinAlgError:
-            break
+        step = cho_solve(factor, g)
         decrement = float(g @ step)
         if not decrement > 1e-12 * max(1.0, abs(f)):
-            # converged (measured with the last Hessian: near the optimum it barely changes,
-            # and a fresh one would cost more than the whole remaining gain)
-            break
-        if not fresh:                                    # a real step ahead: exact Hessian
-            H = None
+            break                  # converged (the Hessian changes little near the optimum)
+        if not fresh and not (decrement < 0.25 * last_decrement):
+            factor = None          # the reused Hessian no longer contracts fast: a fresh one
             continue
         t = 1.0
         for _ in range(40):
@@ -137,8 +140,10 @@ def fit_softmax_regression(Phi: np.ndarray, L: np.ndarray, W_init: np.ndarray, l
             t *= 0.5
         else:
             break
+        if t < 1.0:
+            factor = None          # the quadratic model was poor here: refresh it
         w, f, g, P = w_new, f_new, g_new, P_new
-        fresh = False
+        fresh, last_decrement = False, decrement
     if not (np.all(np.isfinite(w)) and f <= f_init):
         return np.array(W_init, dtype=float)
     return w.reshape(K, d)
