@@ -26,6 +26,7 @@ setup(
         'numpy>=1.24',
         'scipy>=1.10',
         'threadpoolctl>=3.1',
+        'numba>=0.59',
         'pyyaml>=6.0',
         'rosbags>=0.10',
         'pybullet>=3.2.5',

@@ -21,11 +21,10 @@ from typing import NamedTuple, Optional
 import numpy as np
 
 from .data import PackedBatch
-from .numerics import logsumexp, row_max, row_sum
+from .numerics import logsumexp, row_max
 
 __all__ = ['ForwardResult', 'Posterior', 'ViterbiResult', 'hmm_filter', 'hmm_smoother',
-           'hmm_viterbi', 'forward', 'forward_log', 'backward', 'posterior', 'viterbi',
-           'sequence_sums']
+           'hmm_viterbi', 'forward', 'forward_log', 'posterior', 'viterbi', 'sequence_sums']
 
 
 class ForwardResult(NamedTuple):
@@ -76,68 +75,38 @@ def _forward_log(batch, log_pi, log_trans, log_E) -> ForwardResult:
     return ForwardResult(alpha, lnorm, sequence_sums(batch, lnorm))
 
 
+def _kernels():
+    from . import kernels            # numba: imported (and compiled) on first use
+    return kernels
+
+
+def _as_trans3(trans: np.ndarray):
+    """(trans as a C-contiguous (M, K, K) array, const flag) for the kernels."""
+    if trans.ndim == 2:
+        return np.ascontiguousarray(trans, dtype=float)[None], True
+    return np.ascontiguousarray(trans, dtype=float), False
+
+
 def forward(batch: PackedBatch, log_pi: np.ndarray, trans: np.ndarray,
             log_E: np.ndarray) -> ForwardResult:
     """Filtered phase posteriors and log-likelihoods of a packed batch.
 
     ``trans`` holds probabilities (not logs): (N-S, K, K) or (K, K).
     """
-    S, N = batch.n_seq, batch.n_samples
-    bs, off = batch.batch_sizes.tolist(), batch.offsets.tolist()
+    S = batch.n_seq
     m = row_max(log_E)
     with np.errstate(under='ignore'):
         E = np.exp(log_E - m[:, None])
-    alpha = np.empty_like(E)
-    scale = np.empty(N)
-    with np.errstate(under='ignore'):
         a0 = np.exp(log_pi) * E[:S]
-    c = a0.sum(1)
-    scale[:S] = c
-    alpha[:S] = a0 / c[:, None]
-    const = trans.ndim == 2
-    einsum = np.einsum
-    ones = np.ones(E.shape[1])
-    matmul, divide = np.matmul, np.divide
-    with np.errstate(divide='ignore', invalid='ignore'):
-        for t in range(1, len(bs)):
-            b = bs[t]
-            o = off[t]
-            op = off[t - 1]
-            if const:
-                a = alpha[op:op + b] @ trans
-            else:
-                a = einsum('bi,bij->bj', alpha[op:op + b], trans[o - S:o - S + b])
-            a *= E[o:o + b]
-            c = matmul(a, ones, out=scale[o:o + b])
-            divide(a, c[:, None], out=alpha[o:o + b])
-    if not np.all(scale > 0) or not np.all(np.isfinite(scale)):
+    t3, const = _as_trans3(trans)
+    alpha, scale = _kernels().forward_scaled(batch.batch_sizes, batch.offsets, S,
+                                             np.ascontiguousarray(a0), E, t3, const)
+    if not (np.all(scale > 0) and np.all(np.isfinite(scale))):
         with np.errstate(divide='ignore'):
             lt = np.log(trans)
         return forward_log(batch, log_pi, lt, log_E)
     lnorm = np.log(scale) + m
     return ForwardResult(alpha, lnorm, sequence_sums(batch, lnorm), E, scale)
-
-
-def backward(batch: PackedBatch, trans: np.ndarray, fwd: ForwardResult) -> np.ndarray:
-    """(N, K) scaled backward messages beta~_t = p(s_{t+2..} | rho_t, ...) / p(s_{t+2..} | past)."""
-    S = batch.n_seq
-    bs, off = batch.batch_sizes.tolist(), batch.offsets.tolist()
-    E, scale = fwd.E, fwd.scale
-    beta = np.ones_like(E)
-    const = trans.ndim == 2
-    einsum, matmul = np.einsum, np.matmul
-    transT = trans.T if const else None
-    for t in range(len(bs) - 1, 0, -1):
-        b = bs[t]
-        o = off[t]
-        op = off[t - 1]
-        v = E[o:o + b] * beta[o:o + b]
-        v /= scale[o:o + b, None]
-        if const:
-            matmul(v, transT, out=beta[op:op + b])
-        else:
-            einsum('bij,bj->bi', trans[o - S:o - S + b], v, out=beta[op:op + b])
-    return beta
 
 
 def _posterior_log(batch, log_trans, log_E, fwd: ForwardResult) -> Posterior:
@@ -165,29 +134,19 @@ def _posterior_log(batch, log_trans, log_E, fwd: ForwardResult) -> Posterior:
 
 def posterior(batch: PackedBatch, log_pi: np.ndarray, trans: np.ndarray,
               log_E: np.ndarray) -> Posterior:
-    """Forward-backward: smoothed and pairwise marginals plus log-likelihoods."""
-    S = batch.n_seq
+    """Forward-backward: smoothed and pairwise marginals plus log-likelihoods.
+
+    ``xi`` is the (N-S, K, K) view of a source-major (K, N-S, K) array, so that each source
+    phase's block ``xi[:, i, :]`` is contiguous for the M-step.
+    """
     fwd = forward(batch, log_pi, trans, log_E)
     if fwd.E is None:   # forward() fell back to log space: continue there with its result
         with np.errstate(divide='ignore', invalid='ignore', over='ignore', under='ignore'):
             return _posterior_log(batch, np.log(trans), log_E, fwd)
-    beta = backward(batch, trans, fwd)
-    gamma = fwd.alpha * beta
-    gamma /= row_sum(gamma)[:, None]
-    v = fwd.E[S:] * beta[S:]
-    v /= fwd.scale[S:, None]
-    a_prev = fwd.alpha[batch.prev_index]
-    # xi_t(i, j) = alpha_{t-1}(i) P_t(i, j) E_t(j) beta_t(j) / c_t: sums to 1 by construction.
-    # Stored source-major (K, N-S, K) so that each source phase's block is contiguous for
-    # the M-step; returned as the (N-S, K, K) view.
-    K = v.shape[1]
-    xs = np.empty((K, v.shape[0], K))
-    for i in range(K):
-        Pi = trans[i][None, :] if trans.ndim == 2 else trans[:, i, :]
-        np.multiply(Pi, v, out=xs[i])
-        xs[i] *= a_prev[:, i, None]
-    xi = xs.transpose(1, 0, 2)
-    return Posterior(gamma, xi, fwd.log_likelihood, fwd.alpha)
+    t3, const = _as_trans3(trans)
+    gamma, xs = _kernels().smoother_scaled(batch.batch_sizes, batch.offsets, batch.n_seq,
+                                           fwd.E, t3, const, fwd.alpha, fwd.scale)
+    return Posterior(gamma, xs.transpose(1, 0, 2), fwd.log_likelihood, fwd.alpha)
 
 
 class ViterbiResult(NamedTuple):
@@ -198,37 +157,11 @@ class ViterbiResult(NamedTuple):
 def viterbi(batch: PackedBatch, log_pi: np.ndarray, log_trans: np.ndarray,
             log_E: np.ndarray) -> ViterbiResult:
     """Most probable phase paths (max-product in log space)."""
-    S, N = batch.n_seq, batch.n_samples
-    bs, off = batch.batch_sizes, batch.offsets
-    K = log_E.shape[1]
-    delta = np.empty_like(log_E)
-    bp = np.zeros((N, K), dtype=np.int64)
-    delta[:S] = log_pi + log_E[:S]
-    const = log_trans.ndim == 2
-    for t in range(1, bs.shape[0]):
-        b, o, op = bs[t], off[t], off[t - 1]
-        lt = log_trans if const else log_trans[o - S:o - S + b]
-        sc = delta[op:op + b, :, None] + lt
-        arg = sc.argmax(1)
-        bp[o:o + b] = arg
-        delta[o:o + b] = np.take_along_axis(sc, arg[:, None, :], 1)[:, 0, :] + log_E[o:o + b]
-    path = np.empty(N, dtype=np.int64)
-    best = np.empty(S)
-    Tmax = bs.shape[0]
-    for t in range(Tmax - 1, -1, -1):
-        b, o = bs[t], off[t]
-        nb = bs[t + 1] if t + 1 < Tmax else 0
-        # continuing sequences: follow the back-pointer of their successor
-        if nb:
-            on = off[t + 1]
-            path[o:o + nb] = bp[on + np.arange(nb), path[on:on + nb]]
-        if b > nb:   # sequences ending at t
-            d = delta[o + nb:o + b]
-            path[o + nb:o + b] = d.argmax(1)
-            best[nb:b] = d.max(1)
+    t3, const = _as_trans3(log_trans)
+    path, best = _kernels().viterbi_packed(batch.batch_sizes, batch.offsets, batch.n_seq,
+                                           np.ascontiguousarray(log_pi, dtype=float),
+                                           np.ascontiguousarray(log_E, dtype=float), t3, const)
     return ViterbiResult(path, best)
-
-
 
 
 #: dynamax-style names

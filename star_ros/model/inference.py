@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from .components import emission_log_likelihoods
-from .hmm import (ForwardResult, Posterior, ViterbiResult, backward, forward, forward_log,
+from .hmm import (ForwardResult, Posterior, ViterbiResult, forward, forward_log,
                   hmm_filter, hmm_smoother, hmm_viterbi, posterior, viterbi)
 from .numerics import design
 from .online import FilterResult, FilterState, OnlineFilter
@@ -20,7 +20,7 @@ from .params import StarParams
 
 __all__ = [
     'emission_log_likelihoods', 'initial_log_probs', 'transition_probs', 'transition_log_probs',
-    'std_features', 'ForwardResult', 'Posterior', 'ViterbiResult', 'forward', 'backward',
+    'std_features', 'ForwardResult', 'Posterior', 'ViterbiResult', 'forward',
     'posterior', 'viterbi', 'forward_log', 'hmm_filter', 'hmm_smoother', 'hmm_viterbi',
     'sample_trajectories', 'OnlineFilter', 'FilterState', 'FilterResult', 'filter_init',
     'filter_step',

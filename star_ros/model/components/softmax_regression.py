@@ -126,9 +126,9 @@ def fit_softmax_regression(Phi: np.ndarray, L: np.ndarray, W_init: np.ndarray, l
             fresh = True
         step = cho_solve(factor, g)
         decrement = float(g @ step)
-        if not decrement > 1e-12 * max(1.0, abs(f)):
+        if not decrement > 1e-9 * max(1.0, abs(f)):
             break                  # converged (the Hessian changes little near the optimum)
-        if not fresh and not (decrement < 0.25 * last_decrement):
+        if not fresh and not (decrement < 0.05 * last_decrement):
             factor = None          # the reused Hessian no longer contracts fast: a fresh one
             continue
         t = 1.0

@@ -1,0 +1,140 @@
+"""Compiled (numba) time recursions over the packed layout: the scaled forward pass, the
+fused backward pass with the smoothed and pairwise marginals, and Viterbi.
+
+These are the only implementations of the probability-space recursions (``hmm.py`` calls them;
+its log-space functions are the reference and the fallback for underflow).  Compiled on first
+use and cached on disk (``cache=True``; ``NUMBA_CACHE_DIR`` chooses where when the package
+directory is read-only), so only the first run on a machine pays the compile time, which
+``bench/bench_model.py`` reports.  In the packed layout the predecessor of row
+``offsets[t] + r`` is ``offsets[t-1] + r`` (the sequences alive at t are a prefix of those
+alive at t - 1).  ``trans`` is (N-S, K, K), or (1, K, K) with ``const`` for one matrix.
+"""
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+__all__ = ['forward_scaled', 'smoother_scaled', 'viterbi_packed']
+
+
+@njit(cache=True, nogil=True)
+def forward_scaled(batch_sizes, offsets, S, a0, E, trans, const):
+    """alpha (N, K) filtered posteriors and scale (N,) normalizers; ``a0`` (S, K) the
+    unnormalized first row pi * E."""
+    N, K = E.shape
+    alpha = np.empty((N, K))
+    scale = np.empty(N)
+    for r in range(S):
+        c = 0.0
+        for k in range(K):
+            c += a0[r, k]
+        scale[r] = c
+        for k in range(K):
+            alpha[r, k] = a0[r, k] / c if c > 0.0 else 0.0
+    for t in range(1, batch_sizes.shape[0]):
+        o = offsets[t]
+        op = offsets[t - 1]
+        for r in range(batch_sizes[t]):
+            row = o + r
+            prev = op + r
+            tr = 0 if const else row - S
+            c = 0.0
+            for j in range(K):
+                acc = 0.0
+                for i in range(K):
+                    acc += alpha[prev, i] * trans[tr, i, j]
+                acc *= E[row, j]
+                alpha[row, j] = acc
+                c += acc
+            scale[row] = c
+            if c > 0.0:
+                for j in range(K):
+                    alpha[row, j] /= c
+    return alpha, scale
+
+
+@njit(cache=True, nogil=True)
+def smoother_scaled(batch_sizes, offsets, S, E, trans, const, alpha, scale):
+    """(gamma (N, K), xi (K, N-S, K) source-major) from the scaled forward pass:
+    xi_t(i, j) = alpha_{t-1}(i) P_t(i, j) E_t(j) beta_t(j) / c_t."""
+    N, K = E.shape
+    beta = np.ones((N, K))
+    xi = np.empty((K, N - S, K))
+    v = np.empty(K)
+    for t in range(batch_sizes.shape[0] - 1, 0, -1):
+        o = offsets[t]
+        op = offsets[t - 1]
+        for r in range(batch_sizes[t]):
+            row = o + r
+            prev = op + r
+            tr = 0 if const else row - S
+            inv = 1.0 / scale[row]
+            for j in range(K):
+                v[j] = E[row, j] * beta[row, j] * inv
+            for i in range(K):
+                acc = 0.0
+                a = alpha[prev, i]
+                for j in range(K):
+                    p = trans[tr, i, j] * v[j]
+                    acc += p
+                    xi[i, row - S, j] = a * p
+                beta[prev, i] = acc
+    gamma = np.empty((N, K))
+    for row in range(N):
+        c = 0.0
+        for k in range(K):
+            g = alpha[row, k] * beta[row, k]
+            gamma[row, k] = g
+            c += g
+        for k in range(K):
+            gamma[row, k] /= c
+    return gamma, xi
+
+
+@njit(cache=True, nogil=True)
+def viterbi_packed(batch_sizes, offsets, S, log_pi, log_E, log_trans, const):
+    """(path (N,), best log-probability (S,) in packed order), max-product in log space."""
+    N, K = log_E.shape
+    delta = np.empty((N, K))
+    bp = np.zeros((N, K), dtype=np.int64)
+    for r in range(S):
+        for k in range(K):
+            delta[r, k] = log_pi[r, k] + log_E[r, k]
+    Tmax = batch_sizes.shape[0]
+    for t in range(1, Tmax):
+        o = offsets[t]
+        op = offsets[t - 1]
+        for r in range(batch_sizes[t]):
+            row = o + r
+            prev = op + r
+            tr = 0 if const else row - S
+            for j in range(K):
+                best = -np.inf
+                arg = 0
+                for i in range(K):
+                    sc = delta[prev, i] + log_trans[tr, i, j]
+                    if sc > best:
+                        best = sc
+                        arg = i
+                delta[row, j] = best + log_E[row, j]
+                bp[row, j] = arg
+    path = np.empty(N, dtype=np.int64)
+    best_lp = np.empty(S)
+    for t in range(Tmax - 1, -1, -1):
+        o = offsets[t]
+        b = batch_sizes[t]
+        nb = batch_sizes[t + 1] if t + 1 < Tmax else 0
+        on = offsets[t + 1] if t + 1 < Tmax else 0
+        for r in range(nb):                    # continuing: the successor's back-pointer
+            path[o + r] = bp[on + r, path[on + r]]
+        for r in range(nb, b):                 # sequences ending at t
+            row = o + r
+            arg = 0
+            best = delta[row, 0]
+            for k in range(1, K):
+                if delta[row, k] > best:
+                    best = delta[row, k]
+                    arg = k
+            path[row] = arg
+            best_lp[r] = best
+    return path, best_lp
