@@ -13,14 +13,12 @@ from typing import NamedTuple, Optional
 
 import numpy as np
 
-from .numerics import cholesky_whitening, group_sum_matrix, softmax
+from .numerics import cholesky_whitening
 
 __all__ = ['OnlineFilter', 'FilterState', 'FilterResult']
 
-_exp = np.exp
 _concat = np.concatenate
 _isfinite = math.isfinite
-_mlog = math.log
 
 
 class FilterState(NamedTuple):
@@ -110,24 +108,22 @@ class OnlineFilter:
                 Bk[:, :n] = Wr @ M.T
                 Bk[:, -1] = Wr @ o
                 blocks.append(Bk)
-            self.P = self.P_diag = self.pi = None
+            self.P = self.pi = None
         else:
             self.P = np.array(comp['P'])
-            self.P_diag = np.diagonal(self.P).copy()
             self.pi = np.array(comp['pi'])
         self.big = np.ascontiguousarray(np.vstack(blocks))
         self.logc_max = float(logc.max())
         self.logc = logc - self.logc_max                        # <= 0: exp never overflows
-        self.group_sum = group_sum_matrix(K, n)
         self.sigma_rows = params.Sigma.reshape(K, n * n).copy()
         self._one = np.ones(1)
         self._ones_x = np.ones(p)
-        self._ones_K = np.ones(K)
-        Kn = K * n
-        self._sl_mu, self._sl_wq, self._sl_h = slice(0, Kn), slice(Kn, 2 * Kn), slice(2 * Kn, 3 * Kn)
-        self._sl_lg = slice(3 * Kn, 3 * Kn + K * K)
-        self._sl_l0 = slice(3 * Kn + K * K, 3 * Kn + K * K + K)
-        self._sl_diag = slice(None, None, K + 1)
+        from .kernels import online_update       # numba: compiled on first use, cached
+        self._kernel = online_update
+        self._P = self.P if self.P is not None else np.zeros((K, K))
+        self._pi = self.pi if self.pi is not None else np.zeros(K)
+        self._no_prior = np.ones(K) / K
+        self._no_whitened = np.zeros(K * n)
         self._state = self.initial_state()
 
     # ------------------------------------------------------------------ stateful use
@@ -160,55 +156,10 @@ class OnlineFilter:
         x = _concat((s, a, self._one))
         if not _isfinite(x @ self._ones_x):
             raise ValueError(f'filter_step: non-finite state or action at step {fs.step}')
-        out = self.big @ x
-        if fs.step == 0:
-            post, ll, switch = None, 0.0, 0.0
-            if self.state_dependent:
-                z = out[self._sl_l0]
-                z = _exp(z - z.max())
-                prior = z / z.sum()
-            else:
-                prior = self.pi.copy()
-        else:
-            post, ll = self._posterior(fs, out)
-            prior, switch = self._predict(post, out)
-        mus = out[self._sl_mu].reshape(self.K, self.n)
-        return FilterResult(FilterState(fs.step + 1, prior, out[self._sl_wq], self), post,
-                            prior, prior @ mus, switch, ll, mus)
-
-    def _posterior(self, fs: FilterState, out: np.ndarray):
-        z = out[self._sl_h] - fs.whitened
-        z *= z
-        lk = z @ self.group_sum
-        lk += self.logc                          # log N(s_k | phase) - logc_max  (<= 0)
-        with np.errstate(under='ignore'):
-            w = _exp(lk)
-        w *= fs.prior
-        tot = w @ self._ones_K
-        if tot > 1e-250:
-            ll = self.logc_max + _mlog(tot)
-        else:                                    # s_k is an extreme outlier: log space
-            with np.errstate(divide='ignore', under='ignore'):
-                lw = np.log(fs.prior) + lk
-                mx = lw.max()
-                w = _exp(lw - mx)
-            tot = w.sum()
-            ll = float(self.logc_max + mx + _mlog(tot))
-        return w / tot, ll
-
-    def _predict(self, post: np.ndarray, out: np.ndarray):
-        if not self.state_dependent:
-            return post @ self.P, 1.0 - float(post @ self.P_diag)
-        K = self.K
-        Lg = out[self._sl_lg]
-        with np.errstate(under='ignore', divide='ignore', invalid='ignore'):
-            E = _exp(Lg - Lg.max())                       # one shift for all rows ...
-            Em = E.reshape(K, K)
-            v = post / (Em @ self._ones_K)
-            prior = v @ Em
-            switch = 1.0 - float(v @ E[self._sl_diag])
-        if not _isfinite(switch):                         # ... unless a row underflowed
-            Em = softmax(Lg.reshape(K, K))
-            prior = post @ Em
-            switch = 1.0 - float(post @ Em.diagonal())
-        return prior, switch
+        step = fs.step
+        post, prior, wq, mean, mus, switch, ll = self._kernel(
+            self.big, x, step, fs.prior if step else self._no_prior,
+            fs.whitened if step else self._no_whitened, self.logc, self.K, self.n,
+            self.state_dependent, self._P, self._pi)
+        return FilterResult(FilterState(step + 1, prior, wq, self), post if step else None,
+                            prior, mean, switch, ll + self.logc_max if step else 0.0, mus)
