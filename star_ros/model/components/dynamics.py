@@ -111,44 +111,103 @@ class GaussianDynamics:
             raise ValueError(f'A must have shape ({n}, {n}) or ({K}, {n}, {n}), got {self.A.shape}')
         return A
 
-    def prepare(self, batch: PackedBatch, K: int) -> DynamicsData:
+    def regression_arrays(self, batch: PackedBatch, K: int):
+        """(X, Y) uncentred: regressors [s, a, (1)] ('full') or [a, (1)], targets s' - A s."""
         n = batch.states.shape[1]
         A0 = self.base_A(n, K)
         if self.mode == 'b_only' and not np.allclose(A0, A0[0]):
             raise ValueError('b_only with phase-specific A is not supported; give one (n, n) A')
-        A0 = A0[0]
         S, Sa, Sn = batch.states, batch.actions, batch.next_states
-        Y = Sn - S @ A0.T
+        Y = Sn - S @ A0[0].T
         cols = ([S] if self.mode == 'full' else []) + [Sa]
         if self.offset:
             cols.append(np.ones((S.shape[0], 1)))
-        X = np.concatenate(cols, axis=1)
-        x_mean = np.zeros(X.shape[1])
+        return np.concatenate(cols, axis=1), Y
+
+    @staticmethod
+    def column_sums(X: np.ndarray, Y: np.ndarray, x_mean=None) -> dict:
+        """Sums over rows that :meth:`scaling` needs (pass 1 without ``x_mean``, pass 2
+        with it); sums of shards add up to the sums of their union."""
+        if x_mean is None:
+            return {'n': X.shape[0], 'x': X.sum(0), 'xx': (X * X).sum(0), 'yy': (Y * Y).sum(0)}
+        Xc = X - x_mean
+        return {'xc': (Xc * Xc).sum(0)}
+
+    def scaling(self, first: dict, second=None):
+        """(x_mean, const, ms, ys) from summed :meth:`column_sums`: the centring of the
+        regressors, the regressors constant over the data, their mean squares after centring
+        and the targets' mean squares.  Call with ``first`` only to get x_mean for pass 2."""
+        N = max(first['n'], 1)
+        p = first['x'].shape[0]
+        x_mean = np.zeros(p)
+        const = np.zeros(p, bool)
+        if not self.offset:
+            return x_mean, const, first['xx'] / N, first['yy'] / N
+        # with an intercept, regress on centred regressors: translation invariant, and the
+        # ridge scales with each regressor's variance, not with its mean (metres from an
+        # arbitrary origin)
+        x_mean[:-1] = first['x'][:-1] / N
+        if second is None:
+            return x_mean, None, None, None
+        ms = second['xc'] / N
+        ms[-1] = 1.0
+        # A regressor that is constant over the data (a constant action, e.g. the push task's
+        # push_dx = 0.01 in every step) is collinear with the offset: centred it is pure
+        # round-off (~1e-17).  Left in, its ridge (scaled by that round-off's mean square)
+        # vanishes, the normal equations become singular to working precision, the "M-step"
+        # fits round-off and the objective decreases.  Its coefficient is not identifiable
+        # beside the offset: the column is made exactly zero (coefficient 0).
+        const[:-1] = np.sqrt(ms[:-1]) <= 1e-10 * np.sqrt(first['xx'][:-1] / N)
+        ms[const] = 0.0
+        return x_mean, const, ms, first['yy'] / N
+
+    def prepare(self, batch: PackedBatch, K: int, scaling=None) -> DynamicsData:
+        """The regression view of ``batch``; ``scaling`` = :meth:`scaling` of a larger data
+        set (all shards) when the batch is one shard of it."""
+        X, Y = self.regression_arrays(batch, K)
+        if scaling is None:
+            first = self.column_sums(X, Y)
+            x_mean = self.scaling(first)[0]
+            scaling = self.scaling(first, self.column_sums(X, Y, x_mean))
+        x_mean, const, ms, ys = scaling
         if self.offset:
-            # with an intercept, regress on centred regressors: translation invariant, and the
-            # ridge scales with each regressor's variance, not with its mean (metres from an
-            # arbitrary origin)
-            raw_rms = np.sqrt(np.mean(X[:, :-1] ** 2, axis=0))
-            x_mean[:-1] = X[:, :-1].mean(0)
             X[:, :-1] -= x_mean[:-1]
-            # A regressor that is constant over the data (a constant action, e.g. the push
-            # task's push_dx = 0.01 in every step) is collinear with the offset: centred it is
-            # pure round-off (~1e-17).  Left in, its ridge (scaled by that round-off's mean
-            # square) vanishes and the normal equations become singular to working precision,
-            # so the "M-step" fits round-off and decreases the objective.  Its coefficient is
-            # not identifiable beside the offset: make the column exactly zero (coefficient 0).
-            const = np.sqrt(np.mean(X[:, :-1] ** 2, axis=0)) <= 1e-10 * raw_rms
-            X[:, :-1][:, const] = 0.0
-        ms = np.mean(X * X, axis=0)
+            X[:, const] = 0.0
         ms = np.where(ms > 1e-300, ms, 1.0)
         ridge = self.ridge * ms
-        ys = np.mean(Y * Y, axis=0)
         ref = float(ys.mean())
         if not ref > 0:
             ref = 1.0
         ys = np.maximum(ys, 1e-6 * ref)
         return DynamicsData(X, Y, ridge, self.cov_floor * ys, np.concatenate([X, Y], axis=1),
                             x_mean, np.sqrt(ms))
+
+    def moments(self, dd: DynamicsData, gamma: np.ndarray):
+        """(M (K, p+n, p+n), wsum (K,)): the weighted second moments of [X, Y] per phase, the
+        sufficient statistics of the dynamics M-step (sums over shards add up)."""
+        K = gamma.shape[1]
+        q = dd.XY.shape[1]
+        M = np.empty((K, q, q))
+        for k in range(K):
+            w = gamma[:, k]
+            keep = w > 1e-13                   # posteriors are peaked: skip negligible rows
+            if np.count_nonzero(keep) < 0.7 * w.shape[0]:
+                XY, w = dd.XY[keep], w[keep]
+            else:
+                XY = dd.XY
+            M[k] = (XY * w[:, None]).T @ XY
+        return M, gamma.sum(0)
+
+    def m_step_from_moments(self, M, wsum, n: int, m: int, dd: DynamicsData) -> dict:
+        """The dynamics M-step from summed :meth:`moments`."""
+        Ds, Sig = [], []
+        for k in range(M.shape[0]):
+            D, S = self.solve_moments(M[k], float(wsum[k]), dd)
+            Ds.append(D)
+            Sig.append(S)
+        out = self.to_params(np.array(Ds), n, m, dd)
+        out['Sigma'] = np.array(Sig)
+        return out
 
     # ---------------------------------------------------------------- parameters <-> D
     def coefficients(self, params, dd: DynamicsData) -> np.ndarray:
@@ -188,14 +247,8 @@ class GaussianDynamics:
         From the weighted second moments of [X, Y]:  D = Syx (Sxx + Lambda)^-1 and the
         penalized scatter (R + D Lambda D^T) = Syy - D Syx^T.
         """
-        p = dd.X.shape[1]
-        keep = w > 1e-13                       # posteriors are peaked: skip negligible rows
-        if np.count_nonzero(keep) < 0.7 * w.shape[0]:
-            XY, w = dd.XY[keep], w[keep]
-        else:
-            XY = dd.XY
-        M = (XY * w[:, None]).T @ XY
-        return self.solve_moments(M, float(w.sum()), dd)
+        M, wsum = self.moments(dd, w[:, None])
+        return self.solve_moments(M[0], float(wsum[0]), dd)
 
     def solve_moments(self, M: np.ndarray, wsum: float, dd: DynamicsData):
         """(D, Sigma) from the weighted second moments M = [X Y]^T diag(w) [X Y].
@@ -232,15 +285,8 @@ class GaussianDynamics:
         return 0.5 * (S + S.T)
 
     def m_step(self, params, dd: DynamicsData, gamma: np.ndarray) -> dict:
-        K, n, m = params.n_phases, params.n_state, params.n_action
-        Ds, Sig = [], []
-        for k in range(K):
-            D, S = self.fit_phase(dd, gamma[:, k])
-            Ds.append(D)
-            Sig.append(S)
-        out = self.to_params(np.array(Ds), n, m, dd)
-        out['Sigma'] = np.array(Sig)
-        return out
+        M, wsum = self.moments(dd, gamma)
+        return self.m_step_from_moments(M, wsum, params.n_state, params.n_action, dd)
 
     def log_prior(self, params, dd: DynamicsData) -> float:
         D = self.coefficients(params, dd)

@@ -10,7 +10,8 @@ from scipy.linalg import cho_factor, cho_solve
 from ..numerics import row_max
 
 __all__ = ['softmax_regression_objective', 'softmax_regression_hessian',
-           'fit_softmax_regression', 'feature_products']
+           'fit_softmax_regression', 'feature_products', 'newton_minimize',
+           'SoftmaxRegressionTerms']
 
 
 def softmax_regression_objective(w: np.ndarray, Phi: np.ndarray, L: np.ndarray, l2: float,
@@ -84,41 +85,69 @@ def softmax_regression_hessian(w: np.ndarray, Phi: np.ndarray, L: np.ndarray, l2
     return H
 
 
-def fit_softmax_regression(Phi: np.ndarray, L: np.ndarray, W_init: np.ndarray, l2: float,
-                           maxiter: int = 50, prune: float = 1e-12,
-                           Phi2: Optional[np.ndarray] = None):
-    """Maximize the weighted softmax log-likelihood (minus the L2 penalty) -> W (K, d).
+class SoftmaxRegressionTerms:
+    """The data terms (no penalty) of one weighted softmax regression on local rows: what
+    :func:`newton_minimize` evaluates; a shard of a distributed fit holds one per regression.
 
-    Newton's method with the exact (K*d)^2 Hessian and a backtracking (Armijo) line search,
-    warm-started at ``W_init``: the objective is convex, so every accepted step decreases
-    it.  A Hessian's Cholesky factor is reused for further steps while they contract the
-    Newton decrement at least 4-fold (each reuse costs one pass over the rows instead of a
-    Hessian); otherwise, or after a shortened step, a fresh exact Hessian is taken.  Rows
-    whose total weight is below ``prune`` are dropped (their contribution is below
-    round-off); ``Phi2`` (:func:`feature_products` of all rows) may be passed in to share it
-    between calls.  Never returns a point worse than ``W_init``.
+    ``value(w)`` -> (f, g) of -sum_tj L_tj log softmax(W phi_t)_j, ``hessian(w)`` its exact
+    Hessian at the ``w`` of the last ``value`` call (reuses that call's probabilities).
+    Rows whose total weight is below ``prune`` are dropped (their contribution is below
+    round-off)."""
+
+    def __init__(self, Phi, L, prune: float = 1e-12, Phi2=None):
+        L = np.ascontiguousarray(L)
+        r = L @ np.ones(L.shape[1])
+        keep = r > prune
+        if not keep.all():
+            Phi, L, r = Phi[keep], L[keep], r[keep]
+            if Phi2 is not None:
+                Phi2 = Phi2[keep]
+        self.Phi, self.L, self.r = Phi, L, r
+        self.Phi2 = Phi2
+        self.n_rows = Phi.shape[0]
+        self.weight = float(r.sum())
+        self._P = None
+
+    def value(self, w):
+        if self.n_rows == 0:
+            return 0.0, np.zeros_like(w)
+        f, g, self._P = _objective_and_probs(w, self.Phi, self.L, 0.0, self.r)
+        return f, g
+
+    def hessian(self, w):
+        if self.n_rows == 0:
+            return np.zeros((w.size, w.size))
+        if self.Phi2 is None:
+            self.Phi2 = feature_products(self.Phi)
+        return softmax_regression_hessian(w, self.Phi, self.L, 0.0, self.r, self._P, self.Phi2)
+
+
+def newton_minimize(value, hessian, w0: np.ndarray, l2: float, weight: float,
+                    maxiter: int = 50) -> np.ndarray:
+    """Minimize a convex softmax-regression objective: data terms ``value(w) -> (f, g)`` and
+    ``hessian(w)`` (at the last ``value``'s w) plus ``l2/2 |w|^2``; ``weight`` the total row
+    weight (scales the jitter).  The one Newton iteration of the single-process and the
+    distributed M-step (there ``value``/``hessian`` sum over shards).
+
+    Newton's method with the exact Hessian and a backtracking (Armijo) line search: the
+    objective is convex, so every accepted step decreases it.  A Hessian's Cholesky factor is
+    reused while steps contract the Newton decrement 20-fold (a reuse costs one pass over the
+    rows instead of a Hessian); otherwise, or after a shortened step, a fresh one is taken.
+    Never returns a point worse than ``w0``.
     """
-    L = np.ascontiguousarray(L)
-    r = L @ np.ones(L.shape[1])
-    keep = r > prune
-    if not keep.all():
-        Phi, L, r = Phi[keep], L[keep], r[keep]
-        if Phi2 is not None:
-            Phi2 = Phi2[keep]
-    w = np.asarray(W_init, dtype=float).ravel().copy()
-    if Phi.shape[0] == 0:
-        return np.zeros_like(W_init) if l2 > 0 else np.array(W_init, dtype=float)
-    if Phi2 is None:
-        Phi2 = feature_products(Phi)
-    K, d = L.shape[1], Phi.shape[1]
-    f, g, P = _objective_and_probs(w, Phi, L, l2, r)
-    f_init = f
-    jitter = 1e-10 * max(1.0, float(r.sum()))
+    def full(w):
+        f, g = value(w)
+        return f + 0.5 * l2 * float(w @ w), g + l2 * w
+
+    w = np.array(w0, dtype=float).ravel()
+    f, g = full(w)
+    f_init, w_init = f, w.copy()
+    jitter = 1e-10 * max(1.0, weight)
     factor, last_decrement = None, None
     for _ in range(maxiter):
         if factor is None:
-            H = softmax_regression_hessian(w, Phi, L, l2, r, P, Phi2)
-            H[np.diag_indices_from(H)] += jitter         # l2 = 0: the softmax's flat direction
+            H = hessian(w)
+            H[np.diag_indices_from(H)] += l2 + jitter   # l2 = 0: the softmax's flat direction
             try:
                 factor = cho_factor(H)
             except np.linalg.LinAlgError:
@@ -134,7 +163,7 @@ def fit_softmax_regression(Phi: np.ndarray, L: np.ndarray, W_init: np.ndarray, l
         t = 1.0
         for _ in range(40):
             w_new = w - t * step
-            f_new, g_new, P_new = _objective_and_probs(w_new, Phi, L, l2, r)
+            f_new, g_new = full(w_new)
             if f_new <= f - 1e-4 * t * decrement:
                 break
             t *= 0.5
@@ -142,11 +171,24 @@ def fit_softmax_regression(Phi: np.ndarray, L: np.ndarray, W_init: np.ndarray, l
             break
         if t < 1.0:
             factor = None          # the quadratic model was poor here: refresh it
-        w, f, g, P = w_new, f_new, g_new, P_new
+        w, f, g = w_new, f_new, g_new
         fresh, last_decrement = False, decrement
     if not (np.all(np.isfinite(w)) and f <= f_init):
-        return np.array(W_init, dtype=float)
-    return w.reshape(K, d)
+        return w_init
+    return w
+
+
+def fit_softmax_regression(Phi: np.ndarray, L: np.ndarray, W_init: np.ndarray, l2: float,
+                           maxiter: int = 50, prune: float = 1e-12,
+                           Phi2: Optional[np.ndarray] = None):
+    """Maximize the weighted softmax log-likelihood (minus the L2 penalty) -> W (K, d), by
+    :func:`newton_minimize` on :class:`SoftmaxRegressionTerms` of the rows.  ``Phi2``
+    (:func:`feature_products` of all rows) may be passed in to share it between calls."""
+    terms = SoftmaxRegressionTerms(Phi, L, prune, Phi2)
+    if terms.n_rows == 0:
+        return np.zeros_like(W_init) if l2 > 0 else np.array(W_init, dtype=float)
+    w = newton_minimize(terms.value, terms.hessian, W_init, l2, terms.weight, maxiter)
+    return w.reshape(np.shape(W_init))
 
 
 def _objective_and_probs(w, Phi, L, l2, r):
