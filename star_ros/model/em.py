@@ -17,7 +17,7 @@ from .numerics import design
 from .params import StarParams
 
 __all__ = ['ConvergenceMonitor', 'EMProblem', 'kmeans', 'feature_scaling',
-           'arhmm_params_from_star']
+           'feature_scaling_from_sums', 'arhmm_params_from_star']
 
 
 @dataclass
@@ -53,10 +53,19 @@ class ConvergenceMonitor:
 
 
 def feature_scaling(phi_raw: np.ndarray, bias_mask: np.ndarray):
-    """(mean, scale) standardizing the non-constant feature columns."""
-    mean = phi_raw.mean(0)
-    scale = phi_raw.std(0)
-    const = bias_mask | (scale <= 1e-12 * np.maximum(1.0, np.abs(mean)))
+    """(mean, scale) standardizing the non-constant feature columns (two passes of sums, as
+    :func:`feature_scaling_from_sums` does for shards)."""
+    n, total = phi_raw.shape[0], phi_raw.sum(0)
+    centred = phi_raw - total / max(n, 1)
+    return feature_scaling_from_sums(n, total, (centred * centred).sum(0), bias_mask)
+
+
+def feature_scaling_from_sums(n: int, total: np.ndarray, centred_sq: np.ndarray, bias_mask):
+    """(mean, scale) from the row count, the column sums and the sums of squares about the
+    mean (sums over shards add up; the second pass needs the mean of the first)."""
+    mean = total / max(n, 1)
+    scale = np.sqrt(centred_sq / max(n, 1))
+    const = np.asarray(bias_mask, bool) | (scale <= 1e-12 * np.maximum(1.0, np.abs(mean)))
     mean = np.where(const, 0.0, mean)
     scale = np.where(const, 1.0, scale)
     return mean, scale
@@ -88,11 +97,12 @@ class EMProblem:
 
     def __init__(self, batch: PackedBatch, K: int, dynamics: GaussianDynamics, initial,
                  transitions, feature_matrix, feature_offset, bias_mask,
-                 min_phase_weight: float = 1.0):
+                 min_phase_weight: float = 1.0, dynamics_scaling=None):
         self.batch, self.K = batch, K
         self.kind = transitions.name
         self.dyn, self.initial, self.trans = dynamics, initial, transitions
-        self.dd: DynamicsData = dynamics.prepare(batch, K)
+        # dynamics_scaling: that of all shards when this batch is one shard of a larger fit
+        self.dd: DynamicsData = dynamics.prepare(batch, K, dynamics_scaling)
         self.feature_matrix = np.asarray(feature_matrix, float)
         self.feature_offset = np.asarray(feature_offset, float)
         self.phi_raw = batch.states @ self.feature_matrix + self.feature_offset

@@ -169,7 +169,13 @@ class GaussianDynamics:
             first = self.column_sums(X, Y)
             x_mean = self.scaling(first)[0]
             scaling = self.scaling(first, self.column_sums(X, Y, x_mean))
+        return self.build(X, Y, scaling)
+
+    def build(self, X: np.ndarray, Y: np.ndarray, scaling) -> DynamicsData:
+        """DynamicsData of uncentred (X, Y) under ``scaling`` (X may have no rows: the
+        regression constants alone, for a fit whose data live in shards)."""
         x_mean, const, ms, ys = scaling
+        X = X.copy()
         if self.offset:
             X[:, :-1] -= x_mean[:-1]
             X[:, const] = 0.0

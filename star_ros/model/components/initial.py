@@ -34,6 +34,10 @@ class SoftmaxInitial(InitialModel):
     def probs(arrays, phi0):
         return softmax(phi0 @ arrays['W0'].T)
 
+    @staticmethod
+    def regression_targets(gamma0):
+        return [('W0', None, np.ascontiguousarray(gamma0))]
+
     def m_step(self, arrays, phi0, gamma0):
         return {'W0': fit_softmax_regression(phi0, gamma0, arrays['W0'], self.l2)}
 
@@ -76,9 +80,16 @@ class VectorInitial(InitialModel):
     def probs(arrays, phi0):
         return np.broadcast_to(arrays['pi'], (phi0.shape[0], arrays['pi'].size)).copy()
 
-    def m_step(self, arrays, phi0, gamma0):
-        cnt = gamma0.sum(0) + self.pseudocount
+    @staticmethod
+    def count_statistic(gamma0):
+        return gamma0.sum(0)
+
+    def m_step_from_counts(self, arrays, counts):
+        cnt = counts + self.pseudocount
         return {'pi': cnt / cnt.sum()}
+
+    def m_step(self, arrays, phi0, gamma0):
+        return self.m_step_from_counts(arrays, self.count_statistic(gamma0))
 
     def log_prior(self, arrays):
         if self.pseudocount == 0:

@@ -57,15 +57,20 @@ class StarTransitions(Transitions):
         K = arrays['W'].shape[0]
         return softmax((phi @ arrays['W'].reshape(K * K, -1).T).reshape(-1, K, K))
 
+    @staticmethod
+    def regression_targets(xi):
+        """The M-step's softmax regressions: (array name, index, targets) -- one per source
+        phase i, targets xi[:, i, :] (contiguous: xi is a view of a source-major array)."""
+        return [('W', i, xi[:, i, :]) for i in range(xi.shape[1])]
+
     def m_step(self, arrays, phi, xi, phi2=None):
         """``phi`` (N-S, d) features of s_t for t >= 1, ``xi`` (N-S, K, K) pair marginals;
         ``phi2`` optionally their :func:`feature_products` (constant over EM iterations)."""
-        W0 = arrays['W']
-        W = np.empty_like(W0)
+        W = np.empty_like(arrays['W'])
         if phi2 is None:
             phi2 = feature_products(phi)       # shared by the K regressions' Hessians
-        for i in range(W0.shape[0]):
-            W[i] = fit_softmax_regression(phi, xi[:, i, :], W0[i], self.l2, self.maxiter,
+        for name, i, L in self.regression_targets(xi):
+            W[i] = fit_softmax_regression(phi, L, arrays[name][i], self.l2, self.maxiter,
                                           Phi2=phi2)
         return {'W': W}
 
@@ -112,9 +117,17 @@ class StationaryTransitions(Transitions):
     def probs(arrays, phi):
         return arrays['P']
 
-    def m_step(self, arrays, phi, xi, phi2=None):
-        cnt = xi.sum(0) + self.pseudocount
+    @staticmethod
+    def count_statistic(xi):
+        """The M-step's sufficient statistic: expected transition counts (sums add up)."""
+        return xi.sum(0)
+
+    def m_step_from_counts(self, arrays, counts):
+        cnt = counts + self.pseudocount
         return {'P': cnt / cnt.sum(1, keepdims=True)}
+
+    def m_step(self, arrays, phi, xi, phi2=None):
+        return self.m_step_from_counts(arrays, self.count_statistic(xi))
 
     def log_prior(self, arrays):
         if self.pseudocount == 0:
@@ -169,9 +182,13 @@ class RecurrentTransitions(Transitions):
         p = softmax(phi @ arrays['R'].T)
         return np.ascontiguousarray(np.broadcast_to(p[:, None, :], (phi.shape[0], K, K)))
 
+    @staticmethod
+    def regression_targets(xi):
+        return [('R', None, np.ascontiguousarray(xi.sum(1)))]
+
     def m_step(self, arrays, phi, xi, phi2=None):
-        dest = np.ascontiguousarray(xi.sum(1))
-        return {'R': fit_softmax_regression(phi, dest, arrays['R'], self.l2, self.maxiter,
+        (name, _, dest), = self.regression_targets(xi)
+        return {'R': fit_softmax_regression(phi, dest, arrays[name], self.l2, self.maxiter,
                                             Phi2=phi2)}
 
     def log_prior(self, arrays):
