@@ -45,6 +45,8 @@ setup(
             'ros-jazzy-rosgraph-msgs',
         ],
         'report': ['matplotlib>=3.6'],
+        # trainer --scheduler / --workers (sharded EM on a Dask cluster)
+        'distributed': ['dask[distributed]>=2024.1'],
         'test': ['pytest>=7', 'colcon-core', 'colcon-ros', 'colcon-python-setup-py'],
     },
     zip_safe=True,

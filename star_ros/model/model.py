@@ -250,6 +250,7 @@ class StarModel:
         if self.phase_order == 'time' and self.n_phases > 1:
             perm = self._time_order(batch, post.gamma)
             params = params.permuted(perm)
+            mon.initial_params = mon.initial_params.permuted(perm)
             post = hmm.Posterior(post.gamma[:, perm], post.xi[:, perm][:, :, perm],
                                  post.log_likelihood, post.alpha[:, perm])
         self.initial_params_ = mon.initial_params

@@ -4,7 +4,8 @@ from .base import (INITIAL_MODELS, TRANSITIONS, InitialModel, Transitions, initi
 from .dynamics import (DYNAMICS_ARRAYS, DynamicsData, GaussianDynamics, dynamics_matrix,
                        emission_log_likelihoods, whitening)
 from .initial import SoftmaxInitial, VectorInitial
-from .softmax_regression import (fit_softmax_regression, softmax_regression_hessian,
+from .softmax_regression import (SoftmaxRegressionTerms, fit_softmax_regression,
+                                 newton_minimize, softmax_regression_hessian,
                                  softmax_regression_objective)
 from .transitions import RecurrentTransitions, StarTransitions, StationaryTransitions
 
@@ -12,5 +13,6 @@ __all__ = ['INITIAL_MODELS', 'TRANSITIONS', 'InitialModel', 'Transitions', 'init
            'register_initial', 'register_transitions', 'transitions_class', 'DYNAMICS_ARRAYS',
            'DynamicsData', 'GaussianDynamics', 'dynamics_matrix', 'emission_log_likelihoods',
            'whitening', 'SoftmaxInitial', 'VectorInitial', 'fit_softmax_regression',
+           'newton_minimize', 'SoftmaxRegressionTerms',
            'softmax_regression_hessian', 'softmax_regression_objective',
            'RecurrentTransitions', 'StarTransitions', 'StationaryTransitions']

@@ -1,0 +1,136 @@
+"""One shard of a sharded EM fit: the trajectories that live on one worker (pure numpy).
+
+A shard loads its own data where it runs (bags through the assembler, or synthetic data for
+benchmarks), and answers the driver (``star_ros.training.sharded``) with small arrays only:
+column sums for the global scalings, E-step sufficient statistics (log-likelihood, dynamics
+moments, counts, time-order sums) and, for the softmax M-steps, the data terms (value and
+gradient, or Hessian) of one regression at given weights.  The posterior of the last E-step
+stays in the shard.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from star_ros.model import StarModel
+from star_ros.model.components import SoftmaxRegressionTerms
+from star_ros.model.data import as_trajectories, pack
+from star_ros.model.em import EMProblem
+
+__all__ = ['EMShard', 'load_bags', 'load_synthetic']
+
+
+def load_bags(paths, task_spec, min_transitions: int = 2):
+    """Trajectories of rosbag2 bags (read on the worker that holds them)."""
+    from star_ros.assembler import load_bag
+    from star_ros.taskspec import load_task_spec
+    spec = load_task_spec(task_spec)
+    out = []
+    for p in paths:
+        out.extend((e.states, e.actions) for e in
+                   load_bag(p, spec, min_transitions=min_transitions).episodes)
+    return out
+
+
+def load_synthetic(seed: int, n_seq: int, T: int, noise: float = 1e-2):
+    """Synthetic STAR trajectories (benchmarks): n=6, m=2, K=3, full dynamics."""
+    from star_ros.model import synthetic
+    p = synthetic.make_params(n=6, m=2, K=3, dynamics='full', noise=noise, rng=0)
+    trajs, _ = synthetic.sample_dataset(p, n_seq, T, rng=seed)
+    return trajs
+
+
+class EMShard:
+    """The worker side of a sharded fit.  ``loader`` (a function name of this module) and
+    ``loader_args`` make the trajectories; ``options`` are the StarModel's get_params()."""
+
+    def __init__(self, loader, loader_args, options: dict):
+        make = {'bags': load_bags, 'synthetic': load_synthetic}[loader]
+        self.trajs = as_trajectories(make(*loader_args))
+        self.batch = pack(self.trajs)
+        self.model = StarModel(**options)
+        self.spec = self.model._feature_spec(self.batch.states.shape[1])
+        dyn, init, trans = self.model._components()
+        self.dyn, self.init, self.trans = dyn, init, trans
+        self.prob = None
+        self.post = None
+        self._terms = {}
+
+    # ---------------------------------------------------------------- sizes and scalings
+    def sizes(self):
+        b = self.batch
+        return {'n_seq': b.n_seq, 'n_transitions': b.n_samples, 'n_state': b.states.shape[1],
+                'n_action': b.actions.shape[1]}
+
+    def feature_sums(self, mean=None):
+        phi = self.batch.states @ self.spec.matrix + self.spec.offset
+        if mean is None:
+            return phi.shape[0], phi.sum(0)
+        c = phi - mean
+        return (c * c).sum(0)
+
+    def dynamics_sums(self, x_mean=None):
+        X, Y = self.dyn.regression_arrays(self.batch, self.model.n_phases)
+        return self.dyn.column_sums(X, Y, x_mean)
+
+    def sample_trajectories(self, max_transitions: int, seed: int):
+        """Whole trajectories, at most ``max_transitions`` of them in total (initialization)."""
+        rng = np.random.default_rng(seed)
+        out, total = [], 0
+        for i in rng.permutation(len(self.trajs)):
+            if total >= max_transitions:
+                break
+            out.append(self.trajs[i])
+            total += self.trajs[i][1].shape[0]
+        return out
+
+    def setup(self, dynamics_scaling):
+        self.prob = EMProblem(self.batch, self.model.n_phases, self.dyn, self.init, self.trans,
+                              self.spec.matrix, self.spec.offset, self.spec.bias_mask,
+                              self.model.min_phase_weight, dynamics_scaling=dynamics_scaling)
+        return True
+
+    # ---------------------------------------------------------------- E-step
+    def e_step(self, params):
+        """Sufficient statistics of the E-step at ``params`` (the posterior is kept)."""
+        prob, b = self.prob, self.batch
+        post, _ = prob.e_step(params)
+        self.post, self.params = post, params
+        self._terms = {}
+        S = b.n_seq
+        M, wsum = self.dyn.moments(prob.dd, post.gamma)
+        t = b.time_index().astype(float)
+        T = b.lengths[b.order][b.rank_index()].astype(float)
+        u = (t + 0.5) / T
+        out = {'log_likelihood': float(post.log_likelihood.sum()), 'moments': M, 'wsum': wsum,
+               'occupancy': post.gamma.sum(0), 'time_sum': (post.gamma * u[:, None]).sum(0)}
+        if hasattr(self.init, 'count_statistic'):
+            out['initial_counts'] = self.init.count_statistic(post.gamma[:S])
+        if hasattr(self.trans, 'count_statistic') and b.n_samples > S:
+            out['transition_counts'] = self.trans.count_statistic(post.xi)
+        return out
+
+    # ---------------------------------------------------------------- softmax M-steps
+    def _regression(self, which: str, k: int) -> SoftmaxRegressionTerms:
+        key = (which, k)
+        if key not in self._terms:
+            S = self.batch.n_seq
+            params = self.params
+            phi = self.prob.std_phi(params)
+            if which == 'initial':
+                targets = self.init.regression_targets(self.post.gamma[:S])
+                rows, phi2 = phi[:S], None
+            else:
+                targets = self.trans.regression_targets(self.post.xi)
+                rows, phi2 = phi[S:], self.prob.std_phi2(params)
+            self._terms[key] = SoftmaxRegressionTerms(rows, targets[k][2], Phi2=phi2)
+        return self._terms[key]
+
+    def regression_weight(self, which: str, k: int):
+        return self._regression(which, k).weight
+
+    def regression_value(self, which: str, k: int, w):
+        return self._regression(which, k).value(w)
+
+    def regression_hessian(self, which: str, k: int, w):
+        return self._regression(which, k).hessian(w)
+

@@ -1,0 +1,212 @@
+"""Sharded EM: the driver of a fit whose data live in shards (one per worker).
+
+The driver holds the parameters and does every M-step solve; the shards
+(:class:`star_ros.training.shard.EMShard`, local objects or Dask actors) return sums: the
+global feature and dynamics scalings (two passes of column sums), E-step sufficient
+statistics, and per Newton step of each softmax regression its value and gradient (or
+Hessian) on the shard's rows.  Only these small arrays move.  The iteration is the
+single-process one: the same scalings, the same moment solve, the same ``newton_minimize``
+(over summed terms), the same convergence test, so a sharded fit equals the single-process
+fit from the same start up to the order of floating-point sums.  Phases that lose their
+samples are not re-seeded here (that needs a global ranking of samples); the monitor records
+such a phase instead.
+"""
+from __future__ import annotations
+
+import math
+import time
+import warnings
+
+import numpy as np
+
+from star_ros.model import StarModel
+from star_ros.model.components import newton_minimize
+from star_ros.model.data import pack
+from star_ros.model.em import ConvergenceMonitor, feature_scaling_from_sums
+
+__all__ = ['fit_sharded', 'call_all']
+
+
+def call_all(shards, method: str, *args):
+    """Call ``method`` on every shard (Dask actors run in parallel), results in shard order."""
+    pending = [getattr(s, method)(*args) for s in shards]
+    return [p.result() if hasattr(p, 'result') else p for p in pending]
+
+
+def _sum(items):
+    total = items[0]
+    for x in items[1:]:
+        total = total + x
+    return total
+
+
+def _scalings(model: StarModel, shards, n_state: int):
+    """(feature mean, feature scale, dynamics scaling) of all shards' data."""
+    first = call_all(shards, 'feature_sums')
+    n = sum(c for c, _ in first)
+    total = _sum([s for _, s in first])
+    centred = _sum(call_all(shards, 'feature_sums', total / n))
+    spec = model._feature_spec(n_state)
+    mean, scale = feature_scaling_from_sums(n, total, centred, spec.bias_mask)
+    dyn = model._components()[0]
+    d1 = call_all(shards, 'dynamics_sums')
+    first_sums = {k: _sum([d[k] for d in d1]) for k in d1[0]}
+    x_mean = dyn.scaling(first_sums)[0]
+    d2 = call_all(shards, 'dynamics_sums', x_mean)
+    second = {k: _sum([d[k] for d in d2]) for k in d2[0]}
+    return mean, scale, dyn.scaling(first_sums, second)
+
+
+class _Driver:
+    def __init__(self, model: StarModel, shards, dynamics_scaling, sizes):
+        self.model, self.shards = model, shards
+        self.dyn, self.init, self.trans = model._components()
+        self.K = model.n_phases
+        n, m = sizes['n_state'], sizes['n_action']
+        self.n, self.m = n, m
+        p = (n if model.dynamics == 'full' else 0) + m + (1 if model._offset() else 0)
+        self.dd = self.dyn.build(np.zeros((0, p)), np.zeros((0, n)), dynamics_scaling)
+
+    def log_prior(self, params) -> float:
+        comp = params.component_arrays
+        return (self.dyn.log_prior(params, self.dd) + self.init.log_prior(comp)
+                + self.trans.log_prior(comp))
+
+    def regression(self, component, which: str, arrays: dict, n_rows_ok: bool) -> dict:
+        """The softmax M-step of ``component`` by Newton over the shards' summed terms."""
+        K = self.K
+        probe = np.zeros((0, K)) if which == 'initial' else np.zeros((0, K, K))
+        out = {}
+        for k, (name, idx, _) in enumerate(component.regression_targets(probe)):
+            current = arrays[name] if idx is None else arrays[name][idx]
+            weight = sum(call_all(self.shards, 'regression_weight', which, k))
+            if weight == 0 or not n_rows_ok:
+                new = np.zeros_like(current) if component.l2 > 0 else current
+            else:
+                def value(w, k=k):
+                    parts = call_all(self.shards, 'regression_value', which, k, w)
+                    return sum(f for f, _ in parts), _sum([g for _, g in parts])
+
+                def hessian(w, k=k):
+                    return _sum(call_all(self.shards, 'regression_hessian', which, k, w))
+                new = newton_minimize(value, hessian, current, component.l2, weight,
+                                      getattr(component, 'maxiter', 50)).reshape(current.shape)
+            if idx is None:
+                out[name] = new
+            else:
+                out.setdefault(name, np.array(arrays[name], dtype=float))[idx] = new
+        return out
+
+    def m_step(self, params, stats):
+        upd = self.dyn.m_step_from_moments(_sum([s['moments'] for s in stats]),
+                                           _sum([s['wsum'] for s in stats]), self.n, self.m,
+                                           self.dd)
+        comp = params.component_arrays
+        for component, which, counts in ((self.init, 'initial', 'initial_counts'),
+                                         (self.trans, 'transitions', 'transition_counts')):
+            if hasattr(component, 'count_statistic'):
+                if all(counts in s for s in stats):
+                    upd.update(component.m_step_from_counts(
+                        comp, _sum([s[counts] for s in stats])))
+            else:
+                upd.update(self.regression(component, which, comp, True))
+        return params.replace(**upd)
+
+    def run(self, params, tol, max_iter, callback=None):
+        """The EM loop of EMProblem.run over shards (no re-seeding)."""
+        mon = ConvergenceMonitor(tol, max_iter)
+        t0 = time.perf_counter()
+        prev_params, prev_obj, it, stats = None, None, 0, None
+        N = None
+        while True:
+            stats = call_all(self.shards, 'e_step', params)
+            ll = float(sum(s['log_likelihood'] for s in stats))
+            obj = ll + self.log_prior(params)
+            N = N or int(round(float(_sum([s['occupancy'] for s in stats]).sum())))
+            if not math.isfinite(obj):
+                if prev_params is None:
+                    raise FloatingPointError('EM: non-finite log-likelihood at the initial parameters')
+                params, mon.decreased = prev_params, True
+                warnings.warn('EM: non-finite objective; keeping the previous parameters')
+                stats = None
+                break
+            if prev_obj is not None and obj < prev_obj - 1e-9 * max(1.0, abs(prev_obj)):
+                mon.decreased = True
+                warnings.warn(f'EM: objective decreased at iteration {it} '
+                              f'({prev_obj:.6g} -> {obj:.6g}); keeping the previous parameters')
+                params, stats = prev_params, None
+                break
+            mon.history.append(ll)
+            mon.objective_history.append(obj)
+            if callback is not None:
+                callback(it, ll)
+            if prev_obj is not None and obj - prev_obj < tol * N:
+                mon.converged = True
+                break
+            if it >= max_iter:
+                break
+            occ = _sum([s['occupancy'] for s in stats])
+            for k in np.flatnonzero(occ < self.model.min_phase_weight):
+                mon.reseeded.append({'iteration': it, 'phase': int(k), 'weight': float(occ[k]),
+                                     'n_seed': 0, 'note': 'not re-seeded (sharded fit)'})
+            prev_params, prev_obj = params, obj
+            params = self.m_step(params, stats)
+            it += 1
+        if stats is None:
+            stats = call_all(self.shards, 'e_step', params)
+        mon.n_iter = it
+        mon.n_samples = N
+        mon.elapsed = time.perf_counter() - t0
+        return params, mon, stats
+
+
+def fit_sharded(model: StarModel, shards, init_params=None, callback=None) -> StarModel:
+    """Fit ``model`` (its constructor options) by EM on the data of ``shards``; returns the
+    model with the fitted attributes a single-process ``fit`` sets.  ``init_params``
+    (default: the model's) starts EM; otherwise the initialization runs on the driver on at
+    most ``model.init_max_samples`` transitions gathered from the shards (the global feature
+    scaling applies)."""
+    t0 = time.perf_counter()
+    sizes_all = call_all(shards, 'sizes')
+    sizes = sizes_all[0]
+    n_trans = sum(s['n_transitions'] for s in sizes_all)
+    n_trajs = sum(s['n_seq'] for s in sizes_all)
+    mean, scale, dyn_scaling = _scalings(model, shards, sizes['n_state'])
+    call_all(shards, 'setup', dyn_scaling)
+    spec = model._feature_spec(sizes['n_state'])
+    init_params = model.init_params if init_params is None else init_params
+    if init_params is not None:
+        p0 = model._check_init_params(init_params, sizes['n_state'], sizes['n_action'], spec)
+    else:
+        rng = np.random.default_rng(model.random_state)
+        per = max(1, model.init_max_samples // len(shards))
+        sub = [t for part in call_all(shards, 'sample_trajectories', per,
+                                      int(rng.integers(2 ** 31)))
+               for t in part]
+        p0 = model._initialize(model._problem(pack(sub)), sub, rng, mean, scale)
+    driver = _Driver(model, shards, dyn_scaling, sizes)
+    params, mon, stats = driver.run(p0, model.tol, model.max_iter, callback)
+    mon.initial_params = p0
+    occ = _sum([s['occupancy'] for s in stats])
+    if model.phase_order == 'time' and model.n_phases > 1:
+        mean_u = _sum([s['time_sum'] for s in stats]) / np.maximum(occ, 1e-300)
+        perm = np.argsort(mean_u, kind='stable')
+        params, p0, occ = params.permuted(perm), p0.permuted(perm), occ[perm]
+    model.initial_params_ = p0
+    model.params_ = params
+    model.monitor_ = mon
+    model.feature_spec_ = spec
+    model.feature_scaling_ = (params.feature_mean.copy(), params.feature_scale.copy())
+    model.n_state_, model.n_action_, model.n_features_ = sizes['n_state'], sizes['n_action'], spec.dim
+    model.offset_ = model._offset()
+    model._set_names(sizes['n_state'], sizes['n_action'])
+    model.training_summary_ = {
+        'n_trajectories': n_trajs, 'n_transitions': n_trans,
+        'log_likelihood': float(mon.history[-1]), 'objective': float(mon.objective_history[-1]),
+        'n_iter': int(mon.n_iter), 'converged': bool(mon.converged),
+        'restart_objectives': [float(mon.objective_history[-1])],
+        'phase_occupancy': (occ / occ.sum()).tolist(), 'reseeded': list(mon.reseeded),
+        'init': 'init_params' if init_params is not None else model.init,
+        'fit_seconds': time.perf_counter() - t0, 'shards': len(shards),
+    }
+    return model
