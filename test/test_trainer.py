@@ -88,3 +88,33 @@ def test_help():
     p = subprocess.run([PY, '-m', 'star_ros.nodes.trainer', '--help'], capture_output=True,
                        text=True, timeout=30)
     assert p.returncode == 0 and '--baseline' in p.stdout and '--restarts' in p.stdout
+
+
+def test_distributed_training_on_a_two_worker_cluster(tiny_data, tmp_path, capsys):
+    """--workers 2: the bags are read by the Dask workers, EM runs sharded; the model file is
+    the same kind of file and fits the data as well as the single-process trainer's."""
+    import pytest
+    pytest.importorskip('distributed')
+    import shutil
+    from star_ros.model import load_model
+    second = tmp_path / 'copy'
+    shutil.copytree(tiny_data['bag'], second)
+    bags = [str(tiny_data['bag']), str(second)]
+    common = ['--task', str(tiny_data['spec']), '--phases', '2', '--seed', '3', '--quiet',
+              '--max-iter', '40']
+    assert trainer.main([*bags, *common, '--out', str(tmp_path / 'one.npz')]) == 0
+    capsys.readouterr()
+    assert trainer.main([*bags, *common, '--workers', '2',
+                         '--out', str(tmp_path / 'two.npz')]) == 0
+    out = capsys.readouterr().out
+    assert '2 shards' in out and 'learned 2 phases' in out
+    one, two = load_model(tmp_path / 'one.npz'), load_model(tmp_path / 'two.npz')
+    assert two.metadata_['n_transitions'] == one.metadata_['n_transitions']
+    assert [b['bag'] for b in two.metadata_['episodes_per_bag']] == \
+        [str(__import__('pathlib').Path(b).resolve()) for b in bags]
+    trajs = [(s, a) for s, a, _ in tiny_data['episodes']]
+    assert two.score(trajs) >= one.score(trajs) - 1e-3 * abs(one.score(trajs))
+    # a bad bag on a worker: one line, exit 2
+    err = _err(capsys, [str(tmp_path / 'nope'), *common, '--workers', '2',
+                        '--out', str(tmp_path / 'bad.npz')])
+    assert 'nope' in err

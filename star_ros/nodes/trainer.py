@@ -61,6 +61,13 @@ def build_parser() -> argparse.ArgumentParser:
                     help='keep EM\'s phase order even when the bags hold labels (default: '
                          'phases are reordered to best match the labels, so phase i is the '
                          'label i and the spec\'s phase_names apply)')
+    ap.add_argument('--scheduler', default=None, metavar='ADDRESS',
+                    help='fit on a Dask distributed cluster (e.g. tcp://host:8786): the bags '
+                         'are read by the workers (paths must be valid there) and only sums '
+                         'move; needs the [distributed] extra')
+    ap.add_argument('--workers', type=int, default=None, metavar='N',
+                    help='fit on a local Dask cluster of N worker processes (bags shared out '
+                         'round-robin); ignored with --scheduler')
     ap.add_argument('--quiet', action='store_true', help='no progress output')
     return ap
 
@@ -98,13 +105,18 @@ def _progress(quiet: bool):
 
 
 def report(model, spec, trajs, phase_names, file=None) -> dict:
-    """Per-phase B, largest transition weights and phase occupancy; returns the numbers."""
+    """Per-phase B, largest transition weights and phase occupancy; returns the numbers.
+    ``trajs`` None (a distributed fit: the data stayed on the workers): the occupancy of
+    the training summary."""
     from star_ros.model.describe import transition_drivers
     file = file or sys.stdout
     p = model.params_
     B = np.asarray(p.B)
     K = B.shape[0]
-    occ = np.concatenate(model.predict_proba(list(trajs))).sum(0)
+    if trajs is None:
+        occ = np.asarray(model.training_summary_['phase_occupancy'])
+    else:
+        occ = np.concatenate(model.predict_proba(list(trajs))).sum(0)
     occ = occ / occ.sum()
     out = {'phases': []}
     print(f'\nlearned {K} phases ({p.kind}, features {", ".join(map(str, spec.features))}):',
@@ -155,6 +167,8 @@ def _run(args) -> int:
     if out.parent and not out.parent.exists():
         raise TrainerError(f'{out.parent}: no such directory for --out')
     bags = expand_bags(args.bags)
+    if args.scheduler or args.workers:
+        return _run_distributed(args, spec, bags, out)
     trajs, per_bag = [], []
     for b in bags:
         try:
@@ -175,27 +189,10 @@ def _run(args) -> int:
                      f'{res.stats["skipped_messages"]})' if skipped else ''),
                   file=sys.stderr, flush=True)
     n_trans = int(sum(t.T for t in trajs))
-    K = args.phases or spec.model.get('n_phases')
-    if not K:
-        raise TrainerError('number of phases unknown: pass --phases K (or set model.n_phases '
-                           'in the task spec)')
-    if n_trans < 2 * K:
-        raise TrainerError(f'only {n_trans} transitions in {len(trajs)} trajectories: too few '
-                           f'for {K} phases')
-    dynamics = args.dynamics or spec.model.get('dynamics', 'b_only')
-    transitions = 'arhmm' if args.baseline == 'arhmm' else spec.model.get('transitions', 'star')
-    names = default_phase_names(
-        K, args.phase_names and [s.strip() for s in args.phase_names.split(',')],
-        spec.phase_names)
+    model, K, names, transitions, dynamics = _new_model(args, spec)
+    _check_size(K, n_trans, len(trajs))
 
-    from star_ros.model import StarModel, save_model
     from star_ros.model.selection import phase_order_from_labels
-    kw = {k: v for k, v in (('n_restarts', args.restarts), ('max_iter', args.max_iter),
-                            ('tol', args.tol)) if v is not None}
-    model = StarModel(n_phases=K, transitions=transitions, dynamics=dynamics,
-                      features=spec.feature_spec(), random_state=args.seed,
-                      state_names=spec.state_names, action_names=spec.action_names,
-                      phase_names=names, **kw)
     if not args.quiet:
         print(f'{NAME}: fitting {transitions.upper()} K={K} dynamics={dynamics} on '
               f'{len(trajs)} trajectories ({n_trans} transitions) from {len(bags)} bag(s)',
@@ -215,6 +212,53 @@ def _run(args) -> int:
             # phase i becomes label i, so the spec's names (label names) apply as given
             model.permute_phases(order, phase_names=names)
             aligned = True
+    _save(args, spec, model, out, per_bag, len(trajs), n_trans, names, transitions, dynamics,
+          fit_s, aligned)
+    report(model, spec, trajs, names)
+    if aligned:
+        print('  (phases ordered to best match the labels: phase i = label i)')
+    if labelled:
+        from star_ros.model.selection import segmentation_accuracy
+        true = np.concatenate([t.labels for t in labelled])
+        pred = np.concatenate([np.asarray(model.predict(t)) for t in labelled])
+        acc, _ = segmentation_accuracy(true, pred, K)
+        print(f'  segmentation accuracy vs labels: {acc:.1%} ({len(labelled)} labelled '
+              f'trajectories)')
+    print(f'wrote {out} (K={K}, {len(trajs)} trajectories, {n_trans} transitions, '
+          f'{len(model.monitor_.history)} EM iterations, {fit_s:.1f} s)')
+    return 0
+
+
+def _check_size(K: int, n_trans: int, n_trajs: int) -> None:
+    if n_trans < 2 * K:
+        raise TrainerError(f'only {n_trans} transitions in {n_trajs} trajectories: too few '
+                           f'for {K} phases')
+
+
+def _new_model(args, spec):
+    """(StarModel, K, phase names, transitions, dynamics) from the options and the spec."""
+    K = args.phases or spec.model.get('n_phases')
+    if not K:
+        raise TrainerError('number of phases unknown: pass --phases K (or set model.n_phases '
+                           'in the task spec)')
+    dynamics = args.dynamics or spec.model.get('dynamics', 'b_only')
+    transitions = 'arhmm' if args.baseline == 'arhmm' else spec.model.get('transitions', 'star')
+    names = default_phase_names(
+        K, args.phase_names and [s.strip() for s in args.phase_names.split(',')],
+        spec.phase_names)
+    from star_ros.model import StarModel
+    kw = {k: v for k, v in (('n_restarts', args.restarts), ('max_iter', args.max_iter),
+                            ('tol', args.tol)) if v is not None}
+    model = StarModel(n_phases=K, transitions=transitions, dynamics=dynamics,
+                      features=spec.feature_spec(), random_state=args.seed,
+                      state_names=spec.state_names, action_names=spec.action_names,
+                      phase_names=names, **kw)
+    return model, K, names, transitions, dynamics
+
+
+def _save(args, spec, model, out, per_bag, n_trajs, n_trans, names, transitions, dynamics,
+          fit_s, aligned):
+    from star_ros.model import save_model
     hist = list(model.monitor_.history)
     metadata = {
         'task_spec': spec.to_dict(),
@@ -222,7 +266,7 @@ def _run(args) -> int:
         'phase_names': names,
         'bags': [pb['bag'] for pb in per_bag],
         'episodes_per_bag': per_bag,
-        'n_trajectories': len(trajs),
+        'n_trajectories': n_trajs,
         'n_transitions': n_trans,
         'transitions': transitions,
         'dynamics': dynamics,
@@ -235,18 +279,50 @@ def _run(args) -> int:
         'trainer_args': dict(vars(args)),
     }
     save_model(out, model, metadata=json.loads(json.dumps(metadata, default=str)))
-    report(model, spec, trajs, names)
-    if aligned:
-        print('  (phases ordered to best match the labels: phase i = label i)')
-    if labelled:
-        from star_ros.model.selection import segmentation_accuracy
-        true = np.concatenate([t.labels for t in labelled])
-        pred = np.concatenate([np.asarray(model.predict(t)) for t in labelled])
-        acc, _ = segmentation_accuracy(true, pred, K)
-        print(f'  segmentation accuracy vs labels: {acc:.1%} ({len(labelled)} labelled '
-              f'trajectories)')
-    print(f'wrote {out} (K={K}, {len(trajs)} trajectories, {n_trans} transitions, '
-          f'{len(hist)} EM iterations, {fit_s:.1f} s)')
+
+
+def _run_distributed(args, spec, bags, out) -> int:
+    """The fit on a Dask cluster: bags shared out to shards on the workers (read there),
+    sharded EM (star_ros.training), the same model file.  Labels stay on the workers, so the
+    phases keep EM's (time) order and no accuracy is printed."""
+    from star_ros.training import fit_sharded
+    from star_ros.training.dask_cluster import connect, make_shards
+    try:
+        client = connect(args.scheduler, args.workers)
+    except (RuntimeError, OSError) as exc:
+        raise TrainerError(one_line(exc)) from None
+    try:
+        n_workers = max(1, len(client.scheduler_info()['workers']))
+        groups = [[str(Path(b).resolve()) for b in bags[i::n_workers]]
+                  for i in range(min(n_workers, len(bags)))]
+        task = str(Path(args.task).resolve()) if Path(args.task).exists() else args.task
+        model, K, names, transitions, dynamics = _new_model(args, spec)
+        try:
+            shards = make_shards(client, 'bags', [(g, task, args.min_transitions) for g in groups],
+                                 model.get_params())
+        except Exception as exc:        # a bad bag on a worker: its BagError, one line
+            raise TrainerError(one_line(exc)) from None
+        from star_ros.training.sharded import call_all
+        sizes = call_all(shards, 'sizes')
+        per_bag = [src for s in sizes for src in s['sources']]
+        n_trans = sum(s['n_transitions'] for s in sizes)
+        n_trajs = sum(s['n_seq'] for s in sizes)
+        _check_size(K, n_trans, n_trajs)
+        if not args.quiet:
+            print(f'{NAME}: fitting {transitions.upper()} K={K} dynamics={dynamics} on '
+                  f'{n_trajs} trajectories ({n_trans} transitions) from {len(bags)} bag(s) '
+                  f'in {len(shards)} shard(s) on {n_workers} Dask worker(s)',
+                  file=sys.stderr, flush=True)
+        t0 = time.monotonic()
+        fit_sharded(model, shards, callback=_progress(args.quiet))
+        fit_s = time.monotonic() - t0
+    finally:
+        client.close()
+    _save(args, spec, model, out, per_bag, n_trajs, n_trans, names, transitions, dynamics,
+          fit_s, False)
+    report(model, spec, None, names)
+    print(f'wrote {out} (K={K}, {n_trajs} trajectories, {n_trans} transitions, '
+          f'{len(model.monitor_.history)} EM iterations, {fit_s:.1f} s, {len(shards)} shards)')
     return 0
 
 

@@ -21,7 +21,7 @@ def connect(scheduler: str | None = None, workers: int | None = None):
     if scheduler:
         return Client(scheduler)
     cluster = LocalCluster(n_workers=int(workers or 1), threads_per_worker=1, processes=True,
-                           dashboard_address=None)
+                           dashboard_address=':0')   # any free port, never a clash
     return Client(cluster)
 
 

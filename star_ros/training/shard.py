@@ -20,15 +20,21 @@ __all__ = ['EMShard', 'load_bags', 'load_synthetic']
 
 
 def load_bags(paths, task_spec, min_transitions: int = 2):
-    """Trajectories of rosbag2 bags (read on the worker that holds them)."""
+    """(trajectories, per-bag summaries) of rosbag2 bags, read on the worker that runs this
+    (a bag is opened once; a bad bag raises BagError naming it)."""
+    from pathlib import Path
     from star_ros.assembler import load_bag
     from star_ros.taskspec import load_task_spec
     spec = load_task_spec(task_spec)
-    out = []
+    out, summaries = [], []
     for p in paths:
-        out.extend((e.states, e.actions) for e in
-                   load_bag(p, spec, min_transitions=min_transitions).episodes)
-    return out
+        res = load_bag(p, spec, min_transitions=min_transitions)
+        out.extend((e.states, e.actions) for e in res.episodes)
+        summaries.append({'bag': str(Path(p).resolve()), 'episodes': len(res.episodes),
+                          'transitions': int(sum(e.T for e in res.episodes)),
+                          'dropped_steps': res.stats['dropped_steps'],
+                          'skipped_messages': res.stats['skipped_messages']})
+    return out, summaries
 
 
 def load_synthetic(seed: int, n_seq: int, T: int, noise: float = 1e-2):
@@ -36,7 +42,7 @@ def load_synthetic(seed: int, n_seq: int, T: int, noise: float = 1e-2):
     from star_ros.model import synthetic
     p = synthetic.make_params(n=6, m=2, K=3, dynamics='full', noise=noise, rng=0)
     trajs, _ = synthetic.sample_dataset(p, n_seq, T, rng=seed)
-    return trajs
+    return trajs, [{'synthetic': [int(seed), int(n_seq), int(T)]}]
 
 
 class EMShard:
@@ -45,7 +51,10 @@ class EMShard:
 
     def __init__(self, loader, loader_args, options: dict):
         make = {'bags': load_bags, 'synthetic': load_synthetic}[loader]
-        self.trajs = as_trajectories(make(*loader_args))
+        trajs, self.summaries = make(*loader_args)
+        if not trajs:
+            raise ValueError(f'shard {loader_args!r}: no trajectories')
+        self.trajs = as_trajectories(trajs)
         self.batch = pack(self.trajs)
         self.model = StarModel(**options)
         self.spec = self.model._feature_spec(self.batch.states.shape[1])
@@ -59,7 +68,7 @@ class EMShard:
     def sizes(self):
         b = self.batch
         return {'n_seq': b.n_seq, 'n_transitions': b.n_samples, 'n_state': b.states.shape[1],
-                'n_action': b.actions.shape[1]}
+                'n_action': b.actions.shape[1], 'sources': self.summaries}
 
     def feature_sums(self, mean=None):
         phi = self.batch.states @ self.spec.matrix + self.spec.offset
