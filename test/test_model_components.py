@@ -8,8 +8,7 @@ import numpy as np
 import pytest
 
 from star_ros.model import (INITIAL_MODELS, TRANSITIONS, FeatureSpec, OnlineFilter, StarModel,
-                            StarParams, filter_init, filter_step, load_model, save_model,
-                            synthetic)
+                            filter_init, filter_step, load_model, save_model, synthetic)
 from star_ros.model import inference as inf
 
 MODEL_DIR = pathlib.Path(__file__).resolve().parents[1] / 'star_ros' / 'model'

@@ -9,7 +9,7 @@ import numpy as np
 
 from . import hmm
 from . import inference as inf
-from .components import GaussianDynamics, TRANSITIONS, initial_class, transitions_class
+from .components import GaussianDynamics, initial_class, transitions_class
 from .data import as_trajectories, is_single, pack
 from .em import ConvergenceMonitor, EMProblem, feature_scaling
 from .features import FeatureSpec
