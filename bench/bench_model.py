@@ -301,7 +301,7 @@ def bench_em_iteration(trajs, model, repeat):
     """EM iterations (E-step + M-step) from the fit's initialization: real EM work, the
     iterations of a fit.  Returns medians (wall, E-step wall, CPU), the min, and the floor."""
     batch = pack(as_trajectories(trajs))
-    prob = model._problem(batch)
+    prob = model.em_problem(batch)
     start = model.initial_params_
     ts, te, tc = [], [], []
     with blas_threads():

@@ -341,7 +341,7 @@ def test_permute_phases_and_time_order(star_data, fitted_star):
     p, trajs, labels = star_data
     m = fitted_star
     batch, post = m.posterior(trajs)
-    np.testing.assert_array_equal(StarModel._time_order(batch, post.gamma), [0, 1, 2])
+    np.testing.assert_array_equal(StarModel.time_order(batch, post.gamma), [0, 1, 2])
     perm = [2, 0, 1]
     m2 = StarModel.from_params(permute_phases(m.params_, perm))
     assert abs(m2.score(trajs) - m.score(trajs)) < 1e-9 * abs(m.score(trajs))

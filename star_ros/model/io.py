@@ -107,7 +107,7 @@ def save_model(path, model, metadata: Optional[Mapping] = None) -> Path:
     """Write a fitted StarModel; ``metadata`` (JSON-serializable dict) comes back as
     ``load_model(path).metadata_``."""
     path = Path(path)
-    p: StarParams = model._check_fitted()
+    p: StarParams = model.check_fitted()
     groups = _groups(p.kind)
     arrays = {f'{groups[k]}.{k}': np.ascontiguousarray(v, dtype=np.float64)
               for k, v in p.arrays().items()}

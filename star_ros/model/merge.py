@@ -19,7 +19,7 @@ def merge_phases(model, i: int, j: int, trajectories, max_iter: Optional[int] = 
     """
     from .model import StarModel
     from .params import StarParams
-    p = model._check_fitted()
+    p = model.check_fitted()
     K = p.n_phases
     if not (0 <= i < K and 0 <= j < K and i != j):
         raise ValueError(f'merge_phases: need two distinct phases in 0..{K - 1}, got {i}, {j}')
@@ -44,7 +44,7 @@ def merge_phases(model, i: int, j: int, trajectories, max_iter: Optional[int] = 
     if max_iter is not None:
         kw['max_iter'] = int(max_iter)
     new = StarModel(**kw)
-    prob = new._problem(batch)
+    prob = new.em_problem(batch)
     # start: the kept phases' dynamics and the components' neutral arrays; the M-step on
     # the merged responsibilities then refits everything
     d = p.n_features
@@ -60,8 +60,8 @@ def merge_phases(model, i: int, j: int, trajectories, max_iter: Optional[int] = 
     new.feature_spec_ = model.feature_spec_
     new.feature_scaling_ = (params.feature_mean.copy(), params.feature_scale.copy())
     new.n_state_, new.n_action_, new.n_features_ = model.n_state_, model.n_action_, model.n_features_
-    new.offset_ = new._offset()
-    new._set_names(model.n_state_, model.n_action_)
+    new.offset_ = new.resolved_offset()
+    new.set_fitted_names(model.n_state_, model.n_action_)
     new.training_summary_ = dict(getattr(model, 'training_summary_', {}))
     occ = prob.e_step(params)[0].gamma.sum(0)
     new.training_summary_.update(log_likelihood=float(mon.history[-1]), n_iter=mon.n_iter,

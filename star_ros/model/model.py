@@ -74,6 +74,11 @@ class StarModel:
     (:meth:`get_params` / :meth:`set_params`, sklearn style); what fitting decides ends in
     ``_``.  For existing callers ``phase_names``/``state_names``/``action_names`` read the
     fitted names once the model is fitted (see the ``*_names`` properties).
+
+    Building blocks shared with other fitting loops (``star_ros.training``, ``merge.py``):
+    ``components()``, ``feature_spec_for(n)``, ``em_problem(batch)``, ``initialize(...)``,
+    ``check_init_params(...)``, ``resolved_offset()``, ``set_fitted_names(n, m)``,
+    ``check_fitted()``, ``time_order(batch, gamma)``.
     """
 
     _PARAM_NAMES = ('n_phases', 'transitions', 'dynamics', 'A', 'features', 'offset', 'init',
@@ -160,17 +165,17 @@ class StarModel:
             raise ValueError(f'{what} has {len(names)} entries, expected {size}')
         return names
 
-    def _offset(self) -> bool:
+    def resolved_offset(self) -> bool:
         return (self.dynamics == 'full') if self.offset is None else bool(self.offset)
 
-    def _components(self):
-        dyn = GaussianDynamics(self.dynamics, self.A, self._offset(), self.ridge, self.cov_floor)
+    def components(self):
+        dyn = GaussianDynamics(self.dynamics, self.A, self.resolved_offset(), self.ridge, self.cov_floor)
         trans = transitions_class(self.transitions)(l2=self.transition_l2,
                                                     pseudocount=self.pseudocount)
         init = initial_class(trans.initial)(l2=self.transition_l2, pseudocount=self.pseudocount)
         return dyn, init, trans
 
-    def _feature_spec(self, n: int) -> FeatureSpec:
+    def feature_spec_for(self, n: int) -> FeatureSpec:
         if self.features is not None:
             if self.features.n_state != n:
                 raise ValueError(f'features are declared over {self.features.n_state} state dims, '
@@ -179,13 +184,13 @@ class StarModel:
         names = self.__dict__['state_names']
         return FeatureSpec.all_states(names if names and len(names) == n else n)
 
-    def _problem(self, batch) -> EMProblem:
-        spec = self._feature_spec(batch.states.shape[1])
-        dyn, ini, tr = self._components()
+    def em_problem(self, batch) -> EMProblem:
+        spec = self.feature_spec_for(batch.states.shape[1])
+        dyn, ini, tr = self.components()
         return EMProblem(batch, self.n_phases, dyn, ini, tr, spec.matrix, spec.offset,
                          spec.bias_mask, self.min_phase_weight)
 
-    def _check_init_params(self, p: StarParams, n: int, m: int, spec: FeatureSpec) -> StarParams:
+    def check_init_params(self, p: StarParams, n: int, m: int, spec: FeatureSpec) -> StarParams:
         if not isinstance(p, StarParams):
             raise TypeError('init_params must be a StarParams')
         if p.kind != self.transitions:
@@ -202,10 +207,10 @@ class StarModel:
         """The parameters EM would start from (``init``), without running EM."""
         trajs = as_trajectories(trajectories)
         batch = pack(trajs)
-        prob = self._problem(batch)
+        prob = self.em_problem(batch)
         rng = np.random.default_rng(self.random_state if random_state is None else random_state)
         mean, scale = feature_scaling(prob.phi_raw, prob.bias_mask)
-        return self._initialize(prob, trajs, rng, mean, scale)
+        return self.initialize(prob, trajs, rng, mean, scale)
 
     def arhmm_init_params(self, star_params: StarParams, trajectories) -> StarParams:
         """ARHMM start equivalent to ``star_params``: same dynamics, data-averaged transitions."""
@@ -225,17 +230,17 @@ class StarModel:
         trajs = as_trajectories(trajectories)
         n, m = trajs[0][0].shape[1], trajs[0][1].shape[1]
         batch = pack(trajs)
-        prob = self._problem(batch)
-        spec = self._feature_spec(n)
+        prob = self.em_problem(batch)
+        spec = self.feature_spec_for(n)
         rng = np.random.default_rng(self.random_state)
         mean, scale = feature_scaling(prob.phi_raw, prob.bias_mask)
         best = None
         restarts = []
         for r in range(max(1, self.n_restarts)):
             if init_params is not None and r == 0:
-                p0 = self._check_init_params(init_params, n, m, spec)
+                p0 = self.check_init_params(init_params, n, m, spec)
             else:
-                p0 = self._initialize(prob, trajs, rng, mean, scale)
+                p0 = self.initialize(prob, trajs, rng, mean, scale)
             params, mon = prob.run(p0, self.tol, self.max_iter, callback)
             mon.initial_params = p0
             restarts.append(mon.objective_history[-1])
@@ -248,7 +253,7 @@ class StarModel:
         if post is None:
             post, _ = prob.e_step(params)
         if self.phase_order == 'time' and self.n_phases > 1:
-            perm = self._time_order(batch, post.gamma)
+            perm = self.time_order(batch, post.gamma)
             params = params.permuted(perm)
             mon.initial_params = mon.initial_params.permuted(perm)
             post = hmm.Posterior(post.gamma[:, perm], post.xi[:, perm][:, :, perm],
@@ -259,8 +264,8 @@ class StarModel:
         self.feature_spec_ = spec
         self.feature_scaling_ = (params.feature_mean.copy(), params.feature_scale.copy())
         self.n_state_, self.n_action_, self.n_features_ = n, m, spec.dim
-        self.offset_ = self._offset()
-        self._set_names(n, m)
+        self.offset_ = self.resolved_offset()
+        self.set_fitted_names(n, m)
         occ = post.gamma.sum(0)
         self.training_summary_ = {
             'n_trajectories': len(trajs), 'n_transitions': int(batch.n_samples),
@@ -274,7 +279,7 @@ class StarModel:
         return self
 
     @staticmethod
-    def _time_order(batch, gamma) -> np.ndarray:
+    def time_order(batch, gamma) -> np.ndarray:
         """Phases sorted by their mean relative time t / T within the trajectories."""
         t = batch.time_index().astype(float)
         T = batch.lengths[batch.order][batch.rank_index()].astype(float)
@@ -293,7 +298,7 @@ class StarModel:
     #: drops one sticky transition of the segmentation)
     init_piece_length = 200
 
-    def _initialize(self, prob: EMProblem, trajs, rng, mean, scale) -> StarParams:
+    def initialize(self, prob: EMProblem, trajs, rng, mean, scale) -> StarParams:
         L = self.init_piece_length
         if any(a.shape[0] > 2 * L for _, a in trajs):
             pieces = []
@@ -309,16 +314,16 @@ class StarModel:
             order = rng.permutation(len(trajs))
             lens = np.array([trajs[i][1].shape[0] for i in order])
             k = int(np.searchsorted(np.cumsum(lens), self.init_max_samples)) + 1
-            sub = self._problem(pack([trajs[i] for i in order[:k]]))
+            sub = self.em_problem(pack([trajs[i] for i in order[:k]]))
         elif len(trajs) != prob.batch.n_seq:
-            sub = self._problem(pack(trajs))
+            sub = self.em_problem(pack(trajs))
         else:
             sub = prob
         if self.init == 'random':
             return sub.init_random(rng, mean, scale)
         return sub.init_kmeans(rng, mean, scale)
 
-    def _set_names(self, n: int, m: int) -> None:
+    def set_fitted_names(self, n: int, m: int) -> None:
         """Fitted names: the given ones, else the feature spec's / defaults."""
         given = self.__dict__
         fs = getattr(self, 'feature_spec_', None)
@@ -340,7 +345,7 @@ class StarModel:
         ``phase_occupancy`` and the phase names (unless new ``phase_names`` are given, e.g.
         label names after aligning the phases to labels).  Returns self.
         """
-        p = self._check_fitted()
+        p = self.check_fitted()
         order = np.asarray(order)
         self.params_ = p.permuted(order)
         init = getattr(self, 'initial_params_', None)
@@ -389,11 +394,11 @@ class StarModel:
         model.monitor_ = ConvergenceMonitor(model.tol, model.max_iter)
         model.training_summary_ = {}
         model.offset_ = bool(offset)
-        model._set_names(params.n_state, params.n_action)
+        model.set_fitted_names(params.n_state, params.n_action)
         return model
 
     # ================================================================= inference
-    def _check_fitted(self) -> StarParams:
+    def check_fitted(self) -> StarParams:
         p = getattr(self, 'params_', None)
         if p is None:
             raise NotFittedError('this StarModel is not fitted; call fit() or from_params()')
@@ -402,7 +407,7 @@ class StarModel:
     def _model_terms(self, trajectories, log_transitions: bool = False):
         """(batch, log_pi, trans, log_E) of validated trajectories, in the argument order of
         inf.forward / inf.posterior / inf.viterbi; ``log_transitions``: log trans (Viterbi)."""
-        p = self._check_fitted()
+        p = self.check_fitted()
         batch = pack(as_trajectories(trajectories, p.n_state, p.n_action))
         S = batch.n_seq
         log_pi = inf.initial_log_probs(p, batch.states[:S])
@@ -461,14 +466,14 @@ class StarModel:
 
         Returns (states (n_samples, T+1, n), phases (n_samples, T)).
         """
-        return inf.sample_trajectories(self._check_fitted(), s0, actions, n_samples, rng)
+        return inf.sample_trajectories(self.check_fitted(), s0, actions, n_samples, rng)
 
     def online_filter(self) -> OnlineFilter:
         """An :class:`OnlineFilter` of the fitted parameters (for live use)."""
-        return OnlineFilter(self._check_fitted())
+        return OnlineFilter(self.check_fitted())
 
     def filter_init(self) -> inf.FilterState:
-        return inf.filter_init(self._check_fitted())
+        return inf.filter_init(self.check_fitted())
 
     def filter_step(self, fs: inf.FilterState, s_k, a_k) -> inf.FilterResult:
         return fs.filter.update(fs, s_k, a_k)
@@ -476,9 +481,9 @@ class StarModel:
     # ================================================================= model size
     def n_free_parameters(self) -> int:
         """Free parameters (for BIC): dynamics coefficients, covariances, transitions."""
-        p = self._check_fitted()
+        p = self.check_fitted()
         K, n, m, d = p.n_phases, p.n_state, p.n_action, p.n_features
-        dyn, init, trans = self._components()
+        dyn, init, trans = self.components()
         return dyn.n_free(K, n, m) + trans.n_free(K, d) + init.n_free(K, d)
 
     # ================================================================= merging

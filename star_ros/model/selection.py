@@ -131,7 +131,7 @@ def find_redundant_phases(model, trajectories, kl_threshold: float = 2.0,
     redundant pairs (all pairs with ``return_all=True``), each a dict ``{'phases': (i, j), 'kl',
     'switch_rate', 'occupancy': (occ_i, occ_j), 'redundant'}``, most similar first.
     """
-    p = model._check_fitted()
+    p = model.check_fitted()
     batch, post = model.posterior(trajectories)
     K = p.n_phases
     X = design(batch.states, batch.actions)

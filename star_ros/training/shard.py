@@ -57,8 +57,8 @@ class EMShard:
         self.trajs = as_trajectories(trajs)
         self.batch = pack(self.trajs)
         self.model = StarModel(**options)
-        self.spec = self.model._feature_spec(self.batch.states.shape[1])
-        dyn, init, trans = self.model._components()
+        self.spec = self.model.feature_spec_for(self.batch.states.shape[1])
+        dyn, init, trans = self.model.components()
         self.dyn, self.init, self.trans = dyn, init, trans
         self.prob = None
         self.post = None

@@ -46,9 +46,9 @@ def _scalings(model: StarModel, shards, n_state: int):
     n = sum(c for c, _ in first)
     total = _sum([s for _, s in first])
     centred = _sum(call_all(shards, 'feature_sums', total / n))
-    spec = model._feature_spec(n_state)
+    spec = model.feature_spec_for(n_state)
     mean, scale = feature_scaling_from_sums(n, total, centred, spec.bias_mask)
-    dyn = model._components()[0]
+    dyn = model.components()[0]
     d1 = call_all(shards, 'dynamics_sums')
     first_sums = {k: _sum([d[k] for d in d1]) for k in d1[0]}
     x_mean = dyn.scaling(first_sums)[0]
@@ -60,11 +60,11 @@ def _scalings(model: StarModel, shards, n_state: int):
 class _Driver:
     def __init__(self, model: StarModel, shards, dynamics_scaling, sizes):
         self.model, self.shards = model, shards
-        self.dyn, self.init, self.trans = model._components()
+        self.dyn, self.init, self.trans = model.components()
         self.K = model.n_phases
         n, m = sizes['n_state'], sizes['n_action']
         self.n, self.m = n, m
-        p = (n if model.dynamics == 'full' else 0) + m + (1 if model._offset() else 0)
+        p = (n if model.dynamics == 'full' else 0) + m + (1 if model.resolved_offset() else 0)
         self.dd = self.dyn.build(np.zeros((0, p)), np.zeros((0, n)), dynamics_scaling)
 
     def log_prior(self, params) -> float:
@@ -173,17 +173,17 @@ def fit_sharded(model: StarModel, shards, init_params=None, callback=None) -> St
     n_trajs = sum(s['n_seq'] for s in sizes_all)
     mean, scale, dyn_scaling = _scalings(model, shards, sizes['n_state'])
     call_all(shards, 'setup', dyn_scaling)
-    spec = model._feature_spec(sizes['n_state'])
+    spec = model.feature_spec_for(sizes['n_state'])
     init_params = model.init_params if init_params is None else init_params
     if init_params is not None:
-        p0 = model._check_init_params(init_params, sizes['n_state'], sizes['n_action'], spec)
+        p0 = model.check_init_params(init_params, sizes['n_state'], sizes['n_action'], spec)
     else:
         rng = np.random.default_rng(model.random_state)
         per = max(1, model.init_max_samples // len(shards))
         sub = [t for part in call_all(shards, 'sample_trajectories', per,
                                       int(rng.integers(2 ** 31)))
                for t in part]
-        p0 = model._initialize(model._problem(pack(sub)), sub, rng, mean, scale)
+        p0 = model.initialize(model.em_problem(pack(sub)), sub, rng, mean, scale)
     driver = _Driver(model, shards, dyn_scaling, sizes)
     params, mon, stats = driver.run(p0, model.tol, model.max_iter, callback)
     mon.initial_params = p0
@@ -198,8 +198,8 @@ def fit_sharded(model: StarModel, shards, init_params=None, callback=None) -> St
     model.feature_spec_ = spec
     model.feature_scaling_ = (params.feature_mean.copy(), params.feature_scale.copy())
     model.n_state_, model.n_action_, model.n_features_ = sizes['n_state'], sizes['n_action'], spec.dim
-    model.offset_ = model._offset()
-    model._set_names(sizes['n_state'], sizes['n_action'])
+    model.offset_ = model.resolved_offset()
+    model.set_fitted_names(sizes['n_state'], sizes['n_action'])
     model.training_summary_ = {
         'n_trajectories': n_trajs, 'n_transitions': n_trans,
         'log_likelihood': float(mon.history[-1]), 'objective': float(mon.objective_history[-1]),
