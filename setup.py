@@ -47,7 +47,8 @@ setup(
         'report': ['matplotlib>=3.6'],
         # trainer --scheduler / --workers (sharded EM on a Dask cluster)
         'distributed': ['dask[distributed]>=2024.1'],
-        'test': ['pytest>=7', 'colcon-core', 'colcon-ros', 'colcon-python-setup-py'],
+        'test': ['pytest>=7', 'colcon-core', 'colcon-ros', 'colcon-python-setup-py',
+                 'dask[distributed]>=2024.1'],
     },
     zip_safe=True,
     maintainer='star_ros maintainers',
