@@ -118,6 +118,12 @@ def test_refuses_wrong_shapes_and_missing_arrays(tmp_path, fitted):
     _rewrite(good, bad, arrays={'dynamics.A': p.A + 1e-3})
     with pytest.raises(ModelFileError, match="'A' does not match its checksum"):
         load_model(bad)
+    bad = tmp_path / 'group.npz'
+    with np.load(good, allow_pickle=False) as z:
+        key = next(k for k in z.files if k.startswith('dynamics.B'))
+    _rewrite(good, bad, arrays={'initial.B': p.B}, drop=(key,))
+    with pytest.raises(ModelFileError, match="'initial.B' belongs to 'dynamics'"):
+        load_model(bad)
     bad = tmp_path / 'names.npz'
     _rewrite(good, bad, meta=lambda d: d.update(phase_names=['a', 'b']))
     with pytest.raises(ModelFileError, match='phase_names has 2 entries, expected 3'):

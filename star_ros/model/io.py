@@ -218,10 +218,16 @@ def _upgrade(path, doc, arrays):
             raise ModelFileError(path, f'metadata lacks the field {exc}') from None
         return doc, arrays, {k: v for k, v in manifest.items()}
     plain, plain_manifest = {}, {}
+    try:
+        groups = _groups(doc['components']['transitions'])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ModelFileError(path, f'metadata lacks or has a bad components entry ({exc})') from None
     for key, a in arrays.items():
         group, _, name = key.partition('.')
         if not name:
             raise ModelFileError(path, f'array {key!r} has no component prefix')
+        if groups.get(name, group) != group:
+            raise ModelFileError(path, f'array {key!r} belongs to {groups[name]!r}, not {group!r}')
         plain[name] = a
         if key in manifest:
             plain_manifest[name] = manifest[key]
