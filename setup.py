@@ -26,6 +26,8 @@ setup(
     install_requires=[
         'numpy>=1.24',
         'scipy>=1.10',
+        'threadpoolctl>=3.1',
+        'numba>=0.59',
         'pyyaml>=6.0',
         'rosbags>=0.10',
         'pybullet>=3.2.5',
@@ -45,7 +47,10 @@ setup(
             'ros-jazzy-rosgraph-msgs',
         ],
         'report': ['matplotlib>=3.6'],
-        'test': ['pytest>=7', 'colcon-core', 'colcon-ros', 'colcon-python-setup-py'],
+        # trainer --scheduler / --workers (sharded EM on a Dask cluster)
+        'distributed': ['dask[distributed]>=2024.1'],
+        'test': ['pytest>=7', 'colcon-core', 'colcon-ros', 'colcon-python-setup-py',
+                 'dask[distributed]>=2024.1'],
     },
     zip_safe=True,
     maintainer='star_ros maintainers',

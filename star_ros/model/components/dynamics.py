@@ -1,0 +1,326 @@
+"""Per-phase affine Gaussian dynamics: s' ~ N(A_k s + B_k a + c_k, Sigma_k).
+
+The dynamics component owns the arrays ``A`` (K, n, n), ``B`` (K, n, m), ``c`` (K, n) and
+``Sigma`` (K, n, n): their log-likelihoods (:func:`emission_log_likelihoods`), M-step (from
+weighted second moments, so shards can be summed), prior (matrix-normal ridge), permutation
+and parameter count.  ``mode='full'`` learns [A B (c)]; ``'b_only'`` keeps A fixed.
+"""
+from __future__ import annotations
+
+from typing import NamedTuple, Optional
+
+import numpy as np
+
+from ..data import PackedBatch
+from ..numerics import cholesky_whitening, design, group_sum_matrix
+
+__all__ = ['GaussianDynamics', 'DynamicsData', 'DYNAMICS_ARRAYS', 'emission_log_likelihoods',
+           'whitening', 'dynamics_matrix']
+
+DYNAMICS_ARRAYS = ('A', 'B', 'c', 'Sigma')
+
+
+def dynamics_matrix(A, B, c) -> np.ndarray:
+    """(K, n, n+m+1): [A_k B_k c_k], the mean of s' is this times [s, a, 1]."""
+    return np.concatenate([A, B, c[:, :, None]], axis=2)
+
+
+def whitening(A, B, c, Sigma):
+    """(H (K*n, n), Q (K*n, n+m+1), logc (K,)) with L_k^{-1}(s' - mean_k) = H s'' - Q [s, a, 1]
+    where s'' = s' - s and Q uses [A_k - I, B_k, c_k] (no cancellation for small steps)."""
+    K, n = A.shape[0], A.shape[1]
+    G = dynamics_matrix(A, B, c)
+    G[:, :, :n] -= np.eye(n)
+    Linv, logc = cholesky_whitening(Sigma)
+    Q = np.einsum('kij,kjp->kip', Linv, G).reshape(K * n, -1)
+    return Linv.reshape(K * n, n), Q, logc
+
+
+def emission_log_likelihoods(params, states: np.ndarray, actions: np.ndarray,
+                             next_states: np.ndarray, X: Optional[np.ndarray] = None,
+                             delta: Optional[np.ndarray] = None, work=None) -> np.ndarray:
+    """(N, K) log N(s_{t+1}; A_k s_t + B_k a_t + c_k, Sigma_k) for all samples and phases.
+
+    ``params``: anything with ``A, B, c, Sigma``.  Optional precomputed inputs: ``X`` the
+    design [s, a, 1] (N, n+m+1), ``delta`` = s' - s, ``work`` two (N, K*n) scratch arrays.
+    """
+    K, n = params.A.shape[0], params.A.shape[1]
+    H, Q, logc = whitening(params.A, params.B, params.c, params.Sigma)
+    if X is None:
+        X = design(states, actions)
+    if delta is None:
+        delta = next_states - states
+    if work is None:
+        Z = delta @ H.T
+        Z -= X @ Q.T                                               # (N, K*n) whitened residuals
+    else:
+        Z, Z2 = work
+        np.matmul(delta, H.T, out=Z)
+        np.matmul(X, Q.T, out=Z2)
+        Z -= Z2
+    Z *= Z
+    out = Z @ group_sum_matrix(K, n)                              # (N, K)
+    out += logc
+    return out
+
+
+# ============================================================================ dynamics
+class DynamicsData(NamedTuple):
+    """Regression view of a batch: Y = X D^T + noise for each phase."""
+    X: np.ndarray          # (N, p) regressors: [s, a, (1)] ('full') or [a, (1)] ('b_only')
+    Y: np.ndarray          # (N, n) targets: s' - s ('full') or s' - A s ('b_only')
+    ridge: np.ndarray      # (p,) ridge per regressor column (lambda * mean square of column)
+    floor: np.ndarray      # (n,) covariance floor (absolute, from the data scale)
+    XY: np.ndarray         # (N, p+n) [X, Y] for the weighted sufficient statistics
+    x_mean: np.ndarray     # (p,) centring of the regressors (0 for the bias, and without offset)
+    x_scale: np.ndarray    # (p,) root mean square of each regressor column (1 for a zero column)
+
+
+class GaussianDynamics:
+    """Per-phase affine Gaussian dynamics.
+
+    ``mode='full'`` learns [A B (c)] and parametrizes A = I + D_s (ridge shrinks A towards the
+    identity); ``mode='b_only'`` keeps A fixed (``A``, default identity) and learns [B (c)] on
+    Y = s' - A s (the paper's setting).  The ridge is scaled per regressor column by its mean
+    square (``ridge`` is in units of pseudo-samples) and is matrix-normal (penalty
+    ``-1/2 tr(D Lambda D^T Sigma^-1)``), so the weighted least squares and covariance updates
+    are exact joint maximizers.  The covariance floor is relative: ``Sigma_k >= diag(f)`` with
+    ``f = cov_floor * mean((s' - A s)^2)`` per state dimension, enforced by eigenvalue clipping
+    in the floor-whitened space (the exact constrained maximizer).
+    """
+
+    def __init__(self, mode: str = 'full', A: Optional[np.ndarray] = None,
+                 offset: bool = True, ridge: float = 1e-3, cov_floor: float = 1e-4):
+        if mode not in ('full', 'b_only'):
+            raise ValueError(f"dynamics must be 'full' or 'b_only', not {mode!r}")
+        self.mode = mode
+        self.A = None if A is None else np.array(A, dtype=float)
+        self.offset = bool(offset)
+        self.ridge = float(ridge)
+        self.cov_floor = float(cov_floor)
+
+    # ---------------------------------------------------------------- data
+    def base_A(self, n: int, K: int) -> np.ndarray:
+        """(K, n, n) the fixed part of A: identity for 'full', the given A for 'b_only'."""
+        if self.mode == 'full' or self.A is None:
+            return np.broadcast_to(np.eye(n), (K, n, n))
+        A = self.A
+        if A.ndim == 2:
+            A = np.broadcast_to(A, (K, n, n))
+        if A.shape != (K, n, n):
+            raise ValueError(f'A must have shape ({n}, {n}) or ({K}, {n}, {n}), got {self.A.shape}')
+        return A
+
+    def regression_arrays(self, batch: PackedBatch, K: int):
+        """(X, Y) uncentred: regressors [s, a, (1)] ('full') or [a, (1)], targets s' - A s."""
+        n = batch.states.shape[1]
+        A0 = self.base_A(n, K)
+        if self.mode == 'b_only' and not np.allclose(A0, A0[0]):
+            raise ValueError('b_only with phase-specific A is not supported; give one (n, n) A')
+        S, Sa, Sn = batch.states, batch.actions, batch.next_states
+        Y = Sn - S @ A0[0].T
+        cols = ([S] if self.mode == 'full' else []) + [Sa]
+        if self.offset:
+            cols.append(np.ones((S.shape[0], 1)))
+        return np.concatenate(cols, axis=1), Y
+
+    @staticmethod
+    def column_sums(X: np.ndarray, Y: np.ndarray, x_mean=None) -> dict:
+        """Sums over rows that :meth:`scaling` needs (pass 1 without ``x_mean``, pass 2
+        with it); sums of shards add up to the sums of their union."""
+        if x_mean is None:
+            return {'n': X.shape[0], 'x': X.sum(0), 'xx': (X * X).sum(0), 'yy': (Y * Y).sum(0)}
+        Xc = X - x_mean
+        return {'xc': (Xc * Xc).sum(0)}
+
+    def scaling(self, first: dict, second=None):
+        """(x_mean, const, ms, ys) from summed :meth:`column_sums`: the centring of the
+        regressors, the regressors constant over the data, their mean squares after centring
+        and the targets' mean squares.  Call with ``first`` only to get x_mean for pass 2."""
+        N = max(first['n'], 1)
+        p = first['x'].shape[0]
+        x_mean = np.zeros(p)
+        const = np.zeros(p, bool)
+        if not self.offset:
+            return x_mean, const, first['xx'] / N, first['yy'] / N
+        # with an intercept, regress on centred regressors: translation invariant, and the
+        # ridge scales with each regressor's variance, not with its mean (metres from an
+        # arbitrary origin)
+        x_mean[:-1] = first['x'][:-1] / N
+        if second is None:
+            return x_mean, None, None, None
+        ms = second['xc'] / N
+        ms[-1] = 1.0
+        # A regressor that is constant over the data (a constant action, e.g. the push task's
+        # push_dx = 0.01 in every step) is collinear with the offset: centred it is pure
+        # round-off (~1e-17).  Left in, its ridge (scaled by that round-off's mean square)
+        # vanishes, the normal equations become singular to working precision, the "M-step"
+        # fits round-off and the objective decreases.  Its coefficient is not identifiable
+        # beside the offset: the column is made exactly zero (coefficient 0).
+        const[:-1] = np.sqrt(ms[:-1]) <= 1e-10 * np.sqrt(first['xx'][:-1] / N)
+        ms[const] = 0.0
+        return x_mean, const, ms, first['yy'] / N
+
+    def prepare(self, batch: PackedBatch, K: int, scaling=None) -> DynamicsData:
+        """The regression view of ``batch``; ``scaling`` = :meth:`scaling` of a larger data
+        set (all shards) when the batch is one shard of it."""
+        X, Y = self.regression_arrays(batch, K)
+        if scaling is None:
+            first = self.column_sums(X, Y)
+            x_mean = self.scaling(first)[0]
+            scaling = self.scaling(first, self.column_sums(X, Y, x_mean))
+        return self.build(X, Y, scaling)
+
+    def build(self, X: np.ndarray, Y: np.ndarray, scaling) -> DynamicsData:
+        """DynamicsData of uncentred (X, Y) under ``scaling`` (X may have no rows: the
+        regression constants alone, for a fit whose data live in shards)."""
+        x_mean, const, ms, ys = scaling
+        X = X.copy()
+        if self.offset:
+            X[:, :-1] -= x_mean[:-1]
+            X[:, const] = 0.0
+        ms = np.where(ms > 1e-300, ms, 1.0)
+        ridge = self.ridge * ms
+        ref = float(ys.mean())
+        if not ref > 0:
+            ref = 1.0
+        ys = np.maximum(ys, 1e-6 * ref)
+        return DynamicsData(X, Y, ridge, self.cov_floor * ys, np.concatenate([X, Y], axis=1),
+                            x_mean, np.sqrt(ms))
+
+    def moments(self, dd: DynamicsData, gamma: np.ndarray):
+        """(M (K, p+n, p+n), wsum (K,)): the weighted second moments of [X, Y] per phase, the
+        sufficient statistics of the dynamics M-step (sums over shards add up)."""
+        K = gamma.shape[1]
+        q = dd.XY.shape[1]
+        M = np.empty((K, q, q))
+        for k in range(K):
+            w = gamma[:, k]
+            keep = w > 1e-13                   # posteriors are peaked: skip negligible rows
+            if np.count_nonzero(keep) < 0.7 * w.shape[0]:
+                XY, w = dd.XY[keep], w[keep]
+            else:
+                XY = dd.XY
+            M[k] = (XY * w[:, None]).T @ XY
+        return M, gamma.sum(0)
+
+    def m_step_from_moments(self, M, wsum, n: int, m: int, dd: DynamicsData) -> dict:
+        """The dynamics M-step from summed :meth:`moments`."""
+        Ds, Sig = [], []
+        for k in range(M.shape[0]):
+            D, S = self.solve_moments(M[k], float(wsum[k]), dd)
+            Ds.append(D)
+            Sig.append(S)
+        out = self.to_params(np.array(Ds), n, m, dd)
+        out['Sigma'] = np.array(Sig)
+        return out
+
+    # ---------------------------------------------------------------- parameters <-> D
+    def coefficients(self, params, dd: DynamicsData) -> np.ndarray:
+        """(K, n, p) internal regression coefficients D of params (centred regressors)."""
+        n = params.n_state
+        blocks = []
+        if self.mode == 'full':
+            blocks.append(params.A - np.eye(n))
+        blocks.append(params.B)
+        if self.offset:
+            blocks.append(params.c[:, :, None])
+        D = np.concatenate(blocks, axis=2)
+        if self.offset:
+            D[:, :, -1] += D[:, :, :-1] @ dd.x_mean[:-1]
+        return D
+
+    def to_params(self, D: np.ndarray, n: int, m: int, dd: DynamicsData) -> dict:
+        K = D.shape[0]
+        if self.offset:
+            D = D.copy()
+            D[:, :, -1] -= D[:, :, :-1] @ dd.x_mean[:-1]
+        if self.mode == 'full':
+            A = np.eye(n) + D[:, :, :n]
+            B = D[:, :, n:n + m]
+            rest = D[:, :, n + m:]
+        else:
+            A = np.array(self.base_A(n, K), dtype=float)
+            B = D[:, :, :m]
+            rest = D[:, :, m:]
+        c = rest[:, :, 0].copy() if self.offset else np.zeros((K, n))
+        return {'A': A, 'B': B.copy(), 'c': c}
+
+    # ---------------------------------------------------------------- M-step
+    def fit_phase(self, dd: DynamicsData, w: np.ndarray):
+        """Weighted ridge regression + floored covariance for one phase -> (D (n,p), Sigma).
+
+        From the weighted second moments of [X, Y]:  D = Syx (Sxx + Lambda)^-1 and the
+        penalized scatter (R + D Lambda D^T) = Syy - D Syx^T.
+        """
+        M, wsum = self.moments(dd, w[:, None])
+        return self.solve_moments(M[0], float(wsum[0]), dd)
+
+    def solve_moments(self, M: np.ndarray, wsum: float, dd: DynamicsData):
+        """(D, Sigma) from the weighted second moments M = [X Y]^T diag(w) [X Y].
+
+        The normal equations are solved with every regressor column scaled to unit root mean
+        square (the ridge is then ``ridge`` pseudo-samples on every column): the same
+        solution, but with a condition number bounded by the data instead of by the ratio
+        of the columns' units (1e-9 m of a nearly fixed set-point beside a unit offset).
+        """
+        p = dd.X.shape[1]
+        sc = dd.x_scale
+        Sxx = M[:p, :p] / np.outer(sc, sc)
+        Sxx[np.diag_indices(p)] += dd.ridge / (sc * sc)
+        Syx = M[p:, :p] / sc
+        try:
+            from scipy.linalg import cho_factor, cho_solve
+            D = cho_solve(cho_factor(Sxx), Syx.T).T / sc
+        except np.linalg.LinAlgError:
+            D = np.linalg.lstsq(Sxx, Syx.T, rcond=None)[0].T / sc
+        C = (M[p:, p:] - D @ M[p:, :p].T) / max(wsum, 1e-300)
+        return D, self.floor_cov(0.5 * (C + C.T), dd.floor)
+
+    @staticmethod
+    def floor_cov(C: np.ndarray, floor: np.ndarray) -> np.ndarray:
+        """argmax over Sigma >= diag(floor) of the Gaussian likelihood with scatter C."""
+        f = np.sqrt(floor)
+        Cw = C / f[:, None] / f[None, :]
+        lam, U = np.linalg.eigh(Cw)
+        if lam.min() >= 1.0:
+            return C
+        lam = np.maximum(lam, 1.0)
+        Sw = (U * lam) @ U.T
+        S = Sw * f[:, None] * f[None, :]
+        return 0.5 * (S + S.T)
+
+    def m_step(self, params, dd: DynamicsData, gamma: np.ndarray) -> dict:
+        M, wsum = self.moments(dd, gamma)
+        return self.m_step_from_moments(M, wsum, params.n_state, params.n_action, dd)
+
+    def log_prior(self, params, dd: DynamicsData) -> float:
+        D = self.coefficients(params, dd)
+        tot = 0.0
+        for k in range(params.n_phases):
+            M = (D[k] * dd.ridge) @ D[k].T
+            tot += -0.5 * float(np.trace(np.linalg.solve(params.Sigma[k], M)))
+        return tot
+
+    # ---------------------------------------------------------------- structure
+    @staticmethod
+    def permute(arrays: dict, perm) -> dict:
+        """The dynamics arrays with phase ``perm[k]`` renamed to phase k."""
+        return {k: np.ascontiguousarray(arrays[k][perm]) for k in DYNAMICS_ARRAYS}
+
+    def n_free(self, K: int, n: int, m: int) -> int:
+        """Free parameters: the learned coefficient blocks and the covariances."""
+        ncoef = (n if self.mode == 'full' else 0) + m + (1 if self.offset else 0)
+        return K * (n * ncoef + n * (n + 1) // 2)
+
+    @staticmethod
+    def validate(arrays: dict) -> None:
+        """Raise ValueError unless Sigma is symmetric positive definite."""
+        Sigma = arrays['Sigma']
+        sym = np.abs(Sigma - np.swapaxes(Sigma, 1, 2)).max()
+        if sym > 1e-8 * max(1e-300, np.abs(Sigma).max()):
+            raise ValueError('Sigma must be symmetric')
+        try:
+            np.linalg.cholesky(Sigma)
+        except np.linalg.LinAlgError:
+            raise ValueError('Sigma must be positive definite') from None
