@@ -5,7 +5,7 @@
 the state topics because the action is what the controller is about to choose).  Per step it
 
 1. gets the filter's phase prior for the next transition, ``p(rho_k | s_0..s_k, a_0..a_{k-1})``
-   (``filter_step``; the prior does not depend on ``a_k``),
+   (``OnlineFilter.update``; the prior does not depend on ``a_k``),
 2. plans from ``s_k`` with that prior (:class:`~star_ros.control.mpc.PhaseMPC`),
 3. advances the filter with the chosen action ``a_k`` and returns it with the plan.
 
@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from star_ros.assembler import Assembler
-from star_ros.model import filter_init, filter_step
+from star_ros.model import OnlineFilter
 
 from .mpc import PhaseMPC, Plan
 from .spec import ControlSpec
@@ -70,6 +70,7 @@ class PhaseController:
         self.mpc = PhaseMPC(params, control, **mpc_options)
         self.zero_action = np.clip(np.zeros(params.n_action), control.action_lo, control.action_hi)
         self.goal_message = None      # values as received (relative goals: offsets)
+        self.online = OnlineFilter(self.params)
         self.fs = None
         self.start_state = None
         self.steps = 0
@@ -97,10 +98,10 @@ class PhaseController:
     def step(self, state, new_episode: bool = False) -> Decision:
         s = np.asarray(state, dtype=float)
         if self.fs is None or new_episode:
-            self.fs = filter_init(self.params)
+            self.fs = self.online.initial_state()
             self.start_state = s.copy()
             self.mpc.reset()
-        probe = filter_step(self.params, self.fs, s, self.zero_action)   # ValueError if bad
+        probe = self.online.update(self.fs, s, self.zero_action)   # ValueError if bad
         prior = probe.phase_prior
         goal = self.goal()
         if goal is None:
@@ -108,7 +109,7 @@ class PhaseController:
         else:
             plan = self.mpc.plan(s, prior, goal)
             action = plan.actions[0]
-        res = filter_step(self.params, self.fs, s, action)
+        res = self.online.update(self.fs, s, action)
         self.fs = res.state
         self.steps += 1
         return Decision(np.array(action, dtype=float), plan, prior, res.phase_posterior, goal)

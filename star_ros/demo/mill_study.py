@@ -173,7 +173,7 @@ def feature_ablation(train_bags, held_out_bags, cfg, seed) -> dict:
     held_out = trajectories_from_bags(held_out_bags, spec)
     model, starts, _, _, remedy_best = fit_kept(spec, train, cfg, seed)
     seg = evaluation.segmentation_report(model, held_out)
-    return {'features': list(model.features.names),
+    return {'features': list(model.feature_spec_.names),
             'held_out': firm_shares(model, spec, held_out),
             'segmentation': {'strict': seg['strict'], 'tolerant': seg['tolerant']},
             'split_starts': sum(is_split(wrist_coupling(m, spec)) for m in starts),
@@ -219,7 +219,7 @@ def mill_experiment(out: Path, cfg: DemoConfig, seed: int, progress: Progress) -
         'dynamics_words': evaluation.describe_dynamics(model, spec.state_names, spec.action_names,
                                                        model.phase_names),
         'transition_weights': evaluation.strongest_transition_weights(
-            model, model.features.names, model.phase_names),
+            model, model.feature_spec_.names, model.phase_names),
         'n_train': len(train), 'n_held_out': len(held_out),
     }
     h = shares['held_out']

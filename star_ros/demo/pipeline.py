@@ -22,7 +22,6 @@ from pathlib import Path
 import numpy as np
 
 from star_ros.model import StarModel
-from star_ros.model.model import permute_phases
 from star_ros.model.selection import phase_order_from_labels
 
 
@@ -149,8 +148,9 @@ def fit_star_and_arhmm(spec, train, n_phases: int, cfg: DemoConfig, seed: int,
 def name_phases_by_labels(model, labelled):
     """Renumber the phases after the ground-truth labels they match best (as the trainer does),
     so the spec's phase names apply; the model is unchanged otherwise."""
-    model.params_ = permute_phases(model.params_, phase_order_from_labels(model, labelled))
-    return model
+    # phase i becomes label i, so the names (given in label order, as the spec's) stay as they are
+    return model.permute_phases(phase_order_from_labels(model, labelled),
+                                phase_names=list(model.phase_names))
 
 
 def model_metadata(spec, bags, episodes) -> dict:

@@ -98,7 +98,7 @@ def describe_phases(model, episodes, spec) -> list[dict]:
     path, truth = np.concatenate(paths), np.concatenate([ep.labels for ep in episodes])
     words = evaluation.describe_dynamics(model, spec.state_names, spec.action_names,
                                          [f'{k}' for k in range(model.n_phases)])
-    into = evaluation.strongest_transition_weights(model, model.features.names,
+    into = evaluation.strongest_transition_weights(model, model.feature_spec_.names,
                                                    list(range(model.n_phases)))
     true_names = spec.model.get('phase_names') or []
     occupancy = model.training_summary_['phase_occupancy']
@@ -219,7 +219,7 @@ def push_experiment(out: Path, cfg: DemoConfig, seed: int, progress: Progress) -
         'dynamics_words': evaluation.describe_dynamics(star, spec.state_names, spec.action_names,
                                                        star.phase_names),
         'transition_weights': evaluation.strongest_transition_weights(
-            star, star.features.names, star.phase_names),
+            star, star.feature_spec_.names, star.phase_names),
         'described': describe_phases(star, test, spec),
     }
     objects = {'spec': spec, 'star': star, 'arhmm': arhmm, 'train': train, 'test': test,
@@ -236,7 +236,7 @@ def feature_ablation(train_shipped, test_shipped, cfg, seed, progress) -> dict:
     segmentation = segmentation_figures({'STAR': star, 'ARHMM': arhmm}, train_shipped, test_shipped)
     progress.info(f'paper features: box end RMS ratio {ratio["box"]:.2f}, STAR test segmentation '
                   f'{segmentation["STAR"]["test"]:.3f}')
-    return {'features': list(star.features.names),
+    return {'features': list(star.feature_spec_.names),
             'end_rms_cm': {m: {p: prediction[m][p]['end_rms_cm'] for p in ('box', 'hand')}
                            for m in prediction},
             'ratio': ratio, 'segmentation': segmentation}

@@ -9,7 +9,6 @@ from collections import deque
 
 import numpy as np
 
-from star_ros.model import filter_init, filter_step
 
 from ._common import StartupError, declare_parameters, import_msg, one_line
 from .estimator_diag import DiagnosticsState, assembler_counts, latency_values
@@ -133,14 +132,14 @@ class EstimatorCore:
 
     # -- per step ------------------------------------------------------------------------
     def _step(self, step, t0):
-        params = self.lm.params
+        online = self.lm.filter
         fs = self.fs
         if fs is None or step.new_episode:
-            fs = filter_init(params)
+            fs = online.initial_state()
             self.counters['episodes'] += 1
             self.k, self.last_ml = 0, -1
         try:
-            res = filter_step(params, fs, step.state, step.action)
+            res = online.update(fs, step.state, step.action)
         except Exception as exc:
             self.counters['filter_errors'] += 1
             self._last_error = one_line(exc)

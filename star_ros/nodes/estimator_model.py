@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from star_ros.model import filter_init, filter_step
+from star_ros.model import OnlineFilter
 
 from ._common import StartupError, checked_phase_names, one_line
 
@@ -25,6 +25,7 @@ class LoadedModel:
     path: str
     spec_source: str
     info: dict = field(default_factory=dict)
+    filter: Any = None          # OnlineFilter(params): precomputed once per loaded model
 
 
 def load_for_estimation(model_file: str, task_spec: str = '', phase_names=()) -> LoadedModel:
@@ -64,7 +65,8 @@ def load_for_estimation(model_file: str, task_spec: str = '', phase_names=()) ->
         raise StartupError(f'model file {model_file} has {n} state / {m} action dimensions but '
                            f'the task spec {spec_source} gives {spec.n_state} / {spec.n_action}')
     try:
-        filter_step(params, filter_init(params), np.zeros(n), np.zeros(m))
+        online = OnlineFilter(params)
+        online.update(online.initial_state(), np.zeros(n), np.zeros(m))
     except Exception as exc:
         raise StartupError(f'model file {model_file}: the filter fails on a test step '
                            f'({one_line(exc)})') from None
@@ -72,4 +74,4 @@ def load_for_estimation(model_file: str, task_spec: str = '', phase_names=()) ->
     info = {'model_file': os.path.abspath(model_file), 'task': spec.task,
             'task_spec': spec_source, 'n_phases': K, 'n_state': n, 'n_action': m,
             'transitions': params.kind, 'phase_names': ','.join(names)}
-    return LoadedModel(model, params, spec, names, K, n, m, model_file, spec_source, info)
+    return LoadedModel(model, params, spec, names, K, n, m, model_file, spec_source, info, online)
