@@ -11,14 +11,24 @@
   <maintainer email="star_ros@example.org">star_ros maintainers</maintainer>
   <license>Apache-2.0</license>
 
+  <!-- the messages on phase, phase/change, predicted_state (interfaces/star_ros_interfaces) -->
+  <depend>star_ros_interfaces</depend>
+
   <exec_depend>rclpy</exec_depend>
+  <!-- rclpy.lifecycle (the managed estimator) -->
+  <exec_depend>rcl_lifecycle</exec_depend>
+  <exec_depend>lifecycle_msgs</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>std_srvs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
+  <exec_depend>nav_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>ament_index_python</exec_depend>
+  <!-- the launch files in launch/ (ros2 launch star_ros ...) -->
+  <exec_depend>launch</exec_depend>
+  <exec_depend>launch_ros</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
