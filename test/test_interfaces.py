@@ -5,6 +5,7 @@ bags of these types with the same bytes and type hashes as ROS itself.
 Needs the package built into the environment (`make venv`, or `colcon build` + sourcing).
 """
 import json
+import sysconfig
 from pathlib import Path
 
 import numpy as np
@@ -181,3 +182,41 @@ def test_rosbags_bag_of_phase_estimates(tmp_path, storage):
     assert [list(m.phase_names) for m, _ in got] == [['free', 'contact', 'slide']] * 3
     assert [m.posterior.tolist() for m, _ in got] == [list(m.posterior) for m in sent]
     assert [deserialize_message(raw, srm.PhaseEstimate) for _, raw in got] == sent
+
+
+def _fix_exports_module():
+    import importlib.util
+    path = REPO / 'interfaces' / 'fix_wheel_cmake_exports.py'
+    spec = importlib.util.spec_from_file_location('fix_wheel_cmake_exports', path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_fix_wheel_cmake_exports_rewrites_only_missing_python_and_numpy_dirs(tmp_path):
+    """The Makefile's step before the message build: a wheel's export names its build host's
+    headers; missing ones point here afterwards, existing and unrelated entries stay, and a
+    second run changes nothing."""
+    fix = _fix_exports_module()
+    existing = tmp_path / 'include'
+    existing.mkdir()
+    export = (tmp_path / 'share' / 'std_msgs' / 'cmake' /
+              'export_std_msgs__rosidl_generator_pyExport.cmake')
+    export.parent.mkdir(parents=True)
+    host = '/opt/python/cp311-cp311'
+    export.write_text(
+        'set_target_properties(std_msgs::std_msgs__rosidl_generator_py PROPERTIES\n'
+        f'  INTERFACE_INCLUDE_DIRECTORIES "{host}/include/python3.11;'
+        f'{host}/lib/python3.11/site-packages/numpy/_core/include;{existing};/nowhere/include"\n)\n')
+    fix.main(['fix', str(tmp_path)])
+    text = export.read_text()
+    assert f'"{sysconfig.get_paths()["include"]};{np.get_include()};{existing};/nowhere/include"' \
+        in text
+    assert host not in text
+    fix.main(['fix', str(tmp_path)])
+    assert export.read_text() == text
+
+
+def test_fix_wheel_cmake_exports_refuses_a_prefix_without_share(tmp_path):
+    with pytest.raises(SystemExit, match='no share/ directory'):
+        _fix_exports_module().main(['fix', str(tmp_path / 'missing')])
