@@ -184,6 +184,26 @@ def test_rosbags_bag_of_phase_estimates(tmp_path, storage):
     assert [deserialize_message(raw, srm.PhaseEstimate) for _, raw in got] == sent
 
 
+def test_package_manifests():
+    """Both package.xml as colcon and rosdep read them (catkin_pkg, format 3, validated)."""
+    from catkin_pkg.package import parse_package
+    root = parse_package(str(REPO / 'package.xml'))
+    interfaces = parse_package(str(REPO / 'interfaces' / PACKAGE / 'package.xml'))
+    for manifest in (root, interfaces):
+        manifest.validate()
+        assert manifest.package_format == 3
+    assert interfaces.name == PACKAGE
+    assert interfaces.get_build_type() == 'ament_cmake'
+    assert [g.name for g in interfaces.member_of_groups] == ['rosidl_interface_packages']
+    assert {'ament_cmake', 'rosidl_default_generators'} <= \
+        {d.name for d in interfaces.buildtool_depends}
+    assert {'std_msgs', 'builtin_interfaces'} <= {d.name for d in interfaces.build_depends}
+    assert 'rosidl_default_runtime' in {d.name for d in interfaces.exec_depends}
+    # star_ros needs the messages built first (build) and installed (exec)
+    assert PACKAGE in {d.name for d in root.build_depends}
+    assert PACKAGE in {d.name for d in root.exec_depends}
+
+
 def _fix_exports_module():
     import importlib.util
     path = REPO / 'interfaces' / 'fix_wheel_cmake_exports.py'
