@@ -32,6 +32,8 @@
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
+  <exec_depend>python3-numba</exec_depend>
+  <exec_depend>python3-threadpoolctl</exec_depend>
   <!-- Not in rosdep's default keys: installed from PyPI (see README). -->
   <!-- rosbags, pybullet -->
 
