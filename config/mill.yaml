@@ -64,3 +64,25 @@ model:
   n_phases: 3
   dynamics: full          # the paper learns only B for pushing ("A trivial"); here A, B and c are learned
   phase_names: [open, contact, firm_grasp]
+
+# Phase-aware MPC (`controller` node, star_ros.control; ignored by the estimator and trainer).
+control:
+  goal:
+    topic: goal
+    type: std_msgs/msg/Float64
+    dims: {mill_angle: data}        # turn the mill by this angle (rad) ...
+    relative: true                  # ... from its angle at the episode's first step
+    tolerance: {mill_angle: 0.1}    # rad
+  weights: {mill_angle: 1.0}
+  terminal_weight: 5.0
+  action_bounds: {synergy_delta: [-0.3, 0.3], wrist_rotation: [-0.14, 0.14]}
+  action_weight: 0.01
+  # squeeze until the model is sure of the grasp (STAR sees it coming from the torque)
+  phase_goal: {phase: firm_grasp, weight: 30.0}
+  constraints:
+    # turning the wrist without a firm grasp slips over the cap (wears it, no turn)
+    - {name: no_turn_without_firm_grasp, unless_phases: [firm_grasp], action: wrist_rotation,
+       max_abs: 0.02, weight: 100.0}
+  horizon: 20
+  samples: 256
+  iterations: 4

@@ -59,3 +59,31 @@ model:
   n_phases: 3
   dynamics: b_only        # paper: A known (identity), only B learned
   phase_names: [free, stiction, sliding]
+
+# Phase-aware MPC (`controller` node, star_ros.control; ignored by the estimator and trainer):
+# goal, costs, action bounds and per-phase constraints.  Format: star_ros/control/spec.py.
+control:
+  goal:
+    topic: goal
+    type: geometry_msgs/msg/PoseStamped
+    dims: {box_x: position.x}       # the box's target x (m)
+    relative: false
+    tolerance: {box_x: 0.02}        # m
+  weights: {box_x: 1.0}
+  terminal_weight: 5.0
+  # the training pushes only ever moved along +x: push_dy has no learned effect
+  action_bounds: {push_dx: [-0.01, 0.01], push_dy: [0.0, 0.0]}
+  action_weight: 0.01
+  # start planning around the demonstrated push: from standing still, random sequences
+  # around zero seldom reach the box within the horizon
+  nominal_action: {push_dx: 0.01}
+  constraints:
+    # 0.09 m of impedance spring stretch = 27 N at K = 300 N/m (training breakaway needed at
+    # most ~0.087 m): do not ram the box while it sticks
+    - {name: stiction_force_limit, in_phases: [stiction], diff: [desired_x, hand_x], max: 0.09,
+       weight: 200.0}
+  # the box moves only after the free and stiction phases (~10-15 steps from the start):
+  # a shorter horizon sees no effect of pushing at all
+  horizon: 20
+  samples: 256
+  iterations: 4

@@ -5,7 +5,6 @@ import pytest
 
 from star_ros.control import (ControlSpecError, ModelRollout, PhaseController, PhaseMPC,
                               load_control_spec, rollout_naive, state_only_spec)
-from star_ros.control.spec import DEFAULT_CONTROL
 from star_ros.model import StarParams
 from star_ros.taskspec import load_task_spec
 
@@ -50,11 +49,19 @@ TOY_CONTROL = {'goal': {'type': 'std_msgs/msg/Float64', 'dims': {'x': 'data'},
 
 # -- control spec ---------------------------------------------------------------------------
 
+def test_a_spec_without_control_takes_the_shipped_section_of_its_task():
+    raw = {k: v for k, v in load_task_spec('push').raw.items() if k != 'control'}
+    cs = load_control_spec(load_task_spec(raw))          # e.g. the copy in an older model file
+    assert cs.source.endswith('config/push.yaml') and cs.constraints[0].name == 'stiction_force_limit'
+    with pytest.raises(ControlSpecError, match="no shipped task spec named 'other'"):
+        load_control_spec(load_task_spec(dict(raw, task='other')))
+
+
 def test_shipped_control_sections_parse_against_the_task_specs():
     for task in ('push', 'mill'):
         ts = load_task_spec(task)
         cs = load_control_spec(ts)
-        assert cs.source == f'star_ros.control ({task})'
+        assert cs.source == ts.source and ts.source.endswith(f'config/{task}.yaml')
         assert len(cs.action_lo) == ts.n_action and np.all(cs.action_lo <= cs.action_hi)
         assert cs.constraints
     push = load_control_spec(push_spec())
@@ -79,7 +86,7 @@ def test_shipped_control_sections_parse_against_the_task_specs():
     ({'bogus': 1}, 'control.bogus'),
 ])
 def test_bad_control_sections_name_the_key(change, key):
-    section = dict(DEFAULT_CONTROL['push'], **change)
+    section = dict(load_task_spec('push').raw['control'], **change)
     with pytest.raises(ControlSpecError) as err:
         load_control_spec(push_spec(), section)
     assert key in str(err.value)
@@ -87,7 +94,7 @@ def test_bad_control_sections_name_the_key(change, key):
 
 def test_control_section_from_the_task_spec_raw_dict_and_from_a_file(tmp_path):
     ts = push_spec()
-    section = dict(DEFAULT_CONTROL['push'], horizon=3)
+    section = dict(load_task_spec('push').raw['control'], horizon=3)
     raw = dict(ts.raw, control=section)
     ts2 = ts.__class__(**{**ts.__dict__, 'raw': raw})
     assert load_control_spec(ts2).planner['horizon'] == 3

@@ -1,8 +1,9 @@
 """The controller's part of a task spec: the optional ``control:`` section.
 
-A task spec may carry ``control:`` (read here from the spec's raw dict, so the task spec
-loader need not know it); without one, the section shipped for the task below
-(:data:`DEFAULT_CONTROL`, same format) applies.  A standalone YAML file with a top-level
+A task spec carries ``control:`` (read here from the spec's raw dict, so the task spec
+loader need not know it; the shipped ``config/push.yaml`` and ``config/mill.yaml`` have one);
+a spec without one (e.g. the copy inside a model file trained before it had one) takes the
+section of the shipped spec of the same task name.  A standalone YAML file with a top-level
 ``control:`` key works too.  Format::
 
     control:
@@ -40,53 +41,12 @@ from typing import Mapping
 import numpy as np
 import yaml
 
-__all__ = ['Constraint', 'ControlSpec', 'ControlSpecError', 'DEFAULT_CONTROL',
+__all__ = ['Constraint', 'ControlSpec', 'ControlSpecError',
            'load_control_spec', 'GOAL_FIELDS']
 
 POSE = 'geometry_msgs/msg/PoseStamped'
 FLOAT64 = 'std_msgs/msg/Float64'
 GOAL_FIELDS = {POSE: ('position.x', 'position.y', 'position.z', 'yaw'), FLOAT64: ('data',)}
-
-DEFAULT_CONTROL = {
-    'push': {
-        'goal': {'topic': 'goal', 'type': POSE, 'dims': {'box_x': 'position.x'},
-                 'relative': False, 'tolerance': {'box_x': 0.02}},
-        'weights': {'box_x': 1.0},
-        'terminal_weight': 5.0,
-        # the training pushes only ever moved along +x: push_dy has no learned effect
-        'action_bounds': {'push_dx': [-0.01, 0.01], 'push_dy': [0.0, 0.0]},
-        'action_weight': 0.01,
-        # start planning around the demonstrated push: from standing still, random sequences
-        # around zero seldom reach the box within the horizon
-        'nominal_action': {'push_dx': 0.01},
-        'constraints': [
-            # 0.09 m of impedance spring stretch = 27 N at K = 300 N/m (training breakaway
-            # needed at most ~0.087 m): do not ram the box while it sticks
-            {'name': 'stiction_force_limit', 'in_phases': ['stiction'],
-             'diff': ['desired_x', 'hand_x'], 'max': 0.09, 'weight': 200.0},
-        ],
-        # the box moves only after the free and stiction phases (~10-15 steps from the start):
-        # a shorter horizon sees no effect of pushing at all
-        'horizon': 20, 'samples': 256, 'iterations': 4,
-    },
-    'mill': {
-        'goal': {'topic': 'goal', 'type': FLOAT64, 'dims': {'mill_angle': 'data'},
-                 'relative': True, 'tolerance': {'mill_angle': 0.1}},
-        'weights': {'mill_angle': 1.0},
-        'terminal_weight': 5.0,
-        'action_bounds': {'synergy_delta': [-0.3, 0.3], 'wrist_rotation': [-0.14, 0.14]},
-        'action_weight': 0.01,
-        # squeeze until the model is sure of the grasp (STAR sees it coming from the torque)
-        'phase_goal': {'phase': 'firm_grasp', 'weight': 30.0},
-        'constraints': [
-            # turning the wrist without a firm grasp slips over the cap (wears it, no turn)
-            {'name': 'no_turn_without_firm_grasp', 'unless_phases': ['firm_grasp'],
-             'action': 'wrist_rotation', 'max_abs': 0.02, 'weight': 100.0},
-        ],
-        'horizon': 20, 'samples': 256, 'iterations': 4,
-    },
-}
-
 
 class ControlSpecError(ValueError):
     """A bad ``control:`` section; the message names the source and the key."""
@@ -172,21 +132,32 @@ def _index(src, key, name, names, what):
     return names.index(name)
 
 
+def _shipped_section(task: str, src: str) -> tuple[dict, str]:
+    """The control: section of the shipped task spec named ``task``, and its source."""
+    from star_ros.taskspec import TaskSpecError, load_task_spec
+    try:
+        shipped = load_task_spec(task)
+    except TaskSpecError:
+        shipped = None
+    if shipped is None or shipped.raw.get('control') is None:
+        raise ControlSpecError(f'{src}: no control: section, and no shipped task spec named '
+                               f'{task!r} has one (give control_spec)')
+    return shipped.raw['control'], shipped.source or task
+
+
 def load_control_spec(task_spec, control=None, *, phase_names=None) -> ControlSpec:
     """The ControlSpec of a loaded TaskSpec.
 
     ``control``: a dict (the section), a YAML path whose top level has ``control:``, or None:
-    then the task spec's raw ``control:`` section, else :data:`DEFAULT_CONTROL` for its task.
+    then the task spec's raw ``control:`` section, else the one of the shipped spec of the
+    same task name.
     ``phase_names``: the model's phase names (default: the task spec's model.phase_names).
     """
     src = task_spec.source or task_spec.task
     if control is None:
         section = task_spec.raw.get('control')
         if section is None:
-            if task_spec.task not in DEFAULT_CONTROL:
-                raise ControlSpecError(f'{src}: no control section and no shipped default for '
-                                       f'task {task_spec.task!r}')
-            section, src = DEFAULT_CONTROL[task_spec.task], f'star_ros.control ({task_spec.task})'
+            section, src = _shipped_section(task_spec.task, src)
     elif isinstance(control, (str, Path)):
         path = Path(control)
         try:

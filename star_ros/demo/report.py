@@ -23,6 +23,8 @@ def summary(results: dict) -> dict:
         out['live'] = {'seed': results['config'].seed,
                        **{k: live[k] for k in ('online_accuracy', 'n_steps',
                                                'max_abs_diff_to_offline')}}
+    if 'control' in results:
+        out['control'] = {'seed': results['config'].seed, 'tables': results['control']['tables']}
     return out
 
 
@@ -220,6 +222,16 @@ def write_report(out: Path, results: dict) -> Path:
               f'posteriors differ from the offline filter by at most '
               f'{live["max_abs_diff_to_offline"]:.2e}.', '',
               f'![live](seeds/seed_{cfg.seed}/live_posterior.png)', '']
+    if 'control' in results:
+        from .control_study import markdown as control_markdown
+        d = f'seeds/seed_{cfg.seed}'
+        L += control_markdown(results['control']['tables']).splitlines() + [
+            '', f'Seed {cfg.seed}: held-out goals the exploration data never had; the pushing models '
+            f'are the ones above, the mill models are fitted to the study\'s own exploration '
+            f'episodes. Violations are counted under the simulator\'s true phases. Details: '
+            f'`{d}/control.md`, `{d}/control_summary.json`.', '',
+            f'![push episode]({d}/control_push_episode.png)', '',
+            f'![mill episode]({d}/control_mill_episode.png)', '']
     L += ['## Files', '', '- `summary.json`: the headline figures (median, range, per seed); '
           '`seeds/seed_<s>/figures.json`: every figure of seed s',
           '- `seeds/seed_<s>/models/`, `bags/`: the learned models and simulated bags of seed s', '']
