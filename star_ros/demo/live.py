@@ -62,6 +62,19 @@ def _stop(proc: subprocess.Popen, timeout: float = 10.0) -> int:
     return proc.returncode
 
 
+def _wait_for_line(log: Path, text: str, proc: subprocess.Popen, timeout: float) -> None:
+    """Wait until the node writing ``log`` has logged a line containing ``text``."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if log.exists() and any(text in line for line in log.read_text().splitlines()):
+            return
+        if proc.poll() is not None:
+            raise RuntimeError(f'live demo: the node exited early (status {proc.returncode}); '
+                               f'see {log}')
+        time.sleep(0.05)
+    raise RuntimeError(f'live demo: no {text!r} in {log} within {timeout:.0f} s')
+
+
 def run_live(out: Path, push: dict, cfg, progress) -> dict:
     spec, star = push['spec'], push['star']
     model_file = out / 'models' / 'push_star.npz'
@@ -78,6 +91,9 @@ def run_live(out: Path, push: dict, cfg, progress) -> dict:
     procs = {name: _node(nodes[name], env, logs / f'{name}.log')
              for name in ('recorder', 'estimator')}
     try:
+        # the recorder subscribes to a topic when its publisher appears (QoS as offered, like
+        # ros2 bag record): the sim must not start before it has subscribed to `phase`
+        _wait_for_line(logs / 'recorder.log', '/phase [', procs['recorder'], cfg.live_timeout)
         procs['sim'] = _node(nodes['sim'], env, logs / 'sim.log')
         progress.info('sim, estimator and recorder started; the simulator plays a held-out '
                       'episode once both subscribers have matched')
