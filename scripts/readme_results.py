@@ -5,7 +5,9 @@
     python scripts/readme_results.py --summary S --readme R
     python scripts/readme_results.py --check              # exit 1 if README.md is out of date
 
-The table goes between the lines ``<!-- results:begin -->`` and ``<!-- results:end -->``.
+The table goes between the lines ``<!-- results:begin -->`` and ``<!-- results:end -->``; the
+closed-loop control table (when the run had the control stage) between ``<!-- control:begin -->``
+and ``<!-- control:end -->``.
 """
 from __future__ import annotations
 
@@ -15,6 +17,7 @@ import sys
 from pathlib import Path
 
 BEGIN, END = '<!-- results:begin -->', '<!-- results:end -->'
+CONTROL_BEGIN, CONTROL_END = '<!-- control:begin -->', '<!-- control:end -->'
 
 
 def _range(h: dict, digits: int, scale: float = 1.0, unit: str = '') -> str:
@@ -71,12 +74,27 @@ def table(summary: dict) -> str:
     return '\n'.join(lines)
 
 
+def control_table(summary: dict) -> str:
+    """The closed-loop control table of the first seed (the control study's own format)."""
+    from star_ros.demo.control_study import markdown
+    control = summary['control']
+    rows = [line for line in markdown(control['tables']).splitlines() if line.startswith('|')]
+    return '\n'.join([f'Seed {control["seed"]} of the demo run (`make demo`):', ''] + rows)
+
+
+def _replace(readme: str, begin: str, end: str, body: str) -> str:
+    if begin not in readme or end not in readme:
+        raise SystemExit(f'readme_results: no {begin} ... {end} block in the README')
+    head, rest = readme.split(begin, 1)
+    _, tail = rest.split(end, 1)
+    return f'{head}{begin}\n{body}\n{end}{tail}'
+
+
 def updated(readme: str, summary: dict) -> str:
-    if BEGIN not in readme or END not in readme:
-        raise SystemExit(f'readme_results: no {BEGIN} ... {END} block in the README')
-    head, rest = readme.split(BEGIN, 1)
-    _, tail = rest.split(END, 1)
-    return f'{head}{BEGIN}\n{table(summary)}\n{END}{tail}'
+    readme = _replace(readme, BEGIN, END, table(summary))
+    if 'control' in summary:
+        readme = _replace(readme, CONTROL_BEGIN, CONTROL_END, control_table(summary))
+    return readme
 
 
 def main(argv=None) -> int:
@@ -100,6 +118,8 @@ def main(argv=None) -> int:
         return 0
     args.readme.write_text(new)
     print(table(summary))
+    if 'control' in summary:
+        print(control_table(summary))
     return 0
 
 

@@ -144,13 +144,17 @@ def test_readme_results_table_is_written_from_the_summary(demo, tmp_path):
     script = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(script)
     readme = tmp_path / 'README.md'
-    readme.write_text('intro\n<!-- results:begin -->\nold table\n<!-- results:end -->\nrest\n')
+    readme.write_text('intro\n<!-- results:begin -->\nold table\n<!-- results:end -->\nmid\n'
+                      '<!-- control:begin -->\nold control\n<!-- control:end -->\nrest\n')
     args = ['--summary', str(out / 'summary.json'), '--readme', str(readme)]
     assert script.main(args + ['--check']) == 1                 # out of date
     assert script.main(args) == 0
     text = readme.read_text()
     assert 'old table' not in text and text.startswith('intro\n') and text.endswith('rest\n')
+    assert 'old control' not in text and '\nmid\n' in text
     summary = json.loads((out / 'summary.json').read_text())
+    star_push = summary['control']['tables']['push']['STAR-MPC']
+    assert f'| push | STAR-MPC | {star_push["success_rate"]:.2f} ({star_push["episodes"]} ep.) |' in text
     ratio = summary['headline']['push_box_ratio']
     assert f'{ratio["median"]:.2f} [{ratio["min"]:.2f}–{ratio["max"]:.2f}]' in text
     assert script.main(args + ['--check']) == 0
