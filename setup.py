@@ -77,6 +77,7 @@ setup(
     entry_points={
         'console_scripts': [
             'estimator = star_ros.nodes.estimator:main',
+            'lifecycle_estimator = star_ros.nodes.estimator_lifecycle:main',
             'trainer = star_ros.nodes.trainer:main',
             'recorder = star_ros.nodes.recorder:main',
             'sim = star_ros.nodes.sim:main',
