@@ -87,7 +87,6 @@ setup(
             'sim = star_ros.nodes.sim:main',
             'controller = star_ros.nodes.controller:main',
             'bag_repair = star_ros.bag_repair:main',
-            'lifecycle_estimator = star_ros.nodes.estimator_lifecycle:main',
         ],
     },
 )
