@@ -94,8 +94,12 @@ def test_layout_and_help(install_base, tmp_path):
     installed = sorted(p.name for p in (share / 'launch').glob('*.launch.py'))
     assert installed == launch_files
     env = _sourced_env(install_base, tmp_path)
-    for exe, needle in [('estimator', 'model_file'), ('trainer', '--phases'),
-                        ('recorder', 'storage')]:
+    assert launch_files == ['controller.launch.py', 'estimator.launch.py', 'sim_demo.launch.py',
+                            'two_arms.launch.py']
+    for exe, needle in [('estimator', 'model_file'), ('lifecycle_estimator', 'model_file'),
+                        ('trainer', '--phases'), ('recorder', 'storage'),
+                        ('controller', 'control_spec'), ('sim', 'publish_clock'),
+                        ('bag_repair', 'BAG')]:
         path = prefix / 'lib' / 'star_ros' / exe
         assert path.exists(), sorted(p.name for p in (prefix / 'lib' / 'star_ros').iterdir())
         # run from elsewhere, so the checkout is not what gets imported
