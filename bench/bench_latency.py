@@ -178,10 +178,9 @@ def breakdown(model: Path, rate: float, n: int = 2000) -> None:
     from rclpy.qos import QoSProfile
     from sensor_msgs.msg import JointState
     from star_ros_interfaces.msg import PhaseEstimate
-    import star_ros.nodes.estimator_core as core
     from star_ros.nodes.estimator import EstimatorNode
     node = EstimatorNode(parameter_overrides=[Parameter('model_file', value=str(model))])
-    spent = {'assembler': [], 'filter_step': [], 'publish phase': []}
+    spent = {'assembler': [], 'filter update': [], 'publish phase': []}
 
     def timed(key, fn):
         def wrapper(*a):
@@ -190,7 +189,8 @@ def breakdown(model: Path, rate: float, n: int = 2000) -> None:
             spent[key].append(time.perf_counter_ns() - t)
             return r
         return wrapper
-    core.filter_step = timed('filter_step', core.filter_step)
+    online = node.lm.filter         # the OnlineFilter the node steps (instance attribute wins)
+    online.update = timed('filter update', online.update)
     node.out.publish_estimate = timed('publish phase', node.out.publish_estimate)
     node.asm.push = timed('assembler', node.asm.push)
     cb = node._callback('joint_states')
@@ -208,9 +208,12 @@ def breakdown(model: Path, rate: float, n: int = 2000) -> None:
         msg.header.stamp.sec, msg.header.stamp.nanosec = 100 + i // 1000, (i % 1000) * 1_000_000
         cb(msg)
         time.sleep(1.0 / rate)
-    parts = ', '.join(f'{k} {np.percentile(v, 50) / 1e3:.0f}' for k, v in spent.items())
+    whole = np.percentile(list(node.lat_us), 50)
+    p50 = {k: np.percentile(v, 50) / 1e3 for k, v in spent.items()}
+    parts = ', '.join(f'{k} {v:.0f}' for k, v in p50.items())
     print(f'in-process step at {rate:.0f} Hz (p50 us, load average {os.getloadavg()[0]:.2f}): '
-          f'whole callback {np.percentile(list(node.lat_us), 50):.0f}; {parts}')
+          f'whole callback {whole:.0f}; {parts}; the rest (the node\'s own) '
+          f'~{whole - sum(p50.values()):.0f}')
     listener.destroy_node()
     node.destroy_node()
 

@@ -1,15 +1,19 @@
 """Soak: N minutes of a 1 kHz sim-like stream into the estimator and the recorder over real DDS.
 
-This driver publishes ``joint_states`` (sensor_msgs/JointState, reliable, header stamp = send
-time) at --rate Hz for --minutes (default 10), as the simulator's arm does; the estimator
-(the small STAR model of ``bench_latency.py``, one step per message) and the recorder
-(``joint_states`` and the estimator's ``phase``) run as their own processes.  Printed at the
-end: messages sent, estimator outputs received (loss), messages in the recorder's bag after
-SIGINT (loss), input -> ``phase`` latency percentiles, RSS of both nodes (start of the soak,
-end, growth) and their CPU.  A progress line goes to stderr every --report seconds.
-Prints figures; asserts nothing.
+This driver publishes ``joint_states`` (sensor_msgs/JointState, reliable, header stamp
+= the nominal send time t0 + i / rate, so that the stamps are an exact 1 ms grid whatever the
+driver's jitter) at --rate Hz for --minutes (default 10), as the simulator's arm does; the
+estimator (the small STAR model of ``bench_latency.py``, one step per message) and the
+recorder (``joint_states`` and the estimator's ``phase``) run as their own processes.
+Printed at the end: messages sent, estimator outputs received (loss), the estimator's own
+loss accounting from its last ``/diagnostics`` status (steps, ``missed_steps`` -- the
+trigger-stamp gaps, which on this exact grid are the inputs lost before the node -- and how
+many statuses were WARN for missed steps), messages in the recorder's bag after SIGINT
+(loss), input -> ``phase`` latency percentiles (from the actual send time), RSS of both
+nodes (start of the soak, end, growth) and their CPU.  A progress line goes to stderr every
+--report seconds.  Prints figures; asserts nothing.
 
-    .venv/bin/python bench/bench_soak.py [--minutes 10] [--rate 1000] [--storage sqlite3]
+    .venv/bin/python bench/bench_soak.py [--minutes 10] [--rate 1000] [--storage sqlite3] [--gaps N]
 """
 from __future__ import annotations
 
@@ -78,12 +82,14 @@ def drive(args, procs) -> dict:
     latency_us = np.full(n + 10, np.nan)
     got = {'n': 0}
 
-    def on_stamp(stamp_ns):
-        i = got['n']
-        if i < latency_us.size:
-            latency_us[i] = (time.time_ns() - stamp_ns) / 1e3
+    def on_stamp(stamp_ns):     # latency from the send time of the message with this stamp
+        now_ns, i = time.time_ns(), got['n']
+        j = (stamp_ns - got['wall0']) // got['period_ns'] if 'wall0' in got else -1
+        if i < latency_us.size and 0 <= j < n:
+            latency_us[i] = (now_ns - int(got['sent_ns'][j])) / 1e3
         got['n'] = i + 1
     topic = _phase_subscription(node, on_stamp)
+    diag = _diagnostics_subscription(node)
     t_end = time.monotonic() + 1.0
     while time.monotonic() < t_end:
         ex.spin_once(timeout_sec=0.01)
@@ -91,11 +97,19 @@ def drive(args, procs) -> dict:
     msg.name = JOINTS
     msg.velocity = [0.01, 0, 0, 0, 0, 0, 0]
     period = 1.0 / args.rate
+    period_ns = int(round(1e9 / args.rate))
+    sent_ns = np.zeros(n, dtype=np.int64)     # actual send time of message i (wall clock)
+    # --gaps: messages left out at evenly spaced steps (never the first few: the detector
+    # needs some intervals to learn the step)
+    omit = set(np.linspace(n * 0.05, n * 0.95, args.gaps).astype(int).tolist()) \
+        if args.gaps else set()
     samples = []
 
     def sample(t):
         samples.append((t, {k: (rss_mb(p.pid), _cpu(p.pid)) for k, p in procs.items()}))
     t0 = time.perf_counter()
+    wall0 = time.time_ns()
+    got['wall0'], got['period_ns'], got['sent_ns'] = wall0, period_ns, sent_ns
     sample(0.0)
     next_report, late = args.report, 0
     for i in range(n):
@@ -107,8 +121,12 @@ def drive(args, procs) -> dict:
             ex.spin_once(timeout_sec=min(0.0005, target - now))
         if now - target > 0.002:
             late += 1
+        if i in omit:           # a deliberate gap in the stream: the detector must see it
+            continue
         msg.position = [0.6 * (i % 600) / 600, 0.1, 0, 0, 0, 0, 0]
-        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(time.time_ns(), 1_000_000_000)
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(wall0 + i * period_ns,
+                                                                1_000_000_000)
+        sent_ns[i] = time.time_ns()
         pub.publish(msg)
         if now - t0 >= next_report:
             sample(now - t0)
@@ -124,8 +142,31 @@ def drive(args, procs) -> dict:
     node.destroy_node()
     lat = latency_us[:min(got['n'], latency_us.size)]
     lat = lat[np.isfinite(lat)]
-    return {'sent': n, 'received': got['n'], 'topic': topic, 'send_rate': n / t_send,
-            'late': late, 'latency': lat, 'samples': samples, 'seconds': t_send}
+    n_sent = n - len(omit)
+    return {'sent': n_sent, 'omitted': len(omit), 'received': got['n'], 'topic': topic,
+            'send_rate': n_sent / t_send,
+            'late': late, 'latency': lat, 'samples': samples, 'seconds': t_send, 'diag': diag}
+
+
+def _diagnostics_subscription(node) -> dict:
+    """The estimator's status on /diagnostics: the last key/values and, per level, how many
+    statuses came (and how many WARNed of missed steps), with the first such message."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.qos import QoSProfile
+    diag = {'last': {}, 'levels': {0: 0, 1: 0, 2: 0}, 'missed_warns': 0, 'first_warn': ''}
+
+    def cb(msg):
+        for st in msg.status:
+            if 'phase estimation' not in st.name:
+                continue
+            level = st.level[0] if isinstance(st.level, (bytes, bytearray)) else int(st.level)
+            diag['levels'][level] = diag['levels'].get(level, 0) + 1
+            if level == 1 and 'missed' in st.message:
+                diag['missed_warns'] += 1
+                diag['first_warn'] = diag['first_warn'] or st.message
+            diag['last'] = {kv.key: kv.value for kv in st.values}
+    node.create_subscription(DiagnosticArray, '/diagnostics', cb, QoSProfile(depth=100))
+    return diag
 
 
 def main() -> int:
@@ -134,6 +175,9 @@ def main() -> int:
     ap.add_argument('--rate', type=float, default=1000.0)
     ap.add_argument('--storage', default='sqlite3', choices=['sqlite3', 'mcap'])
     ap.add_argument('--report', type=float, default=10.0, help='progress every S seconds')
+    ap.add_argument('--gaps', type=int, default=0,
+                    help='leave out N single messages, evenly spaced (a known loss that the '
+                         "estimator's missed_steps must count)")
     args = ap.parse_args()
     tmp = Path(tempfile.mkdtemp(prefix='star_ros_soak_'))
     env = dict(os.environ)
@@ -179,10 +223,24 @@ def main() -> int:
     print(f'soak: {r["seconds"]:.0f} s at {args.rate:.0f} Hz (achieved send rate '
           f'{r["send_rate"]:.0f} Hz, {r["late"]} sends > 2 ms late), storage {args.storage}, '
           f'{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f} at the end')
-    print(f'  sent {r["sent"]}; estimator {r["topic"]} received {r["received"]} '
+    print(f'  sent {r["sent"]}' + (f' ({r["omitted"]} left out: --gaps)' if r['omitted'] else '')
+          + f'; estimator {r["topic"]} received {r["received"]} '
           f'(lost {r["sent"] - r["received"]}, {(r["sent"] - r["received"]) / r["sent"]:.3%}); '
           f'recorder wrote {recorded} joint_states (lost {r["sent"] - recorded}) and '
           f'{counts.get("/phase", ("", 0))[1]} phase')
+    d = r['diag']
+    if d['last']:
+        steps, missed = int(d['last'].get('steps', 0)), int(d['last'].get('missed_steps', 0))
+        lost_in = r['sent'] - steps
+        print(f'  estimator diagnostics: {steps} steps (inputs lost before the node: '
+              f'{lost_in}, plus {r["omitted"]} left out by the driver); missed_steps {missed} '
+              f'(expected {lost_in + r["omitted"]}); skipped_total '
+              f'{d["last"].get("skipped_total", "?")}; statuses OK/WARN/ERROR '
+              f'{d["levels"].get(0, 0)}/{d["levels"].get(1, 0)}/{d["levels"].get(2, 0)}, '
+              f'{d["missed_warns"]} WARN for missed steps'
+              + (f' (first: "{d["first_warn"]}")' if d['first_warn'] else ''))
+    else:
+        print('  estimator diagnostics: no status received')
     if lat.size:
         pct = np.percentile(lat, [50, 90, 99, 99.9])
         print(f'  input -> {r["topic"]} latency: p50 {pct[0]:.0f} us, p90 {pct[1]:.0f} us, '
