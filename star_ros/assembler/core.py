@@ -25,7 +25,7 @@ MEDIAN_EVERY = 8          # the median is recomputed every this many intervals
 MIN_INTERVALS = 4         # intervals needed before missed steps are detected
 
 
-@dataclass
+@dataclass(slots=True)
 class Step:
     """One model step: state ``s_k`` and action ``a_k`` at stamp ``t_k``."""
 
@@ -269,6 +269,12 @@ class Assembler:
 
     def _new_trigger(self, t: int, values, valid: bool, out: list) -> None:
         ep, idx, brk = self._start_slot(t, out)
+        if not self._buffered and not self._pending:
+            # the trigger is the only topic: its step is complete now (what `_resolve`
+            # would do with it at once, without the queue; the 1 kHz path)
+            self._complete(t, values if valid else None, ep, idx, brk,
+                           None if valid else f'bad_trigger:{self.trigger}', out)
+            return
         self._pending.append([t, values, ep, idx, valid, brk])
         while len(self._pending) > self.max_pending:
             self._resolve(out, force=True, one=True)
@@ -335,15 +341,19 @@ class Assembler:
                     values += v
             self._pending.popleft()
             self._prune(t)
-            if brk:                          # missed steps before this one
-                self._segment_end(out)
-            if reason is not None:
-                self.dropped_steps[reason] += 1
-                self._segment_end(out)
-            else:
-                self._deliver(self._emit(t, values, ep, idx), out)
+            self._complete(t, values, ep, idx, brk, reason, out)
             if one:
                 return
+
+    def _complete(self, t, values, ep, idx, brk, reason, out: list) -> None:
+        """A resolved step: delivered, or counted in ``dropped_steps`` under ``reason``."""
+        if brk:                          # missed steps before this one
+            self._segment_end(out)
+        if reason is not None:
+            self.dropped_steps[reason] += 1
+            self._segment_end(out)
+        else:
+            self._deliver(self._emit(t, values, ep, idx), out)
 
     def _prune(self, t: int) -> None:
         lim = t - self.tol_ns

@@ -93,6 +93,8 @@ class TopicReader:
         self.fields = sorted({c.field for c in channels})
         self.projections = projections
         self._plans: dict[tuple, Any] = {}
+        self._last_names: list | None = None    # the names of the last good plan, and it:
+        self._last_plan = None                  # a live topic sends the same names each time
         self.missing_joints: set[str] = set()
         if msgtype != JOINT_STATE:
             self._getters = [_getter(msgtype, c) for c in channels]
@@ -157,8 +159,13 @@ class TopicReader:
             if len(col) != len(names):
                 raise Skip('wrong_size', f'{f}: {len(col)} values for {len(names)} names')
             columns[f] = col
+        if type(names) is list and names == self._last_names:   # no tuple to build, hash
+            plan = self._last_plan
+        else:
+            plan = self._plan(tuple(names))
+            self._last_names, self._last_plan = list(names), plan
         out = []
-        for f, i, w in self._plan(tuple(names)):
+        for f, i, w in plan:
             col = columns[f]
             if w is None:
                 out.append(col[i])

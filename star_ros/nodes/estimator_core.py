@@ -146,10 +146,14 @@ class EstimatorCore:
             self.fs = None
             return
         post = res.phase_posterior
+        # lists, not numpy calls, from here on: between 1 kHz steps the caches go cold and
+        # each numpy call then costs several microseconds
+        prior = res.phase_prior.tolist()
+        posterior = None if post is None else post.tolist()
         # probabilities lie in [0, 1]: a sum is finite unless one of its terms is not
-        check = sum(res.phase_prior.tolist()) + res.switch_probability + res.log_likelihood
-        if post is not None:
-            check += sum(post.tolist())
+        check = sum(prior) + res.switch_probability + res.log_likelihood
+        if posterior is not None:
+            check += sum(posterior)
         if not math.isfinite(check):
             self.counters['non_finite_outputs'] += 1
             self.fs = None          # restart the filter rather than carry NaN along
@@ -160,13 +164,13 @@ class EstimatorCore:
         self.steps += 1
         self.last_stamp = stamp
         out = self.out
-        if post is None:
-            out.publish_estimate(stamp, res, -1, ep, k)
+        if posterior is None:
+            out.publish_estimate(stamp, res, -1, ep, k, prior)
         else:
-            ml = int(post.argmax())
-            out.publish_estimate(stamp, res, ml, ep, k)
+            ml = posterior.index(max(posterior))     # the first maximum, as argmax gives
+            out.publish_estimate(stamp, res, ml, ep, k, prior, posterior)
             if ml != self.last_ml:
-                out.publish_change(stamp, self.last_ml, ml, post[ml], ep, k)
+                out.publish_change(stamp, self.last_ml, ml, posterior[ml], ep, k)
                 self.last_ml = ml
             self.lls.append(res.log_likelihood)
         if self.want_pred and step.action_known:

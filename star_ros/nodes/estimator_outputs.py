@@ -36,12 +36,13 @@ class CdrTemplate:
         self.buf = bytearray(raw) if offsets is not None else None
         if self.buf is not None:
             self._stamp_at = offsets[0]
-            self.views, self._scalars = {}, {}
+            self.views, self._scalars, self._arrays = {}, {}, {}
             fmt, pos, first = '<', None, None
             for (name, kind, *size), off in zip(self.slots, offsets[1:]):
                 if kind == 'f64s':
                     self.views[name] = np.frombuffer(self.buf, dtype='<f8', count=size[0],
                                                      offset=off)
+                    self._arrays[name] = (struct.Struct(f'<{size[0]}d').pack_into, off)
                     continue
                 self._scalars[name] = (_SCALAR[kind].pack_into, off)
                 # all scalars in one pack_into when they follow each other (padding between)
@@ -96,6 +97,12 @@ class CdrTemplate:
 
     def stamp(self, ns: int) -> None:
         _STAMP.pack_into(self.buf, self._stamp_at, *divmod(ns, _NS))
+
+    def floats(self, name: str, values: list) -> None:
+        """An 'f64s' slot from a list of floats (one struct call: cheaper than a numpy
+        assignment when the caches are cold, as they are between 1 kHz steps)."""
+        pack_into, off = self._arrays[name]
+        pack_into(self.buf, off, *values)
 
     def scalar(self, name: str, value) -> None:
         pack_into, off = self._scalars[name]
@@ -182,18 +189,20 @@ class EstimateOutputs:
     def packed(self) -> bool:
         return self.first.packed and self.estimate.packed and self.prediction.packed
 
-    def publish_estimate(self, stamp_ns, res, most_likely, episode, step) -> None:
+    def publish_estimate(self, stamp_ns, res, most_likely, episode, step, prior=None,
+                         posterior=None) -> None:
         """``res``: the FilterResult (checked finite by the caller); ``most_likely``: the
-        argmax of its posterior (-1 without one)."""
+        argmax of its posterior (-1 without one); ``prior``, ``posterior``: its arrays as
+        lists when the caller has them already."""
         post = res.phase_posterior
         t = self.first if post is None else self.estimate
         if t.buf is None:
             self._publish_object(t, stamp_ns, res, episode, step)
             return
         t.stamp(stamp_ns)
-        t.views['prior'][:] = res.phase_prior
+        t.floats('prior', res.phase_prior.tolist() if prior is None else prior)
         if post is not None:
-            t.views['posterior'][:] = post
+            t.floats('posterior', post.tolist() if posterior is None else posterior)
             t.scalars(most_likely, res.switch_probability, res.log_likelihood, episode, step)
         else:
             t.scalars(res.switch_probability, res.log_likelihood, episode, step)
