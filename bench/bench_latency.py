@@ -11,6 +11,7 @@ For the estimator the driver also reads ``latency_us_p50`` of its last ``diagnos
 (callback entry to last publish inside the node), which the machine's load moves less.
 
     .venv/bin/python bench/bench_latency.py [--rate 1000] [--seconds 5] [--executor events]
+    .venv/bin/python bench/bench_latency.py --rounds 0 --repeat 3    # in-process breakdown only
 
 Prints figures; asserts nothing.
 """
@@ -227,6 +228,8 @@ def main() -> int:
     ap.add_argument('--echo', action='store_true', help=argparse.SUPPRESS)
     ap.add_argument('--breakdown', action='store_true',
                     help='also time the parts of one step in this process')
+    ap.add_argument('--repeat', type=int, default=1,
+                    help='with --rounds 0: the breakdown alone, this many times')
     args = ap.parse_args()
     if args.echo:
         return echo_main(args.executor)
@@ -243,6 +246,11 @@ def main() -> int:
     make_model(model)
     import rclpy
     rclpy.init()
+    if args.rounds == 0:            # the in-process breakdown only (A/B runs of the step's code)
+        for _ in range(max(1, args.repeat)):
+            breakdown(model, args.rate)
+        rclpy.try_shutdown()
+        return 0
     results = []
     nodes = {
         'echo': [sys.executable, str(Path(__file__).resolve()), '--echo', '--executor', args.executor],

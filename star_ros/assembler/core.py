@@ -148,7 +148,8 @@ class Assembler:
             self._hold_back(topic, st, msg, out)
         else:
             self._accept(topic, st, msg, out)
-            self._resolve(out, force=False)
+            if self._pending:
+                self._resolve(out, force=False)
         return out
 
     def _hold_back(self, topic: str, st: int, msg, out: list) -> None:

@@ -221,10 +221,15 @@ class EstimatorCore:
 
     # -- diagnostics ---------------------------------------------------------------------
     def tick(self, now):
-        """Called by the spin loop (run_node); publishes diagnostics when due."""
-        if self.running:
+        """Called by the spin loop (run_node) after every event; publishes diagnostics when
+        due.  Cheap when nothing is due: at 1 kHz it runs once per input message."""
+        if self.out is None:        # not running
+            return
+        if self.activity != self._idle[0]:      # inputs flow: _flush_idle has nothing to do
+            self._idle = (self.activity, now)
+        else:
             self._flush_idle(now)
-        if self.running and now >= self._next_diag:
+        if self.out is not None and now >= self._next_diag:
             period = float(self.p['diagnostics_period'])
             self._next_diag = max(self._next_diag + period, now + 0.5 * period)
             self.pubs['diagnostics'].publish(self.diagnostics(now, period))
