@@ -364,11 +364,13 @@ class Assembler:
                 buf.popleft()
 
     def _emit(self, t, values, ep, idx) -> Step:
-        vec = np.array(values, dtype=float)
-        if self._order is not None:
-            vec = vec[self._order]
-        state = vec[:self.n_state]                # views of a fresh array: not shared
-        action = vec[self.n_state:]
+        n = self.n_state
+        if self._order is None:     # two fresh arrays: two numpy calls rather than three
+            state = np.array(values[:n], dtype=float)
+            action = np.array(values[n:], dtype=float)
+        else:
+            vec = np.array(values, dtype=float)[self._order]
+            state, action = vec[:n], vec[n:]      # views of a fresh array: not shared
         new = self._break or self._last_emitted_episode != ep
         if self._unwrap.size:
             if not new and self._prev_state is not None:
