@@ -11,6 +11,7 @@ For the estimator the driver also reads ``latency_us_p50`` of its last ``diagnos
 (callback entry to last publish inside the node), which the machine's load moves less.
 
     .venv/bin/python bench/bench_latency.py [--rate 1000] [--seconds 5] [--executor events]
+    .venv/bin/python bench/bench_latency.py --rounds 0 --repeat 3    # in-process breakdown only
 
 Prints figures; asserts nothing.
 """
@@ -178,10 +179,9 @@ def breakdown(model: Path, rate: float, n: int = 2000) -> None:
     from rclpy.qos import QoSProfile
     from sensor_msgs.msg import JointState
     from star_ros_interfaces.msg import PhaseEstimate
-    import star_ros.nodes.estimator_core as core
     from star_ros.nodes.estimator import EstimatorNode
     node = EstimatorNode(parameter_overrides=[Parameter('model_file', value=str(model))])
-    spent = {'assembler': [], 'filter_step': [], 'publish phase': []}
+    spent = {'assembler': [], 'filter update': [], 'publish phase': []}
 
     def timed(key, fn):
         def wrapper(*a):
@@ -190,7 +190,8 @@ def breakdown(model: Path, rate: float, n: int = 2000) -> None:
             spent[key].append(time.perf_counter_ns() - t)
             return r
         return wrapper
-    core.filter_step = timed('filter_step', core.filter_step)
+    online = node.lm.filter         # the OnlineFilter the node steps (instance attribute wins)
+    online.update = timed('filter update', online.update)
     node.out.publish_estimate = timed('publish phase', node.out.publish_estimate)
     node.asm.push = timed('assembler', node.asm.push)
     cb = node._callback('joint_states')
@@ -208,9 +209,12 @@ def breakdown(model: Path, rate: float, n: int = 2000) -> None:
         msg.header.stamp.sec, msg.header.stamp.nanosec = 100 + i // 1000, (i % 1000) * 1_000_000
         cb(msg)
         time.sleep(1.0 / rate)
-    parts = ', '.join(f'{k} {np.percentile(v, 50) / 1e3:.0f}' for k, v in spent.items())
+    whole = np.percentile(list(node.lat_us), 50)
+    p50 = {k: np.percentile(v, 50) / 1e3 for k, v in spent.items()}
+    parts = ', '.join(f'{k} {v:.0f}' for k, v in p50.items())
     print(f'in-process step at {rate:.0f} Hz (p50 us, load average {os.getloadavg()[0]:.2f}): '
-          f'whole callback {np.percentile(list(node.lat_us), 50):.0f}; {parts}')
+          f'whole callback {whole:.0f}; {parts}; the rest (the node\'s own) '
+          f'~{whole - sum(p50.values()):.0f}')
     listener.destroy_node()
     node.destroy_node()
 
@@ -224,6 +228,8 @@ def main() -> int:
     ap.add_argument('--echo', action='store_true', help=argparse.SUPPRESS)
     ap.add_argument('--breakdown', action='store_true',
                     help='also time the parts of one step in this process')
+    ap.add_argument('--repeat', type=int, default=1,
+                    help='with --rounds 0: the breakdown alone, this many times')
     args = ap.parse_args()
     if args.echo:
         return echo_main(args.executor)
@@ -240,6 +246,11 @@ def main() -> int:
     make_model(model)
     import rclpy
     rclpy.init()
+    if args.rounds == 0:            # the in-process breakdown only (A/B runs of the step's code)
+        for _ in range(max(1, args.repeat)):
+            breakdown(model, args.rate)
+        rclpy.try_shutdown()
+        return 0
     results = []
     nodes = {
         'echo': [sys.executable, str(Path(__file__).resolve()), '--echo', '--executor', args.executor],

@@ -25,7 +25,7 @@ MEDIAN_EVERY = 8          # the median is recomputed every this many intervals
 MIN_INTERVALS = 4         # intervals needed before missed steps are detected
 
 
-@dataclass
+@dataclass(slots=True)
 class Step:
     """One model step: state ``s_k`` and action ``a_k`` at stamp ``t_k``."""
 
@@ -148,7 +148,8 @@ class Assembler:
             self._hold_back(topic, st, msg, out)
         else:
             self._accept(topic, st, msg, out)
-            self._resolve(out, force=False)
+            if self._pending:
+                self._resolve(out, force=False)
         return out
 
     def _hold_back(self, topic: str, st: int, msg, out: list) -> None:
@@ -269,6 +270,12 @@ class Assembler:
 
     def _new_trigger(self, t: int, values, valid: bool, out: list) -> None:
         ep, idx, brk = self._start_slot(t, out)
+        if not self._buffered and not self._pending:
+            # the trigger is the only topic: its step is complete now (what `_resolve`
+            # would do with it at once, without the queue; the 1 kHz path)
+            self._complete(t, values if valid else None, ep, idx, brk,
+                           None if valid else f'bad_trigger:{self.trigger}', out)
+            return
         self._pending.append([t, values, ep, idx, valid, brk])
         while len(self._pending) > self.max_pending:
             self._resolve(out, force=True, one=True)
@@ -335,15 +342,19 @@ class Assembler:
                     values += v
             self._pending.popleft()
             self._prune(t)
-            if brk:                          # missed steps before this one
-                self._segment_end(out)
-            if reason is not None:
-                self.dropped_steps[reason] += 1
-                self._segment_end(out)
-            else:
-                self._deliver(self._emit(t, values, ep, idx), out)
+            self._complete(t, values, ep, idx, brk, reason, out)
             if one:
                 return
+
+    def _complete(self, t, values, ep, idx, brk, reason, out: list) -> None:
+        """A resolved step: delivered, or counted in ``dropped_steps`` under ``reason``."""
+        if brk:                          # missed steps before this one
+            self._segment_end(out)
+        if reason is not None:
+            self.dropped_steps[reason] += 1
+            self._segment_end(out)
+        else:
+            self._deliver(self._emit(t, values, ep, idx), out)
 
     def _prune(self, t: int) -> None:
         lim = t - self.tol_ns
@@ -353,11 +364,13 @@ class Assembler:
                 buf.popleft()
 
     def _emit(self, t, values, ep, idx) -> Step:
-        vec = np.array(values, dtype=float)
-        if self._order is not None:
-            vec = vec[self._order]
-        state = vec[:self.n_state]                # views of a fresh array: not shared
-        action = vec[self.n_state:]
+        n = self.n_state
+        if self._order is None:     # two fresh arrays: two numpy calls rather than three
+            state = np.array(values[:n], dtype=float)
+            action = np.array(values[n:], dtype=float)
+        else:
+            vec = np.array(values, dtype=float)[self._order]
+            state, action = vec[:n], vec[n:]      # views of a fresh array: not shared
         new = self._break or self._last_emitted_episode != ep
         if self._unwrap.size:
             if not new and self._prev_state is not None:
