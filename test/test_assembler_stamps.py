@@ -149,6 +149,27 @@ def test_missed_steps_from_trigger_gaps(eps):
     assert any('3 steps missed' in h and '0.1 s step' in h for h in asm.hints())
 
 
+def test_missed_steps_in_bursts_of_every_other_message():
+    """What a loaded 1 kHz soak shows: for a while every other message is lost.  The running
+    median must not learn the lossy rate (it did, and then counted 81 % of the losses)."""
+    f = Factory('ns')
+    ms, msgs, lost = S // 1000, [], 0
+    for k in range(3000):
+        if (1000 <= k < 1500 or 2000 <= k < 2600) and k % 2:
+            lost += 1                        # lost before the node
+            continue
+        t = S + k * ms
+        msgs.append(('command', t, f.joints(t, ['u'], [0.1])))
+    spec = copy.deepcopy(TINY_SPEC)
+    spec['topics'] = {'command': spec['topics']['command']}
+    spec['state'] = [{'name': 'u_state', 'topic': 'command', 'field': 'position', 'joint': 'u'}]
+    spec['features'] = ['bias']
+    spec['step']['episode_gap'] = 0.5
+    steps, asm = run(msgs, spec)
+    assert lost == 550 and len(steps) == 3000 - lost
+    assert asm.missed_steps == lost
+
+
 def test_no_missed_steps_on_jitter():
     f = Factory('ns')
     rng = np.random.default_rng(2)

@@ -253,19 +253,24 @@ class Assembler:
 
     def _missed_between(self, last: int, t: int) -> int:
         """Trigger steps missing between two consecutive triggers, against the running median
-        trigger interval (counted in ``missed_steps``; the step after them starts a segment)."""
+        trigger interval (counted in ``missed_steps``; the step after them starts a segment).
+
+        A gap enters the median as the intervals it stands for (dt / (missed + 1)): in a burst
+        of losses (every other message for half a second) the median must not learn the
+        lossy rate and stop counting.  The price: a publisher that really slows down to half
+        its rate keeps being reported as missing every other step (WARN), which is what
+        someone watching a 1 kHz estimator wants to know anyway."""
         dt = t - last
-        self._intervals.append(dt)
-        self._n_intervals += 1
-        n = self._n_intervals
+        n = self._n_intervals + 1
+        missed = 0
+        if n > MIN_INTERVALS and 2 * dt >= 3 * self.step_ns:
+            missed = int(round(dt / self.step_ns)) - 1
+            self.missed_steps += missed
+        self._intervals.append(dt // (missed + 1))
+        self._n_intervals = n
         if n == MIN_INTERVALS or (n > MIN_INTERVALS and n % MEDIAN_EVERY == 0):
             ordered = sorted(self._intervals)     # ~1 us for 31 ints (np.median: ~10 us)
             self.step_ns = ordered[len(ordered) // 2]
-        ref = self.step_ns
-        if n <= MIN_INTERVALS or 2 * dt < 3 * ref:
-            return 0
-        missed = int(round(dt / ref)) - 1
-        self.missed_steps += missed
         return missed
 
     def _new_trigger(self, t: int, values, valid: bool, out: list) -> None:
