@@ -9,11 +9,11 @@ from typing import Callable, List, Optional
 
 import numpy as np
 
-from .components import DynamicsData, GaussianDynamics, emission_log_likelihoods
+from .components import (DynamicsData, GaussianDynamics, emission_log_likelihoods,
+                         emission_regressors)
 from .components.softmax_regression import feature_products
 from .data import PackedBatch
 from .hmm import Posterior, posterior, viterbi
-from .numerics import design
 from .params import StarParams
 
 __all__ = ['ConvergenceMonitor', 'EMProblem', 'kmeans', 'feature_scaling',
@@ -108,7 +108,9 @@ class EMProblem:
         self.phi_raw = batch.states @ self.feature_matrix + self.feature_offset
         self.bias_mask = np.asarray(bias_mask, bool)
         self.min_phase_weight = float(min_phase_weight)
-        self.Xfull = design(batch.states, batch.actions)
+        # [s' - s, s, a, 1]: the emissions of every iteration are one product with it
+        self.emission_regressors = emission_regressors(batch.states, batch.actions,
+                                                       batch.next_states)
         self._phi_key = None
         self._work = None
 
@@ -135,11 +137,9 @@ class EMProblem:
     def log_emissions(self, params: StarParams) -> np.ndarray:
         b = self.batch
         if self._work is None:
-            Kn = self.K * b.states.shape[1]
-            self._work = (np.empty((b.n_samples, Kn)), np.empty((b.n_samples, Kn)))
-            self._delta = b.next_states - b.states
-        return emission_log_likelihoods(params, b.states, b.actions, b.next_states, self.Xfull,
-                                        self._delta, self._work)
+            self._work = np.empty((b.n_samples, self.K * b.states.shape[1]))
+        return emission_log_likelihoods(params, b.states, b.actions, b.next_states,
+                                        self.emission_regressors, self._work)
 
     def initial_log(self, params: StarParams) -> np.ndarray:
         return self.initial.log_probs(params.component_arrays,

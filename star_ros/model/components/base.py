@@ -46,7 +46,15 @@ class Transitions:
     initial = ''                 # name of the InitialModel this transition model pairs with
     state_dependent = True
 
-    def __init__(self, l2: float = 0.1, pseudocount: float = 1e-2, maxiter: int = 50):
+    #: Newton steps of a softmax M-step per EM iteration.  One guarded step (never worse,
+    #: see softmax_regression.newton_minimize) is a generalized EM step: EM stays monotone
+    #: and reaches the same fixed point.  On bench_model.py's data it needs 13 EM iterations
+    #: instead of 10 with the regressions solved to convergence, but ~40 % fewer passes over
+    #: the rows in all, so whole fits are no slower and each iteration is much cheaper.
+    NEWTON_STEPS = 1
+
+    def __init__(self, l2: float = 0.1, pseudocount: float = 1e-2,
+                 maxiter: int = NEWTON_STEPS):
         self.l2 = float(l2)
         self.pseudocount = float(pseudocount)
         self.maxiter = int(maxiter)

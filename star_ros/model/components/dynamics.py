@@ -12,10 +12,10 @@ from typing import NamedTuple, Optional
 import numpy as np
 
 from ..data import PackedBatch
-from ..numerics import cholesky_whitening, design, group_sum_matrix
+from ..numerics import cholesky_whitening, design
 
 __all__ = ['GaussianDynamics', 'DynamicsData', 'DYNAMICS_ARRAYS', 'emission_log_likelihoods',
-           'whitening', 'dynamics_matrix']
+           'emission_regressors', 'whitening', 'dynamics_matrix']
 
 DYNAMICS_ARRAYS = ('A', 'B', 'c', 'Sigma')
 
@@ -37,31 +37,32 @@ def whitening(A, B, c, Sigma):
 
 
 def emission_log_likelihoods(params, states: np.ndarray, actions: np.ndarray,
-                             next_states: np.ndarray, X: Optional[np.ndarray] = None,
-                             delta: Optional[np.ndarray] = None, work=None) -> np.ndarray:
+                             next_states: np.ndarray, joint: Optional[np.ndarray] = None,
+                             work: Optional[np.ndarray] = None) -> np.ndarray:
     """(N, K) log N(s_{t+1}; A_k s_t + B_k a_t + c_k, Sigma_k) for all samples and phases.
 
-    ``params``: anything with ``A, B, c, Sigma``.  Optional precomputed inputs: ``X`` the
-    design [s, a, 1] (N, n+m+1), ``delta`` = s' - s, ``work`` two (N, K*n) scratch arrays.
+    ``params``: anything with ``A, B, c, Sigma``.  Optional precomputed inputs (EM reuses
+    them every iteration): ``joint`` = :func:`emission_regressors` of the samples, ``work``
+    an (N, K*n) scratch array.  One product gives every phase's whitened residuals, one
+    compiled pass their squared norms.
     """
+    from .. import kernels            # numba: imported (and compiled) on first use
     K, n = params.A.shape[0], params.A.shape[1]
     H, Q, logc = whitening(params.A, params.B, params.c, params.Sigma)
-    if X is None:
-        X = design(states, actions)
-    if delta is None:
-        delta = next_states - states
+    if joint is None:
+        joint = emission_regressors(states, actions, next_states)
+    G = np.concatenate([H, -Q], axis=1)                 # Z = H (s' - s) - Q [s, a, 1]
     if work is None:
-        Z = delta @ H.T
-        Z -= X @ Q.T                                               # (N, K*n) whitened residuals
+        Z = joint @ G.T
     else:
-        Z, Z2 = work
-        np.matmul(delta, H.T, out=Z)
-        np.matmul(X, Q.T, out=Z2)
-        Z -= Z2
-    Z *= Z
-    out = Z @ group_sum_matrix(K, n)                              # (N, K)
-    out += logc
-    return out
+        Z = np.matmul(joint, G.T, out=work)
+    return kernels.whitened_log_density(Z, K, n, logc)
+
+
+def emission_regressors(states: np.ndarray, actions: np.ndarray,
+                        next_states: np.ndarray) -> np.ndarray:
+    """(N, 2n+m+1) [s' - s, s, a, 1]: what :func:`emission_log_likelihoods` multiplies."""
+    return np.concatenate([next_states - states, design(states, actions)], axis=1)
 
 
 # ============================================================================ dynamics

@@ -7,8 +7,6 @@ import numpy as np
 
 from scipy.linalg import cho_factor, cho_solve
 
-from ..numerics import row_max
-
 __all__ = ['softmax_regression_objective', 'softmax_regression_hessian',
            'fit_softmax_regression', 'feature_products', 'newton_minimize',
            'SoftmaxRegressionTerms']
@@ -24,22 +22,10 @@ def softmax_regression_objective(w: np.ndarray, Phi: np.ndarray, L: np.ndarray, 
     ``f = -sum_tj L_tj log softmax(W phi_t)_j + l2/2 |W|^2`` and the analytic gradient
     ``(P * r - L)^T Phi + l2 W`` (the paper's S(P - L), rows weighted by r_t = sum_j L_tj).
     """
-    d = Phi.shape[1]
-    K = L.shape[1]
-    W = w.reshape(K, d)
-    Z = Phi @ W.T
-    Z -= row_max(Z)[:, None]
-    E = np.exp(Z)
-    se = E @ np.ones(K)
-    Z -= np.log(se)[:, None]                       # log p
-    f = -float(np.vdot(L, Z)) + 0.5 * l2 * float(np.dot(w, w))
     if r is None:
-        r = L @ np.ones(K)
-    E *= (r / se)[:, None]
-    E -= L
-    g = E.T @ Phi
-    g += l2 * W
-    return f, g.ravel()
+        r = L @ np.ones(L.shape[1])
+    f, g, _ = _objective_and_probs(w, Phi, L, l2, r)
+    return f, g
 
 
 def feature_products(Phi: np.ndarray) -> np.ndarray:
@@ -57,30 +43,30 @@ def softmax_regression_hessian(w: np.ndarray, Phi: np.ndarray, L: np.ndarray, l2
     """(K*d, K*d) exact Hessian of :func:`softmax_regression_objective`:
     block (j, l) = Phi^T diag(r (p_j delta_jl - p_j p_l)) Phi, plus l2 I.
 
-    All K^2 blocks come from one product ``Phi2^T C`` with ``Phi2`` the pairwise feature
-    products (:func:`feature_products`) and ``C`` (N, K^2) the row weights; ``P`` (the
-    softmax at ``w``) and ``Phi2`` may be given when already computed.
+    The K(K+1)/2 distinct blocks come from one product ``Phi2^T C`` with ``Phi2`` the
+    pairwise feature products (:func:`feature_products`) and ``C`` (N, K(K+1)/2) the row
+    weights (one compiled pass); ``P`` (the softmax at ``w``) and ``Phi2`` may be given when
+    already computed.
     """
     d = Phi.shape[1]
     K = L.shape[1]
-    if P is None:
-        Z = Phi @ w.reshape(K, d).T
-        Z -= row_max(Z)[:, None]
-        P = np.exp(Z)
-        P /= (P @ np.ones(K))[:, None]
     if r is None:
         r = L @ np.ones(K)
+    if P is None:
+        P = _objective_and_probs(w, Phi, L, 0.0, r)[2]
     if Phi2 is None:
         Phi2 = feature_products(Phi)
-    rP = P * r[:, None]
-    C = -(rP[:, :, None] * P[:, None, :]).reshape(-1, K * K)
-    C[:, ::K + 1] += rP
-    T = Phi2.T @ C                                            # (d(d+1)/2, K*K)
+    # the K(K+1)/2 distinct blocks (j <= l) in one product; block (l, j) = block (j, l)
+    T = Phi2.T @ _kernels().softmax_hessian_weights(P, r)      # (d(d+1)/2, K(K+1)/2)
+    pj, pl = np.triu_indices(K)
+    TK = np.empty((T.shape[0], K, K))
+    TK[:, pj, pl] = T
+    TK[:, pl, pj] = T
     iu = np.triu_indices(d)
-    blocks = np.empty((d, d, K * K))
-    blocks[iu] = T
-    blocks[iu[1], iu[0]] = T
-    H = blocks.reshape(d, d, K, K).transpose(2, 0, 3, 1).reshape(K * d, K * d)
+    blocks = np.empty((d, d, K, K))
+    blocks[iu] = TK
+    blocks[iu[1], iu[0]] = TK
+    H = blocks.transpose(2, 0, 3, 1).reshape(K * d, K * d)
     H[np.diag_indices_from(H)] += l2
     return H
 
@@ -91,14 +77,19 @@ class SoftmaxRegressionTerms:
 
     ``value(w)`` -> (f, g) of -sum_tj L_tj log softmax(W phi_t)_j, ``hessian(w)`` its exact
     Hessian at the ``w`` of the last ``value`` call (reuses that call's probabilities).
-    Rows whose total weight is below ``prune`` are dropped (their contribution is below
-    round-off)."""
+    Rows whose total weight is at most ``prune`` (their contribution is below round-off)
+    are dropped when they are at least ``PRUNE_SHARE`` of the rows: copying the kept rows
+    costs more than it saves otherwise (the posteriors of the benchmark's data leave 2-5 %
+    of the rows below 1e-12, 10-14 % below 1e-8), and the rows kept then include them."""
+
+    #: drop the negligible rows only when they are at least this share of all rows
+    PRUNE_SHARE = 0.3
 
     def __init__(self, Phi, L, prune: float = 1e-12, Phi2=None):
         L = np.ascontiguousarray(L)
         r = L @ np.ones(L.shape[1])
         keep = r > prune
-        if not keep.all():
+        if np.count_nonzero(keep) <= (1.0 - self.PRUNE_SHARE) * keep.shape[0]:
             Phi, L, r = Phi[keep], L[keep], r[keep]
             if Phi2 is not None:
                 Phi2 = Phi2[keep]
@@ -191,19 +182,23 @@ def fit_softmax_regression(Phi: np.ndarray, L: np.ndarray, W_init: np.ndarray, l
     return w.reshape(np.shape(W_init))
 
 
+def _kernels():
+    from .. import kernels           # numba: imported (and compiled) on first use
+    return kernels
+
+
 def _objective_and_probs(w, Phi, L, l2, r):
-    """(f, grad, softmax probabilities) of :func:`softmax_regression_objective`."""
+    """(f, grad, softmax probabilities) of :func:`softmax_regression_objective` (the one
+    implementation): the products with the features in BLAS, the exponentials in numpy, the
+    per-row terms in one compiled pass."""
     d = Phi.shape[1]
     K = L.shape[1]
+    k = _kernels()
     Z = Phi @ w.reshape(K, d).T
-    Z -= row_max(Z)[:, None]
+    k.shift_rows(Z)
     E = np.exp(Z)
-    se = E @ np.ones(K)
-    E /= se[:, None]                                # P
-    Z -= np.log(se)[:, None]                        # log P
-    f = -float(np.vdot(L, Z)) + 0.5 * l2 * float(np.dot(w, w))
-    G = E * r[:, None]
-    G -= L
-    g = G.T @ Phi
+    s = E @ np.ones(K)
+    f, C = k.softmax_weighted_terms(Z, E, s, np.log(s), L, r)   # E becomes P
+    g = C.T @ Phi
     g += l2 * w.reshape(K, d)
-    return f, g.ravel(), E
+    return f + 0.5 * l2 * float(np.dot(w, w)), g.ravel(), E
