@@ -186,37 +186,49 @@ def bench_single_sequence(p, traj, repeat):
         return out
     frame = np.exp(log_E - log_E.max(1, keepdims=True))
 
-    def hl_smoother():
+    def hl_smoother(frame):
         ll, fwd, sc = _hmmc.forward_scaling(pi, P, frame)
         bwd = _hmmc.backward_scaling(pi, P, frame, sc)
         _hmmc.compute_scaling_xi_sum(fwd, P, bwd, frame)
         g = fwd * bwd
         return g / g.sum(1, keepdims=True)
-    out['hmmlearn_smoother'] = timeit(hl_smoother, repeat) * 1e3
+    # given the likelihoods exp(log_E) precomputed (the recursions alone) ...
+    out['hmmlearn_smoother'] = timeit(lambda: hl_smoother(frame), repeat) * 1e3
     out['hmmlearn_filter'] = timeit(lambda: _hmmc.forward_scaling(pi, P, frame), repeat) * 1e3
     out['hmmlearn_viterbi'] = timeit(lambda: _hmmc.viterbi(np.log(pi), logP, log_E), repeat) * 1e3
+    # ... and from the same log_E as ours, with the exp(log_E) that hmmlearn's own
+    # _compute_likelihood does before its scaled recursions
+    out['hmmlearn_log_smoother'] = timeit(lambda: hl_smoother(np.exp(log_E)), repeat) * 1e3
+    out['hmmlearn_log_filter'] = timeit(lambda: _hmmc.forward_scaling(pi, P, np.exp(log_E)),
+                                        repeat) * 1e3
     return out
 
 
-def em_floor(prob, params, n_newton):
+def em_floor(prob, params):
     """Seconds of the EM iteration's arithmetic as a few large numpy operations (no per-step
-    or per-phase Python): the emission products, the transition softmax, the E-step's
-    products over (N, K, K), the dynamics moments and the Newton products on the rows each
-    source phase keeps.  A floor for this implementation's operation count on this machine."""
+    or per-phase Python): the emission product, the transition softmax, the E-step's
+    products over (N, K, K), the dynamics moments and, per source phase, the softmax
+    regression's passes of one guarded Newton step (NEWTON_STEPS + 1 value passes and
+    NEWTON_STEPS Hessians) over the rows it keeps (all here: the posteriors leave only 2-5 %
+    of the rows below the pruning threshold).  A floor for this implementation's operation
+    count on this machine."""
     b = prob.batch
     N, K = b.n_samples, prob.K
-    X, delta = prob.Xfull, b.next_states - b.states
-    H, Q, logc = (np.ones((K * b.states.shape[1], d)) for d in (b.states.shape[1], X.shape[1], 1))
+    n = b.states.shape[1]
+    J = prob.emission_regressors
+    G = np.ones((K * n, J.shape[1]))
     phi = prob.std_phi(params)
     W = params.W.reshape(K * K, -1)
     xi = np.full((N, K, K), 1.0 / (K * K))
     XY = prob.dd.XY
     phi2 = prob.std_phi2(params)
-    keep = max(1, N // K)                    # rows per source phase (posteriors are peaked)
-    C = np.ones((keep, K * K))
+    rows = phi2.shape[0]
+    steps = prob.trans.maxiter
+    C = np.ones((rows, K))
+    C6 = np.ones((rows, K * (K + 1) // 2))
 
     def work():
-        Z = delta @ H.T - X @ Q.T
+        Z = J @ G.T                                                    # emissions
         Z *= Z
         Z @ np.ones((Z.shape[1], K))
         E = np.exp(phi @ W.T)                                          # transition softmax
@@ -225,9 +237,12 @@ def em_floor(prob, params, n_newton):
             np.multiply(xi, E.reshape(N, K, K), out=xi)
         for _ in range(K):                                             # dynamics moments
             (XY * xi[:, 0, :1]).T @ XY
-        for _ in range(K * n_newton):                                  # Newton: Hessian + obj
-            phi2[:keep].T @ C
-            np.exp(phi[:keep] @ W[:K].T)
+        for _ in range(K):                                             # softmax regressions
+            for _ in range(steps + 1):                                 # value + gradient
+                np.exp(phi[:rows] @ W[:K].T)
+                C.T @ phi[:rows]
+            for _ in range(steps):                                     # Hessian
+                phi2.T @ C6
     return timeit(work, 5)
 
 
@@ -314,7 +329,7 @@ def bench_em_iteration(trajs, model, repeat):
             ts.append(time.perf_counter() - t0)
             tc.append(time.process_time() - c0)
             te.append(t1 - t0)
-        floor = em_floor(prob, params, n_newton=3)
+        floor = em_floor(prob, params)
     return med(ts), med(te), med(tc), min(ts), floor
 
 
@@ -389,6 +404,12 @@ def main(argv=None):
         print('  ratio recursions / hmmlearn  smoother {:6.1f}  filter {:6.1f}  viterbi {:6.1f}'.format(
             one['rec_smoother'] / one['hmmlearn_smoother'], one['rec_filter'] / one['hmmlearn_filter'],
             one['rec_viterbi'] / one['hmmlearn_viterbi']))
+        print('  hmmlearn from log_E (its exp) smoother {hmmlearn_log_smoother:6.3f}  filter {hmmlearn_log_filter:6.3f}'.format(**one)
+              + '   ratio ours / it: smoother {:4.1f}  filter {:4.1f}'.format(
+                  one['rec_smoother'] / one['hmmlearn_log_smoother'],
+                  one['rec_filter'] / one['hmmlearn_log_filter']))
+        print('  (ours start from log_E: the shift and exp are inside the recursions; hmmlearn '
+              'above is given exp(log_E))')
     else:
         print('  (hmmlearn not installed: no compiled baseline)')
 

@@ -21,7 +21,7 @@ from typing import NamedTuple, Optional
 import numpy as np
 
 from .data import PackedBatch
-from .numerics import logsumexp, row_max
+from .numerics import logsumexp
 
 __all__ = ['ForwardResult', 'Posterior', 'ViterbiResult', 'hmm_filter', 'hmm_smoother',
            'hmm_viterbi', 'forward', 'forward_log', 'posterior', 'viterbi', 'sequence_sums']
@@ -93,20 +93,15 @@ def forward(batch: PackedBatch, log_pi: np.ndarray, trans: np.ndarray,
 
     ``trans`` holds probabilities (not logs): (N-S, K, K) or (K, K).
     """
-    S = batch.n_seq
-    m = row_max(log_E)
-    with np.errstate(under='ignore'):
-        E = np.exp(log_E - m[:, None])
-        a0 = np.exp(log_pi) * E[:S]
     t3, const = _as_trans3(trans)
-    alpha, scale = _kernels().forward_scaled(batch.batch_sizes, batch.offsets, S,
-                                             np.ascontiguousarray(a0), E, t3, const)
-    if not (np.all(scale > 0) and np.all(np.isfinite(scale))):
+    alpha, scale, E, lnorm, ll, ok = _kernels().forward_scaled(
+        batch.batch_sizes, batch.offsets, batch.n_seq, np.asarray(log_pi, dtype=float),
+        np.asarray(log_E, dtype=float), t3, const)
+    if not ok:
         with np.errstate(divide='ignore'):
             lt = np.log(trans)
         return forward_log(batch, log_pi, lt, log_E)
-    lnorm = np.log(scale) + m
-    return ForwardResult(alpha, lnorm, sequence_sums(batch, lnorm), E, scale)
+    return ForwardResult(alpha, lnorm, ll, E, scale)
 
 
 def _posterior_log(batch, log_trans, log_E, fwd: ForwardResult) -> Posterior:

@@ -22,39 +22,55 @@ __all__ = ['forward_scaled', 'smoother_scaled', 'viterbi_packed', 'online_update
 
 
 @njit(cache=True, nogil=True)
-def forward_scaled(batch_sizes, offsets, S, a0, E, trans, const):
-    """alpha (N, K) filtered posteriors and scale (N,) normalizers; ``a0`` (S, K) the
-    unnormalized first row pi * E."""
-    N, K = E.shape
+def forward_scaled(batch_sizes, offsets, S, log_pi, log_E, trans, const):
+    """The scaled forward pass from the log terms, in one pass: returns (alpha (N, K)
+    filtered posteriors, scale (N,) normalizers, E (N, K) = exp(log_E - rowmax), log_norm
+    (N,) = log scale + rowmax, per-sequence log-likelihoods (S,) in packed order, ok: every
+    normalizer positive and finite -- else the caller falls back to log space)."""
+    N, K = log_E.shape
     alpha = np.empty((N, K))
     scale = np.empty(N)
-    for r in range(S):
-        c = 0.0
-        for k in range(K):
-            c += a0[r, k]
-        scale[r] = c
-        for k in range(K):
-            alpha[r, k] = a0[r, k] / c if c > 0.0 else 0.0
-    for t in range(1, batch_sizes.shape[0]):
+    E = np.empty((N, K))
+    lnorm = np.empty(N)
+    ll = np.zeros(S)
+    ok = True
+    for t in range(batch_sizes.shape[0]):
         o = offsets[t]
-        op = offsets[t - 1]
+        op = offsets[t - 1] if t > 0 else 0
         for r in range(batch_sizes[t]):
             row = o + r
-            prev = op + r
-            tr = 0 if const else row - S
-            c = 0.0
+            mx = log_E[row, 0]
+            for j in range(1, K):
+                if log_E[row, j] > mx:
+                    mx = log_E[row, j]
             for j in range(K):
-                acc = 0.0
-                for i in range(K):
-                    acc += alpha[prev, i] * trans[tr, i, j]
-                acc *= E[row, j]
-                alpha[row, j] = acc
-                c += acc
+                E[row, j] = np.exp(log_E[row, j] - mx)
+            c = 0.0
+            if t == 0:
+                for j in range(K):
+                    acc = np.exp(log_pi[r, j]) * E[row, j]
+                    alpha[row, j] = acc
+                    c += acc
+            else:
+                prev = op + r
+                tr = 0 if const else row - S
+                for j in range(K):
+                    acc = 0.0
+                    for i in range(K):
+                        acc += alpha[prev, i] * trans[tr, i, j]
+                    acc *= E[row, j]
+                    alpha[row, j] = acc
+                    c += acc
             scale[row] = c
-            if c > 0.0:
+            if c > 0.0 and c < np.inf:
                 for j in range(K):
                     alpha[row, j] /= c
-    return alpha, scale
+                lnorm[row] = np.log(c) + mx
+            else:
+                ok = False
+                lnorm[row] = -np.inf
+            ll[r] += lnorm[row]                # row o + r belongs to sequence r (packed)
+    return alpha, scale, E, lnorm, ll, ok
 
 
 @njit(cache=True, nogil=True)
