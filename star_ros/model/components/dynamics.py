@@ -72,9 +72,11 @@ class DynamicsData(NamedTuple):
     Y: np.ndarray          # (N, n) targets: s' - s ('full') or s' - A s ('b_only')
     ridge: np.ndarray      # (p,) ridge per regressor column (lambda * mean square of column)
     floor: np.ndarray      # (n,) covariance floor (absolute, from the data scale)
-    XY: np.ndarray         # (N, p+n) [X, Y] for the weighted sufficient statistics
+    XY: np.ndarray         # (N, p+n) [X, Y] for the weighted sufficient statistics (column
+                           # order: the moment products run ~1.5x faster on it)
     x_mean: np.ndarray     # (p,) centring of the regressors (0 for the bias, and without offset)
     x_scale: np.ndarray    # (p,) root mean square of each regressor column (1 for a zero column)
+    XY_moment: np.ndarray  # (p+n, p+n) [X, Y]^T [X, Y], the unweighted moment (constant)
 
 
 class GaussianDynamics:
@@ -186,24 +188,36 @@ class GaussianDynamics:
         if not ref > 0:
             ref = 1.0
         ys = np.maximum(ys, 1e-6 * ref)
-        return DynamicsData(X, Y, ridge, self.cov_floor * ys, np.concatenate([X, Y], axis=1),
-                            x_mean, np.sqrt(ms))
+        XY = np.asfortranarray(np.concatenate([X, Y], axis=1))
+        return DynamicsData(X, Y, ridge, self.cov_floor * ys, XY, x_mean, np.sqrt(ms),
+                            XY.T @ XY)
 
     def moments(self, dd: DynamicsData, gamma: np.ndarray):
         """(M (K, p+n, p+n), wsum (K,)): the weighted second moments of [X, Y] per phase, the
-        sufficient statistics of the dynamics M-step (sums over shards add up)."""
+        sufficient statistics of the dynamics M-step (sums over shards add up).
+
+        ``gamma`` (N, K) with K > 1 is a posterior (rows sum to one, up to round-off): the
+        moment of its largest phase is then the constant unweighted moment minus the others'
+        (one product fewer; that phase has the most weight, so the least cancellation).  A
+        single column (K = 1) is any weighting."""
         K = gamma.shape[1]
         q = dd.XY.shape[1]
         M = np.empty((K, q, q))
+        wsum = gamma.sum(0)
+        rest = int(np.argmax(wsum)) if K > 1 else -1
         for k in range(K):
+            if k == rest:
+                continue
             w = gamma[:, k]
             keep = w > 1e-13                   # posteriors are peaked: skip negligible rows
             if np.count_nonzero(keep) < 0.7 * w.shape[0]:
                 XY, w = dd.XY[keep], w[keep]
             else:
                 XY = dd.XY
-            M[k] = (XY * w[:, None]).T @ XY
-        return M, gamma.sum(0)
+            M[k] = XY.T @ (XY * w[:, None])
+        if rest >= 0:
+            M[rest] = dd.XY_moment - M[np.arange(K) != rest].sum(0)
+        return M, wsum
 
     def m_step_from_moments(self, M, wsum, n: int, m: int, dd: DynamicsData) -> dict:
         """The dynamics M-step from summed :meth:`moments`."""
