@@ -39,12 +39,13 @@ def forward_scaled(batch_sizes, offsets, S, log_pi, log_E, trans, const):
         op = offsets[t - 1] if t > 0 else 0
         for r in range(batch_sizes[t]):
             row = o + r
-            mx = log_E[row, 0]
+            jm = 0
             for j in range(1, K):
-                if log_E[row, j] > mx:
-                    mx = log_E[row, j]
-            for j in range(K):
-                E[row, j] = np.exp(log_E[row, j] - mx)
+                if log_E[row, j] > log_E[row, jm]:
+                    jm = j
+            mx = log_E[row, jm]
+            for j in range(K):                 # exp(0) = 1 exactly: one exp fewer per row
+                E[row, j] = 1.0 if j == jm else np.exp(log_E[row, j] - mx)
             c = 0.0
             if t == 0:
                 for j in range(K):
