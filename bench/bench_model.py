@@ -1,7 +1,7 @@
 """Benchmark of the STAR model core (prints figures, asserts nothing).
 
 Synthetic STAR data: n=6 states, m=2 actions, K=3 phases, phi(s) = [s, 1], full dynamics,
-200-step sequences (star_ros.model.synthetic, noise 1e-2: EM needs 8-10 iterations).  Every
+200-step sequences (star_ros.model.synthetic, noise 1e-2: EM needs 10-13 iterations).  Every
 figure comes with a baseline measured in the same process: a naive per-sequence reference
 (scipy logpdf + logsumexp recursions), hmmlearn's compiled recursions when hmmlearn is
 installed (optional, ``pip install hmmlearn``), and for the EM iteration a floor: the same
