@@ -294,14 +294,24 @@ def bench_forward_backward(p, trajs, repeat):
     return out
 
 
-def bench_fit(trajs, repeat_fit, **kw):
+class SolvedMStepModel(StarModel):
+    """Baseline: the softmax regressions solved to convergence in every M-step (Newton up
+    to 50 steps) instead of the default one guarded Newton step (a generalized EM step)."""
+
+    def components(self):
+        dyn, init, trans = super().components()
+        trans.maxiter = 50
+        return dyn, init, trans
+
+
+def bench_fit(trajs, repeat_fit, model_class=StarModel, **kw):
     """In-process fit; per-iteration times from the callback (one E-step + one M-step)."""
     fit_ts, fit_cpu, iter_ts, n_iters = [], [], [], []
     model = None
     for r in range(repeat_fit):
         stamps = []
         t0, c0 = time.perf_counter(), time.process_time()
-        model = StarModel(3, random_state=r, **kw).fit(
+        model = model_class(3, random_state=r, **kw).fit(
             trajs, callback=lambda it, ll: stamps.append(time.perf_counter()))
         fit_ts.append(time.perf_counter() - t0)
         fit_cpu.append(time.process_time() - c0)
@@ -442,6 +452,11 @@ def main(argv=None):
               f'true {true_model.score(test) / n_test:9.4f}  (gap {gap:+.4f} nats)')
         if name == '500':
             print(f'       (target: EM iteration on 500 sequences <= {TARGETS["em_iter_500_s"]} s)')
+            bm, b_fit, b_cpu, b_it, b_n = bench_fit(tr, rep, model_class=SolvedMStepModel)
+            print(f'       baseline, regressions solved to convergence in each M-step: fit {b_fit:7.3f} s '
+                  f'wall, {b_cpu:7.3f} s CPU ({np.median(b_n):.0f} iterations, {b_it * 1e3:6.1f} ms each vs {it_s * 1e3:.1f}; '
+                  f'x{b_fit / fit_s:.2f} the default fit; objective {bm.monitor_.objective_history[-1]:.3f} '
+                  f'vs {model.monitor_.objective_history[-1]:.3f})')
             nv = Naive(p)
             t0 = time.perf_counter()
             for t in tr[:20]:

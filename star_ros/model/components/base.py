@@ -49,8 +49,9 @@ class Transitions:
     #: Newton steps of a softmax M-step per EM iteration.  One guarded step (never worse,
     #: see softmax_regression.newton_minimize) is a generalized EM step: EM stays monotone
     #: and reaches the same fixed point.  On bench_model.py's data it needs 13 EM iterations
-    #: instead of 10 with the regressions solved to convergence, but ~40 % fewer passes over
-    #: the rows in all, so whole fits are no slower and each iteration is much cheaper.
+    #: instead of 10 with the regressions solved to convergence (up to 50 steps), each ~40 %
+    #: cheaper: whole fits take the same time, and in a sharded fit the K = 3 regressions
+    #: make 9 round trips to the shards per M-step instead of 10-30.
     NEWTON_STEPS = 1
 
     def __init__(self, l2: float = 0.1, pseudocount: float = 1e-2,
