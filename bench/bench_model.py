@@ -344,7 +344,9 @@ def bench_em_iteration(trajs, model, repeat):
 
 
 def fit_in_fresh_interpreter(trajs, repeat):
-    """Wall time of `python -c 'import star_ros.model; load data; fit'` (start-up included)."""
+    """Wall time of `python -c 'import star_ros.model; load data; fit'` (start-up included),
+    with numba's on-disk cache warm (medians of ``repeat``) and once cold (an empty
+    NUMBA_CACHE_DIR: every kernel compiled, what the first run on a machine pays)."""
     with tempfile.TemporaryDirectory() as d:
         f = Path(d) / 'data.npz'
         arrays = {}
@@ -362,17 +364,19 @@ def fit_in_fresh_interpreter(trajs, repeat):
             't2 = time.perf_counter()\n'
             'm = StarModel(3, random_state=0).fit(trajs)\n'
             't3 = time.perf_counter()\n'
+            'm.online_filter().step(trajs[0][0][0], trajs[0][1][0])\n'   # the online kernel too
             'print(t1 - t0, t3 - t2, m.monitor_.n_iter)\n')
-        walls, imports, fits = [], [], []
         env = dict(os.environ, PYTHONPATH=str(ROOT))
-        for _ in range(repeat):
+
+        def once(extra_env):
             t0 = time.perf_counter()
             out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
-                                 env=env, check=True).stdout.split()
-            walls.append(time.perf_counter() - t0)
-            imports.append(float(out[0]))
-            fits.append(float(out[1]))
-        return med(walls), med(imports), med(fits)
+                                 env=dict(env, **extra_env), check=True).stdout.split()
+            return time.perf_counter() - t0, float(out[0]), float(out[1])
+        walls, imports, fits = zip(*[once({}) for _ in range(repeat)])
+        with tempfile.TemporaryDirectory() as cache:
+            cold = once({'NUMBA_CACHE_DIR': cache})
+        return med(walls), med(imports), med(fits), cold[0]
 
 
 def peak_memory(trajs):
@@ -469,9 +473,11 @@ def main(argv=None):
     print(f'\n[initialization]  one 20,000-step sequence {lin["long"]:6.2f} s CPU, the same amount '
           f'as 100 x 200 steps {lin["pieces"]:6.2f} s CPU (x{lin["long"] / lin["pieces"]:.2f}; target <= 2)')
 
-    wall, imp, fit = fit_in_fresh_interpreter(train50, R)
+    wall, imp, fit, cold = fit_in_fresh_interpreter(train50, R)
     print(f'\n[start-up]  fresh interpreter, 50 sequences: wall {wall:6.3f} s '
           f'(import {imp:5.3f} s, fit {fit:5.3f} s)   (target <= {TARGETS["fit_50_s"]} s)')
+    print(f'            the same with an empty numba cache (every kernel compiled): wall {cold:6.3f} s '
+          f'(compile ~{cold - wall:5.1f} s, once per machine)')
 
     mb = peak_memory(train500)
     print(f'\n[memory]  peak traced allocation during the 500-sequence fit: {mb:7.1f} MiB')
