@@ -1,7 +1,7 @@
 """Benchmark of the STAR model core (prints figures, asserts nothing).
 
 Synthetic STAR data: n=6 states, m=2 actions, K=3 phases, phi(s) = [s, 1], full dynamics,
-200-step sequences (star_ros.model.synthetic, noise 1e-2: EM needs 8-10 iterations).  Every
+200-step sequences (star_ros.model.synthetic, noise 1e-2: EM needs 10-13 iterations).  Every
 figure comes with a baseline measured in the same process: a naive per-sequence reference
 (scipy logpdf + logsumexp recursions), hmmlearn's compiled recursions when hmmlearn is
 installed (optional, ``pip install hmmlearn``), and for the EM iteration a floor: the same
@@ -186,37 +186,49 @@ def bench_single_sequence(p, traj, repeat):
         return out
     frame = np.exp(log_E - log_E.max(1, keepdims=True))
 
-    def hl_smoother():
+    def hl_smoother(frame):
         ll, fwd, sc = _hmmc.forward_scaling(pi, P, frame)
         bwd = _hmmc.backward_scaling(pi, P, frame, sc)
         _hmmc.compute_scaling_xi_sum(fwd, P, bwd, frame)
         g = fwd * bwd
         return g / g.sum(1, keepdims=True)
-    out['hmmlearn_smoother'] = timeit(hl_smoother, repeat) * 1e3
+    # given the likelihoods exp(log_E) precomputed (the recursions alone) ...
+    out['hmmlearn_smoother'] = timeit(lambda: hl_smoother(frame), repeat) * 1e3
     out['hmmlearn_filter'] = timeit(lambda: _hmmc.forward_scaling(pi, P, frame), repeat) * 1e3
     out['hmmlearn_viterbi'] = timeit(lambda: _hmmc.viterbi(np.log(pi), logP, log_E), repeat) * 1e3
+    # ... and from the same log_E as ours, with the exp(log_E) that hmmlearn's own
+    # _compute_likelihood does before its scaled recursions
+    out['hmmlearn_log_smoother'] = timeit(lambda: hl_smoother(np.exp(log_E)), repeat) * 1e3
+    out['hmmlearn_log_filter'] = timeit(lambda: _hmmc.forward_scaling(pi, P, np.exp(log_E)),
+                                        repeat) * 1e3
     return out
 
 
-def em_floor(prob, params, n_newton):
+def em_floor(prob, params):
     """Seconds of the EM iteration's arithmetic as a few large numpy operations (no per-step
-    or per-phase Python): the emission products, the transition softmax, the E-step's
-    products over (N, K, K), the dynamics moments and the Newton products on the rows each
-    source phase keeps.  A floor for this implementation's operation count on this machine."""
+    or per-phase Python): the emission product, the transition softmax, the E-step's
+    products over (N, K, K), the dynamics moments and, per source phase, the softmax
+    regression's passes of one guarded Newton step (NEWTON_STEPS + 1 value passes and
+    NEWTON_STEPS Hessians) over the rows it keeps (all here: the posteriors leave only 2-5 %
+    of the rows below the pruning threshold).  A floor for this implementation's operation
+    count on this machine."""
     b = prob.batch
     N, K = b.n_samples, prob.K
-    X, delta = prob.Xfull, b.next_states - b.states
-    H, Q, logc = (np.ones((K * b.states.shape[1], d)) for d in (b.states.shape[1], X.shape[1], 1))
+    n = b.states.shape[1]
+    J = prob.emission_regressors
+    G = np.ones((K * n, J.shape[1]))
     phi = prob.std_phi(params)
     W = params.W.reshape(K * K, -1)
     xi = np.full((N, K, K), 1.0 / (K * K))
     XY = prob.dd.XY
     phi2 = prob.std_phi2(params)
-    keep = max(1, N // K)                    # rows per source phase (posteriors are peaked)
-    C = np.ones((keep, K * K))
+    rows = phi2.shape[0]
+    steps = prob.trans.maxiter
+    C = np.ones((rows, K))
+    C6 = np.ones((rows, K * (K + 1) // 2))
 
     def work():
-        Z = delta @ H.T - X @ Q.T
+        Z = J @ G.T                                                    # emissions
         Z *= Z
         Z @ np.ones((Z.shape[1], K))
         E = np.exp(phi @ W.T)                                          # transition softmax
@@ -225,9 +237,12 @@ def em_floor(prob, params, n_newton):
             np.multiply(xi, E.reshape(N, K, K), out=xi)
         for _ in range(K):                                             # dynamics moments
             (XY * xi[:, 0, :1]).T @ XY
-        for _ in range(K * n_newton):                                  # Newton: Hessian + obj
-            phi2[:keep].T @ C
-            np.exp(phi[:keep] @ W[:K].T)
+        for _ in range(K):                                             # softmax regressions
+            for _ in range(steps + 1):                                 # value + gradient
+                np.exp(phi[:rows] @ W[:K].T)
+                C.T @ phi[:rows]
+            for _ in range(steps):                                     # Hessian
+                phi2.T @ C6
     return timeit(work, 5)
 
 
@@ -279,14 +294,24 @@ def bench_forward_backward(p, trajs, repeat):
     return out
 
 
-def bench_fit(trajs, repeat_fit, **kw):
+class SolvedMStepModel(StarModel):
+    """Baseline: the softmax regressions solved to convergence in every M-step (Newton up
+    to 50 steps) instead of the default one guarded Newton step (a generalized EM step)."""
+
+    def components(self):
+        dyn, init, trans = super().components()
+        trans.maxiter = 50
+        return dyn, init, trans
+
+
+def bench_fit(trajs, repeat_fit, model_class=StarModel, **kw):
     """In-process fit; per-iteration times from the callback (one E-step + one M-step)."""
     fit_ts, fit_cpu, iter_ts, n_iters = [], [], [], []
     model = None
     for r in range(repeat_fit):
         stamps = []
         t0, c0 = time.perf_counter(), time.process_time()
-        model = StarModel(3, random_state=r, **kw).fit(
+        model = model_class(3, random_state=r, **kw).fit(
             trajs, callback=lambda it, ll: stamps.append(time.perf_counter()))
         fit_ts.append(time.perf_counter() - t0)
         fit_cpu.append(time.process_time() - c0)
@@ -314,12 +339,14 @@ def bench_em_iteration(trajs, model, repeat):
             ts.append(time.perf_counter() - t0)
             tc.append(time.process_time() - c0)
             te.append(t1 - t0)
-        floor = em_floor(prob, params, n_newton=3)
+        floor = em_floor(prob, params)
     return med(ts), med(te), med(tc), min(ts), floor
 
 
 def fit_in_fresh_interpreter(trajs, repeat):
-    """Wall time of `python -c 'import star_ros.model; load data; fit'` (start-up included)."""
+    """Wall time of `python -c 'import star_ros.model; load data; fit'` (start-up included),
+    with numba's on-disk cache warm (medians of ``repeat``) and once cold (an empty
+    NUMBA_CACHE_DIR: every kernel compiled, what the first run on a machine pays)."""
     with tempfile.TemporaryDirectory() as d:
         f = Path(d) / 'data.npz'
         arrays = {}
@@ -337,17 +364,19 @@ def fit_in_fresh_interpreter(trajs, repeat):
             't2 = time.perf_counter()\n'
             'm = StarModel(3, random_state=0).fit(trajs)\n'
             't3 = time.perf_counter()\n'
+            'm.online_filter().step(trajs[0][0][0], trajs[0][1][0])\n'   # the online kernel too
             'print(t1 - t0, t3 - t2, m.monitor_.n_iter)\n')
-        walls, imports, fits = [], [], []
         env = dict(os.environ, PYTHONPATH=str(ROOT))
-        for _ in range(repeat):
+
+        def once(extra_env):
             t0 = time.perf_counter()
             out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
-                                 env=env, check=True).stdout.split()
-            walls.append(time.perf_counter() - t0)
-            imports.append(float(out[0]))
-            fits.append(float(out[1]))
-        return med(walls), med(imports), med(fits)
+                                 env=dict(env, **extra_env), check=True).stdout.split()
+            return time.perf_counter() - t0, float(out[0]), float(out[1])
+        walls, imports, fits = zip(*[once({}) for _ in range(repeat)])
+        with tempfile.TemporaryDirectory() as cache:
+            cold = once({'NUMBA_CACHE_DIR': cache})
+        return med(walls), med(imports), med(fits), cold[0]
 
 
 def peak_memory(trajs):
@@ -389,6 +418,12 @@ def main(argv=None):
         print('  ratio recursions / hmmlearn  smoother {:6.1f}  filter {:6.1f}  viterbi {:6.1f}'.format(
             one['rec_smoother'] / one['hmmlearn_smoother'], one['rec_filter'] / one['hmmlearn_filter'],
             one['rec_viterbi'] / one['hmmlearn_viterbi']))
+        print('  hmmlearn from log_E (its exp) smoother {hmmlearn_log_smoother:6.3f}  filter {hmmlearn_log_filter:6.3f}'.format(**one)
+              + '   ratio ours / it: smoother {:4.1f}  filter {:4.1f}'.format(
+                  one['rec_smoother'] / one['hmmlearn_log_smoother'],
+                  one['rec_filter'] / one['hmmlearn_log_filter']))
+        print('  (ours start from log_E: the shift and exp are inside the recursions; hmmlearn '
+              'above is given exp(log_E))')
     else:
         print('  (hmmlearn not installed: no compiled baseline)')
 
@@ -421,6 +456,11 @@ def main(argv=None):
               f'true {true_model.score(test) / n_test:9.4f}  (gap {gap:+.4f} nats)')
         if name == '500':
             print(f'       (target: EM iteration on 500 sequences <= {TARGETS["em_iter_500_s"]} s)')
+            bm, b_fit, b_cpu, b_it, b_n = bench_fit(tr, rep, model_class=SolvedMStepModel)
+            print(f'       baseline, regressions solved to convergence in each M-step: fit {b_fit:7.3f} s '
+                  f'wall, {b_cpu:7.3f} s CPU ({np.median(b_n):.0f} iterations, {b_it * 1e3:6.1f} ms each vs {it_s * 1e3:.1f}; '
+                  f'x{b_fit / fit_s:.2f} the default fit; objective {bm.monitor_.objective_history[-1]:.3f} '
+                  f'vs {model.monitor_.objective_history[-1]:.3f})')
             nv = Naive(p)
             t0 = time.perf_counter()
             for t in tr[:20]:
@@ -433,9 +473,11 @@ def main(argv=None):
     print(f'\n[initialization]  one 20,000-step sequence {lin["long"]:6.2f} s CPU, the same amount '
           f'as 100 x 200 steps {lin["pieces"]:6.2f} s CPU (x{lin["long"] / lin["pieces"]:.2f}; target <= 2)')
 
-    wall, imp, fit = fit_in_fresh_interpreter(train50, R)
+    wall, imp, fit, cold = fit_in_fresh_interpreter(train50, R)
     print(f'\n[start-up]  fresh interpreter, 50 sequences: wall {wall:6.3f} s '
           f'(import {imp:5.3f} s, fit {fit:5.3f} s)   (target <= {TARGETS["fit_50_s"]} s)')
+    print(f'            the same with an empty numba cache (every kernel compiled): wall {cold:6.3f} s '
+          f'(compile ~{cold - wall:5.1f} s, once per machine)')
 
     mb = peak_memory(train500)
     print(f'\n[memory]  peak traced allocation during the 500-sequence fit: {mb:7.1f} MiB')

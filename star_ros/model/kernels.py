@@ -1,5 +1,7 @@
 """Compiled (numba) time recursions over the packed layout: the scaled forward pass, the
-fused backward pass with the smoothed and pairwise marginals, and Viterbi.
+fused backward pass with the smoothed and pairwise marginals, and Viterbi; the online
+update; the per-row passes of the M-step's softmax regressions, the softmax and the
+Gaussian log-densities of the batch model terms.
 
 These are the only implementations of the probability-space recursions (``hmm.py`` calls them;
 its log-space functions are the reference and the fallback for underflow).  Compiled on first
@@ -14,43 +16,62 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ['forward_scaled', 'smoother_scaled', 'viterbi_packed']
+__all__ = ['forward_scaled', 'smoother_scaled', 'viterbi_packed', 'online_update', 'shift_rows',
+           'softmax_weighted_terms', 'softmax_hessian_weights', 'normalize_rows',
+           'whitened_log_density']
 
 
 @njit(cache=True, nogil=True)
-def forward_scaled(batch_sizes, offsets, S, a0, E, trans, const):
-    """alpha (N, K) filtered posteriors and scale (N,) normalizers; ``a0`` (S, K) the
-    unnormalized first row pi * E."""
-    N, K = E.shape
+def forward_scaled(batch_sizes, offsets, S, log_pi, log_E, trans, const):
+    """The scaled forward pass from the log terms, in one pass: returns (alpha (N, K)
+    filtered posteriors, scale (N,) normalizers, E (N, K) = exp(log_E - rowmax), log_norm
+    (N,) = log scale + rowmax, per-sequence log-likelihoods (S,) in packed order, ok: every
+    normalizer positive and finite -- else the caller falls back to log space)."""
+    N, K = log_E.shape
     alpha = np.empty((N, K))
     scale = np.empty(N)
-    for r in range(S):
-        c = 0.0
-        for k in range(K):
-            c += a0[r, k]
-        scale[r] = c
-        for k in range(K):
-            alpha[r, k] = a0[r, k] / c if c > 0.0 else 0.0
-    for t in range(1, batch_sizes.shape[0]):
+    E = np.empty((N, K))
+    lnorm = np.empty(N)
+    ll = np.zeros(S)
+    ok = True
+    for t in range(batch_sizes.shape[0]):
         o = offsets[t]
-        op = offsets[t - 1]
+        op = offsets[t - 1] if t > 0 else 0
         for r in range(batch_sizes[t]):
             row = o + r
-            prev = op + r
-            tr = 0 if const else row - S
+            jm = 0
+            for j in range(1, K):
+                if log_E[row, j] > log_E[row, jm]:
+                    jm = j
+            mx = log_E[row, jm]
+            for j in range(K):                 # exp(0) = 1 exactly: one exp fewer per row
+                E[row, j] = 1.0 if j == jm else np.exp(log_E[row, j] - mx)
             c = 0.0
-            for j in range(K):
-                acc = 0.0
-                for i in range(K):
-                    acc += alpha[prev, i] * trans[tr, i, j]
-                acc *= E[row, j]
-                alpha[row, j] = acc
-                c += acc
+            if t == 0:
+                for j in range(K):
+                    acc = np.exp(log_pi[r, j]) * E[row, j]
+                    alpha[row, j] = acc
+                    c += acc
+            else:
+                prev = op + r
+                tr = 0 if const else row - S
+                for j in range(K):
+                    acc = 0.0
+                    for i in range(K):
+                        acc += alpha[prev, i] * trans[tr, i, j]
+                    acc *= E[row, j]
+                    alpha[row, j] = acc
+                    c += acc
             scale[row] = c
-            if c > 0.0:
+            if c > 0.0 and c < np.inf:
                 for j in range(K):
                     alpha[row, j] /= c
-    return alpha, scale
+                lnorm[row] = np.log(c) + mx
+            else:
+                ok = False
+                lnorm[row] = -np.inf
+            ll[r] += lnorm[row]                # row o + r belongs to sequence r (packed)
+    return alpha, scale, E, lnorm, ll, ok
 
 
 @njit(cache=True, nogil=True)
@@ -223,3 +244,88 @@ def online_update(big, x, step, prior, whitened, logc, K, n, state_dependent, P,
             mus[k, i] = out[k * n + i]
             mean[i] += new_prior[k] * out[k * n + i]
     return post, new_prior, out[Kn:2 * Kn].copy(), mean, mus, switch, ll
+
+
+# ============================================================================ softmax regression
+# The M-step's weighted softmax regressions (components/softmax_regression.py): the products
+# with the features stay in BLAS and the exponentials in numpy's vectorized exp (numba has no
+# vectorized exp here); these kernels fuse the per-row work in between into single passes.
+
+@njit(cache=True, nogil=True)
+def shift_rows(Z):
+    """Z -= its row maxima, in place (logits before the exponential)."""
+    N, K = Z.shape
+    for t in range(N):
+        m = Z[t, 0]
+        for j in range(1, K):
+            if Z[t, j] > m:
+                m = Z[t, j]
+        for j in range(K):
+            Z[t, j] -= m
+
+
+@njit(cache=True, nogil=True)
+def softmax_weighted_terms(Z, E, s, log_s, L, r):
+    """One pass of the weighted softmax objective: on entry ``E = exp(Z)`` (Z row-shifted),
+    ``s`` its row sums, ``log_s = log(s)``; on exit ``E`` holds the probabilities P.  Returns
+    ``f = -sum_tj L_tj log P_tj`` and the gradient weights ``C = r P - L`` (N, K)."""
+    N, K = Z.shape
+    C = np.empty((N, K))
+    f = 0.0
+    for t in range(N):
+        rt = r[t]
+        f += rt * log_s[t]
+        inv = 1.0 / s[t]
+        for j in range(K):
+            f -= L[t, j] * Z[t, j]
+            p = E[t, j] * inv
+            E[t, j] = p
+            C[t, j] = rt * p - L[t, j]
+    return f, C
+
+
+@njit(cache=True, nogil=True)
+def softmax_hessian_weights(P, r):
+    """(N, K(K+1)/2) row weights of the softmax Hessian's distinct blocks (j <= l, row-major
+    as numpy.triu_indices(K)): r_t (p_j delta_jl - p_j p_l)."""
+    N, K = P.shape
+    C = np.empty((N, K * (K + 1) // 2))
+    for t in range(N):
+        q = 0
+        for j in range(K):
+            rp = r[t] * P[t, j]
+            C[t, q] = rp - rp * P[t, j]
+            q += 1
+            for l in range(j + 1, K):
+                C[t, q] = -rp * P[t, l]
+                q += 1
+    return C
+
+
+# ============================================================================ batch model terms
+@njit(cache=True, nogil=True)
+def normalize_rows(E):
+    """E /= its row sums, in place (the last step of a softmax)."""
+    N, K = E.shape
+    for t in range(N):
+        s = 0.0
+        for j in range(K):
+            s += E[t, j]
+        inv = 1.0 / s
+        for j in range(K):
+            E[t, j] *= inv
+
+
+@njit(cache=True, nogil=True)
+def whitened_log_density(Z, K, n, logc):
+    """(N, K) Gaussian log-densities logc_k - |z_k|^2 / 2 from the whitened residuals
+    Z (N, K*n), phase k in columns k*n .. k*n+n-1."""
+    N = Z.shape[0]
+    out = np.empty((N, K))
+    for t in range(N):
+        for k in range(K):
+            acc = 0.0
+            for i in range(k * n, k * n + n):
+                acc += Z[t, i] * Z[t, i]
+            out[t, k] = logc[k] - 0.5 * acc
+    return out

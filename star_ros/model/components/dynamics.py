@@ -12,10 +12,10 @@ from typing import NamedTuple, Optional
 import numpy as np
 
 from ..data import PackedBatch
-from ..numerics import cholesky_whitening, design, group_sum_matrix
+from ..numerics import cholesky_whitening, design
 
 __all__ = ['GaussianDynamics', 'DynamicsData', 'DYNAMICS_ARRAYS', 'emission_log_likelihoods',
-           'whitening', 'dynamics_matrix']
+           'emission_regressors', 'whitening', 'dynamics_matrix']
 
 DYNAMICS_ARRAYS = ('A', 'B', 'c', 'Sigma')
 
@@ -37,31 +37,32 @@ def whitening(A, B, c, Sigma):
 
 
 def emission_log_likelihoods(params, states: np.ndarray, actions: np.ndarray,
-                             next_states: np.ndarray, X: Optional[np.ndarray] = None,
-                             delta: Optional[np.ndarray] = None, work=None) -> np.ndarray:
+                             next_states: np.ndarray, joint: Optional[np.ndarray] = None,
+                             work: Optional[np.ndarray] = None) -> np.ndarray:
     """(N, K) log N(s_{t+1}; A_k s_t + B_k a_t + c_k, Sigma_k) for all samples and phases.
 
-    ``params``: anything with ``A, B, c, Sigma``.  Optional precomputed inputs: ``X`` the
-    design [s, a, 1] (N, n+m+1), ``delta`` = s' - s, ``work`` two (N, K*n) scratch arrays.
+    ``params``: anything with ``A, B, c, Sigma``.  Optional precomputed inputs (EM reuses
+    them every iteration): ``joint`` = :func:`emission_regressors` of the samples, ``work``
+    an (N, K*n) scratch array.  One product gives every phase's whitened residuals, one
+    compiled pass their squared norms.
     """
+    from .. import kernels            # numba: imported (and compiled) on first use
     K, n = params.A.shape[0], params.A.shape[1]
     H, Q, logc = whitening(params.A, params.B, params.c, params.Sigma)
-    if X is None:
-        X = design(states, actions)
-    if delta is None:
-        delta = next_states - states
+    if joint is None:
+        joint = emission_regressors(states, actions, next_states)
+    G = np.concatenate([H, -Q], axis=1)                 # Z = H (s' - s) - Q [s, a, 1]
     if work is None:
-        Z = delta @ H.T
-        Z -= X @ Q.T                                               # (N, K*n) whitened residuals
+        Z = joint @ G.T
     else:
-        Z, Z2 = work
-        np.matmul(delta, H.T, out=Z)
-        np.matmul(X, Q.T, out=Z2)
-        Z -= Z2
-    Z *= Z
-    out = Z @ group_sum_matrix(K, n)                              # (N, K)
-    out += logc
-    return out
+        Z = np.matmul(joint, G.T, out=work)
+    return kernels.whitened_log_density(Z, K, n, logc)
+
+
+def emission_regressors(states: np.ndarray, actions: np.ndarray,
+                        next_states: np.ndarray) -> np.ndarray:
+    """(N, 2n+m+1) [s' - s, s, a, 1]: what :func:`emission_log_likelihoods` multiplies."""
+    return np.concatenate([next_states - states, design(states, actions)], axis=1)
 
 
 # ============================================================================ dynamics
@@ -71,9 +72,11 @@ class DynamicsData(NamedTuple):
     Y: np.ndarray          # (N, n) targets: s' - s ('full') or s' - A s ('b_only')
     ridge: np.ndarray      # (p,) ridge per regressor column (lambda * mean square of column)
     floor: np.ndarray      # (n,) covariance floor (absolute, from the data scale)
-    XY: np.ndarray         # (N, p+n) [X, Y] for the weighted sufficient statistics
+    XY: np.ndarray         # (N, p+n) [X, Y] for the weighted sufficient statistics (column
+                           # order: the moment products run ~1.5x faster on it)
     x_mean: np.ndarray     # (p,) centring of the regressors (0 for the bias, and without offset)
     x_scale: np.ndarray    # (p,) root mean square of each regressor column (1 for a zero column)
+    XY_moment: np.ndarray  # (p+n, p+n) [X, Y]^T [X, Y], the unweighted moment (constant)
 
 
 class GaussianDynamics:
@@ -185,24 +188,36 @@ class GaussianDynamics:
         if not ref > 0:
             ref = 1.0
         ys = np.maximum(ys, 1e-6 * ref)
-        return DynamicsData(X, Y, ridge, self.cov_floor * ys, np.concatenate([X, Y], axis=1),
-                            x_mean, np.sqrt(ms))
+        XY = np.asfortranarray(np.concatenate([X, Y], axis=1))
+        return DynamicsData(X, Y, ridge, self.cov_floor * ys, XY, x_mean, np.sqrt(ms),
+                            XY.T @ XY)
 
     def moments(self, dd: DynamicsData, gamma: np.ndarray):
         """(M (K, p+n, p+n), wsum (K,)): the weighted second moments of [X, Y] per phase, the
-        sufficient statistics of the dynamics M-step (sums over shards add up)."""
+        sufficient statistics of the dynamics M-step (sums over shards add up).
+
+        ``gamma`` (N, K) with K > 1 is a posterior (rows sum to one, up to round-off): the
+        moment of its largest phase is then the constant unweighted moment minus the others'
+        (one product fewer; that phase has the most weight, so the least cancellation).  A
+        single column (K = 1) is any weighting."""
         K = gamma.shape[1]
         q = dd.XY.shape[1]
         M = np.empty((K, q, q))
+        wsum = gamma.sum(0)
+        rest = int(np.argmax(wsum)) if K > 1 else -1
         for k in range(K):
+            if k == rest:
+                continue
             w = gamma[:, k]
             keep = w > 1e-13                   # posteriors are peaked: skip negligible rows
             if np.count_nonzero(keep) < 0.7 * w.shape[0]:
                 XY, w = dd.XY[keep], w[keep]
             else:
                 XY = dd.XY
-            M[k] = (XY * w[:, None]).T @ XY
-        return M, gamma.sum(0)
+            M[k] = XY.T @ (XY * w[:, None])
+        if rest >= 0:
+            M[rest] = dd.XY_moment - M[np.arange(K) != rest].sum(0)
+        return M, wsum
 
     def m_step_from_moments(self, M, wsum, n: int, m: int, dd: DynamicsData) -> dict:
         """The dynamics M-step from summed :meth:`moments`."""
