@@ -109,8 +109,8 @@ def summarize(outcomes) -> dict:
 def episode_figure(task: str, study: dict, index: int, path: Path) -> Path:
     """One closed-loop episode: the goal dimension vs the goal for each controller, the
     STAR-MPC plan's phase probabilities for its next transition and the true phases."""
-    from .plots import _plt
-    plt = _plt()
+    from .plots import pyplot, save_figure
+    plt = pyplot()
     cs, names = study['control'], study['spec'].state_names
     dim = cs.goal_dims[0]
     fig, (ax, axp) = plt.subplots(2, 1, figsize=(7.5, 5.6), sharex=True,
@@ -136,10 +136,7 @@ def episode_figure(task: str, study: dict, index: int, path: Path) -> Path:
     axp.set_ylabel('STAR-MPC phases')
     axp.legend(fontsize=7, ncol=2)
     axp.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(plt, fig, path)
 
 
 def markdown(tables: dict, rollout: str = 'mixture') -> str:

@@ -8,17 +8,26 @@ import numpy as np
 COLORS = {'STAR': 'tab:blue', 'ARHMM': 'tab:red'}
 
 
-def _plt():
+def pyplot():
+    """matplotlib.pyplot on the Agg backend (no display needed)."""
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
     return plt
 
 
+def save_figure(plt, fig, path: Path) -> Path:
+    """Lay out, write (110 dpi) and close a figure; returns its path."""
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def prediction_error_figure(errors_by_model: dict, names: list[str], path: Path,
                             unit_scale: float = 100.0, unit: str = 'cm') -> Path:
     """Paper Fig. 4: absolute position error vs prediction horizon, mean ± 1 std."""
-    plt = _plt()
+    plt = pyplot()
     fig, axes = plt.subplots(1, len(names), figsize=(5.2 * len(names), 3.8), squeeze=False)
     for ax, name in zip(axes[0], names):
         for model_name, errs in errors_by_model.items():
@@ -31,10 +40,7 @@ def prediction_error_figure(errors_by_model: dict, names: list[str], path: Path,
         ax.set_ylabel(f'absolute error [{unit}]')
         ax.grid(alpha=0.3)
         ax.legend()
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(plt, fig, path)
 
 
 def posterior_figure(posteriors: np.ndarray, labels: np.ndarray | None, phase_names, path: Path,
@@ -42,7 +48,7 @@ def posterior_figure(posteriors: np.ndarray, labels: np.ndarray | None, phase_na
     """Phase posterior over time (stacked areas), the ground-truth phase as a strip of the
     same colours above it (learned phases are numbered after the labels they match), and
     optionally the state trajectory below."""
-    plt = _plt()
+    plt = pyplot()
     from matplotlib.colors import ListedColormap
     posteriors = np.asarray(posteriors)
     K = posteriors.shape[1]
@@ -73,15 +79,12 @@ def posterior_figure(posteriors: np.ndarray, labels: np.ndarray | None, phase_na
         axes[2].legend(loc='center left', bbox_to_anchor=(1.0, 0.5), fontsize=8)
     axes[-1].set_xlabel('model step')
     axes[-1].set_xlim(-0.5, len(steps) - 0.5)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(plt, fig, path)
 
 
 def phase_count_figure(study: list[dict], path: Path) -> Path:
     """The K study: held-out log-likelihood (cross-validated), BIC and segmentation accuracy."""
-    plt = _plt()
+    plt = pyplot()
     ks = [row['n_phases'] for row in study]
     fig, axes = plt.subplots(1, 3, figsize=(12, 3.4))
     axes[0].plot(ks, [row['cv_loglik'] for row in study], 'o-')
@@ -95,16 +98,13 @@ def phase_count_figure(study: list[dict], path: Path) -> Path:
         ax.set_xlabel('number of phases K')
         ax.set_xticks(ks)
         ax.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(plt, fig, path)
 
 
 def horizon_figure(seeds: list[dict], first: dict, path: Path) -> Path:
     """Fig. 4 as the table reports it: box RMS error per horizon, every seed and the median
     (left); one seed's mean ± std next to its 10-90 % quantile band (right)."""
-    plt = _plt()
+    plt = pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(11, 3.8))
     for model, color in COLORS.items():
         curves = np.array([f['push']['prediction'][model]['box']['rms_cm'] for f in seeds])
@@ -128,15 +128,12 @@ def horizon_figure(seeds: list[dict], first: dict, path: Path) -> Path:
         ax.set_ylabel('error [cm]')
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(plt, fig, path)
 
 
 def breakaway_figure(seeds: list[dict], path: Path) -> Path:
     """p(stiction -> sliding | s) against the hand lag, one curve per seed, test steps as dots."""
-    plt = _plt()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(6, 3.8))
     for k, f in enumerate(seeds):
         b = f['push']['breakaway']
@@ -148,15 +145,12 @@ def breakaway_figure(seeds: list[dict], path: Path) -> Path:
     ax.set_ylim(-0.02, 1.02)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(plt, fig, path)
 
 
 def convergence_figure(seeds: list[dict], path: Path) -> Path:
     """Log-likelihood per EM iteration of the winning starts (push STAR/ARHMM, mill STAR)."""
-    plt = _plt()
+    plt = pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(11, 3.6))
     for k, f in enumerate(seeds):
         color = plt.cm.tab10(k)
@@ -173,16 +167,13 @@ def convergence_figure(seeds: list[dict], path: Path) -> Path:
         ax.set_ylabel('training log-likelihood')
         ax.grid(alpha=0.3)
         ax.legend(fontsize=6)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(plt, fig, path)
 
 
 def restart_figure(seeds: list[dict], path: Path) -> Path:
     """Final objective of every EM start relative to the seed's best start; mill starts that
     end in a split grasp are marked."""
-    plt = _plt()
+    plt = pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(11, 3.6))
     for k, f in enumerate(seeds):
         for model, dx in (('STAR', -0.15), ('ARHMM', 0.15)):
@@ -205,7 +196,4 @@ def restart_figure(seeds: list[dict], path: Path) -> Path:
         ax.set_yscale('symlog', linthresh=1.0)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(plt, fig, path)
