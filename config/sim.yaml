@@ -33,7 +33,7 @@
     qos_depth: 50
     # Before the first step, wait until each topic of wait_topics has at least this many matched subscriptions (0: start at once; messages published before a subscriber matched are lost to it). (int; read-only)
     wait_for_subscribers: 0
-    # Topics whose subscriptions wait_for_subscribers counts (`command` only when the exploration policy publishes it). (string_array; read-only)
+    # Topics whose subscriptions wait_for_subscribers counts (`command` only when the exploration policy publishes it; `clock`, when publish_clock is set: the /clock readers, i.e. the nodes with use_sim_time). (string_array; read-only)
     wait_topics: [marker_pose, command]
     # Longest wait for the subscribers; then the simulation starts anyway, with a warning. (double; s; read-only)
     wait_timeout: 30.0

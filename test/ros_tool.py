@@ -106,7 +106,7 @@ def main():
     for topic, mt, _, _ in messages:
         if topic not in pubs:
             pubs[topic] = node.create_publisher(import_msg(mt), topic.lstrip('/'), qos)
-    got = {}
+    got, subs = {}, {}
     outputs = [o for o in args.outputs.split(',') if o]
     for o in outputs:
         got[o] = []
@@ -115,8 +115,8 @@ def main():
             d = to_dict(msg)
             d['rx'] = time.time()
             got[o].append(d)
-        node.create_subscription(import_msg(OUT_TYPES[o]), TOPIC.get(o, o), cb,
-                                 QoSProfile(depth=10000))
+        subs[o] = node.create_subscription(import_msg(OUT_TYPES[o]), TOPIC.get(o, o), cb,
+                                           QoSProfile(depth=10000))
 
     deadline = time.monotonic() + args.timeout
 
@@ -126,7 +126,7 @@ def main():
             ex.spin_once(timeout_sec=min(0.01, max(0.0, end - time.monotonic())))
 
     while time.monotonic() < deadline:
-        ok = all(node.count_publishers(TOPIC.get(o, o)) > 0 for o in outputs)
+        ok = all(subs[o].get_publisher_count() > 0 for o in outputs)   # matched here
         if not args.no_wait_subs:
             skip = {'/' + t.lstrip('/') for t in args.unwatched.split(',') if t}
             ok = ok and all(p.get_subscription_count() >= args.min_subs for t, p in pubs.items()

@@ -40,12 +40,12 @@ def test_two_estimators_in_one_process(tiny_model):
         feeder = rclpy.create_node('feeder', context=context)
         qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
         got = {arm: [] for arm in nodes}
-        pubs = {}
+        pubs, phase_subs = {}, {}
         for arm in nodes:
             pubs[arm] = {'hand_pose': feeder.create_publisher(PoseStamped, f'/{arm}/hand_pose', qos),
                          'command': feeder.create_publisher(JointState, f'/{arm}/command', qos)}
-            feeder.create_subscription(PhaseEstimate, f'/{arm}/phase',
-                                       lambda m, arm=arm: got[arm].append(m), qos)
+            phase_subs[arm] = feeder.create_subscription(
+                PhaseEstimate, f'/{arm}/phase', lambda m, arm=arm: got[arm].append(m), qos)
         ex = SingleThreadedExecutor(context=context)
         for n in (*nodes.values(), feeder):
             ex.add_node(n)
@@ -56,7 +56,7 @@ def test_two_estimators_in_one_process(tiny_model):
                 ex.spin_once(timeout_sec=0.01)
         spin(10, lambda: all(p.get_subscription_count() == 1 for arm in pubs
                              for p in pubs[arm].values())
-             and all(feeder.count_publishers(f'/{a}/phase') == 1 for a in nodes))
+             and all(phase_subs[a].get_publisher_count() == 1 for a in nodes))
         f = Factory('rclpy')
         streams = {arm: list(tiny_stream(episodes[arm], f, labels=False)) for arm in nodes}
         for arm, stream in streams.items():

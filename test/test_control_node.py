@@ -194,7 +194,8 @@ def test_malformed_states_are_counted_and_no_nan_is_published(push_model, tmp_pa
     rclpy.init()
     node = rclpy.create_node('control_bad_input_test')
     cmds, diags = [], []
-    node.create_subscription(JointState, 'command', cmds.append, input_qos(50, 'reliable'))
+    cmd_sub = node.create_subscription(JointState, 'command', cmds.append,
+                                       input_qos(50, 'reliable'))
     node.create_subscription(DiagnosticArray, 'diagnostics', diags.append, input_qos(50, 'reliable'))
     pubs = {t: node.create_publisher(PoseStamped, t, output_qos(50))
             for t in ('hand_pose', 'desired_hand_pose', 'marker_pose')}
@@ -203,7 +204,7 @@ def test_malformed_states_are_counted_and_no_nan_is_published(push_model, tmp_pa
     def matched():
         spin()
         return all(p.get_subscription_count() > 0 for p in pubs.values()) and \
-            node.count_publishers('command') > 0
+            cmd_sub.get_publisher_count() > 0
     try:
         assert wait_for(matched, timeout=30), ctl.stderr
         for k in range(6):

@@ -102,8 +102,10 @@ got = []
 def cb(m):
     if m.step > 0:
         got.append(list(m.posterior))
-node.create_subscription(import_msg(types['/phase'][0]), 'phase', cb,
-                         QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
+sub = node.create_subscription(import_msg(types['/phase'][0]), 'phase', cb,
+                               QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
+while time.monotonic() < end and sub.get_publisher_count() < 1:   # matched here, not just listed
+    rclpy.spin_once(node, timeout_sec=0.05)
 print('ready', flush=True)
 while time.monotonic() < end and len(got) < want:
     rclpy.spin_once(node, timeout_sec=0.05)

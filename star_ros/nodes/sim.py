@@ -61,7 +61,8 @@ PARAMS = [
           'matched are lost to it).'),
     Param('wait_topics', 'string_array', ['marker_pose', 'command'],
           'Topics whose subscriptions wait_for_subscribers counts (`command` only when the '
-          'exploration policy publishes it).'),
+          'exploration policy publishes it; `clock`, when publish_clock is set: the /clock '
+          'readers, i.e. the nodes with use_sim_time).'),
     Param('wait_timeout', 'double', 30.0,
           'Longest wait for the subscribers; then the simulation starts anyway, with a warning.',
           units='s'),
