@@ -13,7 +13,7 @@
     output: ''
     # rosbag2 storage plugin. (string; one of sqlite3 | mcap; read-only)
     storage: sqlite3
-    # Subscription reliability; auto: decided when the first publisher of the topic appears, reliable (and transient local) if every publisher offers it, else best effort (like ros2 bag record). (string; one of auto | reliable | best_effort; read-only)
+    # Subscription reliability; auto: decided when the first publisher of the topic appears, reliable (and transient local) if every publisher offers it, else best effort (like ros2 bag record). reliable or best_effort: a topic whose type is known (NAME=Type, or from task_spec) is subscribed at start, before any publisher appears (volatile; the offered QoS stored for it lists the publishers seen then). (string; one of auto | reliable | best_effort; read-only)
     qos_reliability: auto
     # Subscription queue depth. (int; messages; read-only)
     qos_depth: 1000

@@ -131,6 +131,8 @@ def test_live_estimator_matches_offline_filter(demo):
     _, results = demo
     live = results['live']
     assert live['n_steps'] >= 20
+    # every step of the episode reached the recorder's bag: none lost to discovery
+    assert live['n_online_messages'] == live['n_offline_steps'], live
     assert live['max_abs_diff_to_offline'] < 1e-6
     assert live['online_accuracy'] >= 0.7
 

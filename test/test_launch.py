@@ -178,3 +178,31 @@ def test_sim_demo_launch_runs_an_episode(prefix, push_model, tmp_path, graph):
     assert {'/estimator', '/sim'} <= names and '/recorder' not in names     # no bag: no recorder
     assert all(m.phase_names == ['free', 'stiction', 'sliding'] for m in got)
     assert rc == 0, log
+
+
+def test_sim_demo_launch_records_every_step(prefix, push_model, tmp_path, graph):
+    """With `bag` set, the recorder holds every step of the episode on `phase` (it subscribes at
+    start, so none is published before it reads), the inputs, and closes the bag on SIGINT."""
+    from star_ros import bagio
+    bag = tmp_path / 'live'
+    proc = launch(prefix, ros_env(tmp_path), 'sim_demo.launch.py', model_file=push_model,
+                  real_time_factor='4.0', seed='5001', episodes='1', bag=str(bag))
+    seen = set()
+
+    def sim_gone():             # the sim exits after its episode; the others run on
+        names = graph.names()
+        seen.update(names)
+        return '/sim' in seen and '/sim' not in names
+    try:
+        ok = graph.spin(90, sim_gone)
+        graph.spin(1.5)         # the last outputs reach the recorder
+    finally:
+        rc, log = finish(proc)
+    assert ok and rc == 0, log
+    commands = list(bagio.read_messages(bag, topics=['command']))
+    phase = list(bagio.read_messages(bag, topics=['phase']))
+    assert len(commands) == 31, log
+    assert [(m.msg.episode, m.msg.step) for m in phase] == [(1, k) for k in range(31)], log
+    stamps = [m.msg.header.stamp.sec * 10**9 + m.msg.header.stamp.nanosec for m in phase]
+    assert stamps == [m.msg.header.stamp.sec * 10**9 + m.msg.header.stamp.nanosec
+                      for m in commands]

@@ -112,3 +112,47 @@ def test_recorder_node_is_importable_and_subclassable_in_process(tmp_path):
     assert rec.seen == 20
     assert [m.msg.data for m in bagio.read_messages(out)] == list(range(20))
     assert bagio.bag_topics(out) == {'/arm/ticks': ('std_msgs/msg/Int32', 20)}
+
+
+def test_set_reliability_subscribes_at_start_auto_waits_for_a_publisher(tmp_path):
+    """A known type and qos_reliability reliable: the subscription exists before any publisher
+    (nothing a publisher sends after the recorder started can fall into the discovery poll);
+    auto: none until a publisher's QoS is known, like ros2 bag record."""
+    import time as _time
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.parameter import Parameter
+    from std_msgs.msg import Int32
+    from star_ros import bagio
+    from star_ros.nodes.recorder import RecorderNode
+
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    try:
+        recs = {mode: RecorderNode(f'rec_{mode}', context=ctx, parameter_overrides=[
+                    Parameter('topics', value=[f'{mode}_ticks=std_msgs/msg/Int32']),
+                    Parameter('output', value=str(tmp_path / mode)),
+                    Parameter('qos_reliability', value=mode),
+                    Parameter('discovery_period', value=3600.0)])      # no second poll
+                for mode in ('reliable', 'auto')}
+        assert list(recs['reliable'].subs) == ['reliable_ticks']
+        assert recs['auto'].subs == {} and list(recs['auto'].pending) == ['auto_ticks']
+        pub_node = rclpy.create_node('ticker', context=ctx)
+        pub = pub_node.create_publisher(Int32, 'reliable_ticks', 10)
+        ex = SingleThreadedExecutor(context=ctx)
+        for n in (*recs.values(), pub_node):
+            ex.add_node(n)
+        end = _time.monotonic() + 20
+        while pub.get_subscription_count() < 1 and _time.monotonic() < end:
+            ex.spin_once(timeout_sec=0.02)
+        for i in range(10):
+            pub.publish(Int32(data=i))
+        while recs['reliable'].activity < 10 and _time.monotonic() < end:
+            ex.spin_once(timeout_sec=0.02)
+        for rec in recs.values():
+            rec.close()
+            rec.destroy_node()
+        pub_node.destroy_node()
+    finally:
+        rclpy.shutdown(context=ctx)
+    assert [m.msg.data for m in bagio.read_messages(tmp_path / 'reliable')] == list(range(10))

@@ -132,7 +132,9 @@ def run_live(out: Path, push: dict, cfg, progress) -> dict:
     plots.posterior_figure(online[:n], labels, star.phase_names, out / 'live_posterior.png',
                            'Live: estimator node posterior (filtered) vs simulator ground truth')
     progress.info(f'live: {n} steps, online accuracy {accuracy:.3f}, '
-                  f'max |online - offline| = {max_diff:.2e}')
+                  f'max |online - offline| = {max_diff:.2e}'
+                  + (f'; {len(offline) - len(online)} of {len(offline)} steps NOT in the bag'
+                     if len(online) != len(offline) else ''))
     return {'n_steps': n, 'online_accuracy': accuracy, 'max_abs_diff_to_offline': max_diff,
             'n_online_messages': int(len(online)), 'n_offline_steps': int(len(offline)),
             'bag': str(bag)}

@@ -54,7 +54,10 @@ def sim_demo(model_file: str, task: str = 'push', seed: int = 0, episodes: int =
     if record:
         nodes.append(NodeSpec('recorder', 'recorder', namespace,
                               {'task_spec': task_spec or task, 'output': bag,
-                               'topics': [f'phase:{PHASE_TYPE}']}))
+                               'topics': [f'phase:{PHASE_TYPE}'],
+                               # sim and estimator publish reliable: subscribed at start, the
+                               # recorder reads `phase` before the estimator's first step
+                               'qos_reliability': 'reliable'}))
     nodes.append(NodeSpec('sim', 'sim', namespace,
                           {'task': task, 'episodes': episodes, 'seed': seed,
                            'real_time_factor': float(real_time_factor),

@@ -41,7 +41,10 @@ PARAMS = (
     Param('qos_reliability', 'string', 'auto',
           'Subscription reliability; auto: decided when the first publisher of the topic '
           'appears, reliable (and transient local) if every publisher offers it, else best '
-          'effort (like ros2 bag record).', choices=('auto', 'reliable', 'best_effort')),
+          'effort (like ros2 bag record). reliable or best_effort: a topic whose type is known '
+          '(NAME=Type, or from task_spec) is subscribed at start, before any publisher appears '
+          '(volatile; the offered QoS stored for it lists the publishers seen then).',
+          choices=('auto', 'reliable', 'best_effort')),
     Param('qos_depth', 'int', 1000, 'Subscription queue depth.', 'messages'),
     Param('discovery_period', 'double', 0.5,
           'How often the graph is polled for publishers of topics not subscribed yet.', 's'),
@@ -164,8 +167,10 @@ class RecorderNode(Node):
                     continue
                 self.pending[t] = mt
             infos = self.get_publishers_info_by_topic(resolved)
-            if not infos:
+            if not infos and self.p['qos_reliability'] == 'auto':
                 continue                      # decided when a publisher appears
+            # a set reliability and a known type: subscribed at once, so nothing published
+            # after the recorder started waits on its discovery poll
             self._subscribe(t, mt, [i.qos_profile for i in infos])
 
     def _subscribe(self, t, mt, offered):
