@@ -64,7 +64,65 @@ def make_model(path: Path) -> None:
     save_model(path, model, metadata={'task_spec': spec.to_dict()})
 
 
-def echo_main(executor: str) -> int:
+class Trace:
+    """Per input message: its stamp, callback entry and exit (time.time_ns, the clock of the
+    stamps), and the cyclic GC's collections (start, duration, generation), written to an
+    .npz file when the node stops.  array.array appends: no Python objects kept per step."""
+
+    def __init__(self, path: str):
+        import array
+        import gc
+        self.path = path
+        self.cols = {k: array.array('q') for k in ('stamp', 'entry', 'exit')}
+        self.gc = {k: array.array('q') for k in ('gc_start', 'gc_ns', 'gc_gen')}
+        self._gc_t0 = 0
+        gc.callbacks.append(self._on_gc)
+
+    def _on_gc(self, phase, info):
+        if phase == 'start':
+            self._gc_t0 = time.time_ns()
+        else:
+            self.gc['gc_start'].append(self._gc_t0)
+            self.gc['gc_ns'].append(time.time_ns() - self._gc_t0)
+            self.gc['gc_gen'].append(info['generation'])
+
+    def wrap(self, fn):
+        from star_ros.assembler import stamp_of
+        entry, exit_, stamp = (self.cols[k].append for k in ('entry', 'exit', 'stamp'))
+        now = time.time_ns
+
+        def traced(msg):
+            t = now()
+            fn(msg)
+            exit_(now())
+            entry(t)
+            stamp(stamp_of(msg))      # a message, or its CDR bytes (raw subscription)
+        return traced
+
+    def save(self) -> None:
+        np.savez(self.path, **{k: np.frombuffer(v, dtype=np.int64) if len(v) else
+                               np.zeros(0, np.int64) for k, v in {**self.cols, **self.gc}.items()})
+
+
+def estimator_traced_main(model: str, executor: str, trace_file: str) -> int:
+    """The estimator as `ros2 run` starts it (run_node, its executor, gc.freeze), with its
+    input callback timed by a Trace."""
+    from star_ros.nodes._common import run_node
+    from star_ros.nodes.estimator import EstimatorNode
+    trace = Trace(trace_file)
+
+    class TracedEstimator(EstimatorNode):
+        def _callback(self, topic):
+            return trace.wrap(super()._callback(topic))
+    argv = ['estimator', '--ros-args', '-p', f'model_file:={model}', '-p',
+            f'executor:={executor}', '-p', 'publish_covariance:=true']
+    try:
+        return run_node('estimator', TracedEstimator, argv, executor=executor)
+    finally:
+        trace.save()
+
+
+def echo_main(executor: str, trace_file: str = '') -> int:
     """The bare echo node: joint_states -> phase (one PhaseEstimate per input, stamp copied)."""
     import rclpy
     from rclpy.node import Node
@@ -85,7 +143,9 @@ def echo_main(executor: str) -> int:
     def cb(msg):
         m.header.stamp = msg.header.stamp
         pub.publish(m)
-    node.create_subscription(JointState, 'joint_states', cb, input_qos(100))
+    trace = Trace(trace_file) if trace_file else None
+    node.create_subscription(JointState, 'joint_states', trace.wrap(cb) if trace else cb,
+                             input_qos(100))
     if executor == 'events':
         from rclpy.experimental import EventsExecutor
         ex = EventsExecutor()
@@ -97,6 +157,8 @@ def echo_main(executor: str) -> int:
         ex.spin_once(timeout_sec=0.1)
     node.destroy_node()
     rclpy.try_shutdown()
+    if trace:
+        trace.save()
     return 0
 
 
@@ -168,7 +230,36 @@ def drive(label: str, rate: float, seconds: float, warmup: int = 300):
             'p50': float(np.percentile(lat, 50)) if lat.size else float('nan'),
             'p99': float(np.percentile(lat, 99)) if lat.size else float('nan'),
             'max': float(lat.max()) if lat.size else float('nan'),
-            'in_node': in_node}
+            'in_node': in_node, 'stamps': meas, 'rx': rx}
+
+
+def where_the_time_goes(r: dict, trace_file: str) -> str:
+    """One line per round from a node's Trace: p50 / p99 of stamp -> callback entry (driver
+    publish, DDS, the node's wake-up, take and deserialization), entry -> exit (the callback),
+    exit -> driver receive (DDS back, the driver's wake-up), the slowest 1 % split the same
+    way, and the GC's collections."""
+    t = np.load(trace_file)
+    rx = r['rx']
+    entry = dict(zip(t['stamp'].tolist(), zip(t['entry'].tolist(), t['exit'].tolist())))
+    rows = [(s, *entry[s], rx[s]) for s in r['stamps'] if s in rx and s in entry]
+    if not rows:
+        return 'no traced messages'
+    a = np.array(rows, dtype=np.int64)
+    parts = {'in': a[:, 1] - a[:, 0], 'cb': a[:, 2] - a[:, 1], 'out': a[:, 3] - a[:, 2]}
+    total = a[:, 3] - a[:, 0]
+    slow = total >= np.percentile(total, 99)
+    txt = ', '.join(f'{k} {np.percentile(v, 50) / 1e3:.0f}/{np.percentile(v, 99) / 1e3:.0f}'
+                    for k, v in parts.items())
+    share = ' + '.join(f'{k} {v[slow].mean() / 1e3:.0f}' for k, v in parts.items())
+    t0, t1 = a[0, 0], a[-1, 3]
+    in_run = (t['gc_start'] >= t0) & (t['gc_start'] <= t1)
+    gcs = t['gc_ns'][in_run]
+    gens = np.bincount(t['gc_gen'][in_run], minlength=3)
+    gc_txt = (f'GC {gcs.size} collections (gen {gens[0]}/{gens[1]}/{gens[2]}), max '
+              f'{gcs.max() / 1e3:.0f} us, total {gcs.sum() / 1e6:.1f} ms' if gcs.size
+              else 'GC 0 collections')
+    return (f'p50/p99 us: {txt}; slowest 1 % (>= {np.percentile(total, 99) / 1e3:.0f} us) '
+            f'mean {share}; {gc_txt}')
 
 
 def breakdown(model: Path, rate: float, n: int = 2000) -> None:
@@ -177,6 +268,7 @@ def breakdown(model: Path, rate: float, n: int = 2000) -> None:
     import rclpy
     from rclpy.parameter import Parameter
     from rclpy.qos import QoSProfile
+    from rclpy.serialization import serialize_message
     from sensor_msgs.msg import JointState
     from star_ros_interfaces.msg import PhaseEstimate
     from star_ros.nodes.estimator import EstimatorNode
@@ -203,11 +295,12 @@ def breakdown(model: Path, rate: float, n: int = 2000) -> None:
     time.sleep(0.5)
     msg = JointState()
     msg.name = JOINTS
+    raw = 'joint_states' in node.asm.raw_topics     # as the subscription delivers them
     for i in range(n):
         msg.position = [0.6 * (i % 600) / 600, 0.1, 0, 0, 0, 0, 0]
         msg.velocity = [0.01, 0, 0, 0, 0, 0, 0]
         msg.header.stamp.sec, msg.header.stamp.nanosec = 100 + i // 1000, (i % 1000) * 1_000_000
-        cb(msg)
+        cb(serialize_message(msg) if raw else msg)
         time.sleep(1.0 / rate)
     whole = np.percentile(list(node.lat_us), 50)
     p50 = {k: np.percentile(v, 50) / 1e3 for k, v in spent.items()}
@@ -226,13 +319,20 @@ def main() -> int:
     ap.add_argument('--rounds', type=int, default=3)
     ap.add_argument('--executor', default='events', choices=['events', 'single_threaded'])
     ap.add_argument('--echo', action='store_true', help=argparse.SUPPRESS)
+    ap.add_argument('--traced-estimator', default='', help=argparse.SUPPRESS)
+    ap.add_argument('--trace-file', default='', help=argparse.SUPPRESS)
+    ap.add_argument('--trace', action='store_true',
+                    help='time each message in the nodes (stamp -> callback -> receive) and '
+                         'their GC collections; the estimator runs from this script then')
     ap.add_argument('--breakdown', action='store_true',
                     help='also time the parts of one step in this process')
     ap.add_argument('--repeat', type=int, default=1,
                     help='with --rounds 0: the breakdown alone, this many times')
     args = ap.parse_args()
     if args.echo:
-        return echo_main(args.executor)
+        return echo_main(args.executor, args.trace_file)
+    if args.traced_estimator:
+        return estimator_traced_main(args.traced_estimator, args.executor, args.trace_file)
     tmp = Path(tempfile.mkdtemp(prefix='star_ros_bench_'))
     env = dict(os.environ)
     env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
@@ -258,6 +358,11 @@ def main() -> int:
                       '-p', f'model_file:={model}', '-p', f'executor:={args.executor}',
                       '-p', 'publish_covariance:=true', *EXTRA],
     }
+    if args.trace:
+        nodes['echo'] += ['--trace-file', str(tmp / 'echo.npz')]
+        nodes['estimator'] = [sys.executable, str(Path(__file__).resolve()), '--executor',
+                              args.executor, '--traced-estimator', str(model),
+                              '--trace-file', str(tmp / 'estimator.npz')]
     for rnd in range(args.rounds):        # alternate, so that background load hits both alike
         for label, cmd in nodes.items():
             proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL,
@@ -278,6 +383,8 @@ def main() -> int:
                 except subprocess.TimeoutExpired:
                     os.killpg(proc.pid, signal.SIGKILL)
                     proc.wait()
+            if args.trace:
+                r['trace'] = where_the_time_goes(r, str(tmp / f'{label}.npz'))
     if args.breakdown:
         breakdown(model, args.rate)
     rclpy.try_shutdown()
@@ -292,6 +399,8 @@ def main() -> int:
         print(f'{r["label"]:>10} {r["round"]:>5} {r["sent"]:>6} {r["lost"]:>5} {r["p50"]:>8.0f} '
               f'{r["p99"]:>8.0f} {r["max"]:>8.0f} '
               f'{r["cpu"]:>7.0%} {r["late_sends"]:>7} {r["in_node"]:>11.0f}')
+        if 'trace' in r:
+            print(f'{"":>16} {r["trace"]}')
     summary = {}
     for label in nodes:
         rs = [r for r in results if r['label'] == label]

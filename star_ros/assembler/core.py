@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 
 from ..taskspec import TaskSpec, field_def, load_task_spec
+from .cdr import CdrLayoutError
 from .readers import Skip, TopicReader, stamp_of
 
 __all__ = ['Assembler', 'MESSAGE_REASONS', 'Step']
@@ -40,17 +41,24 @@ class Step:
     action_known: bool = True
 
 
+def _bound(deserialize, topic):
+    return lambda raw: deserialize(topic, raw)
+
+
 class Assembler:
     """Turns a time-ordered stream of ``(topic, stamp_ns, msg)`` into :class:`Step` s.
 
     ``push(topic, stamp_ns, msg)`` returns the steps completed by this message (usually 0 or 1).
     ``stamp_ns`` is the receive / bag log time: it stamps the topics declared
     ``stamp: arrival``; every other message is stamped by its header.  Unknown topics are
-    ignored.
+    ignored.  ``msg`` may also be the message serialized (``bytes``, from an rclpy raw
+    subscription): the topics in :attr:`raw_topics` are read from the bytes in place, any
+    other serialized message is first deserialized with ``deserialize(topic, raw)``; the
+    steps are those of the deserialized messages.
     """
 
     def __init__(self, spec: TaskSpec | str | Path | dict, *, max_pending: int = 8,
-                 buffer_len: int = 2048, max_quarantine: int = 64):
+                 buffer_len: int = 2048, max_quarantine: int = 64, deserialize=None):
         spec = load_task_spec(spec)
         spec.require_complete()
         self.spec = spec
@@ -67,7 +75,11 @@ class Assembler:
         self._readers: dict[str, TopicReader] = {}
         for topic, msgtype in spec.topics.items():
             cs = [c for c in chans if c.topic == topic]
-            self._readers[topic] = TopicReader(topic, msgtype, cs, spec.projections)
+            self._readers[topic] = TopicReader(
+                topic, msgtype, cs, spec.projections,
+                None if deserialize is None else _bound(deserialize, topic))
+        # topics whose serialized messages are read in place (a raw subscription pays off)
+        self.raw_topics = frozenset(t for t, r in self._readers.items() if r.reads_raw)
         self._buffered = [t for t in spec.topics if t != self.trigger and self._readers[t].n]
         # A step's values come as the trigger's then each buffered topic's, in channel order;
         # `_order` puts them into [state, action] order (None: they are in it already).
@@ -127,12 +139,18 @@ class Assembler:
         reader = self._readers.get(topic)
         if reader is None:
             return []
+        if msg.__class__ is bytes:
+            try:
+                msg = reader.take_raw(msg)
+            except Skip as skip:
+                self._count(topic, skip.reason, skip.detail)
+                return []
         if topic in self._arrival:
             st = int(stamp_ns)
         else:
             try:
                 st = stamp_of(msg)
-            except (AttributeError, TypeError, ValueError):
+            except (AttributeError, TypeError, ValueError, CdrLayoutError):
                 self._count(topic, 'bad_message', 'no header stamp')
                 return []
             if st is None:

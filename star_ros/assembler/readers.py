@@ -1,7 +1,10 @@
 """Message fields -> channel values, for every message type a task spec reads.  No rclpy.
 
 Duck-typed: rclpy messages, rosbags dataclasses and plain namespaces have the same attribute
-names, so one reader serves bags and live topics.  A reader raises :class:`Skip` with a
+names, so one reader serves bags and live topics.  Serialized messages (``bytes``, from a raw
+subscription) are read in place where the type allows (:mod:`.cdr`: JointState) and otherwise
+deserialized first (the ``deserialize`` function given to the reader); either way the values
+are those the message object gives.  A reader raises :class:`Skip` with a
 reason (``bad_message``, ``wrong_size``, ``missing_joint``, ``non_finite``, ``bad_quaternion``)
 instead of returning a bad value.
 """
@@ -9,12 +12,14 @@ from __future__ import annotations
 
 import array
 import math
+import struct
 from operator import attrgetter
 from typing import Any
 
 import numpy as np
 
 from ..taskspec import JOINT_STATE, field_def
+from .cdr import CdrLayoutError, JointStateCdr, raw_stamp
 
 __all__ = ['Skip', 'TopicReader', 'stamp_of']
 
@@ -27,7 +32,10 @@ class Skip(Exception):
 
 
 def stamp_of(msg: Any) -> int | None:
-    """Header stamp in ns, or None for a message without a header."""
+    """Header stamp in ns, or None for a message without a header; ``msg`` may be the CDR
+    bytes of a stamped message (little-endian: see ``TopicReader.take_raw``)."""
+    if msg.__class__ is bytes:
+        return raw_stamp(msg)
     header = getattr(msg, 'header', None)
     if header is None:
         return None
@@ -60,6 +68,7 @@ def _yaw(q):
     return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
 
 
+_F64 = struct.Struct('<d').unpack_from
 _ANGLES = {'roll': _roll, 'pitch': _pitch, 'yaw': _yaw}
 
 
@@ -85,7 +94,7 @@ def _getter(msgtype: str, channel):
 class TopicReader:
     """Validates one topic's messages and extracts the values of its channels."""
 
-    def __init__(self, topic: str, msgtype: str, channels, projections):
+    def __init__(self, topic: str, msgtype: str, channels, projections, deserialize=None):
         self.topic = topic
         self.msgtype = msgtype
         self.channels = channels            # list of Channel
@@ -95,9 +104,36 @@ class TopicReader:
         self._plans: dict[tuple, Any] = {}
         self._last_names: list | None = None    # the names of the last good plan, and it:
         self._last_plan = None                  # a live topic sends the same names each time
+        self._last_raw_names: list | None = None    # the same for serialized messages
+        self._last_raw_plan = None
         self.missing_joints: set[str] = set()
         if msgtype != JOINT_STATE:
             self._getters = [_getter(msgtype, c) for c in channels]
+        # serialized messages: read in place (JointState), else deserialize(bytes) -> message
+        self.cdr = JointStateCdr() if msgtype == JOINT_STATE else None
+        self.deserialize = deserialize
+
+    @property
+    def reads_raw(self) -> bool:
+        """True: serialized messages of this topic are read without deserializing them."""
+        return self.cdr is not None
+
+    def take_raw(self, raw: bytes):
+        """A serialized message as the assembler keeps it: the bytes themselves when this
+        reader reads them in place (and their stamp), else the deserialized message."""
+        if self.cdr is not None and len(raw) >= 16 and raw[:2] == b'\x00\x01':
+            return raw
+        return self._deserialized(raw)
+
+    def _deserialized(self, raw: bytes):
+        if self.deserialize is None:
+            raise Skip('bad_message', 'a serialized message that this reader cannot decode '
+                                      'and no deserializer')
+        try:
+            return self.deserialize(raw)
+        except Exception as exc:
+            raise Skip('bad_message', f'cannot deserialize ({type(exc).__name__}: {exc})') \
+                from None
 
     def _plan(self, names: tuple):
         plan = self._plans.get(names)
@@ -134,6 +170,14 @@ class TopicReader:
 
     def values(self, msg) -> list:
         """The channel values of a message (floats, in channel order); raises Skip(reason)."""
+        if msg.__class__ is bytes:
+            try:
+                out = self._joint_values_raw(msg)
+            except CdrLayoutError:      # a layout not read in place: the full deserialization
+                return self.values(self._deserialized(msg))
+            if not math.isfinite(sum(out)) and not all(map(math.isfinite, out)):
+                raise Skip('non_finite')
+            return out
         try:
             if self.msgtype == JOINT_STATE:
                 out = self._joint_values(msg)
@@ -172,5 +216,29 @@ class TopicReader:
             else:
                 if not isinstance(col, np.ndarray):
                     col = np.frombuffer(col, dtype=np.float64)
+                out.append(float(col[i] @ w))
+        return out
+
+    def _joint_values_raw(self, raw: bytes) -> list:
+        """``_joint_values`` of the serialized message: the same checks, in the same order,
+        and the same doubles."""
+        if self.cdr is None:
+            raise CdrLayoutError(f'{self.msgtype} is not read in place')
+        names, cols = self.cdr.columns(raw)
+        for f in self.fields:
+            if cols[f][0] != len(names):
+                raise Skip('wrong_size', f'{f}: {cols[f][0]} values for {len(names)} names')
+        if names is self._last_raw_names:
+            plan = self._last_raw_plan
+        else:
+            plan = self._plan(tuple(names))
+            self._last_raw_names, self._last_raw_plan = names, plan
+        out = []
+        for f, i, w in plan:
+            count, offset = cols[f]
+            if w is None:
+                out.append(_F64(raw, offset + 8 * i)[0])
+            else:
+                col = np.frombuffer(raw, dtype='<f8', count=count, offset=offset)
                 out.append(float(col[i] @ w))
         return out

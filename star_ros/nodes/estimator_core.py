@@ -88,8 +88,14 @@ class EstimatorCore:
         from star_ros.assembler import Assembler
         from ._common import input_qos
         from .estimator_outputs import EstimateOutputs
+        from rclpy.serialization import deserialize_message
         self.lm = lm
-        self.asm = Assembler(lm.spec, max_pending=max(1, self.p['max_pending_steps']))
+        types = {t: import_msg(mt) for t, mt in lm.spec.topics.items()}
+        # JointState topics are subscribed raw: the assembler reads the few values it needs
+        # from the CDR bytes (rclpy's full deserialization cost more than the assembler);
+        # serialized messages it does not read in place it deserializes with this
+        self.asm = Assembler(lm.spec, max_pending=max(1, self.p['max_pending_steps']),
+                             deserialize=lambda t, raw: deserialize_message(raw, types[t]))
         # header-less inputs (`stamp: arrival` in the spec) are stamped by the node clock
         self._arrival_topics = lm.spec.arrival_topics
         self._idle = (self.activity, time.monotonic())   # (activity seen, since) for _flush_idle
@@ -105,8 +111,8 @@ class EstimatorCore:
         iq = input_qos(self.p['input_qos_depth'], self.p['input_reliability'])
         for t, mt in wanted.items():
             if t not in self.subs:
-                self.subs[t] = (self.create_subscription(import_msg(mt), t, self._callback(t),
-                                                         iq), mt)
+                self.subs[t] = (self.create_subscription(types[t], t, self._callback(t), iq,
+                                                         raw=t in self.asm.raw_topics), mt)
 
     @property
     def running(self) -> bool:
