@@ -9,8 +9,17 @@ pre-built, the input's stamp copied) without assembling or filtering.  Latency =
 of ``phase`` minus its header stamp (= the input's stamp).  Loss = inputs without output.
 For the estimator the driver also reads ``latency_us_p50`` of its last ``diagnostics`` message
 (callback entry to last publish inside the node), which the machine's load moves less.
+``node CPU`` is the node's share of a core while the measured messages were sent.
+
+``--trace`` splits each message's latency where it goes: stamp -> the node's callback entry
+(driver publish, DDS, the node's wake-up, take and deserialization: ``in``), the callback
+(``cb``; for the estimator also its assembler / filter / publish parts), callback exit ->
+the driver's receive (``out``), the same for the slowest 1 %, and the cyclic GC's collections
+in the node (``gc.callbacks``).  The estimator then runs from this script (as ``ros2 run``
+starts it: ``run_node``, the same executor) with its input callback timed.
 
     .venv/bin/python bench/bench_latency.py [--rate 1000] [--seconds 5] [--executor events]
+    .venv/bin/python bench/bench_latency.py --trace                  # where the latency goes
     .venv/bin/python bench/bench_latency.py --rounds 0 --repeat 3    # in-process breakdown only
 
 Prints figures; asserts nothing.
@@ -99,6 +108,18 @@ class Trace:
             stamp(stamp_of(msg))      # a message, or its CDR bytes (raw subscription)
         return traced
 
+    def stage(self, name, fn):
+        """``fn`` timed (its durations in ns, column ``stage_<name>``)."""
+        col = self.cols.setdefault(f'stage_{name}', __import__('array').array('q'))
+        add, now = col.append, time.perf_counter_ns
+
+        def timed(*args):
+            t = now()
+            r = fn(*args)
+            add(now() - t)
+            return r
+        return timed
+
     def save(self) -> None:
         np.savez(self.path, **{k: np.frombuffer(v, dtype=np.int64) if len(v) else
                                np.zeros(0, np.int64) for k, v in {**self.cols, **self.gc}.items()})
@@ -114,6 +135,12 @@ def estimator_traced_main(model: str, executor: str, trace_file: str) -> int:
     class TracedEstimator(EstimatorNode):
         def _callback(self, topic):
             return trace.wrap(super()._callback(topic))
+
+        def _install(self, lm):
+            super()._install(lm)
+            self.asm.push = trace.stage('assembler', self.asm.push)
+            lm.filter.update = trace.stage('filter', lm.filter.update)
+            self.out.publish_estimate = trace.stage('publish', self.out.publish_estimate)
     argv = ['estimator', '--ros-args', '-p', f'model_file:={model}', '-p',
             f'executor:={executor}', '-p', 'publish_covariance:=true']
     try:
@@ -162,8 +189,9 @@ def echo_main(executor: str, trace_file: str = '') -> int:
     return 0
 
 
-def drive(label: str, rate: float, seconds: float, warmup: int = 300):
-    """Publish joint_states at `rate`, collect phase; return figures."""
+def drive(label: str, rate: float, seconds: float, warmup: int = 300, pid: int = 0):
+    """Publish joint_states at `rate`, collect phase; return figures (with the CPU share of
+    process `pid` while the measured messages were sent, when given)."""
     from rclpy.node import Node
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from diagnostic_msgs.msg import DiagnosticArray
@@ -199,7 +227,10 @@ def drive(label: str, rate: float, seconds: float, warmup: int = 300):
     sent = []
     t0 = time.perf_counter()
     late = 0
+    cpu = [0.0, 0.0]
     for i in range(n):
+        if i == warmup:
+            cpu = [_cpu(pid) if pid else float('nan'), time.perf_counter()]
         target = t0 + i * period
         while True:
             now = time.perf_counter()
@@ -217,6 +248,7 @@ def drive(label: str, rate: float, seconds: float, warmup: int = 300):
         pub.publish(msg)
         sent.append(ns)
     t_send = time.perf_counter() - t0
+    cpu_share = ((_cpu(pid) if pid else float('nan')) - cpu[0]) / (time.perf_counter() - cpu[1])
     end = time.monotonic() + 2.0
     while time.monotonic() < end:
         ex.spin_once(timeout_sec=0.01)
@@ -230,7 +262,7 @@ def drive(label: str, rate: float, seconds: float, warmup: int = 300):
             'p50': float(np.percentile(lat, 50)) if lat.size else float('nan'),
             'p99': float(np.percentile(lat, 99)) if lat.size else float('nan'),
             'max': float(lat.max()) if lat.size else float('nan'),
-            'in_node': in_node, 'stamps': meas, 'rx': rx}
+            'in_node': in_node, 'cpu': cpu_share, 'stamps': meas, 'rx': rx}
 
 
 def where_the_time_goes(r: dict, trace_file: str) -> str:
@@ -258,6 +290,10 @@ def where_the_time_goes(r: dict, trace_file: str) -> str:
     gc_txt = (f'GC {gcs.size} collections (gen {gens[0]}/{gens[1]}/{gens[2]}), max '
               f'{gcs.max() / 1e3:.0f} us, total {gcs.sum() / 1e6:.1f} ms' if gcs.size
               else 'GC 0 collections')
+    stages = [k for k in t.files if k.startswith('stage_')]
+    if stages:
+        txt += ' (' + ', '.join(f'{k[6:]} {np.percentile(t[k], 50) / 1e3:.0f}/'
+                                f'{np.percentile(t[k], 99) / 1e3:.0f}' for k in stages) + ')'
     return (f'p50/p99 us: {txt}; slowest 1 % (>= {np.percentile(total, 99) / 1e3:.0f} us) '
             f'mean {share}; {gc_txt}')
 
@@ -370,10 +406,7 @@ def main() -> int:
                                             else subprocess.DEVNULL),
                                     start_new_session=True)
             try:
-                cpu0 = _cpu(proc.pid)
-                t0 = time.monotonic()
-                r = drive(f'{label}', args.rate, args.seconds)
-                r['cpu'] = (_cpu(proc.pid) - cpu0) / (time.monotonic() - t0)
+                r = drive(f'{label}', args.rate, args.seconds, pid=proc.pid)
                 r['round'] = rnd
                 results.append(r)
             finally:

@@ -112,9 +112,13 @@ def test_rosbags_serialized_bytes_and_big_endian_fallback():
     chans = [c for c in spec.state if c.topic == 'joints']
     no_fallback = TopicReader('joints', JS, chans, spec.projections)
     big = bytes(ts.serialize_cdr(bag_msg, JS, little_endian=False))
+    assert not no_fallback.reads_in_place(big)
     with pytest.raises(Skip) as info:
-        no_fallback.take_raw(big)
+        no_fallback.deserialized(big)
     assert info.value.reason == 'bad_message'
+    asm = Assembler(SPEC)           # no deserializer: counted, not raised
+    assert asm.push('joints', 0, big) == []
+    assert asm.skipped_by_topic[('joints', 'bad_message')] == 1
 
 
 def _stream(rng: random.Random, n=400):

@@ -16,11 +16,11 @@ from __future__ import annotations
 
 import struct
 
-__all__ = ['CDR_LE', 'CdrLayoutError', 'JointStateCdr', 'raw_stamp']
+__all__ = ['CDR_LE', 'CdrLayoutError', 'JointStateCdr', 'STAMP', 'raw_stamp']
 
 CDR_LE = b'\x00\x01'            # encapsulation kind of plain little-endian CDR
 _U32 = struct.Struct('<I').unpack_from
-_STAMP = struct.Struct('<iI').unpack_from
+STAMP = struct.Struct('<iI').unpack_from       # header.stamp (sec, nanosec) at offset 4
 _HEADER_END = 16                # 4 encapsulation + 8 stamp + 4 frame_id length
 
 
@@ -30,9 +30,9 @@ class CdrLayoutError(Exception):
 
 def raw_stamp(raw: bytes) -> int:
     """Header stamp (ns) of a serialized message that starts with a std_msgs/Header."""
-    if raw[:2] != CDR_LE or len(raw) < _HEADER_END:
+    if len(raw) < _HEADER_END or not raw.startswith(CDR_LE):
         raise CdrLayoutError('not little-endian CDR')
-    sec, nanosec = _STAMP(raw, 4)
+    sec, nanosec = STAMP(raw, 4)
     return sec * 1_000_000_000 + nanosec
 
 
@@ -63,11 +63,15 @@ class JointStateCdr:
     def columns(self, raw: bytes) -> tuple[list, dict]:
         """(joint names, {field: (count, byte offset of the first value)}).  The names are
         the same list object as long as the messages' names do not change."""
-        if raw[:2] != CDR_LE:
+        if not raw.startswith(CDR_LE):
             raise CdrLayoutError('not little-endian CDR')
         size = len(raw)
         try:
-            pos = _align(_skip_string(raw, 12), 4)          # header: stamp, frame_id
+            n = _U32(raw, 12)[0]                             # header: stamp, frame_id
+            pos = _HEADER_END + n
+            if pos > size or (n and raw[pos - 1] != 0):
+                raise CdrLayoutError('frame_id')
+            pos += -pos % 4
             blob = self._names_blob
             if self._names is not None and raw.startswith(blob, pos):
                 names = self._names
@@ -87,12 +91,12 @@ class JointStateCdr:
                     pos = end
                 self._names_blob, self._names = raw[start:pos], names
             cols = {}
-            for f in self.FIELDS:
-                pos = _align(pos, 4)
+            for f in self.FIELDS:          # _align inlined: this runs at every message
+                pos += -pos % 4             # (pos - 4) % 4 == pos % 4
                 count = _U32(raw, pos)[0]
                 pos += 4
                 if count:       # no alignment before an empty sequence's (absent) first element
-                    pos = _align(pos, 8)
+                    pos += (4 - pos) % 8    # aligned to 8 relative to the payload at 4
                 cols[f] = (count, pos)
                 pos += 8 * count
         except (struct.error, UnicodeDecodeError) as exc:

@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 
 from ..taskspec import TaskSpec, field_def, load_task_spec
-from .cdr import CdrLayoutError
+from .cdr import STAMP as _STAMP
 from .readers import Skip, TopicReader, stamp_of
 
 __all__ = ['Assembler', 'MESSAGE_REASONS', 'Step']
@@ -89,6 +89,7 @@ class Assembler:
                        else np.argsort(np.array(order, dtype=np.intp)))
         self._unwrap = np.array([i for i, c in enumerate(spec.state) if c.unwrap], dtype=np.intp)
         self._sp = np.array([i for i, c in enumerate(spec.action) if c.setpoint], dtype=np.intp)
+        self._has_unwrap, self._has_sp = bool(self._unwrap.size), bool(self._sp.size)
         self._sp_angle = np.array([field_def(spec.topics[c.topic], c.field).kind == 'angle'
                                    for c in spec.action if c.setpoint], dtype=bool)
         self.skipped: Counter = Counter()             # message reason -> count
@@ -139,18 +140,22 @@ class Assembler:
         reader = self._readers.get(topic)
         if reader is None:
             return []
-        if msg.__class__ is bytes:
+        raw = msg.__class__ is bytes
+        if raw and not reader.reads_in_place(msg):
             try:
-                msg = reader.take_raw(msg)
+                msg, raw = reader.deserialized(msg), False
             except Skip as skip:
                 self._count(topic, skip.reason, skip.detail)
                 return []
         if topic in self._arrival:
             st = int(stamp_ns)
+        elif raw:                       # read in place: little-endian CDR, header first
+            sec, nanosec = _STAMP(msg, 4)
+            st = sec * 1_000_000_000 + nanosec
         else:
             try:
                 st = stamp_of(msg)
-            except (AttributeError, TypeError, ValueError, CdrLayoutError):
+            except (AttributeError, TypeError, ValueError):
                 self._count(topic, 'bad_message', 'no header stamp')
                 return []
             if st is None:
@@ -395,7 +400,7 @@ class Assembler:
             vec = np.array(values, dtype=float)[self._order]
             state, action = vec[:n], vec[n:]      # views of a fresh array: not shared
         new = self._break or self._last_emitted_episode != ep
-        if self._unwrap.size:
+        if self._has_unwrap:
             if not new and self._prev_state is not None:
                 u = self._unwrap
                 prev = self._prev_state[u]
@@ -411,7 +416,7 @@ class Assembler:
         self._release_held(out)
 
     def _deliver(self, step: Step, out: list) -> None:
-        if not self._sp.size:
+        if not self._has_sp:
             self.steps_out += 1
             out.append(step)
             return

@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from ..taskspec import JOINT_STATE, field_def
-from .cdr import CdrLayoutError, JointStateCdr, raw_stamp
+from .cdr import CDR_LE, CdrLayoutError, JointStateCdr, raw_stamp
 
 __all__ = ['Skip', 'TopicReader', 'stamp_of']
 
@@ -33,7 +33,7 @@ class Skip(Exception):
 
 def stamp_of(msg: Any) -> int | None:
     """Header stamp in ns, or None for a message without a header; ``msg`` may be the CDR
-    bytes of a stamped message (little-endian: see ``TopicReader.take_raw``)."""
+    bytes of a stamped message (little-endian CDR)."""
     if msg.__class__ is bytes:
         return raw_stamp(msg)
     header = getattr(msg, 'header', None)
@@ -118,14 +118,13 @@ class TopicReader:
         """True: serialized messages of this topic are read without deserializing them."""
         return self.cdr is not None
 
-    def take_raw(self, raw: bytes):
-        """A serialized message as the assembler keeps it: the bytes themselves when this
-        reader reads them in place (and their stamp), else the deserialized message."""
-        if self.cdr is not None and len(raw) >= 16 and raw[:2] == b'\x00\x01':
-            return raw
-        return self._deserialized(raw)
+    def reads_in_place(self, raw: bytes) -> bool:
+        """True: this serialized message is kept and read as bytes (its header stamp at
+        offset 4); False: it is to be deserialized first (:meth:`deserialized`)."""
+        return self.cdr is not None and len(raw) >= 16 and raw.startswith(CDR_LE)
 
-    def _deserialized(self, raw: bytes):
+    def deserialized(self, raw: bytes):
+        """The message of the bytes (the ``deserialize`` function); Skip('bad_message')."""
         if self.deserialize is None:
             raise Skip('bad_message', 'a serialized message that this reader cannot decode '
                                       'and no deserializer')
@@ -174,7 +173,7 @@ class TopicReader:
             try:
                 out = self._joint_values_raw(msg)
             except CdrLayoutError:      # a layout not read in place: the full deserialization
-                return self.values(self._deserialized(msg))
+                return self.values(self.deserialized(msg))
             if not math.isfinite(sum(out)) and not all(map(math.isfinite, out)):
                 raise Skip('non_finite')
             return out

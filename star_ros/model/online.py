@@ -18,6 +18,9 @@ from .numerics import cholesky_whitening
 __all__ = ['OnlineFilter', 'FilterState', 'FilterResult']
 
 _concat = np.concatenate
+_ndarray = np.ndarray
+_new_tuple = tuple.__new__
+_F8 = np.dtype(float)
 _isfinite = math.isfinite
 
 
@@ -117,6 +120,7 @@ class OnlineFilter:
         self.logc = logc - self.logc_max                        # <= 0: exp never overflows
         self.sigma_rows = params.Sigma.reshape(K, n * n).copy()
         self._one = np.ones(1)
+        self._s_shape, self._a_shape = (n,), (m,)
         self._ones_x = np.ones(p)
         from .kernels import online_update       # numba: compiled on first use, cached
         self._kernel = online_update
@@ -148,9 +152,13 @@ class OnlineFilter:
     def update(self, fs: FilterState, s_k, a_k) -> FilterResult:
         """The result of consuming step k after state ``fs``.  Raises ValueError on a wrong
         shape or a non-finite state/action (``fs`` is unchanged)."""
-        s = np.asarray(s_k, dtype=float)
-        a = np.asarray(a_k, dtype=float)
-        if s.shape != (self.n,) or a.shape != (self.m,):
+        s, a = s_k, a_k
+        # float64 arrays (the assembler's) as they are: two numpy calls fewer per step
+        if s.__class__ is not _ndarray or s.dtype is not _F8:
+            s = np.asarray(s_k, dtype=float)
+        if a.__class__ is not _ndarray or a.dtype is not _F8:
+            a = np.asarray(a_k, dtype=float)
+        if s.shape != self._s_shape or a.shape != self._a_shape:
             raise ValueError(f'filter_step: state must have shape ({self.n},) and action '
                              f'({self.m},), got {s.shape} and {a.shape}')
         x = _concat((s, a, self._one))
@@ -161,5 +169,7 @@ class OnlineFilter:
             self.big, x, step, fs.prior if step else self._no_prior,
             fs.whitened if step else self._no_whitened, self.logc, self.K, self.n,
             self.state_dependent, self._P, self._pi)
-        return FilterResult(FilterState(step + 1, prior, wq, self), post if step else None,
+        # tuple.__new__ is FilterState(...) without the namedtuple's Python-level __new__
+        return FilterResult(_new_tuple(FilterState, (step + 1, prior, wq, self)),
+                            post if step else None,
                             prior, mean, switch, ll + self.logc_max if step else 0.0, mus)

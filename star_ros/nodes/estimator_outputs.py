@@ -196,17 +196,26 @@ class EstimateOutputs:
         lists when the caller has them already."""
         post = res.phase_posterior
         t = self.first if post is None else self.estimate
-        if t.buf is None:
+        buf = t.buf
+        if buf is None:
             self._publish_object(t, stamp_ns, res, episode, step)
             return
-        t.stamp(stamp_ns)
-        t.floats('prior', res.phase_prior.tolist() if prior is None else prior)
+        # CdrTemplate.stamp / floats / scalars, inlined: one call frame instead of five
+        _STAMP.pack_into(buf, t._stamp_at, *divmod(stamp_ns, _NS))
+        pack, off = t._arrays['prior']
+        pack(buf, off, *(res.phase_prior.tolist() if prior is None else prior))
+        pack, off = t._pack_scalars or (None, 0)
         if post is not None:
-            t.floats('posterior', post.tolist() if posterior is None else posterior)
-            t.scalars(most_likely, res.switch_probability, res.log_likelihood, episode, step)
+            fill, at = t._arrays['posterior']
+            fill(buf, at, *(post.tolist() if posterior is None else posterior))
+            values = (most_likely, res.switch_probability, res.log_likelihood, episode, step)
         else:
-            t.scalars(res.switch_probability, res.log_likelihood, episode, step)
-        self.pub_phase.publish(bytes(t.buf))
+            values = (res.switch_probability, res.log_likelihood, episode, step)
+        if pack is not None:
+            pack(buf, off, *values)
+        else:
+            t.scalars(*values)
+        self.pub_phase.publish(bytes(buf))
 
     def _publish_object(self, t, stamp_ns, res, episode, step):
         m = t.msg
