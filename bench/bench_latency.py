@@ -331,7 +331,7 @@ def breakdown(model: Path, rate: float, n: int = 2000) -> None:
     time.sleep(0.5)
     msg = JointState()
     msg.name = JOINTS
-    raw = 'joint_states' in node.asm.raw_topics     # as the subscription delivers them
+    raw = 'joint_states' in getattr(node.asm, 'raw_topics', ())   # as the subscription delivers
     for i in range(n):
         msg.position = [0.6 * (i % 600) / 600, 0.1, 0, 0, 0, 0, 0]
         msg.velocity = [0.01, 0, 0, 0, 0, 0, 0]
