@@ -2,8 +2,11 @@
 
 ONE piece of code serves the trainer (bags read with ``rosbags``) and the estimator node (live
 rclpy messages): both message kinds have the same attribute names, so everything here is
-duck-typed (``msg.header.stamp.sec``, ``msg.name``, ``msg.wrench.force.x``...).  Modules:
-``readers`` (message fields -> values), ``core`` (:class:`Assembler`), ``offline`` (bags).
+duck-typed (``msg.header.stamp.sec``, ``msg.name``, ``msg.wrench.force.x``...).  The node
+subscribes to JointState topics raw and hands over the CDR bytes, which ``cdr`` reads in place
+(the stamp and the used columns; any other encoding is deserialized first), with the same
+values, checks and counters as the message object.  Modules: ``readers`` (message fields ->
+values), ``cdr`` (serialized JointState), ``core`` (:class:`Assembler`), ``offline`` (bags).
 
 Stepping rules (``TaskSpec.step``):
 
