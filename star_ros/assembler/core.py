@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 
 from ..taskspec import TaskSpec, field_def, load_task_spec
+from .cdr import STAMP as _STAMP
 from .readers import Skip, TopicReader, stamp_of
 
 __all__ = ['Assembler', 'MESSAGE_REASONS', 'Step']
@@ -40,17 +41,24 @@ class Step:
     action_known: bool = True
 
 
+def _bound(deserialize, topic):
+    return lambda raw: deserialize(topic, raw)
+
+
 class Assembler:
     """Turns a time-ordered stream of ``(topic, stamp_ns, msg)`` into :class:`Step` s.
 
     ``push(topic, stamp_ns, msg)`` returns the steps completed by this message (usually 0 or 1).
     ``stamp_ns`` is the receive / bag log time: it stamps the topics declared
     ``stamp: arrival``; every other message is stamped by its header.  Unknown topics are
-    ignored.
+    ignored.  ``msg`` may also be the message serialized (``bytes``, from an rclpy raw
+    subscription): the topics in :attr:`raw_topics` are read from the bytes in place, any
+    other serialized message is first deserialized with ``deserialize(topic, raw)``; the
+    steps are those of the deserialized messages.
     """
 
     def __init__(self, spec: TaskSpec | str | Path | dict, *, max_pending: int = 8,
-                 buffer_len: int = 2048, max_quarantine: int = 64):
+                 buffer_len: int = 2048, max_quarantine: int = 64, deserialize=None):
         spec = load_task_spec(spec)
         spec.require_complete()
         self.spec = spec
@@ -67,7 +75,11 @@ class Assembler:
         self._readers: dict[str, TopicReader] = {}
         for topic, msgtype in spec.topics.items():
             cs = [c for c in chans if c.topic == topic]
-            self._readers[topic] = TopicReader(topic, msgtype, cs, spec.projections)
+            self._readers[topic] = TopicReader(
+                topic, msgtype, cs, spec.projections,
+                None if deserialize is None else _bound(deserialize, topic))
+        # topics whose serialized messages are read in place (a raw subscription pays off)
+        self.raw_topics = frozenset(t for t, r in self._readers.items() if r.reads_raw)
         self._buffered = [t for t in spec.topics if t != self.trigger and self._readers[t].n]
         # A step's values come as the trigger's then each buffered topic's, in channel order;
         # `_order` puts them into [state, action] order (None: they are in it already).
@@ -77,6 +89,7 @@ class Assembler:
                        else np.argsort(np.array(order, dtype=np.intp)))
         self._unwrap = np.array([i for i, c in enumerate(spec.state) if c.unwrap], dtype=np.intp)
         self._sp = np.array([i for i, c in enumerate(spec.action) if c.setpoint], dtype=np.intp)
+        self._has_unwrap, self._has_sp = bool(self._unwrap.size), bool(self._sp.size)
         self._sp_angle = np.array([field_def(spec.topics[c.topic], c.field).kind == 'angle'
                                    for c in spec.action if c.setpoint], dtype=bool)
         self.skipped: Counter = Counter()             # message reason -> count
@@ -127,8 +140,18 @@ class Assembler:
         reader = self._readers.get(topic)
         if reader is None:
             return []
+        raw = msg.__class__ is bytes
+        if raw and not reader.reads_in_place(msg):
+            try:
+                msg, raw = reader.deserialized(msg), False
+            except Skip as skip:
+                self._count(topic, skip.reason, skip.detail)
+                return []
         if topic in self._arrival:
             st = int(stamp_ns)
+        elif raw:                       # read in place: little-endian CDR, header first
+            sec, nanosec = _STAMP(msg, 4)
+            st = sec * 1_000_000_000 + nanosec
         else:
             try:
                 st = stamp_of(msg)
@@ -377,7 +400,7 @@ class Assembler:
             vec = np.array(values, dtype=float)[self._order]
             state, action = vec[:n], vec[n:]      # views of a fresh array: not shared
         new = self._break or self._last_emitted_episode != ep
-        if self._unwrap.size:
+        if self._has_unwrap:
             if not new and self._prev_state is not None:
                 u = self._unwrap
                 prev = self._prev_state[u]
@@ -393,7 +416,7 @@ class Assembler:
         self._release_held(out)
 
     def _deliver(self, step: Step, out: list) -> None:
-        if not self._sp.size:
+        if not self._has_sp:
             self.steps_out += 1
             out.append(step)
             return
