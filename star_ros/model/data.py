@@ -167,7 +167,8 @@ def pack(trajs: Sequence[Tuple[np.ndarray, np.ndarray]]) -> PackedBatch:
     states = np.empty((N, n)); states[dest] = S_all
     next_states = np.empty((N, n)); next_states[dest] = Sn_all
     actions = np.empty((N, m)); actions[dest] = A_all
-    prev_index = np.concatenate([np.arange(offsets[t - 1], offsets[t - 1] + batch_sizes[t])
-                                 for t in range(1, Tmax)]) if Tmax > 1 else np.zeros(0, np.int64)
+    # row offsets[t] + r follows offsets[t-1] + r, batch_sizes[t-1] rows earlier
+    S = lengths.size
+    prev_index = np.arange(S, N) - np.repeat(batch_sizes[:-1], batch_sizes[1:])
     return PackedBatch(lengths, order, rank, batch_sizes.astype(np.int64), offsets, states,
                        actions, next_states, prev_index.astype(np.int64))

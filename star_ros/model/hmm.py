@@ -9,10 +9,10 @@ predecessor ``batch.prev_index[row - S]``):
 - ``trans``  (N-S, K, K)  p(rho_t = j | rho_{t-1} = i, s_t)  for rows S..N-1, or (K, K) for
   a stationary matrix (probabilities for filter/smoother, logs for Viterbi).
 
-The recursions run in probability space with per-step normalization (emissions shifted by
-their row maximum before exponentiation), exact up to round-off for any length; if a
-normalizer underflows to 0 (extreme parameters) they fall back to log space, silently (no
-numpy warnings: the fallback is the intended path for such inputs).
+The recursions run in probability space (emissions shifted by their row maximum before
+exponentiation, the carried vector rescaled by 2^64 when it gets small), exact up to round-off
+for any length; if a normalizer underflows to 0 (extreme parameters) they fall back to log
+space, silently (no numpy warnings: the fallback is the intended path for such inputs).
 """
 from __future__ import annotations
 
@@ -27,13 +27,25 @@ __all__ = ['ForwardResult', 'Posterior', 'ViterbiResult', 'hmm_filter', 'hmm_smo
            'hmm_viterbi', 'forward', 'forward_log', 'posterior', 'viterbi', 'sequence_sums']
 
 
-class ForwardResult(NamedTuple):
-    alpha: np.ndarray           # (N, K) filtered p(rho_t | s_0..s_{t+1}, a_0..a_t)
-    log_norm: np.ndarray        # (N,)  log p(s_{t+1} | s_0..s_t, a_0..a_t)
-    log_likelihood: np.ndarray  # (S,)  per sequence, packed (sorted) order
-    # internals reused by the backward pass (probability-space path only)
-    E: Optional[np.ndarray] = None      # (N, K) exp(log_E - rowmax)
-    scale: Optional[np.ndarray] = None  # (N,) normalizers of the scaled recursion
+class ForwardResult:
+    """The filter's result: ``alpha`` (N, K) filtered p(rho_t | s_0..s_{t+1}, a_0..a_t),
+    ``log_likelihood`` (S,) per sequence in packed (sorted) order, and ``log_norm`` (N,)
+    log p(s_{t+1} | s_0..s_t, a_0..a_t), computed on first access in the scaled path (its
+    N logs are not part of the recursion)."""
+
+    __slots__ = ('alpha', 'log_likelihood', '_log_norm', '_norm')
+
+    def __init__(self, alpha, log_likelihood, log_norm=None, norm=None):
+        self.alpha = alpha
+        self.log_likelihood = log_likelihood
+        self._log_norm = log_norm
+        self._norm = norm                  # (2, N): the scaled path's normalizers, row maxima
+
+    @property
+    def log_norm(self) -> np.ndarray:
+        if self._log_norm is None:
+            self._log_norm = np.log(self._norm[0]) + self._norm[1]
+        return self._log_norm
 
 
 class Posterior(NamedTuple):
@@ -72,19 +84,32 @@ def _forward_log(batch, log_pi, log_trans, log_E) -> ForwardResult:
         la[o:o + b] = a - lnorm[o:o + b, None]
     with np.errstate(invalid='ignore'):
         alpha = np.exp(la)
-    return ForwardResult(alpha, lnorm, sequence_sums(batch, lnorm))
+    return ForwardResult(alpha, sequence_sums(batch, lnorm), log_norm=lnorm)
+
+
+_KERNELS = None
 
 
 def _kernels():
-    from . import kernels            # numba: imported (and compiled) on first use
-    return kernels
+    """The numba kernels, imported (and compiled or loaded from the cache) on first use."""
+    global _KERNELS
+    if _KERNELS is None:
+        from . import kernels
+        _KERNELS = kernels
+    return _KERNELS
+
+
+def _as_float(a: np.ndarray) -> np.ndarray:
+    """``a`` as a C-contiguous float array (itself when it is one: one kernel signature)."""
+    return np.ascontiguousarray(a, dtype=float)
 
 
 def _as_trans3(trans: np.ndarray):
-    """(trans as a C-contiguous (M, K, K) array, const flag) for the kernels."""
+    """(trans as a C-contiguous float (M, K, K) array, const flag) for the kernels."""
+    trans = _as_float(trans)
     if trans.ndim == 2:
-        return np.ascontiguousarray(trans, dtype=float)[None], True
-    return np.ascontiguousarray(trans, dtype=float), False
+        return trans[None], True
+    return trans, False
 
 
 def forward(batch: PackedBatch, log_pi: np.ndarray, trans: np.ndarray,
@@ -94,14 +119,14 @@ def forward(batch: PackedBatch, log_pi: np.ndarray, trans: np.ndarray,
     ``trans`` holds probabilities (not logs): (N-S, K, K) or (K, K).
     """
     t3, const = _as_trans3(trans)
-    alpha, scale, E, lnorm, ll, ok = _kernels().forward_scaled(
-        batch.batch_sizes, batch.offsets, batch.n_seq, np.asarray(log_pi, dtype=float),
-        np.asarray(log_E, dtype=float), t3, const)
+    alpha, norm, ll, ok = _kernels().forward_scaled(
+        batch.batch_sizes, batch.offsets, batch.n_seq, _as_float(log_pi), _as_float(log_E), t3,
+        const)
     if not ok:
         with np.errstate(divide='ignore'):
             lt = np.log(trans)
         return forward_log(batch, log_pi, lt, log_E)
-    return ForwardResult(alpha, lnorm, ll, E, scale)
+    return ForwardResult(alpha, ll, norm=norm)
 
 
 def _posterior_log(batch, log_trans, log_E, fwd: ForwardResult) -> Posterior:
@@ -134,14 +159,15 @@ def posterior(batch: PackedBatch, log_pi: np.ndarray, trans: np.ndarray,
     ``xi`` is the (N-S, K, K) view of a source-major (K, N-S, K) array, so that each source
     phase's block ``xi[:, i, :]`` is contiguous for the M-step.
     """
-    fwd = forward(batch, log_pi, trans, log_E)
-    if fwd.E is None:   # forward() fell back to log space: continue there with its result
-        with np.errstate(divide='ignore', invalid='ignore', over='ignore', under='ignore'):
-            return _posterior_log(batch, np.log(trans), log_E, fwd)
     t3, const = _as_trans3(trans)
-    gamma, xs = _kernels().smoother_scaled(batch.batch_sizes, batch.offsets, batch.n_seq,
-                                           fwd.E, t3, const, fwd.alpha, fwd.scale)
-    return Posterior(gamma, xs.transpose(1, 0, 2), fwd.log_likelihood, fwd.alpha)
+    gamma, xs, alpha, ll, ok = _kernels().posterior_scaled(
+        batch.batch_sizes, batch.offsets, batch.n_seq, _as_float(log_pi), _as_float(log_E), t3,
+        const)
+    if not ok:          # a normalizer underflowed: the whole pass again in log space
+        with np.errstate(divide='ignore', invalid='ignore', over='ignore', under='ignore'):
+            lt = np.log(trans)
+            return _posterior_log(batch, lt, log_E, forward_log(batch, log_pi, lt, log_E))
+    return Posterior(gamma, xs.transpose(1, 0, 2), ll, alpha)
 
 
 class ViterbiResult(NamedTuple):
@@ -154,8 +180,7 @@ def viterbi(batch: PackedBatch, log_pi: np.ndarray, log_trans: np.ndarray,
     """Most probable phase paths (max-product in log space)."""
     t3, const = _as_trans3(log_trans)
     path, best = _kernels().viterbi_packed(batch.batch_sizes, batch.offsets, batch.n_seq,
-                                           np.ascontiguousarray(log_pi, dtype=float),
-                                           np.ascontiguousarray(log_E, dtype=float), t3, const)
+                                           _as_float(log_pi), _as_float(log_E), t3, const)
     return ViterbiResult(path, best)
 
 

@@ -16,42 +16,113 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ['forward_scaled', 'smoother_scaled', 'viterbi_packed', 'online_update', 'shift_rows',
+__all__ = ['exp_nonpositive', 'shifted_exp', 'scaled_forward', 'forward_scaled',
+           'posterior_scaled', 'scaled_backward', 'viterbi_packed', 'online_update', 'shift_rows',
            'softmax_weighted_terms', 'softmax_hessian_weights', 'normalize_rows',
            'whitened_log_density']
 
 
+# exp(x) for x <= 0 without a libm call per element: numba (without Intel's SVML) calls the
+# scalar exp, ~6 ns each; this loop compiles to SIMD code, ~1 ns per element.  Range reduction
+# x = k ln2 + r (|r| <= ln2/2, k by the round-to-integer shift), exp(r) by its Taylor series to
+# r^13 (truncation < 3e-18), 2^k from the exponent bits.  Within 1 ulp of numpy's exp on
+# [-708, 0] (test_kernels.py); below -708 (a relative weight under 3e-308) it returns 0.
+LOG2E = 1.4426950408889634
+LN2_HI = 6.93147180369123816490e-01           # ln 2 = LN2_HI + LN2_LO, LN2_HI with 32 bits
+LN2_LO = 1.90821492927058770002e-10
+ROUND_SHIFT = 6755399441055744.0               # 1.5 * 2^52: v + it - it rounds v to an integer
+EXP_FLOOR = -708.0
+
+
 @njit(cache=True, nogil=True)
-def forward_scaled(batch_sizes, offsets, S, log_pi, log_E, trans, const):
-    """The scaled forward pass from the log terms, in one pass: returns (alpha (N, K)
-    filtered posteriors, scale (N,) normalizers, E (N, K) = exp(log_E - rowmax), log_norm
-    (N,) = log scale + rowmax, per-sequence log-likelihoods (S,) in packed order, ok: every
-    normalizer positive and finite -- else the caller falls back to log space)."""
+def exp_nonpositive(x):
+    """x <- exp(x) in place, for a flat array of x <= 0 (NaN stays NaN)."""
+    n = x.shape[0]
+    pow2 = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        v = x[i]
+        u = v if not v < EXP_FLOOR else EXP_FLOOR   # NaN stays NaN
+        k = (u * LOG2E + ROUND_SHIFT) - ROUND_SHIFT
+        r = (u - k * LN2_HI) - k * LN2_LO
+        p = 1.6059043836821613e-10             # Horner, 1/13! .. 1/0! (spelled out: a loop
+        p = p * r + 2.08767569878681e-09       # over a tuple of constants does not vectorize)
+        p = p * r + 2.505210838544172e-08
+        p = p * r + 2.755731922398589e-07
+        p = p * r + 2.755731922398589e-06
+        p = p * r + 2.48015873015873e-05
+        p = p * r + 0.0001984126984126984
+        p = p * r + 0.001388888888888889
+        p = p * r + 0.008333333333333333
+        p = p * r + 0.041666666666666664
+        p = p * r + 0.16666666666666666
+        p = p * r + 0.5
+        p = p * r + 1.0
+        p = p * r + 1.0
+        pow2[i] = (np.int64(k) + 1023) << 52
+        x[i] = p if not v < EXP_FLOOR else 0.0
+    scale = pow2.view(np.float64)
+    for i in range(n):
+        x[i] *= scale[i]
+
+
+@njit(cache=True, nogil=True)
+def shifted_exp(log_E, row_max):
+    """E = exp(log_E - row max) (N, K), the emissions of the scaled recursions; the row
+    maxima are written into ``row_max`` (N,)."""
     N, K = log_E.shape
-    alpha = np.empty((N, K))
-    scale = np.empty(N)
     E = np.empty((N, K))
-    lnorm = np.empty(N)
+    for row in range(N):
+        m = log_E[row, 0]
+        for j in range(1, K):
+            v = log_E[row, j]
+            m = v if v > m else m
+        row_max[row] = m
+        for j in range(K):
+            E[row, j] = log_E[row, j] - m
+    exp_nonpositive(E.ravel())
+    return E
+
+
+RESCALE = 2.0 ** 64                            # exact: rescaling by it adds no rounding
+LOG_RESCALE = 64 * 0.6931471805599453
+
+
+@njit(cache=True, nogil=True)
+def scaled_forward(batch_sizes, offsets, S, log_pi, E, trans, const, scale, row_max):
+    """The forward pass over E = exp(log_E - row max): (alpha (N, K) filtered posteriors,
+    per-sequence log-likelihoods (S,) in packed order, ok: every normalizer positive and
+    finite -- else the caller falls back to log space); the per-step normalizers
+    c_t = sum_j (alpha_{t-1} P_t)_j E_t(j) go into ``scale`` (N,).
+
+    The recursion v_t = (v_{t-1} P_t) E_t runs on unnormalized rows of ``alpha`` (normalizing
+    every step would put a division into the loop-carried chain); a row whose sum falls below
+    2^-64 is multiplied by 2^64, which is exact, and every row is normalized in a second pass.
+    The log-likelihood is log sum v_T plus the row maxima less the rescalings: one log per
+    sequence, not one per step."""
+    N, K = E.shape
+    pi = np.empty((S, K))
+    for r in range(S):
+        for k in range(K):
+            pi[r, k] = log_pi[r, k]
+    exp_nonpositive(pi.ravel())
+    alpha = np.empty((N, K))
+    vsum = np.empty(N)                         # sum of row v_t after any rescaling
     ll = np.zeros(S)
     ok = True
-    for t in range(batch_sizes.shape[0]):
+    Tmax = batch_sizes.shape[0]
+    for t in range(Tmax):
         o = offsets[t]
         op = offsets[t - 1] if t > 0 else 0
+        n_next = batch_sizes[t + 1] if t + 1 < Tmax else 0
         for r in range(batch_sizes[t]):
             row = o + r
-            jm = 0
-            for j in range(1, K):
-                if log_E[row, j] > log_E[row, jm]:
-                    jm = j
-            mx = log_E[row, jm]
-            for j in range(K):                 # exp(0) = 1 exactly: one exp fewer per row
-                E[row, j] = 1.0 if j == jm else np.exp(log_E[row, j] - mx)
             c = 0.0
             if t == 0:
                 for j in range(K):
-                    acc = np.exp(log_pi[r, j]) * E[row, j]
+                    acc = pi[r, j] * E[row, j]
                     alpha[row, j] = acc
                     c += acc
+                prev_sum = 1.0
             else:
                 prev = op + r
                 tr = 0 if const else row - S
@@ -62,20 +133,58 @@ def forward_scaled(batch_sizes, offsets, S, log_pi, log_E, trans, const):
                     acc *= E[row, j]
                     alpha[row, j] = acc
                     c += acc
-            scale[row] = c
-            if c > 0.0 and c < np.inf:
-                for j in range(K):
-                    alpha[row, j] /= c
-                lnorm[row] = np.log(c) + mx
-            else:
+                prev_sum = vsum[prev]
+            ll[r] += row_max[row]
+            if not (c > 0.0 and c < np.inf):
                 ok = False
-                lnorm[row] = -np.inf
-            ll[r] += lnorm[row]                # row o + r belongs to sequence r (packed)
-    return alpha, scale, E, lnorm, ll, ok
+                c = 1.0
+            scale[row] = c / prev_sum
+            while c < 1.0 / RESCALE:
+                c *= RESCALE
+                ll[r] -= LOG_RESCALE
+                for j in range(K):
+                    alpha[row, j] *= RESCALE
+            vsum[row] = c
+            if r >= n_next:                    # the last step of sequence r
+                ll[r] += np.log(c)
+    for row in range(N):
+        inv = 1.0 / vsum[row]
+        for j in range(K):
+            alpha[row, j] *= inv
+    return alpha, ll, ok
 
 
 @njit(cache=True, nogil=True)
-def smoother_scaled(batch_sizes, offsets, S, E, trans, const, alpha, scale):
+def forward_scaled(batch_sizes, offsets, S, log_pi, log_E, trans, const):
+    """The filter: (alpha (N, K), norm (2, N) = the normalizers c_t and the row maxima of
+    log_E (log p(s_{t+1} | past) = log c_t + max_t), log-likelihoods (S,), ok)."""
+    N = log_E.shape[0]
+    norm = np.empty((2, N))
+    E = shifted_exp(log_E, norm[1])
+    alpha, ll, ok = scaled_forward(batch_sizes, offsets, S, log_pi, E, trans, const, norm[0],
+                                   norm[1])
+    return alpha, norm, ll, ok
+
+
+@njit(cache=True, nogil=True)
+def posterior_scaled(batch_sizes, offsets, S, log_pi, log_E, trans, const):
+    """The smoother in one call: (gamma (N, K), xi (K, N-S, K) source-major, alpha (N, K),
+    log-likelihoods (S,), ok) -- with ok False the marginals are not computed (the caller
+    falls back to log space)."""
+    N, K = log_E.shape
+    row_max = np.empty(N)
+    scale = np.empty(N)
+    E = shifted_exp(log_E, row_max)
+    alpha, ll, ok = scaled_forward(batch_sizes, offsets, S, log_pi, E, trans, const, scale,
+                                   row_max)
+    if not ok:
+        return alpha, np.empty((K, 0, K)), alpha, ll, ok
+    gamma, xi = scaled_backward(batch_sizes, offsets, S, E, trans, const, alpha, scale)
+    return gamma, xi, alpha, ll, ok
+
+
+@njit(cache=True, nogil=True)
+def scaled_backward(batch_sizes, offsets, S, E, trans, const, alpha, scale):
     """(gamma (N, K), xi (K, N-S, K) source-major) from the scaled forward pass:
     xi_t(i, j) = alpha_{t-1}(i) P_t(i, j) E_t(j) beta_t(j) / c_t."""
     N, K = E.shape
@@ -107,8 +216,9 @@ def smoother_scaled(batch_sizes, offsets, S, E, trans, const, alpha, scale):
             g = alpha[row, k] * beta[row, k]
             gamma[row, k] = g
             c += g
+        inv = 1.0 / c
         for k in range(K):
-            gamma[row, k] /= c
+            gamma[row, k] *= inv
     return gamma, xi
 
 
@@ -117,7 +227,7 @@ def viterbi_packed(batch_sizes, offsets, S, log_pi, log_E, log_trans, const):
     """(path (N,), best log-probability (S,) in packed order), max-product in log space."""
     N, K = log_E.shape
     delta = np.empty((N, K))
-    bp = np.zeros((N, K), dtype=np.int64)
+    bp = np.empty((N, K), dtype=np.int64)     # rows < S (t = 0) are never read
     for r in range(S):
         for k in range(K):
             delta[r, k] = log_pi[r, k] + log_E[r, k]
@@ -132,11 +242,11 @@ def viterbi_packed(batch_sizes, offsets, S, log_pi, log_E, log_trans, const):
             for j in range(K):
                 best = -np.inf
                 arg = 0
-                for i in range(K):
+                for i in range(K):            # selects, not branches: which i wins is data
                     sc = delta[prev, i] + log_trans[tr, i, j]
-                    if sc > best:
-                        best = sc
-                        arg = i
+                    better = sc > best
+                    arg = i if better else arg
+                    best = sc if better else best
                 delta[row, j] = best + log_E[row, j]
                 bp[row, j] = arg
     path = np.empty(N, dtype=np.int64)
