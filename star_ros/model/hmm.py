@@ -99,17 +99,15 @@ def _kernels():
     return _KERNELS
 
 
-def _as_float(a: np.ndarray) -> np.ndarray:
-    """``a`` as a C-contiguous float array (itself when it is one: one kernel signature)."""
-    return np.ascontiguousarray(a, dtype=float)
-
-
-def _as_trans3(trans: np.ndarray):
-    """(trans as a C-contiguous float (M, K, K) array, const flag) for the kernels."""
-    trans = _as_float(trans)
-    if trans.ndim == 2:
-        return trans[None], True
-    return trans, False
+def _kernel_args(batch: PackedBatch, log_pi, trans, log_E) -> tuple:
+    """The compiled recursions' arguments: the layout, C-contiguous float arrays (the arrays
+    themselves when they are: one kernel signature) and ``trans`` as (M, K, K) with the flag
+    for one stationary matrix."""
+    trans = np.ascontiguousarray(trans, dtype=float)
+    const = trans.ndim == 2
+    return (batch.batch_sizes, batch.offsets, batch.lengths.shape[0],
+            np.ascontiguousarray(log_pi, dtype=float), np.ascontiguousarray(log_E, dtype=float),
+            trans[None] if const else trans, const)
 
 
 def forward(batch: PackedBatch, log_pi: np.ndarray, trans: np.ndarray,
@@ -118,15 +116,12 @@ def forward(batch: PackedBatch, log_pi: np.ndarray, trans: np.ndarray,
 
     ``trans`` holds probabilities (not logs): (N-S, K, K) or (K, K).
     """
-    t3, const = _as_trans3(trans)
-    alpha, norm, ll, ok = _kernels().forward_scaled(
-        batch.batch_sizes, batch.offsets, batch.n_seq, _as_float(log_pi), _as_float(log_E), t3,
-        const)
+    alpha, norm, ll, ok = _kernels().forward_scaled(*_kernel_args(batch, log_pi, trans, log_E))
     if not ok:
         with np.errstate(divide='ignore'):
             lt = np.log(trans)
         return forward_log(batch, log_pi, lt, log_E)
-    return ForwardResult(alpha, ll, norm=norm)
+    return ForwardResult(alpha, ll, None, norm)
 
 
 def _posterior_log(batch, log_trans, log_E, fwd: ForwardResult) -> Posterior:
@@ -159,10 +154,8 @@ def posterior(batch: PackedBatch, log_pi: np.ndarray, trans: np.ndarray,
     ``xi`` is the (N-S, K, K) view of a source-major (K, N-S, K) array, so that each source
     phase's block ``xi[:, i, :]`` is contiguous for the M-step.
     """
-    t3, const = _as_trans3(trans)
     gamma, xs, alpha, ll, ok = _kernels().posterior_scaled(
-        batch.batch_sizes, batch.offsets, batch.n_seq, _as_float(log_pi), _as_float(log_E), t3,
-        const)
+        *_kernel_args(batch, log_pi, trans, log_E))
     if not ok:          # a normalizer underflowed: the whole pass again in log space
         with np.errstate(divide='ignore', invalid='ignore', over='ignore', under='ignore'):
             lt = np.log(trans)
@@ -178,9 +171,7 @@ class ViterbiResult(NamedTuple):
 def viterbi(batch: PackedBatch, log_pi: np.ndarray, log_trans: np.ndarray,
             log_E: np.ndarray) -> ViterbiResult:
     """Most probable phase paths (max-product in log space)."""
-    t3, const = _as_trans3(log_trans)
-    path, best = _kernels().viterbi_packed(batch.batch_sizes, batch.offsets, batch.n_seq,
-                                           _as_float(log_pi), _as_float(log_E), t3, const)
+    path, best = _kernels().viterbi_packed(*_kernel_args(batch, log_pi, log_trans, log_E))
     return ViterbiResult(path, best)
 
 

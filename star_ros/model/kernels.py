@@ -34,7 +34,7 @@ ROUND_SHIFT = 6755399441055744.0               # 1.5 * 2^52: v + it - it rounds 
 EXP_FLOOR = -708.0
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath={'contract'})
 def exp_nonpositive(x):
     """x <- exp(x) in place, for a flat array of x <= 0 (NaN stays NaN)."""
     n = x.shape[0]
