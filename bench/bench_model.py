@@ -422,8 +422,8 @@ def main(argv=None):
               + '   ratio ours / it: smoother {:4.1f}  filter {:4.1f}'.format(
                   one['rec_smoother'] / one['hmmlearn_log_smoother'],
                   one['rec_filter'] / one['hmmlearn_log_filter']))
-        print('  (ours start from log_E: the shift and exp are inside the recursions; hmmlearn '
-              'above is given exp(log_E))')
+        print('  (ours start from log_E: the row-max shift and exp are inside the recursions; '
+              'hmmlearn above is given exp(log_E), and its unshifted exp raises on underflow)')
     else:
         print('  (hmmlearn not installed: no compiled baseline)')
 
