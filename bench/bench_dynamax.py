@@ -57,10 +57,10 @@ def import_dynamax():
     return (jax, jnp, dhmm), None
 
 
-def block_timeit(fn, repeat):
+def block_timeit(fn, repeat, number=1):
     """Median seconds of ``fn()`` with the jax result waited for."""
     import jax
-    return timeit(lambda: jax.block_until_ready(fn()), repeat)
+    return timeit(lambda: jax.block_until_ready(fn()), repeat, number)
 
 
 # ============================================================================ single sequence
@@ -86,7 +86,7 @@ def single_sequence(p, traj, jx, repeat):
             t0 = time.perf_counter()
             jax.block_until_ready(theirs())
             compile_s = time.perf_counter() - t0
-            row[name] = (timeit(ours, repeat) * 1e3, block_timeit(theirs, repeat) * 1e3,
+            row[name] = (timeit(ours, repeat, 100) * 1e3, block_timeit(theirs, repeat, 100) * 1e3,
                          compile_s)
         # the same answers (log-likelihood, smoothed marginals, path)
         ll_ours = hmm.hmm_filter(one, log_pi, T, log_E).log_likelihood[0]
@@ -204,9 +204,9 @@ def main(argv=None):
     print(f'data: n=6, m=2, K=3, full dynamics, 500 x 200 steps, noise {NOISE}')
 
     with blas_threads():
-        one = single_sequence(p, trajs[0], jx, 20 * R)
-    print('\n[single sequence]  one 200-step sequence, ms: star_ros / dynamax (ratio); '
-          'dynamax first call (jit compile) apart')
+        one = single_sequence(p, trajs[0], jx, 2 * R)
+    print('\n[single sequence]  one 200-step sequence, ms (medians of rounds of 100 calls): '
+          'star_ros / dynamax (ratio); dynamax first call (jit compile) apart')
     for label, row in one.items():
         cells = '   '.join(f'{k} {row[k][0]:.3f} / {row[k][1]:.3f} (x{row[k][1] / row[k][0]:.0f})'
                            for k in ('filter', 'smoother', 'viterbi'))

@@ -176,31 +176,41 @@ def bench_single_sequence(p, traj, repeat):
     P = trans.mean(0)
     P /= P.sum(1, keepdims=True)
     pi = np.exp(log_pi[0])
-    out['rec_smoother'] = timeit(lambda: hmm.hmm_smoother(one, log_pi, P, log_E), repeat) * 1e3
-    out['rec_filter'] = timeit(lambda: hmm.hmm_filter(one, log_pi, P, log_E), repeat) * 1e3
     logP = np.log(P)
-    out['rec_viterbi'] = timeit(lambda: hmm.hmm_viterbi(one, log_pi, logP, log_E), repeat) * 1e3
+    fns = {'rec_smoother': lambda: hmm.hmm_smoother(one, log_pi, P, log_E),
+           'rec_filter': lambda: hmm.hmm_filter(one, log_pi, P, log_E),
+           'rec_viterbi': lambda: hmm.hmm_viterbi(one, log_pi, logP, log_E)}
     try:
         from hmmlearn import _hmmc
     except ImportError:
-        return out
-    frame = np.exp(log_E - log_E.max(1, keepdims=True))
+        _hmmc = None
+    if _hmmc is not None:
+        frame = np.exp(log_E - log_E.max(1, keepdims=True))
 
-    def hl_smoother(frame):
-        ll, fwd, sc = _hmmc.forward_scaling(pi, P, frame)
-        bwd = _hmmc.backward_scaling(pi, P, frame, sc)
-        _hmmc.compute_scaling_xi_sum(fwd, P, bwd, frame)
-        g = fwd * bwd
-        return g / g.sum(1, keepdims=True)
-    # given the likelihoods exp(log_E) precomputed (the recursions alone) ...
-    out['hmmlearn_smoother'] = timeit(lambda: hl_smoother(frame), repeat) * 1e3
-    out['hmmlearn_filter'] = timeit(lambda: _hmmc.forward_scaling(pi, P, frame), repeat) * 1e3
-    out['hmmlearn_viterbi'] = timeit(lambda: _hmmc.viterbi(np.log(pi), logP, log_E), repeat) * 1e3
-    # ... and from the same log_E as ours, with the exp(log_E) that hmmlearn's own
-    # _compute_likelihood does before its scaled recursions
-    out['hmmlearn_log_smoother'] = timeit(lambda: hl_smoother(np.exp(log_E)), repeat) * 1e3
-    out['hmmlearn_log_filter'] = timeit(lambda: _hmmc.forward_scaling(pi, P, np.exp(log_E)),
-                                        repeat) * 1e3
+        def hl_smoother(frame):
+            ll, fwd, sc = _hmmc.forward_scaling(pi, P, frame)
+            bwd = _hmmc.backward_scaling(pi, P, frame, sc)
+            _hmmc.compute_scaling_xi_sum(fwd, P, bwd, frame)
+            g = fwd * bwd
+            return g / g.sum(1, keepdims=True)
+        # given the likelihoods exp(log_E) precomputed (the recursions alone) ...
+        fns['hmmlearn_smoother'] = lambda: hl_smoother(frame)
+        fns['hmmlearn_filter'] = lambda: _hmmc.forward_scaling(pi, P, frame)
+        fns['hmmlearn_viterbi'] = lambda: _hmmc.viterbi(np.log(pi), logP, log_E)
+        # ... and from the same log_E as ours, with the exp(log_E) that hmmlearn's own
+        # _compute_likelihood does before its scaled recursions
+        fns['hmmlearn_log_smoother'] = lambda: hl_smoother(np.exp(log_E))
+        fns['hmmlearn_log_filter'] = lambda: _hmmc.forward_scaling(pi, P, np.exp(log_E))
+        # ... and with the row-max shift ours does (what keeps very negative log_E finite)
+        fns['hmmlearn_shift_filter'] = lambda: _hmmc.forward_scaling(
+            pi, P, np.exp(log_E - log_E.max(1, keepdims=True)))
+    # microseconds each: rounds of 100 back-to-back calls, every function once per round
+    # (interleaved, so a change of machine load hits all alike); median over the rounds
+    rounds = {k: [] for k in fns}
+    for _ in range(repeat):
+        for k, fn in fns.items():
+            rounds[k].append(timeit(fn, 1, number=100))
+    out.update({k: med(v) * 1e3 for k, v in rounds.items()})
     return out
 
 
@@ -410,7 +420,7 @@ def main(argv=None):
 
     with blas_threads():
         one = bench_single_sequence(p, train500[0], 5 * R)
-    print('\n[single sequence]  one 200-step sequence, ms')
+    print('\n[single sequence]  one 200-step sequence, ms (recursions: median of interleaved rounds of 100 calls)')
     print('  model method (terms incl.)   smoother {smoother:6.3f}  filter {filter:6.3f}  viterbi {viterbi:6.3f}'.format(**one))
     print('  recursions on arrays         smoother {rec_smoother:6.3f}  filter {rec_filter:6.3f}  viterbi {rec_viterbi:6.3f}'.format(**one))
     if 'hmmlearn_smoother' in one:
@@ -422,8 +432,10 @@ def main(argv=None):
               + '   ratio ours / it: smoother {:4.1f}  filter {:4.1f}'.format(
                   one['rec_smoother'] / one['hmmlearn_log_smoother'],
                   one['rec_filter'] / one['hmmlearn_log_filter']))
+        print('  hmmlearn from log_E, shifted by the row max as ours: filter {hmmlearn_shift_filter:6.3f}'.format(**one)
+              + '   ratio ours / it: filter {:4.1f}'.format(one['rec_filter'] / one['hmmlearn_shift_filter']))
         print('  (ours start from log_E: the row-max shift and exp are inside the recursions; '
-              'hmmlearn above is given exp(log_E), and its unshifted exp raises on underflow)')
+              'hmmlearn\'s own exp(log_E) is unshifted and raises on underflow)')
     else:
         print('  (hmmlearn not installed: no compiled baseline)')
 
