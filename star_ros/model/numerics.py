@@ -2,7 +2,7 @@
 
 Softmax and log-softmax over a short last axis, log-sum-exp, the design matrix [s, a, 1] and
 the Gaussian whitening of per-phase covariances.  No module-level imports from the package;
-:func:`softmax` uses the compiled row kernels (``kernels``, a leaf module imported on first
+:func:`softmax` uses the compiled row kernels (``rowkernels``, a leaf module imported on first
 use).
 """
 from __future__ import annotations
@@ -41,12 +41,12 @@ def softmax(z: np.ndarray) -> np.ndarray:
     """softmax over the last axis (a new array): the row shift and the normalization in
     compiled passes, the exponential in numpy's vectorized exp (2-3x numpy alone on the
     E-step's (N, K, K) transition logits)."""
-    from . import kernels            # numba: imported (and compiled) on first use
+    from . import rowkernels     # numba: imported (and compiled) on first use
     z = np.array(z, dtype=float, order='C')
     rows = z.reshape(-1, z.shape[-1])
-    kernels.shift_rows(rows)
+    rowkernels.shift_rows(rows)
     np.exp(rows, out=rows)
-    kernels.normalize_rows(rows)
+    rowkernels.normalize_rows(rows)
     return z
 
 

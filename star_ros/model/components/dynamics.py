@@ -46,7 +46,7 @@ def emission_log_likelihoods(params, states: np.ndarray, actions: np.ndarray,
     an (N, K*n) scratch array.  One product gives every phase's whitened residuals, one
     compiled pass their squared norms.
     """
-    from .. import kernels            # numba: imported (and compiled) on first use
+    from .. import rowkernels     # numba: imported (and compiled) on first use
     K, n = params.A.shape[0], params.A.shape[1]
     H, Q, logc = whitening(params.A, params.B, params.c, params.Sigma)
     if joint is None:
@@ -56,7 +56,7 @@ def emission_log_likelihoods(params, states: np.ndarray, actions: np.ndarray,
         Z = joint @ G.T
     else:
         Z = np.matmul(joint, G.T, out=work)
-    return kernels.whitened_log_density(Z, K, n, logc)
+    return rowkernels.whitened_log_density(Z, K, n, logc)
 
 
 def emission_regressors(states: np.ndarray, actions: np.ndarray,

@@ -184,8 +184,8 @@ def fit_softmax_regression(Phi: np.ndarray, L: np.ndarray, W_init: np.ndarray, l
 
 
 def _kernels():
-    from .. import kernels           # numba: imported (and compiled) on first use
-    return kernels
+    from .. import rowkernels     # numba: imported (and compiled) on first use
+    return rowkernels
 
 
 def _objective_and_probs(w, Phi, L, l2, r):
