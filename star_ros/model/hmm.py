@@ -16,7 +16,7 @@ space, silently (no numpy warnings: the fallback is the intended path for such i
 """
 from __future__ import annotations
 
-from typing import NamedTuple, Optional
+from typing import NamedTuple
 
 import numpy as np
 
