@@ -25,6 +25,8 @@ __all__ = ['exp_nonpositive', 'shifted_exp', 'scaled_forward', 'forward_scaled',
 # x = k ln2 + r (|r| <= ln2/2, k by the round-to-integer shift), exp(r) by its Taylor series to
 # r^13 (truncation < 3e-18), 2^k from the exponent bits.  Within 1 ulp of numpy's exp on
 # [-708, 0] (test_kernels.py); below -708 (a relative weight under 3e-308) it returns 0.
+# fastmath allows only 'contract' (fused multiply-adds): reassociation would fold the
+# round-to-integer shift away.
 LOG2E = 1.4426950408889634
 LN2_HI = 6.93147180369123816490e-01           # ln 2 = LN2_HI + LN2_LO, LN2_HI with 32 bits
 LN2_LO = 1.90821492927058770002e-10
