@@ -235,8 +235,8 @@ def main(argv=None):
           f'{d_ll0:.6f} (diff {abs(ours_ll0 - d_ll0):.1e})')
     n_fit = 11
     f1, fn = dynamax_fit_em(jx, trajs, start, n_fit)
-    print(f'       dynamax fit_em as called (compiles per call): 1 iteration {f1:5.2f} s, '
-          f'{n_fit} iterations {fn:5.2f} s ({(fn - f1) / (n_fit - 1) * 1e3:6.1f} ms per extra iteration)')
+    print(f'       dynamax fit_em as called (traces and compiles its scan per call): 1 iteration '
+          f'{f1:5.2f} s, {n_fit} iterations {fn:5.2f} s')
     for kind, label in (('star', 'STAR (more work: K softmax regressions)'),
                         ('arhmm', 'ARHMM (like for like)')):
         _, it, estep, it_cpu, _ = rows[kind]
