@@ -62,8 +62,8 @@ def test_scaled_forward_with_tiny_normalizers_matches_enumeration(K):
     log_E = np.full((T, K), -1e4) + rng.normal(0, 0.1, (T, K))
     log_E[np.arange(T), 0] += 60.0                           # ... while the data says "stay in 0"
     batch = pack(as_trajectories([(np.zeros((T + 1, 1)), np.zeros((T, 1)))]))
-    alpha, norm, ll, ok = kernels.forward_scaled(batch.batch_sizes, batch.offsets, 1,
-                                                 log_pi[None], log_E, P[None], True)
+    alpha, norm, ll, ok = kernels.recursions(K).forward_scaled(
+        batch.batch_sizes, batch.offsets, 1, log_pi[None], log_E, P[None], True)
     assert ok
     # the regime this test is about: normalizers of ~1e-25, carried sums far below 2^-64
     assert (norm[0][1:] < 1e-20).sum() >= (T - 1) // 2 and np.prod(norm[0]) < 2.0 ** -128
@@ -91,8 +91,8 @@ def test_scaled_recursions_on_long_ragged_batches_match_log_space():
     ref = hmm.forward_log(batch, log_pi, np.log(trans), log_E)
     assert np.all(ref.log_likelihood < -5e4)
     # the scaled path, and the longest sequence's carried sum fell below 2^-64 ten times or more
-    _, norm, _, ok = kernels.forward_scaled(batch.batch_sizes, batch.offsets, S, log_pi, log_E,
-                                            trans, False)
+    _, norm, _, ok = kernels.recursions(K).forward_scaled(
+        batch.batch_sizes, batch.offsets, S, log_pi, log_E, trans, False)
     assert ok and np.log(norm[0][batch.offsets[:-1]]).sum() < -10 * 64 * np.log(2.0)
     np.testing.assert_allclose(fwd.alpha, ref.alpha, atol=1e-12)
     np.testing.assert_allclose(fwd.log_likelihood, ref.log_likelihood, rtol=1e-13)
@@ -103,3 +103,15 @@ def test_scaled_recursions_on_long_ragged_batches_match_log_space():
     # the smoother's last step of each sequence is its filter
     last = batch.offsets[np.array(lengths)[batch.order] - 1] + np.arange(S)
     np.testing.assert_allclose(post.gamma[last], fwd.alpha[last], atol=1e-12)
+
+
+def test_recursions_refuse_arrays_of_another_number_of_phases():
+    """K is compiled into the recursions: arrays with another K are refused, not misread."""
+    batch = pack(as_trajectories([(np.zeros((5, 1)), np.zeros((4, 1)))]))
+    rec = kernels.recursions(3)
+    args = (batch.batch_sizes, batch.offsets, 1)
+    with pytest.raises(ValueError, match='K phases'):
+        rec.forward_scaled(*args, np.zeros((1, 2)), np.zeros((4, 2)), np.full((1, 2, 2), 0.5), True)
+    with pytest.raises(ValueError, match='K phases'):
+        rec.viterbi_packed(*args, np.zeros((1, 3)), np.zeros((4, 3)), np.zeros((1, 2, 2)), True)
+    assert kernels.recursions(3) is rec and kernels.recursions(2) is not rec

@@ -87,16 +87,18 @@ def _forward_log(batch, log_pi, log_trans, log_E) -> ForwardResult:
     return ForwardResult(alpha, sequence_sums(batch, lnorm), log_norm=lnorm)
 
 
-_KERNELS = None
+_RECURSIONS: dict = {}
 
 
-def _kernels():
-    """The numba kernels, imported (and compiled or loaded from the cache) on first use."""
-    global _KERNELS
-    if _KERNELS is None:
+def _recursions(log_E: np.ndarray):
+    """The compiled recursions for log_E's number of phases (numba: imported, and compiled or
+    loaded from the cache, on first use)."""
+    K = log_E.shape[1]
+    rec = _RECURSIONS.get(K)
+    if rec is None:
         from . import kernels
-        _KERNELS = kernels
-    return _KERNELS
+        rec = _RECURSIONS[K] = kernels.recursions(K)
+    return rec
 
 
 def _kernel_args(batch: PackedBatch, log_pi, trans, log_E) -> tuple:
@@ -116,7 +118,8 @@ def forward(batch: PackedBatch, log_pi: np.ndarray, trans: np.ndarray,
 
     ``trans`` holds probabilities (not logs): (N-S, K, K) or (K, K).
     """
-    alpha, norm, ll, ok = _kernels().forward_scaled(*_kernel_args(batch, log_pi, trans, log_E))
+    alpha, norm, ll, ok = _recursions(log_E).forward_scaled(
+        *_kernel_args(batch, log_pi, trans, log_E))
     if not ok:
         with np.errstate(divide='ignore'):
             lt = np.log(trans)
@@ -154,7 +157,7 @@ def posterior(batch: PackedBatch, log_pi: np.ndarray, trans: np.ndarray,
     ``xi`` is the (N-S, K, K) view of a source-major (K, N-S, K) array, so that each source
     phase's block ``xi[:, i, :]`` is contiguous for the M-step.
     """
-    gamma, xs, alpha, ll, ok = _kernels().posterior_scaled(
+    gamma, xs, alpha, ll, ok = _recursions(log_E).posterior_scaled(
         *_kernel_args(batch, log_pi, trans, log_E))
     if not ok:          # a normalizer underflowed: the whole pass again in log space
         with np.errstate(divide='ignore', invalid='ignore', over='ignore', under='ignore'):
@@ -171,7 +174,8 @@ class ViterbiResult(NamedTuple):
 def viterbi(batch: PackedBatch, log_pi: np.ndarray, log_trans: np.ndarray,
             log_E: np.ndarray) -> ViterbiResult:
     """Most probable phase paths (max-product in log space)."""
-    path, best = _kernels().viterbi_packed(*_kernel_args(batch, log_pi, log_trans, log_E))
+    path, best = _recursions(log_E).viterbi_packed(
+        *_kernel_args(batch, log_pi, log_trans, log_E))
     return ViterbiResult(path, best)
 
 

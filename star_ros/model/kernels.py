@@ -10,14 +10,18 @@ directory is read-only), so only the first run on a machine pays the compile tim
 ``bench/bench_model.py`` reports.  In the packed layout the predecessor of row
 ``offsets[t] + r`` is ``offsets[t-1] + r`` (the sequences alive at t are a prefix of those
 alive at t - 1).  ``trans`` is (N-S, K, K), or (1, K, K) with ``const`` for one matrix.
+The recursions take the number of phases K as an argument and are inlined into the entry
+points of :func:`recursions`, compiled once per K with K a constant.
 """
 from __future__ import annotations
+
+from typing import Callable, NamedTuple
 
 import numpy as np
 from numba import njit
 
-__all__ = ['exp_nonpositive', 'shifted_exp', 'scaled_forward', 'forward_scaled',
-           'posterior_scaled', 'scaled_backward', 'viterbi_packed', 'online_update']
+__all__ = ['exp_nonpositive', 'shifted_exp', 'scaled_forward', 'scaled_backward',
+           'viterbi_pass', 'Recursions', 'recursions', 'online_update']
 
 
 # exp(x) for x <= 0 without a libm call per element: numba (without Intel's SVML) calls the
@@ -65,11 +69,11 @@ def exp_nonpositive(x):
         x[i] *= scale[i]
 
 
-@njit(cache=True, nogil=True)
-def shifted_exp(log_E, row_max):
+@njit(nogil=True, inline='always')
+def shifted_exp(log_E, row_max, K):
     """E = exp(log_E - row max) (N, K), the emissions of the scaled recursions; the row
     maxima are written into ``row_max`` (N,)."""
-    N, K = log_E.shape
+    N = log_E.shape[0]
     E = np.empty((N, K))
     for row in range(N):
         m = log_E[row, 0]
@@ -87,8 +91,8 @@ RESCALE = 2.0 ** 64                            # exact: rescaling by it adds no 
 LOG_RESCALE = 64 * 0.6931471805599453
 
 
-@njit(cache=True, nogil=True)
-def scaled_forward(batch_sizes, offsets, S, log_pi, E, trans, const, scale, row_max):
+@njit(nogil=True, inline='always')
+def scaled_forward(batch_sizes, offsets, S, log_pi, E, trans, const, scale, row_max, K):
     """The forward pass over E = exp(log_E - row max): (alpha (N, K) filtered posteriors,
     per-sequence log-likelihoods (S,) in packed order, ok: every normalizer positive and
     finite -- else the caller falls back to log space); the per-step normalizers
@@ -99,7 +103,7 @@ def scaled_forward(batch_sizes, offsets, S, log_pi, E, trans, const, scale, row_
     2^-64 is multiplied by 2^64, which is exact, and every row is normalized in a second pass.
     The log-likelihood is log sum v_T plus the row maxima less the rescalings: one log per
     sequence, not one per step."""
-    N, K = E.shape
+    N = E.shape[0]
     pi = np.empty((S, K))
     for r in range(S):
         for k in range(K):
@@ -154,40 +158,11 @@ def scaled_forward(batch_sizes, offsets, S, log_pi, E, trans, const, scale, row_
     return alpha, ll, ok
 
 
-@njit(cache=True, nogil=True)
-def forward_scaled(batch_sizes, offsets, S, log_pi, log_E, trans, const):
-    """The filter: (alpha (N, K), norm (2, N) = the normalizers c_t and the row maxima of
-    log_E (log p(s_{t+1} | past) = log c_t + max_t), log-likelihoods (S,), ok)."""
-    N = log_E.shape[0]
-    norm = np.empty((2, N))
-    E = shifted_exp(log_E, norm[1])
-    alpha, ll, ok = scaled_forward(batch_sizes, offsets, S, log_pi, E, trans, const, norm[0],
-                                   norm[1])
-    return alpha, norm, ll, ok
-
-
-@njit(cache=True, nogil=True)
-def posterior_scaled(batch_sizes, offsets, S, log_pi, log_E, trans, const):
-    """The smoother in one call: (gamma (N, K), xi (K, N-S, K) source-major, alpha (N, K),
-    log-likelihoods (S,), ok) -- with ok False the marginals are not computed (the caller
-    falls back to log space)."""
-    N, K = log_E.shape
-    row_max = np.empty(N)
-    scale = np.empty(N)
-    E = shifted_exp(log_E, row_max)
-    alpha, ll, ok = scaled_forward(batch_sizes, offsets, S, log_pi, E, trans, const, scale,
-                                   row_max)
-    if not ok:
-        return alpha, np.empty((K, 0, K)), alpha, ll, ok
-    gamma, xi = scaled_backward(batch_sizes, offsets, S, E, trans, const, alpha, scale)
-    return gamma, xi, alpha, ll, ok
-
-
-@njit(cache=True, nogil=True)
-def scaled_backward(batch_sizes, offsets, S, E, trans, const, alpha, scale):
+@njit(nogil=True, inline='always')
+def scaled_backward(batch_sizes, offsets, S, E, trans, const, alpha, scale, K):
     """(gamma (N, K), xi (K, N-S, K) source-major) from the scaled forward pass:
     xi_t(i, j) = alpha_{t-1}(i) P_t(i, j) E_t(j) beta_t(j) / c_t."""
-    N, K = E.shape
+    N = E.shape[0]
     beta = np.ones((N, K))
     xi = np.empty((K, N - S, K))
     v = np.empty(K)
@@ -222,10 +197,10 @@ def scaled_backward(batch_sizes, offsets, S, E, trans, const, alpha, scale):
     return gamma, xi
 
 
-@njit(cache=True, nogil=True)
-def viterbi_packed(batch_sizes, offsets, S, log_pi, log_E, log_trans, const):
+@njit(nogil=True, inline='always')
+def viterbi_pass(batch_sizes, offsets, S, log_pi, log_E, log_trans, const, K):
     """(path (N,), best log-probability (S,) in packed order), max-product in log space."""
-    N, K = log_E.shape
+    N = log_E.shape[0]
     delta = np.empty((N, K))
     bp = np.empty((N, K), dtype=np.int64)     # rows < S (t = 0) are never read
     for r in range(S):
@@ -269,6 +244,73 @@ def viterbi_packed(batch_sizes, offsets, S, log_pi, log_E, log_trans, const):
             path[row] = arg
             best_lp[r] = best
     return path, best_lp
+
+
+class Recursions(NamedTuple):
+    """The compiled entry points for one number of phases K (see :func:`recursions`); each
+    takes ``(batch_sizes, offsets, S, log_pi (S, K), log_E (N, K), trans (M, K, K), const)``
+    (``trans`` as logs for Viterbi)."""
+    forward_scaled: Callable      # -> alpha (N, K), norm (2, N): c_t and max_t, ll (S,), ok
+    posterior_scaled: Callable    # -> gamma (N, K), xi (K, N-S, K), alpha, ll (S,), ok
+    viterbi_packed: Callable      # -> path (N,), best log-probability (S,)
+
+
+_RECURSIONS: dict = {}
+
+
+def recursions(K: int) -> Recursions:
+    """The filter, smoother and Viterbi compiled for K phases.  K is a compile-time constant
+    of each (the functions above are inlined into them), so the K x K loops unroll: a quarter
+    of a 200-step filter at K = 3.  Compiled once per K on first use and cached on disk."""
+    rec = _RECURSIONS.get(K)
+    if rec is None:
+        rec = _RECURSIONS[K] = _compile_recursions(int(K))
+    return rec
+
+
+def _compile_recursions(K: int) -> Recursions:
+    @njit(cache=True, nogil=True)
+    def check(log_pi, log_E, trans):
+        if log_E.shape[1] != K or log_pi.shape[1] != K or trans.shape[1] != K \
+                or trans.shape[2] != K:
+            raise ValueError('recursions: log_pi, log_E and trans must have K phases')
+
+    @njit(cache=True, nogil=True)
+    def forward_scaled(batch_sizes, offsets, S, log_pi, log_E, trans, const):
+        """The filter: (alpha (N, K), norm (2, N) = the normalizers c_t and the row maxima of
+        log_E (log p(s_{t+1} | past) = log c_t + max_t), log-likelihoods (S,), ok)."""
+        check(log_pi, log_E, trans)
+        N = log_E.shape[0]
+        norm = np.empty((2, N))
+        E = shifted_exp(log_E, norm[1], K)
+        alpha, ll, ok = scaled_forward(batch_sizes, offsets, S, log_pi, E, trans, const,
+                                       norm[0], norm[1], K)
+        return alpha, norm, ll, ok
+
+    @njit(cache=True, nogil=True)
+    def posterior_scaled(batch_sizes, offsets, S, log_pi, log_E, trans, const):
+        """The smoother in one call: (gamma (N, K), xi (K, N-S, K) source-major, alpha (N, K),
+        log-likelihoods (S,), ok) -- with ok False the marginals are not computed (the caller
+        falls back to log space)."""
+        check(log_pi, log_E, trans)
+        N = log_E.shape[0]
+        row_max = np.empty(N)
+        scale = np.empty(N)
+        E = shifted_exp(log_E, row_max, K)
+        alpha, ll, ok = scaled_forward(batch_sizes, offsets, S, log_pi, E, trans, const, scale,
+                                       row_max, K)
+        if not ok:
+            return alpha, np.empty((K, 0, K)), alpha, ll, ok
+        gamma, xi = scaled_backward(batch_sizes, offsets, S, E, trans, const, alpha, scale, K)
+        return gamma, xi, alpha, ll, ok
+
+    @njit(cache=True, nogil=True)
+    def viterbi_packed(batch_sizes, offsets, S, log_pi, log_E, log_trans, const):
+        """(path (N,), best log-probability (S,) in packed order)."""
+        check(log_pi, log_E, log_trans)
+        return viterbi_pass(batch_sizes, offsets, S, log_pi, log_E, log_trans, const, K)
+
+    return Recursions(forward_scaled, posterior_scaled, viterbi_packed)
 
 
 @njit(cache=True, nogil=True)
