@@ -115,3 +115,21 @@ def test_recursions_refuse_arrays_of_another_number_of_phases():
     with pytest.raises(ValueError, match='K phases'):
         rec.viterbi_packed(*args, np.zeros((1, 3)), np.zeros((4, 3)), np.zeros((1, 2, 2)), True)
     assert kernels.recursions(3) is rec and kernels.recursions(2) is not rec
+
+
+def test_compiled_recursions_are_found_in_the_disk_cache_by_a_new_process(tmp_path):
+    """The per-K entry points are closures; a second interpreter must load them from numba's
+    cache instead of compiling again (seconds per K at every start otherwise)."""
+    import os
+    import subprocess
+    import sys
+    code = ('import numpy as np\n'
+            'from star_ros.model import kernels\n'
+            'f = kernels.recursions(2).forward_scaled\n'
+            'f(np.array([1, 1]), np.array([0, 1, 2]), 1, np.log(np.full((1, 2), 0.5)),\n'
+            '  np.zeros((2, 2)), np.full((1, 2, 2), 0.5), True)\n'
+            'print(sum(f.stats.cache_hits.values()))\n')
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path))
+    hits = [int(subprocess.run([sys.executable, '-c', code], env=env, capture_output=True,
+                               text=True, check=True).stdout) for _ in range(2)]
+    assert hits == [0, 1]

@@ -268,18 +268,20 @@ def recursions(K: int) -> Recursions:
     return rec
 
 
-def _compile_recursions(K: int) -> Recursions:
-    @njit(cache=True, nogil=True)
-    def check(log_pi, log_E, trans):
-        if log_E.shape[1] != K or log_pi.shape[1] != K or trans.shape[1] != K \
-                or trans.shape[2] != K:
-            raise ValueError('recursions: log_pi, log_E and trans must have K phases')
+@njit(nogil=True, inline='always')
+def check_phases(log_pi, log_E, trans, K):
+    if log_E.shape[1] != K or log_pi.shape[1] != K or trans.shape[1] != K or trans.shape[2] != K:
+        raise ValueError('recursions: log_pi, log_E and trans must have K phases')
 
+
+def _compile_recursions(K: int) -> Recursions:
+    # The entry points close over K alone (module-level functions are globals): a closure
+    # over another dispatcher would not be found in numba's on-disk cache by a new process.
     @njit(cache=True, nogil=True)
     def forward_scaled(batch_sizes, offsets, S, log_pi, log_E, trans, const):
         """The filter: (alpha (N, K), norm (2, N) = the normalizers c_t and the row maxima of
         log_E (log p(s_{t+1} | past) = log c_t + max_t), log-likelihoods (S,), ok)."""
-        check(log_pi, log_E, trans)
+        check_phases(log_pi, log_E, trans, K)
         N = log_E.shape[0]
         norm = np.empty((2, N))
         E = shifted_exp(log_E, norm[1], K)
@@ -292,7 +294,7 @@ def _compile_recursions(K: int) -> Recursions:
         """The smoother in one call: (gamma (N, K), xi (K, N-S, K) source-major, alpha (N, K),
         log-likelihoods (S,), ok) -- with ok False the marginals are not computed (the caller
         falls back to log space)."""
-        check(log_pi, log_E, trans)
+        check_phases(log_pi, log_E, trans, K)
         N = log_E.shape[0]
         row_max = np.empty(N)
         scale = np.empty(N)
@@ -307,7 +309,7 @@ def _compile_recursions(K: int) -> Recursions:
     @njit(cache=True, nogil=True)
     def viterbi_packed(batch_sizes, offsets, S, log_pi, log_E, log_trans, const):
         """(path (N,), best log-probability (S,) in packed order)."""
-        check(log_pi, log_E, log_trans)
+        check_phases(log_pi, log_E, log_trans, K)
         return viterbi_pass(batch_sizes, offsets, S, log_pi, log_E, log_trans, const, K)
 
     return Recursions(forward_scaled, posterior_scaled, viterbi_packed)
