@@ -422,17 +422,17 @@ def main(argv=None):
         one = bench_single_sequence(p, train500[0], 5 * R)
     print('\n[single sequence]  one 200-step sequence, ms (recursions: median of interleaved rounds of 100 calls)')
     print('  model method (terms incl.)   smoother {smoother:6.3f}  filter {filter:6.3f}  viterbi {viterbi:6.3f}'.format(**one))
-    print('  recursions on arrays         smoother {rec_smoother:6.3f}  filter {rec_filter:6.3f}  viterbi {rec_viterbi:6.3f}'.format(**one))
+    print('  recursions on arrays         smoother {rec_smoother:7.4f}  filter {rec_filter:7.4f}  viterbi {rec_viterbi:7.4f}'.format(**one))
     if 'hmmlearn_smoother' in one:
-        print('  hmmlearn (compiled), same    smoother {hmmlearn_smoother:6.3f}  filter {hmmlearn_filter:6.3f}  viterbi {hmmlearn_viterbi:6.3f}'.format(**one))
+        print('  hmmlearn (compiled), same    smoother {hmmlearn_smoother:7.4f}  filter {hmmlearn_filter:7.4f}  viterbi {hmmlearn_viterbi:7.4f}'.format(**one))
         print('  ratio recursions / hmmlearn  smoother {:6.1f}  filter {:6.1f}  viterbi {:6.1f}'.format(
             one['rec_smoother'] / one['hmmlearn_smoother'], one['rec_filter'] / one['hmmlearn_filter'],
             one['rec_viterbi'] / one['hmmlearn_viterbi']))
-        print('  hmmlearn from log_E (its exp) smoother {hmmlearn_log_smoother:6.3f}  filter {hmmlearn_log_filter:6.3f}'.format(**one)
+        print('  hmmlearn from log_E (its exp) smoother {hmmlearn_log_smoother:7.4f}  filter {hmmlearn_log_filter:7.4f}'.format(**one)
               + '   ratio ours / it: smoother {:4.1f}  filter {:4.1f}'.format(
                   one['rec_smoother'] / one['hmmlearn_log_smoother'],
                   one['rec_filter'] / one['hmmlearn_log_filter']))
-        print('  hmmlearn from log_E, shifted by the row max as ours: filter {hmmlearn_shift_filter:6.3f}'.format(**one)
+        print('  hmmlearn from log_E, shifted by the row max as ours: filter {hmmlearn_shift_filter:7.4f}'.format(**one)
               + '   ratio ours / it: filter {:4.1f}'.format(one['rec_filter'] / one['hmmlearn_shift_filter']))
         print('  (ours start from log_E: the row-max shift and exp are inside the recursions; '
               'hmmlearn\'s own exp(log_E) is unshifted and raises on underflow)')
