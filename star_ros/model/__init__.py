@@ -10,7 +10,8 @@ Pure numpy/scipy; never imports rclpy.  See ``docs/architecture.md``::
 Layers (each imports only the ones above it): ``numerics``, ``data``, ``features`` ->
 ``components`` (initial models, transitions, dynamics; a registry) -> ``params`` -> ``hmm``
 (inference on arrays), ``online`` (OnlineFilter) -> ``inference`` (model terms, sampling),
-``em`` -> ``model`` (StarModel) -> ``selection``, ``merge``, ``io``, ``describe``.
+``em`` -> ``configuration`` (constructor arguments, EM set-up), ``queries`` (inference on a
+fitted model) -> ``model`` (StarModel) -> ``selection``, ``merge``, ``io``, ``describe``.
 """
 from .features import FeatureSpec, FeatureSpecError
 from .params import RawTransitionWeights, StarParams

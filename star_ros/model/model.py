@@ -1,21 +1,19 @@
 """StarModel: the sklearn/hmmlearn-style estimator around the components, inference and EM."""
 from __future__ import annotations
 
-import functools
 import time
 from typing import Any, Callable, Optional, Sequence
 
 import numpy as np
 
 from . import hmm
-from . import inference as inf
-from .components import GaussianDynamics, initial_class, transitions_class
-from .data import as_trajectories, is_single, pack
-from .em import ConvergenceMonitor, EMProblem, feature_scaling
+from .configuration import ModelConfiguration
+from .data import as_trajectories, pack
+from .em import ConvergenceMonitor, feature_scaling
 from .features import FeatureSpec
-from .online import OnlineFilter
 from .params import StarParams
-from .threads import blas_threads
+from .queries import FittedModelQueries, NotFittedError
+from .threads import blas_limited
 
 __all__ = ['StarModel', 'NotFittedError', 'permute_phases']
 
@@ -28,20 +26,7 @@ def permute_phases(p: StarParams, perm) -> StarParams:
     return p.permuted(perm)
 
 
-def _blas_limited(fn):
-    """Run a batch method inside :func:`threads.blas_threads` (BLAS limited, see there)."""
-    @functools.wraps(fn)
-    def wrapper(*args, **kwargs):
-        with blas_threads():
-            return fn(*args, **kwargs)
-    return wrapper
-
-
-class NotFittedError(RuntimeError):
-    """The model has no parameters yet (call fit or use StarModel.from_params)."""
-
-
-class StarModel:
+class StarModel(ModelConfiguration, FittedModelQueries):
     """Phase model of manipulation trajectories: STAR (state-dependent transitions), the
     ARHMM, or any registered transitions component.
 
@@ -77,14 +62,11 @@ class StarModel:
 
     Building blocks shared with other fitting loops (``star_ros.training``, ``merge.py``):
     ``components()``, ``feature_spec_for(n)``, ``em_problem(batch)``, ``initialize(...)``,
-    ``check_init_params(...)``, ``resolved_offset()``, ``set_fitted_names(n, m)``,
-    ``check_fitted()``, ``time_order(batch, gamma)``.
+    ``check_init_params(...)``, ``resolved_offset()`` (from :class:`ModelConfiguration`,
+    ``configuration.py``), ``check_fitted()`` (from :class:`FittedModelQueries`,
+    ``queries.py``, with the inference methods), ``set_fitted_names(n, m)``,
+    ``time_order(batch, gamma)``.
     """
-
-    _PARAM_NAMES = ('n_phases', 'transitions', 'dynamics', 'A', 'features', 'offset', 'init',
-                    'init_params', 'n_restarts', 'max_iter', 'tol', 'ridge', 'cov_floor',
-                    'transition_l2', 'pseudocount', 'min_phase_weight', 'random_state',
-                    'state_names', 'action_names', 'phase_names', 'phase_order', 'verbose')
 
     def __init__(self, n_phases: int = 3, transitions: str = 'star', dynamics: str = 'full',
                  A=None, features: Optional[FeatureSpec] = None, offset: Optional[bool] = None,
@@ -106,118 +88,8 @@ class StarModel:
                         action_names=action_names, phase_names=phase_names,
                         phase_order=phase_order, verbose=verbose)
 
-    # ================================================================= configuration
-    def get_params(self) -> dict:
-        """Constructor arguments as given (sklearn style)."""
-        return {k: self.__dict__[k] for k in self._PARAM_NAMES}
-
-    def set_params(self, **params) -> 'StarModel':
-        """Set constructor arguments (validated); the fitted attributes are left alone."""
-        unknown = set(params) - set(self._PARAM_NAMES)
-        if unknown:
-            raise ValueError(f'set_params: unknown parameter(s) {sorted(unknown)}')
-        if 'transitions' in params:
-            transitions_class(params['transitions'])          # ValueError naming the choices
-        if params.get('dynamics', 'full') not in ('full', 'b_only'):
-            raise ValueError(f"dynamics must be 'full' or 'b_only', not {params['dynamics']!r}")
-        if params.get('init', 'kmeans') not in ('kmeans', 'random'):
-            raise ValueError(f"init must be 'kmeans' or 'random', not {params['init']!r}")
-        if 'n_phases' in params and int(params['n_phases']) < 1:
-            raise ValueError('n_phases must be >= 1')
-        if params.get('phase_order', 'time') not in ('time', None):
-            raise ValueError(f"phase_order must be 'time' or None, not {params['phase_order']!r}")
-        casts = {'n_phases': int, 'n_restarts': int, 'max_iter': int, 'tol': float,
-                 'ridge': float, 'cov_floor': float, 'transition_l2': float,
-                 'pseudocount': float, 'min_phase_weight': float}
-        for k, v in params.items():
-            if k in casts:
-                v = casts[k](v)
-            elif k == 'A' and v is not None:
-                v = np.array(v, dtype=float)
-            elif k in ('state_names', 'action_names', 'phase_names') and v is not None:
-                v = list(v)
-            elif k == 'offset' and v is not None:
-                v = bool(v)
-            self.__dict__[k] = v
-        return self
-
-    # the names read the fitted names once fitted (existing callers read model.phase_names)
-    def _names(self, key):
-        fitted = self.__dict__.get(key + '_')
-        return list(fitted) if fitted is not None else self.__dict__.get(key)
-
-    state_names = property(lambda self: self._names('state_names'),
-                           lambda self, v: self.set_params(state_names=v))
-    action_names = property(lambda self: self._names('action_names'),
-                            lambda self, v: self.set_params(action_names=v))
-    phase_names = property(lambda self: self._names('phase_names'),
-                           lambda self, v: self._set_phase_names(v))
-
-    def _set_phase_names(self, names):
-        self.set_params(phase_names=names)
-        if names is not None and 'phase_names_' in self.__dict__:
-            self.__dict__['phase_names_'] = self._checked_names(names, self.n_phases, 'phase_names')
-
-    @staticmethod
-    def _checked_names(names, size, what):
-        names = [str(x) for x in names]
-        if len(names) != size:
-            raise ValueError(f'{what} has {len(names)} entries, expected {size}')
-        return names
-
-    def resolved_offset(self) -> bool:
-        return (self.dynamics == 'full') if self.offset is None else bool(self.offset)
-
-    def components(self):
-        dyn = GaussianDynamics(self.dynamics, self.A, self.resolved_offset(), self.ridge, self.cov_floor)
-        trans = transitions_class(self.transitions)(l2=self.transition_l2,
-                                                    pseudocount=self.pseudocount)
-        init = initial_class(trans.initial)(l2=self.transition_l2, pseudocount=self.pseudocount)
-        return dyn, init, trans
-
-    def feature_spec_for(self, n: int) -> FeatureSpec:
-        if self.features is not None:
-            if self.features.n_state != n:
-                raise ValueError(f'features are declared over {self.features.n_state} state dims, '
-                                 f'data has {n}')
-            return self.features
-        names = self.__dict__['state_names']
-        return FeatureSpec.all_states(names if names and len(names) == n else n)
-
-    def em_problem(self, batch) -> EMProblem:
-        spec = self.feature_spec_for(batch.states.shape[1])
-        dyn, ini, tr = self.components()
-        return EMProblem(batch, self.n_phases, dyn, ini, tr, spec.matrix, spec.offset,
-                         spec.bias_mask, self.min_phase_weight)
-
-    def check_init_params(self, p: StarParams, n: int, m: int, spec: FeatureSpec) -> StarParams:
-        if not isinstance(p, StarParams):
-            raise TypeError('init_params must be a StarParams')
-        if p.kind != self.transitions:
-            raise ValueError(f'init_params are {p.kind} parameters but transitions={self.transitions!r}'
-                             ' (use arhmm_init_params to convert STAR parameters)')
-        if (p.n_phases, p.n_state, p.n_action, p.n_features) != (self.n_phases, n, m, spec.dim):
-            raise ValueError(f'init_params have K={p.n_phases}, n={p.n_state}, m={p.n_action}, '
-                             f'd={p.n_features}; expected K={self.n_phases}, n={n}, m={m}, d={spec.dim}')
-        return p
-
     # ================================================================= fitting
-    @_blas_limited
-    def initial_parameters(self, trajectories, random_state=None) -> StarParams:
-        """The parameters EM would start from (``init``), without running EM."""
-        trajs = as_trajectories(trajectories)
-        batch = pack(trajs)
-        prob = self.em_problem(batch)
-        rng = np.random.default_rng(self.random_state if random_state is None else random_state)
-        mean, scale = feature_scaling(prob.phi_raw, prob.bias_mask)
-        return self.initialize(prob, trajs, rng, mean, scale)
-
-    def arhmm_init_params(self, star_params: StarParams, trajectories) -> StarParams:
-        """ARHMM start equivalent to ``star_params``: same dynamics, data-averaged transitions."""
-        batch = pack(as_trajectories(trajectories))
-        return star_params.arhmm_from_batch(batch)
-
-    @_blas_limited
+    @blas_limited
     def fit(self, trajectories, callback: Optional[Callable[[int, float], Any]] = None,
             init_params: Optional[StarParams] = None) -> 'StarModel':
         """Fit by EM.  ``callback(iteration, log_likelihood)`` is called once per E-step.
@@ -287,42 +159,6 @@ class StarModel:
         occ = gamma.sum(0)
         mean_u = (gamma * u[:, None]).sum(0) / np.maximum(occ, 1e-300)
         return np.argsort(mean_u, kind='stable')
-
-    #: the initialization runs on a random subset of at most this many transitions
-    #: (whole trajectories); EM then uses all data
-    init_max_samples = 20000
-
-    #: the initialization cuts trajectories longer than twice this into pieces of this many
-    #: transitions: its segmentation loops over time steps, so one 20,000-step sequence would
-    #: cost 100x a 200-step one where 100 pieces cost the same as 100 sequences (a cut only
-    #: drops one sticky transition of the segmentation)
-    init_piece_length = 200
-
-    def initialize(self, prob: EMProblem, trajs, rng, mean, scale) -> StarParams:
-        L = self.init_piece_length
-        if any(a.shape[0] > 2 * L for _, a in trajs):
-            pieces = []
-            for s, a in trajs:
-                T = a.shape[0]
-                cuts = range(0, T, L) if T > 2 * L else [0]
-                for c in cuts:
-                    end = T if (T <= 2 * L or c + L >= T) else c + L
-                    if end - c >= 1:
-                        pieces.append((s[c:end + 1], a[c:end]))
-            trajs = pieces
-        if sum(a.shape[0] for _, a in trajs) > self.init_max_samples:
-            order = rng.permutation(len(trajs))
-            lens = np.array([trajs[i][1].shape[0] for i in order])
-            k = int(np.searchsorted(np.cumsum(lens), self.init_max_samples)) + 1
-            sub = self.em_problem(pack([trajs[i] for i in order[:k]]))
-        elif len(trajs) != prob.batch.n_seq:
-            sub = self.em_problem(pack(trajs))
-        else:
-            sub = prob
-        if self.init == 'random':
-            return sub.init_random(rng, mean, scale)
-        return sub.init_kmeans(rng, mean, scale)
-
     def set_fitted_names(self, n: int, m: int) -> None:
         """Fitted names: the given ones, else the feature spec's / defaults."""
         given = self.__dict__
@@ -397,87 +233,6 @@ class StarModel:
         model.set_fitted_names(params.n_state, params.n_action)
         return model
 
-    # ================================================================= inference
-    def check_fitted(self) -> StarParams:
-        p = getattr(self, 'params_', None)
-        if p is None:
-            raise NotFittedError('this StarModel is not fitted; call fit() or from_params()')
-        return p
-
-    def _model_terms(self, trajectories, log_transitions: bool = False):
-        """(batch, log_pi, trans, log_E) of validated trajectories, in the argument order of
-        inf.forward / inf.posterior / inf.viterbi; ``log_transitions``: log trans (Viterbi)."""
-        p = self.check_fitted()
-        batch = pack(as_trajectories(trajectories, p.n_state, p.n_action))
-        S = batch.n_seq
-        log_pi = inf.initial_log_probs(p, batch.states[:S])
-        trans = (inf.transition_log_probs if log_transitions else inf.transition_probs)(
-            p, batch.states[S:])
-        log_E = inf.emission_log_likelihoods(p, batch.states, batch.actions, batch.next_states)
-        return batch, log_pi, trans, log_E
-
-    @_blas_limited
-    def log_likelihoods(self, trajectories) -> np.ndarray:
-        """(S,) log p(s_1..s_T | s_0, a) per trajectory, input order."""
-        batch, *terms = self._model_terms(trajectories)
-        return hmm.hmm_filter(batch, *terms).log_likelihood[batch.rank]
-
-    def score(self, trajectories) -> float:
-        """Total log-likelihood of the trajectories (sum over trajectories)."""
-        return float(self.log_likelihoods(trajectories).sum())
-
-    def _single_or_many(self, trajectories, fn):
-        if is_single(trajectories):
-            return fn([trajectories])[0]
-        return fn(trajectories)
-
-    @_blas_limited
-    def filter(self, trajectory):
-        """(T, K) filtered p(rho_t | s_0..s_{t+1}, a_0..a_t) (a list in, a list out)."""
-        def run(trajs):
-            batch, *terms = self._model_terms(trajs)
-            return batch.unpack(hmm.hmm_filter(batch, *terms).alpha)
-        return self._single_or_many(trajectory, run)
-
-    @_blas_limited
-    def predict_proba(self, trajectory):
-        """(T, K) smoothed p(rho_t | s_0..s_T, a) (a list in, a list out)."""
-        def run(trajs):
-            batch, *terms = self._model_terms(trajs)
-            return batch.unpack(hmm.hmm_smoother(batch, *terms).gamma)
-        return self._single_or_many(trajectory, run)
-
-    @_blas_limited
-    def posterior(self, trajectories):
-        """Full forward-backward result on the packed batch: (batch, Posterior)."""
-        batch, *terms = self._model_terms(trajectories)
-        return batch, hmm.hmm_smoother(batch, *terms)
-
-    @_blas_limited
-    def predict(self, trajectory):
-        """(T,) Viterbi phase path (a list in, a list out)."""
-        def run(trajs):
-            batch, *terms = self._model_terms(trajs, log_transitions=True)
-            return batch.unpack(hmm.hmm_viterbi(batch, *terms).path)
-        return self._single_or_many(trajectory, run)
-
-    def sample(self, s0, actions, n_samples: int = 1, rng=None):
-        """Sample ``n_samples`` trajectories forward from ``s0`` under ``actions`` (T, m).
-
-        Returns (states (n_samples, T+1, n), phases (n_samples, T)).
-        """
-        return inf.sample_trajectories(self.check_fitted(), s0, actions, n_samples, rng)
-
-    def online_filter(self) -> OnlineFilter:
-        """An :class:`OnlineFilter` of the fitted parameters (for live use)."""
-        return OnlineFilter(self.check_fitted())
-
-    def filter_init(self) -> inf.FilterState:
-        return inf.filter_init(self.check_fitted())
-
-    def filter_step(self, fs: inf.FilterState, s_k, a_k) -> inf.FilterResult:
-        return fs.filter.update(fs, s_k, a_k)
-
     # ================================================================= model size
     def n_free_parameters(self) -> int:
         """Free parameters (for BIC): dynamics coefficients, covariances, transitions."""
@@ -487,9 +242,10 @@ class StarModel:
         return dyn.n_free(K, n, m) + trans.n_free(K, d) + init.n_free(K, d)
 
     # ================================================================= merging
-    @_blas_limited
+    @blas_limited
     def merge_phases(self, i: int, j: int, trajectories, max_iter: Optional[int] = None) -> 'StarModel':
         """Merge phases i and j into one (index min(i, j)); returns a new fitted model
         (see :func:`star_ros.model.merge.merge_phases`)."""
         from .merge import merge_phases
         return merge_phases(self, i, j, trajectories, max_iter)
+

@@ -10,9 +10,10 @@ libraries costs milliseconds; limiting them then costs microseconds).
 from __future__ import annotations
 
 import contextlib
+import functools
 import os
 
-__all__ = ['blas_threads', 'blas_controller']
+__all__ = ['blas_threads', 'blas_controller', 'blas_limited']
 
 _controller = None
 
@@ -36,3 +37,12 @@ def blas_threads(n: int | None = None):
         return
     with blas_controller().limit(limits=n, user_api='blas'):
         yield
+
+
+def blas_limited(fn):
+    """Run a batch method inside :func:`blas_threads` (BLAS limited, see there)."""
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        with blas_threads():
+            return fn(*args, **kwargs)
+    return wrapper

@@ -1,0 +1,177 @@
+"""What a StarModel's constructor arguments build before EM runs: validation of the
+arguments (sklearn-style ``get_params``/``set_params``), the names, the components, the
+feature spec, the EM problem and the parameters EM starts from.
+
+:class:`ModelConfiguration` is a base class of :class:`star_ros.model.model.StarModel`; its
+methods are the building blocks other fitting loops share (``star_ros.training``,
+``merge.py``).
+"""
+from __future__ import annotations
+
+from typing import Optional
+
+import numpy as np
+
+from .components import GaussianDynamics, initial_class, transitions_class
+from .data import as_trajectories, pack
+from .em import EMProblem, feature_scaling
+from .features import FeatureSpec
+from .params import StarParams
+from .threads import blas_limited
+
+__all__ = ['ModelConfiguration']
+
+
+class ModelConfiguration:
+    """Constructor arguments of a StarModel and what they build (see
+    :class:`star_ros.model.model.StarModel` for the arguments)."""
+
+    _PARAM_NAMES = ('n_phases', 'transitions', 'dynamics', 'A', 'features', 'offset', 'init',
+                    'init_params', 'n_restarts', 'max_iter', 'tol', 'ridge', 'cov_floor',
+                    'transition_l2', 'pseudocount', 'min_phase_weight', 'random_state',
+                    'state_names', 'action_names', 'phase_names', 'phase_order', 'verbose')
+
+    def get_params(self) -> dict:
+        """Constructor arguments as given (sklearn style)."""
+        return {k: self.__dict__[k] for k in self._PARAM_NAMES}
+
+    def set_params(self, **params) -> 'StarModel':
+        """Set constructor arguments (validated); the fitted attributes are left alone."""
+        unknown = set(params) - set(self._PARAM_NAMES)
+        if unknown:
+            raise ValueError(f'set_params: unknown parameter(s) {sorted(unknown)}')
+        if 'transitions' in params:
+            transitions_class(params['transitions'])          # ValueError naming the choices
+        if params.get('dynamics', 'full') not in ('full', 'b_only'):
+            raise ValueError(f"dynamics must be 'full' or 'b_only', not {params['dynamics']!r}")
+        if params.get('init', 'kmeans') not in ('kmeans', 'random'):
+            raise ValueError(f"init must be 'kmeans' or 'random', not {params['init']!r}")
+        if 'n_phases' in params and int(params['n_phases']) < 1:
+            raise ValueError('n_phases must be >= 1')
+        if params.get('phase_order', 'time') not in ('time', None):
+            raise ValueError(f"phase_order must be 'time' or None, not {params['phase_order']!r}")
+        casts = {'n_phases': int, 'n_restarts': int, 'max_iter': int, 'tol': float,
+                 'ridge': float, 'cov_floor': float, 'transition_l2': float,
+                 'pseudocount': float, 'min_phase_weight': float}
+        for k, v in params.items():
+            if k in casts:
+                v = casts[k](v)
+            elif k == 'A' and v is not None:
+                v = np.array(v, dtype=float)
+            elif k in ('state_names', 'action_names', 'phase_names') and v is not None:
+                v = list(v)
+            elif k == 'offset' and v is not None:
+                v = bool(v)
+            self.__dict__[k] = v
+        return self
+
+    # the names read the fitted names once fitted (existing callers read model.phase_names)
+    def _names(self, key):
+        fitted = self.__dict__.get(key + '_')
+        return list(fitted) if fitted is not None else self.__dict__.get(key)
+
+    state_names = property(lambda self: self._names('state_names'),
+                           lambda self, v: self.set_params(state_names=v))
+    action_names = property(lambda self: self._names('action_names'),
+                            lambda self, v: self.set_params(action_names=v))
+    phase_names = property(lambda self: self._names('phase_names'),
+                           lambda self, v: self._set_phase_names(v))
+
+    def _set_phase_names(self, names):
+        self.set_params(phase_names=names)
+        if names is not None and 'phase_names_' in self.__dict__:
+            self.__dict__['phase_names_'] = self._checked_names(names, self.n_phases, 'phase_names')
+
+    @staticmethod
+    def _checked_names(names, size, what):
+        names = [str(x) for x in names]
+        if len(names) != size:
+            raise ValueError(f'{what} has {len(names)} entries, expected {size}')
+        return names
+
+    def resolved_offset(self) -> bool:
+        return (self.dynamics == 'full') if self.offset is None else bool(self.offset)
+
+    def components(self):
+        dyn = GaussianDynamics(self.dynamics, self.A, self.resolved_offset(), self.ridge, self.cov_floor)
+        trans = transitions_class(self.transitions)(l2=self.transition_l2,
+                                                    pseudocount=self.pseudocount)
+        init = initial_class(trans.initial)(l2=self.transition_l2, pseudocount=self.pseudocount)
+        return dyn, init, trans
+
+    def feature_spec_for(self, n: int) -> FeatureSpec:
+        if self.features is not None:
+            if self.features.n_state != n:
+                raise ValueError(f'features are declared over {self.features.n_state} state dims, '
+                                 f'data has {n}')
+            return self.features
+        names = self.__dict__['state_names']
+        return FeatureSpec.all_states(names if names and len(names) == n else n)
+
+    def em_problem(self, batch) -> EMProblem:
+        spec = self.feature_spec_for(batch.states.shape[1])
+        dyn, ini, tr = self.components()
+        return EMProblem(batch, self.n_phases, dyn, ini, tr, spec.matrix, spec.offset,
+                         spec.bias_mask, self.min_phase_weight)
+
+    def check_init_params(self, p: StarParams, n: int, m: int, spec: FeatureSpec) -> StarParams:
+        if not isinstance(p, StarParams):
+            raise TypeError('init_params must be a StarParams')
+        if p.kind != self.transitions:
+            raise ValueError(f'init_params are {p.kind} parameters but transitions={self.transitions!r}'
+                             ' (use arhmm_init_params to convert STAR parameters)')
+        if (p.n_phases, p.n_state, p.n_action, p.n_features) != (self.n_phases, n, m, spec.dim):
+            raise ValueError(f'init_params have K={p.n_phases}, n={p.n_state}, m={p.n_action}, '
+                             f'd={p.n_features}; expected K={self.n_phases}, n={n}, m={m}, d={spec.dim}')
+        return p
+
+    # ================================================================= initialization
+    @blas_limited
+    def initial_parameters(self, trajectories, random_state=None) -> StarParams:
+        """The parameters EM would start from (``init``), without running EM."""
+        trajs = as_trajectories(trajectories)
+        batch = pack(trajs)
+        prob = self.em_problem(batch)
+        rng = np.random.default_rng(self.random_state if random_state is None else random_state)
+        mean, scale = feature_scaling(prob.phi_raw, prob.bias_mask)
+        return self.initialize(prob, trajs, rng, mean, scale)
+
+    def arhmm_init_params(self, star_params: StarParams, trajectories) -> StarParams:
+        """ARHMM start equivalent to ``star_params``: same dynamics, data-averaged transitions."""
+        batch = pack(as_trajectories(trajectories))
+        return star_params.arhmm_from_batch(batch)
+
+    #: the initialization runs on a random subset of at most this many transitions
+    #: (whole trajectories); EM then uses all data
+    init_max_samples = 20000
+
+    #: the initialization cuts trajectories longer than twice this into pieces of this many
+    #: transitions: its segmentation loops over time steps, so one 20,000-step sequence would
+    #: cost 100x a 200-step one where 100 pieces cost the same as 100 sequences (a cut only
+    #: drops one sticky transition of the segmentation)
+    init_piece_length = 200
+
+    def initialize(self, prob: EMProblem, trajs, rng, mean, scale) -> StarParams:
+        L = self.init_piece_length
+        if any(a.shape[0] > 2 * L for _, a in trajs):
+            pieces = []
+            for s, a in trajs:
+                T = a.shape[0]
+                cuts = range(0, T, L) if T > 2 * L else [0]
+                for c in cuts:
+                    end = T if (T <= 2 * L or c + L >= T) else c + L
+                    if end - c >= 1:
+                        pieces.append((s[c:end + 1], a[c:end]))
+            trajs = pieces
+        if sum(a.shape[0] for _, a in trajs) > self.init_max_samples:
+            order = rng.permutation(len(trajs))
+            lens = np.array([trajs[i][1].shape[0] for i in order])
+            k = int(np.searchsorted(np.cumsum(lens), self.init_max_samples)) + 1
+            sub = self.em_problem(pack([trajs[i] for i in order[:k]]))
+        elif len(trajs) != prob.batch.n_seq:
+            sub = self.em_problem(pack(trajs))
+        else:
+            sub = prob
+        if self.init == 'random':
+            return sub.init_random(rng, mean, scale)
+        return sub.init_kmeans(rng, mean, scale)
