@@ -8,8 +8,6 @@ methods are the building blocks other fitting loops share (``star_ros.training``
 """
 from __future__ import annotations
 
-from typing import Optional
-
 import numpy as np
 
 from .components import GaussianDynamics, initial_class, transitions_class

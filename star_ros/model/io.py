@@ -241,43 +241,10 @@ def load_model(path):
     path = Path(path)
     doc, arrays = _read(path)
     doc, arrays, manifest = _upgrade(path, doc, arrays)
-    try:
-        K, n, m, d = (int(doc[k]) for k in ('n_phases', 'n_state', 'n_action', 'n_features'))
-        comp = doc['components']
-        kind, dynamics = comp['transitions'], comp['dynamics']['mode']
-        offset = bool(comp['dynamics'].get('offset', dynamics == 'full'))
-    except (KeyError, TypeError, ValueError, AttributeError) as exc:
-        raise ModelFileError(path, f'metadata lacks or has a bad field ({exc})') from None
-    try:
-        transitions_class(kind)
-    except ValueError:
-        kind = None
-    if kind is None or dynamics not in ('full', 'b_only'):
-        raise ModelFileError(path, f'unknown transitions {comp.get("transitions")!r} or '
-                                   f'dynamics {dynamics!r}')
+    (K, n, m, d), kind, dynamics, offset = _layout(path, doc)
     expected = StarParams.shapes_for(kind, K, n, m, d)
-    for name, shape in expected.items():
-        if name not in arrays:
-            raise ModelFileError(path, f'missing array {name!r}')
-        a = arrays[name]
-        if a.dtype.kind != 'f':
-            raise ModelFileError(path, f'array {name!r} has dtype {a.dtype}, expected float')
-        if a.shape != shape:
-            raise ModelFileError(path, f'array {name!r} has shape {a.shape}, expected {shape} '
-                                       f'(K={K}, n={n}, m={m}, d={d})')
-        entry = manifest.get(name)
-        if entry is not None and entry.get('sha256') != _sha(a.astype(np.float64)):
-            raise ModelFileError(path, f'array {name!r} does not match its checksum (corrupt file)')
-    try:
-        spec = FeatureSpec.from_dict(doc['feature_spec'])
-    except (KeyError, TypeError, FeatureSpecError) as exc:
-        raise ModelFileError(path, f'bad feature_spec ({exc})') from None
-    if spec.dim != d or spec.n_state != n:
-        raise ModelFileError(path, f'feature_spec has {spec.dim} features over {spec.n_state} '
-                                   f'states, arrays say d={d}, n={n}')
-    if not (np.array_equal(spec.matrix, arrays['feature_matrix'])
-            and np.array_equal(spec.offset, arrays['feature_offset'])):
-        raise ModelFileError(path, 'feature_spec does not match feature_matrix/feature_offset')
+    _check_arrays(path, arrays, manifest, expected, (K, n, m, d))
+    spec = _feature_spec(path, doc, arrays, n, d)
     try:
         params = StarParams.create(kind=kind, **{k: arrays[k] for k in expected})
     except ValueError as exc:
@@ -298,3 +265,54 @@ def load_model(path):
     model.metadata_ = doc.get('metadata') or {}
     model.file_metadata_ = doc
     return model
+
+
+def _layout(path, doc):
+    """((K, n, m, d), transitions kind, dynamics mode, offset) of a model file's metadata."""
+    try:
+        K, n, m, d = (int(doc[k]) for k in ('n_phases', 'n_state', 'n_action', 'n_features'))
+        comp = doc['components']
+        kind, dynamics = comp['transitions'], comp['dynamics']['mode']
+        offset = bool(comp['dynamics'].get('offset', dynamics == 'full'))
+    except (KeyError, TypeError, ValueError, AttributeError) as exc:
+        raise ModelFileError(path, f'metadata lacks or has a bad field ({exc})') from None
+    try:
+        transitions_class(kind)
+    except ValueError:
+        kind = None
+    if kind is None or dynamics not in ('full', 'b_only'):
+        raise ModelFileError(path, f'unknown transitions {comp.get("transitions")!r} or '
+                                   f'dynamics {dynamics!r}')
+    return (K, n, m, d), kind, dynamics, offset
+
+
+def _check_arrays(path, arrays, manifest, expected, dims) -> None:
+    """Every ``expected`` array present, float, of its shape and matching its checksum."""
+    K, n, m, d = dims
+    for name, shape in expected.items():
+        if name not in arrays:
+            raise ModelFileError(path, f'missing array {name!r}')
+        a = arrays[name]
+        if a.dtype.kind != 'f':
+            raise ModelFileError(path, f'array {name!r} has dtype {a.dtype}, expected float')
+        if a.shape != shape:
+            raise ModelFileError(path, f'array {name!r} has shape {a.shape}, expected {shape} '
+                                       f'(K={K}, n={n}, m={m}, d={d})')
+        entry = manifest.get(name)
+        if entry is not None and entry.get('sha256') != _sha(a.astype(np.float64)):
+            raise ModelFileError(path, f'array {name!r} does not match its checksum (corrupt file)')
+
+
+def _feature_spec(path, doc, arrays, n: int, d: int) -> FeatureSpec:
+    """The file's feature spec, checked against its sizes and feature arrays."""
+    try:
+        spec = FeatureSpec.from_dict(doc['feature_spec'])
+    except (KeyError, TypeError, FeatureSpecError) as exc:
+        raise ModelFileError(path, f'bad feature_spec ({exc})') from None
+    if spec.dim != d or spec.n_state != n:
+        raise ModelFileError(path, f'feature_spec has {spec.dim} features over {spec.n_state} '
+                                   f'states, arrays say d={d}, n={n}')
+    if not (np.array_equal(spec.matrix, arrays['feature_matrix'])
+            and np.array_equal(spec.offset, arrays['feature_offset'])):
+        raise ModelFileError(path, 'feature_spec does not match feature_matrix/feature_offset')
+    return spec

@@ -17,8 +17,6 @@ def merge_phases(model, i: int, j: int, trajectories, max_iter: Optional[int] = 
     model; one M-step gives the merged parameters, then EM continues (``max_iter``,
     default the model's).  The new model's ``merge_report_`` describes the merge.
     """
-    from .model import StarModel
-    from .params import StarParams
     p = model.check_fitted()
     K = p.n_phases
     if not (0 <= i < K and 0 <= j < K and i != j):
@@ -28,45 +26,12 @@ def merge_phases(model, i: int, j: int, trajectories, max_iter: Optional[int] = 
     ll_before = float(post.log_likelihood.sum())
     bic_before = bic(model, trajectories)
     idx = [k for k in range(K) if k != drop]
-    gamma = post.gamma.copy()
-    gamma[:, keep] += gamma[:, drop]
-    gamma = gamma[:, idx]
-    xi = post.xi.copy()
-    xi[:, keep, :] += xi[:, drop, :]
-    xi[:, :, keep] += xi[:, :, drop]
-    xi = xi[:, idx][:, :, idx]
-    names = model.phase_names
-    kw = model.get_params()
-    kw.update(n_phases=K - 1, init_params=None, features=model.feature_spec_,
-              state_names=model.state_names, action_names=model.action_names,
-              phase_names=[names[k] if k != keep else f'{names[keep]}+{names[drop]}'
-                           for k in idx])
-    if max_iter is not None:
-        kw['max_iter'] = int(max_iter)
-    new = StarModel(**kw)
+    merged_post = _merged_posterior(post, keep, drop, idx)
+    new = _merged_model(model, keep, drop, idx, max_iter)
     prob = new.em_problem(batch)
-    # start: the kept phases' dynamics and the components' neutral arrays; the M-step on
-    # the merged responsibilities then refits everything
-    d = p.n_features
-    comp = {**prob.trans.default_arrays(K - 1, d), **prob.initial.default_arrays(K - 1, d)}
-    start = StarParams.create(kind=p.kind, A=p.A[idx], B=p.B[idx], c=p.c[idx],
-                              Sigma=p.Sigma[idx], feature_matrix=p.feature_matrix,
-                              feature_offset=p.feature_offset, feature_mean=p.feature_mean,
-                              feature_scale=p.feature_scale, **comp)
-    start = prob.m_step(start, Posterior(gamma, xi, post.log_likelihood, post.alpha))
+    start = prob.m_step(_merged_start(p, prob, idx), merged_post)
     params, mon = prob.run(start, new.tol, new.max_iter)
-    new.params_ = params
-    new.monitor_ = mon
-    new.feature_spec_ = model.feature_spec_
-    new.feature_scaling_ = (params.feature_mean.copy(), params.feature_scale.copy())
-    new.n_state_, new.n_action_, new.n_features_ = model.n_state_, model.n_action_, model.n_features_
-    new.offset_ = new.resolved_offset()
-    new.set_fitted_names(model.n_state_, model.n_action_)
-    new.training_summary_ = dict(getattr(model, 'training_summary_', {}))
-    occ = prob.e_step(params)[0].gamma.sum(0)
-    new.training_summary_.update(log_likelihood=float(mon.history[-1]), n_iter=mon.n_iter,
-                                 converged=mon.converged, merged=[int(keep), int(drop)],
-                                 phase_occupancy=(occ / occ.sum()).tolist())
+    _set_merged_fit(new, model, prob, params, mon, [int(keep), int(drop)])
     bic_after = bic(new, trajectories)
     new.merge_report_ = {
         'merged': [int(keep), int(drop)], 'new_phase': int(keep),
@@ -77,3 +42,61 @@ def merge_phases(model, i: int, j: int, trajectories, max_iter: Optional[int] = 
     }
     new.training_summary_['merge_report'] = new.merge_report_
     return new
+
+
+def _merged_posterior(post, keep: int, drop: int, idx) -> Posterior:
+    """``post`` over the phases ``idx`` with phase ``drop``'s responsibilities (gamma, and xi
+    on both ends) added to phase ``keep``'s."""
+    gamma = post.gamma.copy()
+    gamma[:, keep] += gamma[:, drop]
+    gamma = gamma[:, idx]
+    xi = post.xi.copy()
+    xi[:, keep, :] += xi[:, drop, :]
+    xi[:, :, keep] += xi[:, :, drop]
+    xi = xi[:, idx][:, :, idx]
+    return Posterior(gamma, xi, post.log_likelihood, post.alpha)
+
+
+def _merged_model(model, keep: int, drop: int, idx, max_iter: Optional[int]):
+    """An unfitted StarModel with ``model``'s arguments over the phases ``idx`` (phase
+    ``keep`` named 'keep+drop')."""
+    from .model import StarModel
+    names = model.phase_names
+    kw = model.get_params()
+    kw.update(n_phases=len(idx), init_params=None, features=model.feature_spec_,
+              state_names=model.state_names, action_names=model.action_names,
+              phase_names=[names[k] if k != keep else f'{names[keep]}+{names[drop]}'
+                           for k in idx])
+    if max_iter is not None:
+        kw['max_iter'] = int(max_iter)
+    return StarModel(**kw)
+
+
+def _merged_start(p, prob, idx):
+    """Parameters the merge's M-step starts from (over the phases ``idx`` of ``p``)."""
+    from .params import StarParams
+    # start: the kept phases' dynamics and the components' neutral arrays; the M-step on
+    # the merged responsibilities then refits everything
+    K, d = len(idx), p.n_features
+    comp = {**prob.trans.default_arrays(K, d), **prob.initial.default_arrays(K, d)}
+    return StarParams.create(kind=p.kind, A=p.A[idx], B=p.B[idx], c=p.c[idx],
+                             Sigma=p.Sigma[idx], feature_matrix=p.feature_matrix,
+                             feature_offset=p.feature_offset, feature_mean=p.feature_mean,
+                             feature_scale=p.feature_scale, **comp)
+
+
+def _set_merged_fit(new, model, prob, params, mon, merged) -> None:
+    """The fitted attributes of the merged model ``new`` (EM result ``params``, ``mon``);
+    its training summary is ``model``'s updated with the merge."""
+    new.params_ = params
+    new.monitor_ = mon
+    new.feature_spec_ = model.feature_spec_
+    new.feature_scaling_ = (params.feature_mean.copy(), params.feature_scale.copy())
+    new.n_state_, new.n_action_, new.n_features_ = model.n_state_, model.n_action_, model.n_features_
+    new.offset_ = new.resolved_offset()
+    new.set_fitted_names(model.n_state_, model.n_action_)
+    new.training_summary_ = dict(getattr(model, 'training_summary_', {}))
+    occ = prob.e_step(params)[0].gamma.sum(0)
+    new.training_summary_.update(log_likelihood=float(mon.history[-1]), n_iter=mon.n_iter,
+                                 converged=mon.converged, merged=merged,
+                                 phase_occupancy=(occ / occ.sum()).tolist())
