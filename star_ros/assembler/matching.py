@@ -1,0 +1,155 @@
+"""Step matching and assembly of the :class:`~star_ros.assembler.Assembler`: a pending step
+takes each buffered topic's closest message within tolerance (or waits, or is dropped), its
+values become a :class:`Step` (angles unwrapped), and set-point actions hold step t back until
+step t+1 gives its action.  No rclpy.
+
+A mixin: the state it works on is set up in ``Assembler.__init__`` / ``_full_reset``.  Its
+methods are the Assembler's own (no wrapper frames on the per-message path).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ['Step', 'StepMatching']
+
+TWO_PI = 2.0 * math.pi
+
+
+@dataclass(slots=True)
+class Step:
+    """One model step: state ``s_k`` and action ``a_k`` at stamp ``t_k``."""
+
+    stamp_ns: int
+    state: np.ndarray          # (n,)
+    action: np.ndarray         # (m,)
+    new_episode: bool          # True: first step of an episode / segment (reset the filter)
+    episode: int = 0           # episode counter (episodes split by `episode_gap`)
+    index: int = 0             # index of the step's trigger within its episode
+    # False for the last step of a segment when actions are set-point differences: its
+    # set-point successor never came, so its set-point actions are 0 (and unused offline)
+    action_known: bool = True
+
+
+class StepMatching:
+    """Matching pending steps to buffered messages, and delivering them (mixin)."""
+
+    # -- matching ------------------------------------------------------------------------
+    def _match(self, topic: str, t: int, force: bool):
+        """('ok', values) | ('wait', None) | ('missing', None) for the step at t."""
+        buf = self._buffers[topic]
+        tol = self.tol_ns
+        best, best_d = None, None
+        latest = None
+        for s, v in buf:
+            latest = s
+            d = abs(s - t)
+            if d <= tol and (best_d is None or d < best_d):
+                best, best_d = v, d
+        if latest is not None and latest >= t:
+            return ('ok', best) if best is not None else ('missing', None)
+        last_seen = self._last_stamp.get(topic)
+        if last_seen is not None and last_seen > t + tol:
+            return ('ok', best) if best is not None else ('missing', None)
+        if force:
+            return ('ok', best) if best is not None else ('missing', None)
+        return ('wait', None)
+
+    def _resolve(self, out: list, force: bool, one: bool = False, all_: bool = False) -> None:
+        first = True
+        while self._pending:
+            t, tvals, ep, idx, valid, brk = self._pending[0]
+            do_force = force and (all_ or first)
+            first = False
+            values = list(tvals) if tvals else []
+            reason = None
+            if not valid:
+                reason = f'bad_trigger:{self.trigger}'
+            else:
+                for topic in self._buffered:
+                    status, v = self._match(topic, t, do_force)
+                    if status == 'wait':
+                        return
+                    if status == 'missing':
+                        reason = f'no_match:{topic}'
+                        break
+                    values += v
+            self._pending.popleft()
+            self._prune(t)
+            self._complete(t, values, ep, idx, brk, reason, out)
+            if one:
+                return
+
+    def _complete(self, t, values, ep, idx, brk, reason, out: list) -> None:
+        """A resolved step: delivered, or counted in ``dropped_steps`` under ``reason``."""
+        if brk:                          # missed steps before this one
+            self._segment_end(out)
+        if reason is not None:
+            self.dropped_steps[reason] += 1
+            self._segment_end(out)
+        else:
+            self._deliver(self._emit(t, values, ep, idx), out)
+
+    def _prune(self, t: int) -> None:
+        lim = t - self.tol_ns
+        for buf in self._buffers.values():
+            # keep the newest entry even if old: it may still be the latest seen
+            while len(buf) > 1 and buf[0][0] < lim:
+                buf.popleft()
+
+    def _emit(self, t, values, ep, idx) -> Step:
+        n = self.n_state
+        if self._order is None:     # two fresh arrays: two numpy calls rather than three
+            state = np.array(values[:n], dtype=float)
+            action = np.array(values[n:], dtype=float)
+        else:
+            vec = np.array(values, dtype=float)[self._order]
+            state, action = vec[:n], vec[n:]      # views of a fresh array: not shared
+        new = self._break or self._last_emitted_episode != ep
+        if self._has_unwrap:
+            if not new and self._prev_state is not None:
+                u = self._unwrap
+                prev = self._prev_state[u]
+                state[u] = state[u] + TWO_PI * np.round((prev - state[u]) / TWO_PI)
+            self._prev_state = state.copy()
+        self._break = False
+        self._last_emitted_episode = ep
+        return Step(t, state, action, new, ep, idx)
+
+    # -- set-point actions: step t goes out when step t+1 gives its action -----------------
+    def _segment_end(self, out: list) -> None:
+        self._break = True
+        self._release_held(out)
+
+    def _deliver(self, step: Step, out: list) -> None:
+        if not self._has_sp:
+            self.steps_out += 1
+            out.append(step)
+            return
+        held = self._held
+        raw = step.action[self._sp].copy()
+        if held is not None:
+            if step.new_episode:
+                self._release_held(out)
+            else:
+                d = raw - self._held_sp
+                if self._sp_angle.any():
+                    a = self._sp_angle
+                    d[a] = d[a] - TWO_PI * np.round(d[a] / TWO_PI)
+                held.action[self._sp] = d
+                self.steps_out += 1
+                out.append(held)
+        self._held, self._held_sp = step, raw
+
+    def _release_held(self, out: list) -> None:
+        """The last step of a segment: no set-point follows, its set-point actions are 0."""
+        held = self._held
+        if held is None:
+            return
+        held.action[self._sp] = 0.0
+        held.action_known = False
+        self._held = self._held_sp = None
+        self.steps_out += 1
+        out.append(held)
