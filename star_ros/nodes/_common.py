@@ -1,14 +1,14 @@
 """Shared helpers of the star_ros nodes: parameter tables, QoS, message types, the spin loop.
 
-Parameters are declared from ONE table per node (:class:`Param` rows): the same table declares
-them in rclpy (type, default, description, read-only), prints ``--help``, writes
-``config/<node>.yaml`` (``--write-config``) and the reference tables of ``README.md``
+Parameters are declared from ONE table per node (:class:`Param` rows, in ``_params.py``): the
+same table declares them in rclpy (type, default, description, read-only), prints ``--help``,
+writes ``config/<node>.yaml`` (``--write-config``) and the reference tables of ``README.md``
 (``--markdown``), and a test checks that the committed files match it.
 
-The spin loop (:func:`run_node`) installs its own SIGINT/SIGTERM/SIGHUP handlers, drives the executor
-with ``spin_once`` in the main thread (the only way rclpy's EventsExecutor dispatches), drains
-what is already queued after a signal, then calls the node's ``close()`` (bags are closed,
-nothing received is lost) and shuts rclpy down.  Start-up errors (:class:`StartupError`) print
+The spin loop (:func:`run_node`) installs its own SIGINT/SIGTERM/SIGHUP handlers, drives the
+executor with ``spin_once`` in the main thread (the only way rclpy's EventsExecutor
+dispatches), drains what is already queued after a signal, then calls the node's ``close()``
+(bags are closed, nothing received is lost) and shuts rclpy down.  Start-up errors (:class:`StartupError`) print
 ONE line ``<node>: error: <reason>`` and exit with status 2.
 """
 from __future__ import annotations
@@ -19,22 +19,15 @@ import os
 import signal
 import sys
 import time
-from dataclasses import dataclass
 from typing import Any, Callable, Sequence
+
+from ._errors import StartupError, one_line
+from ._params import Param, declare_parameters, render_help, render_markdown, render_yaml
 
 __all__ = ['Param', 'StartupError', 'checked_phase_names', 'declare_parameters',
            'default_phase_names', 'import_msg',
            'input_qos', 'one_line', 'output_qos', 'render_markdown', 'render_yaml', 'run_node',
            'split_ros_args', 'wants_help']
-
-
-class StartupError(RuntimeError):
-    """A node cannot start; the message is the one-line reason."""
-
-
-def one_line(exc) -> str:
-    """An exception's message on one line (for one-line errors and logs)."""
-    return ' '.join(str(exc).split())
 
 
 def default_phase_names(n_phases: int, *candidates) -> list[str]:
@@ -57,23 +50,6 @@ def checked_phase_names(n_phases: int, param, *fallbacks) -> list[str]:
                                f'({", ".join(map(str, param))}) for a model of {n_phases} phases')
         return [str(v) for v in param]
     return default_phase_names(n_phases, *fallbacks)
-
-
-@dataclass(frozen=True)
-class Param:
-    name: str
-    type: str                 # 'string' | 'int' | 'double' | 'bool' | 'string_array'
-    default: Any
-    description: str
-    units: str = ''
-    read_only: bool = True    # False: may be changed at runtime (ros2 param set)
-    choices: tuple = ()
-    positive: bool = False    # numbers: > 0 (else >= 0)
-
-
-_PTYPE = {'string': 4, 'int': 2, 'double': 3, 'bool': 1, 'string_array': 9,
-          'double_array': 8, 'int_array': 7}
-_PY = {'string': str, 'int': int, 'double': (int, float), 'bool': bool}
 
 
 def wants_help(argv: Sequence[str]) -> bool:
@@ -101,108 +77,6 @@ def split_ros_args(argv: Sequence[str]) -> tuple[list[str], list[str]]:
         else:
             own.append(a)
     return own, ros
-
-
-def _fmt(value) -> str:
-    if isinstance(value, bool):
-        return 'true' if value else 'false'
-    if isinstance(value, str):
-        return repr(value) if value == '' or any(c in value for c in ':#{}[],&*!|>%@`') else value
-    if isinstance(value, (list, tuple)):
-        return '[' + ', '.join(_fmt(v) for v in value) + ']'
-    return repr(value)
-
-
-def render_yaml(node: str, table: Sequence[Param], intro: str) -> str:
-    """A ROS 2 parameter file with every parameter at its default, documented."""
-    lines = [f'# {line}'.rstrip() for line in intro.strip().splitlines()]
-    lines += ['#', f'# Generated from the parameter table in star_ros/nodes/{node}.py:',
-              f'#   python -m star_ros.nodes.{node} --write-config config/{node}.yaml',
-              '# `/**` applies to the node under any name or namespace.', '/**:',
-              '  ros__parameters:']
-    for p in table:
-        extra = []
-        if p.units:
-            extra.append(p.units)
-        if p.choices:
-            extra.append('one of ' + ' | '.join(map(str, p.choices)))
-        extra.append('read-only' if p.read_only else 'changeable at runtime')
-        lines.append(f'    # {p.description} ({p.type}; {"; ".join(extra)})')
-        lines.append(f'    {p.name}: {_fmt(p.default)}')
-    return '\n'.join(lines) + '\n'
-
-
-def render_markdown(table: Sequence[Param]) -> str:
-    rows = ['| parameter | type | default | units | runtime | description |',
-            '|---|---|---|---|---|---|']
-    for p in table:
-        desc = p.description + (f' One of: {", ".join(f"`{c}`" for c in p.choices)}.'
-                                if p.choices else '')
-        rows.append(f'| `{p.name}` | {p.type} | `{_fmt(p.default)}` | {p.units or "-"} | '
-                    f'{"read-only" if p.read_only else "changeable"} | {desc} |')
-    return '\n'.join(rows) + '\n'
-
-
-def render_help(prog: str, summary: str, table: Sequence[Param], topics: str) -> str:
-    out = [f'usage: ros2 run star_ros {prog} [--ros-args -p NAME:=VALUE ... '
-           f'--params-file FILE -r FROM:=TO]', '', summary.strip(), '', 'parameters:']
-    for p in table:
-        out.append(f'  {p.name} ({p.type}, default {_fmt(p.default)}'
-                   f'{", " + p.units if p.units else ""}'
-                   f'{", runtime" if not p.read_only else ""})')
-        out.append(f'      {p.description}')
-    out += ['', topics.strip(), '']
-    return '\n'.join(out)
-
-
-def declare_parameters(node, table: Sequence[Param]) -> dict:
-    """Declare the table's parameters; returns {name: value} (validated against the table)."""
-    from rcl_interfaces.msg import ParameterDescriptor
-    from rclpy.exceptions import ParameterUninitializedException
-    from rclpy.parameter import Parameter
-    values = {}
-    for p in table:
-        # dynamic typing lets a double take an integer (`-p real_time_factor:=2`)
-        desc = ParameterDescriptor(name=p.name, type=_PTYPE[p.type], description=p.description,
-                                   read_only=p.read_only, dynamic_typing=p.type == 'double',
-                                   additional_constraints=(f'one of {", ".join(p.choices)}'
-                                                           if p.choices else ''))
-        try:
-            if p.type.endswith('_array') and not p.default:
-                # rclpy types an empty list as a byte array: declare by type instead
-                kind = {'string_array': Parameter.Type.STRING_ARRAY,
-                        'double_array': Parameter.Type.DOUBLE_ARRAY,
-                        'int_array': Parameter.Type.INTEGER_ARRAY}[p.type]
-                node.declare_parameter(p.name, kind, desc)
-            else:
-                node.declare_parameter(p.name, p.default, desc)
-            v = node.get_parameter(p.name).value
-        except ParameterUninitializedException:
-            v = list(p.default)
-        except Exception as exc:  # e.g. -p name:=value of the wrong type
-            raise StartupError(f'parameter {p.name} ({p.type}): {exc}') from exc
-        if p.type.endswith('_array'):
-            v = list(v) if v is not None else []
-        if p.type == 'double':
-            if isinstance(v, bool) or not isinstance(v, (int, float)):
-                raise StartupError(f'parameter {p.name} (double): {v!r} is not a number')
-            v = float(v)
-        values[p.name] = v
-        err = check_value(p, v)
-        if err:
-            raise StartupError(err)
-    return values
-
-
-def check_value(p: Param, v) -> str | None:
-    if p.choices and v not in p.choices:
-        return f'parameter {p.name}: {v!r} is not one of {", ".join(map(str, p.choices))}'
-    if p.type in ('int', 'double') and isinstance(v, (int, float)):
-        if p.positive and not v > 0:
-            return f'parameter {p.name}: must be > 0, not {v}'
-        if v < 0:
-            return f'parameter {p.name}: must be >= 0, not {v}'
-    return None
 
 
 def import_msg(msgtype: str):
@@ -265,6 +139,88 @@ def _ensure_log_dir() -> None:
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 
 
+def _install_stop_handlers() -> tuple[dict, dict]:
+    """Our own SIGINT/SIGTERM/SIGHUP handlers: (``{'sig': signum or None}``, the old handlers)."""
+    stop = {'sig': None}
+
+    def on_signal(signum, _frame):
+        stop['sig'] = signum
+
+    # SIGHUP (the terminal closed) ends the node like SIGTERM: drained, closed, complete
+    old = {s: signal.signal(s, on_signal) for s in STOP_SIGNALS}
+    return stop, old
+
+
+def _make_executor(node, executor: str | Callable[[Any], str]):
+    """The node added to an 'events' (EventsExecutor) or 'single_threaded' executor;
+    ``executor`` may be a function of the node returning one of them."""
+    kind = executor(node) if callable(executor) else executor
+    if kind == 'events':
+        from rclpy.experimental import EventsExecutor
+        ex = EventsExecutor()
+    else:
+        from rclpy.executors import SingleThreadedExecutor
+        ex = SingleThreadedExecutor()
+    ex.add_node(node)
+    return ex
+
+
+def _spin_until_stopped(ex, node, stop: dict) -> bool:
+    """Spin (and tick) until a stop signal: True; False when rclpy was shut down from outside."""
+    import rclpy
+    # Periodic work runs from this loop (node.tick), not from rclpy timers: a timer in
+    # the EventsExecutor stalls dispatch for ~0.1 s when it fires (measured: input loss at
+    # 1 kHz).  spin_once returns after every event, so tick runs at least every 0.05 s.
+    # rclpy.ok() is not asked at every event (~1 us each): after an external shutdown
+    # spin_once raises (ExternalShutdownException, or RCLError from single_threaded).
+    tick = getattr(node, 'tick', None)
+    spin_once, monotonic = ex.spin_once, time.monotonic
+    try:
+        while stop['sig'] is None:
+            spin_once(timeout_sec=0.05)
+            if tick is not None:
+                tick(monotonic())
+    except Exception:
+        if rclpy.ok():
+            raise
+        return False
+    return True
+
+
+def _drain(ex, node) -> None:
+    """Dispatch what is already queued (bounded), so nothing received is lost."""
+    import rclpy
+    end = time.monotonic() + 0.5
+    while time.monotonic() < end and rclpy.ok():
+        before = node.activity
+        ex.spin_once(timeout_sec=0.02)
+        if node.activity == before:
+            break
+
+
+def _shut_down(name: str, node, old_handlers: dict) -> None:
+    """``close()`` and destroy the node (if built), shut rclpy down, restore the signal
+    handlers; an error while closing is printed in one line, never raised."""
+    import rclpy
+    if node is not None:
+        close = getattr(node, 'close', None)
+        if close is not None:
+            try:
+                close()
+            except Exception as exc:
+                print(f'{name}: error while closing: {exc}', file=sys.stderr)
+        try:
+            node.destroy_node()
+        except Exception:
+            pass
+    try:
+        rclpy.try_shutdown()
+    except Exception:
+        pass
+    for s, h in old_handlers.items():
+        signal.signal(s, h)
+
+
 def run_node(name: str, make_node: Callable[[], Any], argv: Sequence[str] | None = None,
              executor: str | Callable[[Any], str] = 'events') -> int:
     """rclpy.init, build the node, spin until SIGINT/SIGTERM/SIGHUP, drain, close, shut down.
@@ -279,13 +235,7 @@ def run_node(name: str, make_node: Callable[[], Any], argv: Sequence[str] | None
     _ensure_log_dir()
     import rclpy
     from rclpy.signals import SignalHandlerOptions
-    stop = {'sig': None}
-
-    def on_signal(signum, _frame):
-        stop['sig'] = signum
-
-    # SIGHUP (the terminal closed) ends the node like SIGTERM: drained, closed, complete
-    old = {s: signal.signal(s, on_signal) for s in STOP_SIGNALS}
+    stop, old = _install_stop_handlers()
     try:
         rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
     except Exception as exc:
@@ -298,41 +248,13 @@ def run_node(name: str, make_node: Callable[[], Any], argv: Sequence[str] | None
         except StartupError as exc:
             print(f'{name}: error: {exc}', file=sys.stderr)
             return 2
-        kind = executor(node) if callable(executor) else executor
-        if kind == 'events':
-            from rclpy.experimental import EventsExecutor
-            ex = EventsExecutor()
-        else:
-            from rclpy.executors import SingleThreadedExecutor
-            ex = SingleThreadedExecutor()
-        ex.add_node(node)
+        ex = _make_executor(node, executor)
         # Everything allocated so far (modules, the model, the node) is long-lived: keep the
         # cyclic GC from walking it again and again (full collections stalled the 1 kHz path).
         gc.collect()
         gc.freeze()
-        # Periodic work runs from this loop (node.tick), not from rclpy timers: a timer in
-        # the EventsExecutor stalls dispatch for ~0.1 s when it fires (measured: input loss at
-        # 1 kHz).  spin_once returns after every event, so tick runs at least every 0.05 s.
-        # rclpy.ok() is not asked at every event (~1 us each): after an external shutdown
-        # spin_once raises (ExternalShutdownException, or RCLError from single_threaded).
-        tick = getattr(node, 'tick', None)
-        spin_once, monotonic = ex.spin_once, time.monotonic
-        try:
-            while stop['sig'] is None:
-                spin_once(timeout_sec=0.05)
-                if tick is not None:
-                    tick(monotonic())
-        except Exception:
-            if rclpy.ok():
-                raise
-            return 0
-        # drain what is already queued (bounded), so nothing received is lost
-        end = time.monotonic() + 0.5
-        while time.monotonic() < end and rclpy.ok():
-            before = node.activity
-            ex.spin_once(timeout_sec=0.02)
-            if node.activity == before:
-                break
+        if _spin_until_stopped(ex, node, stop):
+            _drain(ex, node)
         return 0
     except KeyboardInterrupt:
         return 0
@@ -342,23 +264,7 @@ def run_node(name: str, make_node: Callable[[], Any], argv: Sequence[str] | None
         print(f'{name}: error: {type(exc).__name__}: {exc}', file=sys.stderr)
         return 1
     finally:
-        if node is not None:
-            close = getattr(node, 'close', None)
-            if close is not None:
-                try:
-                    close()
-                except Exception as exc:
-                    print(f'{name}: error while closing: {exc}', file=sys.stderr)
-            try:
-                node.destroy_node()
-            except Exception:
-                pass
-        try:
-            rclpy.try_shutdown()
-        except Exception:
-            pass
-        for s, h in old.items():
-            signal.signal(s, h)
+        _shut_down(name, node, old)
 
 
 def node_main(name: str, summary: str, table: Sequence[Param], topics: str,
