@@ -54,6 +54,14 @@ def assemble_messages(messages: Iterable[tuple[str, int, Any]], spec, *, source:
     spec = load_task_spec(spec)
     asm = Assembler(spec)
     label_topic = spec.labels.topic if spec.labels else None
+    segments, labels, episode_start = _segments(asm, messages, label_topic)
+    per_episode = _labels_per_episode(asm, labels, episode_start)
+    return _episodes(asm, segments, per_episode, label_topic, source, min_transitions), asm
+
+
+def _segments(asm: Assembler, messages, label_topic):
+    """The stream through ``asm``: (segments of steps, labels as (log time, value), the
+    (log time of its first step, episode) of each episode)."""
     labels: list[tuple[int, int]] = []         # (log time, value)
     episode_start: list[tuple[int, int]] = []  # (log time of the episode's first step, episode)
     segments: list[list[Step]] = []
@@ -76,7 +84,11 @@ def assemble_messages(messages: Iterable[tuple[str, int, Any]], spec, *, source:
         if asm.episode != before:
             episode_start.append((int(log_ns), asm.episode))
     take(asm.flush())
+    return segments, labels, episode_start
 
+
+def _labels_per_episode(asm: Assembler, labels, episode_start) -> dict[int, list[int]]:
+    """Label values by episode: a label belongs to the latest episode that began before it."""
     per_episode: dict[int, list[int]] = {}
     starts = [s for s, _ in episode_start]
     for log_ns, value in labels:
@@ -85,7 +97,12 @@ def assemble_messages(messages: Iterable[tuple[str, int, Any]], spec, *, source:
             asm.dropped_steps['label_before_first_step'] += 1
             continue
         per_episode.setdefault(episode_start[i][1], []).append(value)
+    return per_episode
 
+
+def _episodes(asm: Assembler, segments, per_episode, label_topic, source: str,
+              min_transitions: int) -> list[Episode]:
+    """The segments long enough as :class:`Episode` s, with their labels if complete."""
     episodes = []
     seg_no: Counter = Counter()
     for seg in segments:
@@ -110,7 +127,7 @@ def assemble_messages(messages: Iterable[tuple[str, int, Any]], spec, *, source:
             labels=lab,
             stamps=np.array([s.stamp_ns for s in seg], dtype=np.int64),
             source=name))
-    return episodes, asm
+    return episodes
 
 
 def load_bag(path: str | Path, spec, *, min_transitions: int = 1,
