@@ -184,6 +184,25 @@ def _parse(d, src, ts, phases) -> ControlSpec:
     if unknown:
         raise _err(src, unknown[0], f'unknown key (known: {", ".join(KNOWN)})')
     states, actions = ts.state_names, ts.action_names
+    goal = _goal(src, d, states)
+    lo, hi = _action_bounds(src, d.get('action_bounds') or {}, actions)
+    nominal = _nominal_action(src, d.get('nominal_action') or {}, lo, hi, actions)
+    constraints = tuple(_constraint(src, i, c, states, actions, phases)
+                        for i, c in enumerate(d.get('constraints') or []))
+    pg, pgw = _phase_goal(src, d.get('phase_goal'), phases)
+    planner = _planner_defaults(src, d)
+    return ControlSpec(task=ts.task, **goal,
+                       terminal_weight=_num(src, 'terminal_weight', d.get('terminal_weight', 0.0)),
+                       action_lo=lo, action_hi=hi,
+                       action_weight=_num(src, 'action_weight', d.get('action_weight', 0.0)),
+                       nominal_action=nominal,
+                       constraints=constraints, phase_goal=pg, phase_goal_weight=pgw,
+                       planner=planner, source=src)
+
+
+def _goal(src, d, states) -> dict:
+    """The goal topic, its type and dimensions, the tolerance and the weights (which are per
+    goal dimension), as ControlSpec fields."""
     goal = d.get('goal')
     if not isinstance(goal, Mapping):
         raise _err(src, 'goal', 'missing or not a mapping')
@@ -213,7 +232,13 @@ def _parse(d, src, ts, phases) -> ControlSpec:
         if stray:
             raise _err(src, f'{what}.{stray[0]}', f'not a goal dimension ({", ".join(gnames)})')
     weights = np.array([_num(src, f'weights.{n}', w.get(n, 1.0)) for n in gnames])
-    bounds = d.get('action_bounds') or {}
+    return dict(goal_topic=topic, goal_type=gtype, goal_dims=tuple(gidx),
+                goal_fields=tuple(gfields), relative=bool(goal.get('relative', False)),
+                tolerance=tolerance, weights=weights)
+
+
+def _action_bounds(src, bounds, actions) -> tuple[np.ndarray, np.ndarray]:
+    """(low, high) per action; every action must have both."""
     lo, hi = np.full(len(actions), -np.inf), np.full(len(actions), np.inf)
     for name, b in bounds.items():
         i = _index(src, f'action_bounds.{name}', name, actions, 'action')
@@ -225,21 +250,33 @@ def _parse(d, src, ts, phases) -> ControlSpec:
     missing = [actions[i] for i in range(len(actions)) if np.isinf(lo[i]) or np.isinf(hi[i])]
     if missing:
         raise _err(src, 'action_bounds', f'every action needs bounds; missing {", ".join(missing)}')
+    return lo, hi
+
+
+def _nominal_action(src, given, lo, hi, actions) -> np.ndarray:
+    """The planner's first mean: mid-range unless given, and inside the bounds."""
     nominal = 0.5 * (lo + hi)
-    for name, v in (d.get('nominal_action') or {}).items():
+    for name, v in given.items():
         i = _index(src, f'nominal_action.{name}', name, actions, 'action')
         nominal[i] = _signed(src, f'nominal_action.{name}', v)
         if not lo[i] <= nominal[i] <= hi[i]:
             raise _err(src, f'nominal_action.{name}', f'{v} is outside the bounds [{lo[i]}, {hi[i]}]')
-    constraints = tuple(_constraint(src, i, c, states, actions, phases)
-                        for i, c in enumerate(d.get('constraints') or []))
-    pg, pgw = None, 0.0
-    if d.get('phase_goal') is not None:
-        g = d['phase_goal']
-        if not isinstance(g, Mapping) or 'phase' not in g:
-            raise _err(src, 'phase_goal', 'must be {phase: NAME, weight: W}')
-        pg = _index(src, 'phase_goal.phase', g['phase'], phases, 'phase')
-        pgw = _num(src, 'phase_goal.weight', g.get('weight', 1.0))
+    return nominal
+
+
+def _phase_goal(src, g, phases) -> tuple[int | None, float]:
+    """(phase index, weight) of the optional phase_goal:, (None, 0.0) without one."""
+    if g is None:
+        return None, 0.0
+    if not isinstance(g, Mapping) or 'phase' not in g:
+        raise _err(src, 'phase_goal', 'must be {phase: NAME, weight: W}')
+    return (_index(src, 'phase_goal.phase', g['phase'], phases, 'phase'),
+            _num(src, 'phase_goal.weight', g.get('weight', 1.0)))
+
+
+def _planner_defaults(src, d) -> dict:
+    """The given ones of horizon/samples/iterations (the controller node's parameters
+    override them)."""
     planner = {}
     for key in ('horizon', 'samples', 'iterations'):
         if key in d:
@@ -247,15 +284,7 @@ def _parse(d, src, ts, phases) -> ControlSpec:
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise _err(src, key, f'must be an integer >= 1, not {v!r}')
             planner[key] = v
-    return ControlSpec(task=ts.task, goal_topic=topic, goal_type=gtype, goal_dims=tuple(gidx),
-                       goal_fields=tuple(gfields), relative=bool(goal.get('relative', False)),
-                       tolerance=tolerance, weights=weights,
-                       terminal_weight=_num(src, 'terminal_weight', d.get('terminal_weight', 0.0)),
-                       action_lo=lo, action_hi=hi,
-                       action_weight=_num(src, 'action_weight', d.get('action_weight', 0.0)),
-                       nominal_action=nominal,
-                       constraints=constraints, phase_goal=pg, phase_goal_weight=pgw,
-                       planner=planner, source=src)
+    return planner
 
 
 def _constraint(src, i, c, states, actions, phases) -> Constraint:
