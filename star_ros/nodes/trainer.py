@@ -158,8 +158,6 @@ def main(argv=None) -> int:
 
 
 def _run(args) -> int:
-    from star_ros import bagio
-    from star_ros.assembler import load_bag
     from star_ros.taskspec import TaskSpecError, load_task_spec
     try:
         spec = load_task_spec(args.task)
@@ -172,6 +170,37 @@ def _run(args) -> int:
     bags = expand_bags(args.bags)
     if args.scheduler or args.workers:
         return _run_distributed(args, spec, bags, out)
+    trajs, per_bag = _read_bags(args, spec, bags)
+    n_trans = int(sum(t.T for t in trajs))
+    model, K, names, transitions, dynamics = _new_model(args, spec)
+    _check_size(K, n_trans, len(trajs))
+    if not args.quiet:
+        print(f'{NAME}: fitting {transitions.upper()} K={K} dynamics={dynamics} on '
+              f'{len(trajs)} trajectories ({n_trans} transitions) from {len(bags)} bag(s)',
+              file=sys.stderr, flush=True)
+    t0 = time.monotonic()
+    model.fit(trajs, callback=_progress(args.quiet))
+    fit_s = time.monotonic() - t0
+    labelled = [t for t in trajs if t.labels is not None]
+    aligned = False
+    if labelled and not args.no_align_labels:
+        aligned = _align_to_labels(model, labelled, names)
+    _save(args, spec, model, out, per_bag, len(trajs), n_trans, names, transitions, dynamics,
+          fit_s, aligned)
+    report(model, spec, trajs, names)
+    if aligned:
+        print('  (phases ordered to best match the labels: phase i = label i)')
+    if labelled:
+        _print_accuracy(model, labelled, K)
+    print(f'wrote {out} (K={K}, {len(trajs)} trajectories, {n_trans} transitions, '
+          f'{len(model.monitor_.history)} EM iterations, {fit_s:.1f} s)')
+    return 0
+
+
+def _read_bags(args, spec, bags) -> tuple[list, list[dict]]:
+    """(trajectories, per-bag summary for the model file); one progress line per bag."""
+    from star_ros import bagio
+    from star_ros.assembler import load_bag
     trajs, per_bag = [], []
     for b in bags:
         try:
@@ -192,45 +221,31 @@ def _run(args) -> int:
                   + (f', {skipped} skipped ({res.stats["dropped_steps"]} '
                      f'{res.stats["skipped_messages"]})' if skipped else ''),
                   file=sys.stderr, flush=True)
-    n_trans = int(sum(t.T for t in trajs))
-    model, K, names, transitions, dynamics = _new_model(args, spec)
-    _check_size(K, n_trans, len(trajs))
+    return trajs, per_bag
 
+
+def _align_to_labels(model, labelled, names) -> bool:
+    """Reorder the fitted phases to best match the labels; whether it was done."""
     from star_ros.model.selection import phase_order_from_labels
-    if not args.quiet:
-        print(f'{NAME}: fitting {transitions.upper()} K={K} dynamics={dynamics} on '
-              f'{len(trajs)} trajectories ({n_trans} transitions) from {len(bags)} bag(s)',
-              file=sys.stderr, flush=True)
-    t0 = time.monotonic()
-    model.fit(trajs, callback=_progress(args.quiet))
-    fit_s = time.monotonic() - t0
-    labelled = [t for t in trajs if t.labels is not None]
-    aligned = False
-    if labelled and not args.no_align_labels:
-        try:
-            order = phase_order_from_labels(model, labelled)
-        except ValueError as exc:  # negative labels
-            order = None
-            print(f'{NAME}: warning: phases not aligned to the labels ({exc})', file=sys.stderr)
-        if order is not None:
-            # phase i becomes label i, so the spec's names (label names) apply as given
-            model.permute_phases(order, phase_names=names)
-            aligned = True
-    _save(args, spec, model, out, per_bag, len(trajs), n_trans, names, transitions, dynamics,
-          fit_s, aligned)
-    report(model, spec, trajs, names)
-    if aligned:
-        print('  (phases ordered to best match the labels: phase i = label i)')
-    if labelled:
-        from star_ros.model.selection import segmentation_accuracy
-        true = np.concatenate([t.labels for t in labelled])
-        pred = np.concatenate([np.asarray(model.predict(t)) for t in labelled])
-        acc, _ = segmentation_accuracy(true, pred, K)
-        print(f'  segmentation accuracy vs labels: {acc:.1%} ({len(labelled)} labelled '
-              f'trajectories)')
-    print(f'wrote {out} (K={K}, {len(trajs)} trajectories, {n_trans} transitions, '
-          f'{len(model.monitor_.history)} EM iterations, {fit_s:.1f} s)')
-    return 0
+    try:
+        order = phase_order_from_labels(model, labelled)
+    except ValueError as exc:  # negative labels
+        print(f'{NAME}: warning: phases not aligned to the labels ({exc})', file=sys.stderr)
+        return False
+    if order is None:
+        return False
+    # phase i becomes label i, so the spec's names (label names) apply as given
+    model.permute_phases(order, phase_names=names)
+    return True
+
+
+def _print_accuracy(model, labelled, K) -> None:
+    from star_ros.model.selection import segmentation_accuracy
+    true = np.concatenate([t.labels for t in labelled])
+    pred = np.concatenate([np.asarray(model.predict(t)) for t in labelled])
+    acc, _ = segmentation_accuracy(true, pred, K)
+    print(f'  segmentation accuracy vs labels: {acc:.1%} ({len(labelled)} labelled '
+          f'trajectories)')
 
 
 def _check_size(K: int, n_trans: int, n_trajs: int) -> None:
