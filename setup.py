@@ -82,13 +82,13 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
-            'estimator = star_ros.nodes.estimator:main',
-            'lifecycle_estimator = star_ros.nodes.estimator_lifecycle:main',
+            'estimator = star_ros.nodes.estimator.node:main',
+            'lifecycle_estimator = star_ros.nodes.estimator.lifecycle:main',
             'trainer = star_ros.nodes.trainer:main',
             'recorder = star_ros.nodes.recorder:main',
-            'sim = star_ros.nodes.sim:main',
+            'sim = star_ros.nodes.sim.command:main',
             'controller = star_ros.nodes.controller:main',
-            'bag_repair = star_ros.bag_repair:main',
+            'bag_repair = star_ros.bags.repair:main',
         ],
     },
 )

@@ -1,6 +1,6 @@
 """Bag reading benchmark: N one-episode push bags read and assembled, before/after, one process.
 
-before: the reading path of the previous ``bagio`` (rosbags' AnyReader opened twice per bag,
+before: the reading path of the previous bag reader (rosbags' AnyReader opened twice per bag,
         once for the topic list and once for the messages, a typestore built per open);
 after:  ``star_ros.assembler.load_bag`` now (one open per bag, metadata through PyYAML's C
         loader, messages decoded with the one process-wide typestore).
@@ -20,7 +20,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from star_ros import bagio  # noqa: E402
+from star_ros import bags as bagstore  # noqa: E402
 from star_ros.assembler import assemble_messages, load_bag  # noqa: E402
 from star_ros.taskspec import load_task_spec  # noqa: E402
 
@@ -28,10 +28,10 @@ from star_ros.taskspec import load_task_spec  # noqa: E402
 def before(path: Path, spec):
     """The previous path: AnyReader for the topics, AnyReader again for the messages."""
     from rosbags.highlevel import AnyReader
-    with AnyReader([path], default_typestore=bagio.typestore()) as r:
+    with AnyReader([path], default_typestore=bagstore.typestore()) as r:
         available = {t: (i.msgtype, i.msgcount) for t, i in r.topics.items()}
     wanted = {t for t in available if t.lstrip('/') in set(spec.all_topics())}
-    with AnyReader([path], default_typestore=bagio.typestore()) as r:
+    with AnyReader([path], default_typestore=bagstore.typestore()) as r:
         conns = [c for c in r.connections if c.topic in wanted]
         stream = ((c.topic.lstrip('/'), ts, r.deserialize(raw, c.msgtype))
                   for c, ts, raw in r.messages(connections=conns))
@@ -63,7 +63,7 @@ def main():
         print(f'simulating {args.bags} push episodes into {tmp} ...', file=sys.stderr)
         bags = write_dataset(tmp, 'push', args.bags, seed=0)
     spec = load_task_spec('push')
-    bagio.typestore()                                   # both paths share it: not timed
+    bagstore.typestore()                                   # both paths share it: not timed
     best = {'before': (1e9, 0, None), 'after': (1e9, 0, None)}
     for _ in range(args.repeats):
         for name, fn in (('before', before), ('after', after)):

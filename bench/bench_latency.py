@@ -128,7 +128,7 @@ class Trace:
 def estimator_traced_main(model: str, executor: str, trace_file: str) -> int:
     """The estimator as `ros2 run` starts it (run_node, its executor, gc.freeze), with its
     input callback timed by a Trace."""
-    from star_ros.nodes._common import run_node
+    from star_ros.nodes.runtime import run_node
     from star_ros.nodes.estimator import EstimatorNode
     trace = Trace(trace_file)
 
@@ -156,7 +156,7 @@ def echo_main(executor: str, trace_file: str = '') -> int:
     from rclpy.signals import SignalHandlerOptions
     from sensor_msgs.msg import JointState
     from star_ros_interfaces.msg import PhaseEstimate
-    from star_ros.nodes._common import input_qos, output_qos
+    from star_ros.nodes.runtime import input_qos, output_qos
     stop = []
     signal.signal(signal.SIGINT, lambda *a: stop.append(1))
     signal.signal(signal.SIGTERM, lambda *a: stop.append(1))

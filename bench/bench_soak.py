@@ -49,7 +49,7 @@ def _phase_subscription(node, on_stamp):
     """Subscribe to the estimator's stamped output, whatever this branch publishes: ``phase``
     with a header (star_ros_interfaces/PhaseEstimate), else ``phase/stamped`` (JointState)."""
     from rclpy.qos import QoSProfile
-    from star_ros.nodes._common import import_msg
+    from star_ros.nodes.runtime import import_msg
     types = dict(node.get_topic_names_and_types())
     ns = node.get_namespace().rstrip('/')
     phase_types = types.get(f'{ns}/phase', [])
@@ -214,8 +214,8 @@ def main() -> int:
                 os.killpg(p.pid, signal.SIGKILL)
                 errs[k] = p.communicate()[1]
         rclpy.try_shutdown()
-    from star_ros import bagio
-    counts = bagio.bag_topics(bag)
+    from star_ros import bags
+    counts = bags.bag_topics(bag)
     recorded = counts.get('/joint_states', ('', 0))[1]
     lat = r['latency']
     (t_first, first), (t_last, last) = r['samples'][1 if len(r['samples']) > 2 else 0], \

@@ -1,6 +1,6 @@
 # Parameters of `ros2 run star_ros controller` (README.md).
 #
-# Generated from the parameter table in star_ros/nodes/controller.py:
+# Generated from the parameter table of star_ros.nodes.controller:
 #   python -m star_ros.nodes.controller --write-config config/controller.yaml
 # `/**` applies to the node under any name or namespace.
 /**:

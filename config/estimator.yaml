@@ -1,6 +1,6 @@
 # Parameters of `ros2 run star_ros estimator` (README.md).
 #
-# Generated from the parameter table in star_ros/nodes/estimator.py:
+# Generated from the parameter table of star_ros.nodes.estimator:
 #   python -m star_ros.nodes.estimator --write-config config/estimator.yaml
 # `/**` applies to the node under any name or namespace.
 /**:

@@ -1,6 +1,6 @@
 # Parameters of `ros2 run star_ros recorder` (README.md).
 #
-# Generated from the parameter table in star_ros/nodes/recorder.py:
+# Generated from the parameter table of star_ros.nodes.recorder:
 #   python -m star_ros.nodes.recorder --write-config config/recorder.yaml
 # `/**` applies to the node under any name or namespace.
 /**:

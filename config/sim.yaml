@@ -4,7 +4,7 @@
 # K~1 N m/rad D=0.02 N m s/rad; push box 3-4 kg, box-table friction 0.45-0.6; mill cap friction
 # 0.12-0.2 N m, cap surface friction 0.8-1.0.
 #
-# Generated from the parameter table in star_ros/nodes/sim.py:
+# Generated from the parameter table of star_ros.nodes.sim:
 #   python -m star_ros.nodes.sim --write-config config/sim.yaml
 # `/**` applies to the node under any name or namespace.
 /**:

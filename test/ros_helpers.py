@@ -56,7 +56,7 @@ class Factory:
     def __init__(self, kind: str):
         self.kind = kind
         if kind == 'rosbags':
-            from star_ros.bagio import typestore
+            from star_ros.bags import typestore
             self.T = typestore().types
         elif kind == 'rclpy':
             from builtin_interfaces.msg import Time
@@ -148,7 +148,7 @@ def tiny_stream(episodes, factory: Factory, t0_ns=1_000_000_000, dt_ns=100_000_0
 
 
 def write_bag(path, stream, msgtypes, storage='sqlite3'):
-    from star_ros.bagio import BagWriter
+    from star_ros.bags import BagWriter
     with BagWriter(path, storage=storage) as bag:
         for topic, mt in msgtypes.items():
             bag.add_topic('/' + topic, mt)

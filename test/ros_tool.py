@@ -90,12 +90,12 @@ def main():
     from rclpy.signals import SignalHandlerOptions
     from rclpy.experimental import EventsExecutor
 
-    from star_ros import bagio
-    from star_ros.nodes._common import import_msg
+    from star_ros.bags import read_raw
+    from star_ros.nodes.runtime import import_msg
 
     messages = []
     for b in args.bag:
-        messages.extend(bagio.read_raw(b))
+        messages.extend(read_raw(b))
     messages.sort(key=lambda m: m[2]) if len(args.bag) > 1 else None
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
     node = Node('star_ros_test_feeder')

@@ -10,7 +10,7 @@ reader unpacks the few doubles it needs.  Only plain little-endian CDR (XCDR1, w
 ROS 2 RMW sends by default) with a layout that checks out is read this way; anything else
 raises :class:`CdrLayoutError` and the caller deserializes the message fully and reads the
 object instead, so the values are those of the full deserialization in every case
-(``test/test_assembler_cdr.py`` compares them for many messages).
+(``test/assembler/test_cdr_in_place.py`` compares them for many messages).
 """
 from __future__ import annotations
 

@@ -133,13 +133,13 @@ def _episodes(asm: Assembler, segments, per_episode, label_topic, source: str,
 def load_bag(path: str | Path, spec, *, min_transitions: int = 1,
              allow_partial: bool = False) -> BagResult:
     """Episodes of one bag (sqlite3 or mcap, split or not) plus what was skipped and why."""
-    from .. import bagio
+    from .. import bags as bagstore
     spec = load_task_spec(spec)
     path = Path(path)
     if not path.exists():
-        raise bagio.BagError(f'{path}: no such bag')
-    bag = bagio.open_bag(path, allow_partial=allow_partial)   # opened once, read once
-    available = bagio.bag_topics(bag)
+        raise bagstore.BagError(f'{path}: no such bag')
+    bag = bagstore.open_bag(path, allow_partial=allow_partial)   # opened once, read once
+    available = bagstore.bag_topics(bag)
     by_name = {t.lstrip('/'): (mt, n) for t, (mt, n) in available.items()}
     problems = []
     for topic, msgtype in spec.topics.items():
@@ -150,27 +150,27 @@ def load_bag(path: str | Path, spec, *, min_transitions: int = 1,
         elif by_name[topic][1] == 0:
             problems.append(f'topic {topic} has no messages')
     if problems:
-        raise bagio.BagError(f'{path}: {"; ".join(problems)}; the bag contains '
-                             f'{bagio.describe_topics(available)}')
+        raise bagstore.BagError(f'{path}: {"; ".join(problems)}; the bag contains '
+                             f'{bagstore.describe_topics(available)}')
     wanted = list(spec.topics)
     if spec.labels is not None and spec.labels.topic in by_name:
         if by_name[spec.labels.topic][0] != spec.labels.type:
-            raise bagio.BagError(f'{path}: label topic {spec.labels.topic} has type '
+            raise bagstore.BagError(f'{path}: label topic {spec.labels.topic} has type '
                                  f'{by_name[spec.labels.topic][0]}, expected {spec.labels.type}; '
-                                 f'the bag contains {bagio.describe_topics(available)}')
+                                 f'the bag contains {bagstore.describe_topics(available)}')
         wanted.append(spec.labels.topic)
-    stream = ((m.topic, m.log_time_ns, m.msg) for m in bagio.read_messages(bag, topics=wanted))
+    stream = ((m.topic, m.log_time_ns, m.msg) for m in bagstore.read_messages(bag, topics=wanted))
     episodes, asm = assemble_messages(stream, spec, source=str(path),
                                       min_transitions=min_transitions)
     result = BagResult(episodes, asm.stats(), asm.hints(), available)
     if not episodes:
         st = result.stats
-        raise bagio.BagError(
+        raise bagstore.BagError(
             f'{path}: no trajectory with at least {min_transitions} transition(s) '
             f'({st["steps"]} steps built; dropped steps {st["dropped_steps"] or "none"}; '
             f'skipped messages {st["skipped_by_topic"] or "none"}'
             + (f'; {"; ".join(result.hints)}' if result.hints else '')
-            + f'); the bag contains {bagio.describe_topics(available)}')
+            + f'); the bag contains {bagstore.describe_topics(available)}')
     return result
 
 

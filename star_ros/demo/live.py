@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from star_ros import bagio
+from star_ros import bags as bagstore
 from star_ros.assembler import trajectories_from_bag
 
 from . import plots
@@ -117,7 +117,7 @@ def run_live(out: Path, push: dict, cfg, progress) -> dict:
     episode = episodes[0]
     # PhaseEstimate: step 0 of the episode carries no posterior (no transition seen yet)
     online = np.array([np.asarray(m.msg.posterior, dtype=float)
-                       for m in bagio.read_messages(bag, topics=['phase']) if m.msg.step > 0])
+                       for m in bagstore.read_messages(bag, topics=['phase']) if m.msg.step > 0])
     offline = star.filter((episode.states, episode.actions))
     n = min(len(online), len(offline))
     if n == 0:

@@ -28,7 +28,7 @@ __all__ = ['exp_nonpositive', 'shifted_exp', 'scaled_forward', 'scaled_backward'
 # scalar exp, ~6 ns each; this loop compiles to SIMD code, ~1 ns per element.  Range reduction
 # x = k ln2 + r (|r| <= ln2/2, k by the round-to-integer shift), exp(r) by its Taylor series to
 # r^13 (truncation < 3e-18), 2^k from the exponent bits.  Within 1 ulp of numpy's exp on
-# [-708, 0] (test_kernels.py); below -708 (a relative weight under 3e-308) it returns 0.
+# [-708, 0] (test_kernel_numerics.py); below -708 (a relative weight under 3e-308) it returns 0.
 # fastmath allows only 'contract' (fused multiply-adds): reassociation would fold the
 # round-to-integer shift away.
 LOG2E = 1.4426950408889634

@@ -23,7 +23,7 @@ from collections import deque
 import numpy as np
 from rclpy.node import Node
 
-from ._common import (Param, StartupError, declare_parameters, import_msg, input_qos, node_main,
+from .runtime import (Param, StartupError, declare_parameters, import_msg, input_qos, node_main,
                       one_line, output_qos)
 from .estimator import load_for_estimation
 

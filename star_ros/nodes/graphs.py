@@ -9,7 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 PHASE_TYPE = 'star_ros_interfaces/msg/PhaseEstimate'
-MODULES = {'estimator': 'estimator', 'lifecycle_estimator': 'estimator_lifecycle',
+MODULES = {'estimator': 'estimator', 'lifecycle_estimator': 'estimator.lifecycle',
            'sim': 'sim', 'recorder': 'recorder', 'trainer': 'trainer'}
 
 

@@ -1,7 +1,7 @@
 """``ros2 run star_ros recorder``: record topics to a rosbag2 bag (sqlite3 or mcap), durably.
 
 For machines without ``ros2 bag``.  Raw subscriptions deliver the exact CDR bytes, which are
-written through ``star_ros.bagio.BagWriter``: ``metadata.yaml`` plus sqlite3/mcap storage,
+written through ``star_ros.bags.BagWriter``: ``metadata.yaml`` plus sqlite3/mcap storage,
 topics under their resolved absolute names, the publishers' offered QoS profiles, type
 hashes.  Any type whose ``.msg`` is installed (ament index) can be recorded.  A topic is
 subscribed when its first publisher appears, with the publishers' reliability and
@@ -22,7 +22,7 @@ import time
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
 
-from ._common import Param, StartupError, declare_parameters, import_msg, node_main
+from .runtime import Param, StartupError, declare_parameters, import_msg, node_main
 
 NAME = 'recorder'
 
@@ -88,7 +88,7 @@ class RecorderNode(Node):
 
     def __init__(self, node_name: str = NAME, **kwargs):
         super().__init__(node_name, **kwargs)
-        from star_ros import bagio
+        from star_ros import bags
         from star_ros.taskspec import TaskSpecError, load_task_spec
         self.p = declare_parameters(self, PARAMS)
         self.activity = 0
@@ -113,9 +113,9 @@ class RecorderNode(Node):
             if mt is not None:
                 self._check_type(t, mt)
         try:
-            self.bag = bagio.BagWriter(out, storage=self.p['storage'],
+            self.bag = bags.BagWriter(out, storage=self.p['storage'],
                                        flush_period=self.p['flush_period'])
-        except bagio.BagError as exc:
+        except bags.BagError as exc:
             raise StartupError(str(exc)) from None
         self.output = out
         self.subs = {}
@@ -129,9 +129,9 @@ class RecorderNode(Node):
                                f'{self.p["flush_period"]:g} s)')
 
     def _check_type(self, topic, mt):
-        from star_ros import bagio
-        problems = bagio.ensure_types(mt)
-        if mt not in bagio.typestore().fielddefs:
+        from star_ros import bags
+        problems = bags.ensure_types(mt)
+        if mt not in bags.typestore().fielddefs:
             raise StartupError(f'topic {topic}: unknown message type {mt} ('
                                + ('; '.join(problems) or 'no .msg definition installed under '
                                   'the ament index') + ')')
@@ -174,10 +174,10 @@ class RecorderNode(Node):
             self._subscribe(t, mt, [i.qos_profile for i in infos])
 
     def _subscribe(self, t, mt, offered):
-        from star_ros import bagio
+        from star_ros import bags
         resolved = self.resolved[t]
         qos = subscription_qos(offered, self.p['qos_depth'], self.p['qos_reliability'])
-        self.bag.add_topic(resolved, mt, [bagio.qos_from_rclpy(q) for q in offered])
+        self.bag.add_topic(resolved, mt, [bags.qos_from_rclpy(q) for q in offered])
         self.subs[t] = self.create_subscription(
             import_msg(mt), t, self._callback(resolved), qos, raw=True,
             event_callbacks=SubscriptionEventCallbacks(

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ._common import default_phase_names, one_line
+from .runtime import default_phase_names, one_line
 
 NAME = 'trainer'
 
@@ -199,14 +199,14 @@ def _run(args) -> int:
 
 def _read_bags(args, spec, bags) -> tuple[list, list[dict]]:
     """(trajectories, per-bag summary for the model file); one progress line per bag."""
-    from star_ros import bagio
+    from star_ros import bags as bagstore
     from star_ros.assembler import load_bag
     trajs, per_bag = [], []
     for b in bags:
         try:
             res = load_bag(b, spec, min_transitions=args.min_transitions,
                            allow_partial=args.allow_partial)
-        except bagio.BagError as exc:
+        except bagstore.BagError as exc:
             raise TrainerError(one_line(exc)) from None
         trajs.extend(res.episodes)
         per_bag.append({'bag': str(Path(b).resolve()), 'episodes': len(res.episodes),

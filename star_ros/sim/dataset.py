@@ -1,4 +1,4 @@
-"""Headless dataset mode: episodes straight to rosbag2 bags through ``bagio.BagWriter``.
+"""Headless dataset mode: episodes straight to rosbag2 bags through ``star_ros.bags.BagWriter``.
 
 ``write_dataset(outdir, task, n_episodes, seed)`` writes ``<outdir>/<task>_<i:03d>/`` (one
 rosbag2 bag per episode, absolute topic names, log time = sim stamp) with an
@@ -118,7 +118,7 @@ def run_episode(task: Task, rng: np.random.Generator, max_steps: int | None = No
 
 def write_episode_bag(path: str | Path, rec: EpisodeRecord, t0_ns: int,
                       storage: str = 'sqlite3', factory: MessageFactory | None = None) -> Path:
-    from ..bagio import BagWriter
+    from ..bags import BagWriter
     factory = factory or MessageFactory.rosbags()
     path = Path(path)
     names = list(TOPICS)
@@ -172,8 +172,8 @@ def _worker_init():
 
 def _preload():
     """Import what every bag needs once, before forking (~0.1 s per worker otherwise)."""
-    from .. import bagio
-    bagio.typestore()
+    from ..bags import typestore
+    typestore()
     import rosbags.rosbag2  # noqa: F401
 
 

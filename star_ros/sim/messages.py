@@ -58,12 +58,12 @@ class MessageFactory:
     @classmethod
     def from_loader(cls, load: Callable[[str], Any], array: Callable[[Any], Any]
                     ) -> 'MessageFactory':
-        """Classes from ``load(type name)``, e.g. ``nodes._common.import_msg`` for rclpy."""
+        """Classes from ``load(type name)``, e.g. ``star_ros.nodes.runtime.import_msg`` for rclpy."""
         return cls({n: load(n) for n in MESSAGE_TYPES}, array)
 
     @classmethod
     def rosbags(cls) -> 'MessageFactory':
-        from ..bagio import typestore
+        from ..bags import typestore
         return cls.from_loader(typestore().types.__getitem__,
                                lambda x: np.asarray(x, dtype=np.float64).copy())
 
