@@ -4,7 +4,8 @@ import shutil
 import sys
 from pathlib import Path
 
-from .pipeline import DemoConfig, Progress, run
+from .pipeline import DemoConfig, Progress
+from .study import run
 
 
 def main(argv=None) -> int:

@@ -9,7 +9,8 @@ Everything here goes through the package's own pieces: ``star_ros.sim`` writes t
 ``star_ros.assembler`` turns them into trajectories exactly as the trainer does, the model
 files are the trainer's, and the live part runs the real ``sim`` and ``estimator`` nodes.
 This module holds the configuration and the helpers shared by the experiments
-(``push_study``, ``mill_study``); ``study`` runs them over the seeds and aggregates.
+(``push_study``, ``mill_study``, ``control_study``); ``study.run`` runs them over the seeds and
+aggregates.
 """
 from __future__ import annotations
 
@@ -42,7 +43,7 @@ class DemoConfig:
     # processes over seeds: one per core, at most one per seed
     workers: int = field(default_factory=lambda: max(1, min(5, os.cpu_count() or 1)))
     live: bool = True           # the live DDS part, for the first seed only
-    control: bool = True        # phase-aware MPC in closed loop (issue 10), first seed's models
+    control: bool = True        # phase-aware MPC in closed loop, first seed's models
     live_timeout: float = 60.0
     storage: str = 'sqlite3'
 
@@ -173,11 +174,3 @@ def jsonable(obj):
     if hasattr(obj, '__dataclass_fields__'):
         return jsonable(asdict(obj))
     return obj
-
-
-def run(out: Path, cfg: DemoConfig, progress: Progress | None = None) -> dict:
-    """Run every experiment for every seed, write the report directory, return the results
-    (``results['seeds'][s]``: the figures of seed s; ``results['objects']``: the fitted
-    models and data of the first seed, for the live part and the tests)."""
-    from . import study
-    return study.run_study(Path(out), cfg, progress or Progress())

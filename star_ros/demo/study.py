@@ -142,7 +142,7 @@ def run_study(out: Path, cfg: DemoConfig, progress: Progress) -> dict:
     first = out / 'seeds' / f'seed_{cfg.seed}'
     results['objects'] = load_objects(first)
     if cfg.control:
-        from .control_study import run_from_demo   # issue 10: phase-aware MPC in closed loop
+        from .control_study import run_from_demo   # phase-aware MPC in closed loop
         results['control'] = run_from_demo(first, cfg, {'push': results['objects']}, progress)
     if cfg.live:
         from . import live
@@ -158,4 +158,11 @@ def run_study(out: Path, cfg: DemoConfig, progress: Progress) -> dict:
     return results
 
 
-__all__ = ["HEADLINES", "run_study", "run_seed", "aggregate"]
+__all__ = ["HEADLINES", "aggregate", "run", "run_seed", "run_study"]
+
+
+def run(out: Path, cfg: DemoConfig, progress: Progress | None = None) -> dict:
+    """Run every experiment for every seed, write the report directory, return the results
+    (``results['seeds'][s]``: the figures of seed s; ``results['objects']``: the fitted
+    models and data of the first seed, for the live part and the tests)."""
+    return run_study(Path(out), cfg, progress or Progress())

@@ -11,7 +11,8 @@ Layers (each imports only the ones above it): ``numerics``, ``data``, ``features
 ``components`` (initial models, transitions, dynamics; a registry) -> ``params`` -> ``hmm``
 (inference on arrays), ``online`` (OnlineFilter) -> ``inference`` (model terms, sampling),
 ``em`` -> ``configuration`` (constructor arguments, EM set-up), ``queries`` (inference on a
-fitted model) -> ``model`` (StarModel) -> ``selection``, ``merge``, ``io``, ``describe``.
+fitted model), ``criteria`` (BIC) -> ``merge`` -> ``model`` (StarModel) -> ``selection``, ``io``,
+``describe``.
 """
 from .features import FeatureSpec, FeatureSpecError
 from .params import RawTransitionWeights, StarParams

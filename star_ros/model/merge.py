@@ -5,7 +5,7 @@ from typing import Optional
 
 
 from .hmm import Posterior
-from .selection import bic
+from .criteria import bic
 
 __all__ = ['merge_phases']
 
@@ -58,9 +58,8 @@ def _merged_posterior(post, keep: int, drop: int, idx) -> Posterior:
 
 
 def _merged_model(model, keep: int, drop: int, idx, max_iter: Optional[int]):
-    """An unfitted StarModel with ``model``'s arguments over the phases ``idx`` (phase
-    ``keep`` named 'keep+drop')."""
-    from .model import StarModel
+    """An unfitted model of ``model``'s class with its arguments over the phases ``idx``
+    (phase ``keep`` named 'keep+drop')."""
     names = model.phase_names
     kw = model.get_params()
     kw.update(n_phases=len(idx), init_params=None, features=model.feature_spec_,
@@ -69,7 +68,7 @@ def _merged_model(model, keep: int, drop: int, idx, max_iter: Optional[int]):
                            for k in idx])
     if max_iter is not None:
         kw['max_iter'] = int(max_iter)
-    return StarModel(**kw)
+    return type(model)(**kw)
 
 
 def _merged_start(p, prob, idx):

@@ -1,11 +1,11 @@
 """Metrics and model selection: segmentation accuracy, cross-validated K, BIC, redundant phases."""
 from __future__ import annotations
 
-import math
 from typing import Optional, Sequence
 
 import numpy as np
 
+from .criteria import bic
 from .data import as_trajectories
 from .numerics import design
 
@@ -47,13 +47,6 @@ def segmentation_accuracy(true, pred, n_phases: Optional[int] = None):
     perm[rows] = cols
     acc = float(C[rows, cols].sum() / t.size)
     return acc, perm
-
-
-def bic(model, trajectories) -> float:
-    """Bayesian information criterion  -2 log L + k log N  (N = number of transitions)."""
-    trajs = as_trajectories(trajectories)
-    N = sum(a.shape[0] for _, a in trajs)
-    return float(-2.0 * model.score(trajs) + model.n_free_parameters() * math.log(N))
 
 
 class CVResult(dict):

@@ -28,7 +28,7 @@ import pybullet as p
 
 from . import hand as H
 from .scene import SUBSTEPS, ImpedanceGains, quat_from_axis_angle, quat_mul, yaw_of
-from .tasks import DOWN_ORN, HOLD_ORN, REST_LEFT, REST_RIGHT, StepResult, Task
+from .task import DOWN_ORN, HOLD_ORN, REST_LEFT, REST_RIGHT, StepResult, Task
 
 
 class MillTask(Task):

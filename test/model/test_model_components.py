@@ -73,10 +73,11 @@ def test_recurrent_transitions_fit_and_round_trip(data, tmp_path):
 
 
 def _module_imports(path):
-    """(module-level relative imports, names imported) of one file of the package."""
+    """(relative imports, names imported) of one file of the package, module-level and inside
+    functions alike."""
     tree = ast.parse(path.read_text())
     out = []
-    for node in tree.body:
+    for node in ast.walk(tree):
         if isinstance(node, ast.ImportFrom) and node.level:
             out.append((node.level, node.module or '', [a.name for a in node.names]))
     return out

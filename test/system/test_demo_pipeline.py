@@ -20,7 +20,8 @@ import numpy as np
 import pytest
 
 from star_ros.demo.evaluation import one_standard_error_choice, tolerant_accuracy
-from star_ros.demo.pipeline import DemoConfig, Progress, run
+from star_ros.demo.pipeline import DemoConfig, Progress
+from star_ros.demo.study import run
 
 pytestmark = [pytest.mark.slow, pytest.mark.dds]
 
