@@ -17,7 +17,11 @@ from .hmm import Posterior, posterior, viterbi
 from .params import StarParams
 
 __all__ = ['ConvergenceMonitor', 'EMProblem', 'kmeans', 'feature_scaling',
-           'feature_scaling_from_sums', 'arhmm_params_from_star']
+           'feature_scaling_from_sums', 'arhmm_params_from_star', 'run_em']
+
+# verdicts of ConvergenceMonitor.report
+CONTINUE, CONVERGED, MAX_ITER, DECREASED, NON_FINITE = (
+    'continue', 'converged', 'max_iter', 'decreased', 'non_finite')
 
 
 @dataclass
@@ -41,15 +45,88 @@ class ConvergenceMonitor:
     n_samples: int = 0
     initial_params: Optional[StarParams] = field(default=None, repr=False)
 
+    _reseeded_at: int = field(default=-2, repr=False)   # iteration that re-seeded phases
+
     @property
     def log_likelihood(self) -> float:
         return self.history[-1] if self.history else float('nan')
+
+    def report(self, iteration: int, log_likelihood: float, objective: float) -> str:
+        """The verdict on the parameters after ``iteration`` M-steps: ``NON_FINITE`` or
+        ``DECREASED`` (rejected: the previous parameters stay), else the values are recorded
+        and the verdict is ``CONVERGED`` (the objective gained < ``tol`` per transition),
+        ``MAX_ITER`` or ``CONTINUE``.  Right after a re-seeding neither a decrease nor a small
+        gain counts (the re-seeded posterior is no EM step)."""
+        if not math.isfinite(objective):
+            return NON_FINITE
+        prev = self.objective_history[-1] if self.objective_history else None
+        checked = prev is not None and self._reseeded_at != iteration - 1
+        if checked and objective < prev - 1e-9 * max(1.0, abs(prev)):
+            return DECREASED     # cannot happen for exact M-steps
+        self.history.append(log_likelihood)
+        self.objective_history.append(objective)
+        if checked and objective - prev < self.tol * self.n_samples:
+            self.converged = True
+            return CONVERGED
+        return MAX_ITER if iteration >= self.max_iter else CONTINUE
+
+    def record_reseeds(self, events: list[dict]) -> None:
+        """Phases re-seeded (or, ``n_seed`` 0, found empty and left) before the M-step of
+        the events' ``iteration``."""
+        for e in events:
+            self.reseeded.append(e)
+            if e['n_seed'] > 0:
+                self._reseeded_at = e['iteration']
 
     def to_dict(self) -> dict:
         return {'tol': self.tol, 'max_iter': self.max_iter, 'history': list(self.history),
                 'objective_history': list(self.objective_history), 'converged': self.converged,
                 'n_iter': self.n_iter, 'reseeded': list(self.reseeded),
                 'decreased': self.decreased, 'elapsed': self.elapsed}
+
+
+def run_em(params: StarParams, e_step: Callable, m_step: Callable, log_prior: Callable,
+           monitor: ConvergenceMonitor, callback: Optional[Callable] = None,
+           reseed: Optional[Callable] = None):
+    """The EM loop of every fit (single-process and sharded): E-step, the monitor's verdict,
+    re-seeding, M-step, until the monitor says converged or the iterations run out.
+
+    ``e_step(params) -> (log_likelihood, statistics)``; ``reseed(statistics, iteration) ->
+    (statistics, events)`` (optional); ``m_step(params, statistics) -> params``; ``callback(iteration,
+    log_likelihood)`` after every accepted E-step.  Returns ``(params, statistics)``: the
+    statistics of ``params``' E-step, None where a rejected step sent EM back to the previous
+    parameters.
+    """
+    t0 = time.perf_counter()
+    prev, it = None, 0
+    while True:
+        ll, stats = e_step(params)
+        obj = ll + log_prior(params)
+        verdict = monitor.report(it, ll, obj)
+        if verdict in (NON_FINITE, DECREASED):
+            if prev is None:
+                raise FloatingPointError('EM: non-finite log-likelihood at the initial parameters')
+            monitor.decreased = True
+            warnings.warn('EM: non-finite objective; keeping the previous parameters'
+                          if verdict == NON_FINITE else
+                          f'EM: objective decreased at iteration {it} '
+                          f'({monitor.objective_history[-1]:.6g} -> {obj:.6g}); keeping the '
+                          f'previous parameters')
+            params, stats = prev, None
+            break
+        if callback is not None:
+            callback(it, ll)
+        if verdict != CONTINUE:
+            break
+        if reseed is not None:
+            stats, events = reseed(stats, it)
+            monitor.record_reseeds(events)
+        prev = params
+        params = m_step(params, stats)
+        it += 1
+    monitor.n_iter = it
+    monitor.elapsed = time.perf_counter() - t0
+    return params, stats
 
 
 def feature_scaling(phi_raw: np.ndarray, bias_mask: np.ndarray):
@@ -208,53 +285,25 @@ class EMProblem:
     # ------------------------------------------------------------------ the loop
     def run(self, params: StarParams, tol: float, max_iter: int,
             callback: Optional[Callable] = None, monitor: ConvergenceMonitor | None = None):
+        """EM from ``params`` on this data set (:func:`run_em`, with re-seeding); returns
+        (params, monitor) and keeps the final posterior in ``last_posterior`` (None where
+        EM went back to the previous parameters)."""
         mon = monitor or ConvergenceMonitor(tol, max_iter)
         mon.n_samples = self.batch.n_samples
-        t0 = time.perf_counter()
-        N = self.batch.n_samples
-        prev_params, prev_obj = None, None
-        it = 0
-        while True:
-            post, log_E = self.e_step(params)
-            ll = float(post.log_likelihood.sum())
-            obj = ll + self.log_prior(params)
-            if not math.isfinite(obj):
-                if prev_params is None:
-                    raise FloatingPointError('EM: non-finite log-likelihood at the initial parameters')
-                params, mon.decreased = prev_params, True
-                warnings.warn('EM: non-finite objective; keeping the previous parameters')
-                post = None
-                break
-            reseeded_last = bool(mon.reseeded) and mon.reseeded[-1]['iteration'] == it - 1
-            if (prev_obj is not None and not reseeded_last
-                    and obj < prev_obj - 1e-9 * max(1.0, abs(prev_obj))):
-                # cannot happen for exact M-steps; keep the better parameters, report it
-                mon.decreased = True
-                warnings.warn(f'EM: objective decreased at iteration {it} '
-                              f'({prev_obj:.6g} -> {obj:.6g}); keeping the previous parameters')
-                params = prev_params
-                post = None
-                break
-            mon.history.append(ll)
-            mon.objective_history.append(obj)
-            if callback is not None:
-                callback(it, ll)
-            if (prev_obj is not None and not reseeded_last
-                    and obj - prev_obj < tol * N):
-                mon.converged = True
-                break
-            if it >= max_iter:
-                break
-            post, events = self.reseed(post, log_E)
+
+        def e_step(p):
+            post, log_E = self.e_step(p)
+            return float(post.log_likelihood.sum()), (post, log_E)
+
+        def reseed(stats, iteration):
+            post, events = self.reseed(*stats)
             for e in events:
-                e['iteration'] = it
-                mon.reseeded.append(e)
-            prev_params, prev_obj = params, obj
-            params = self.m_step(params, post)
-            it += 1
-        mon.n_iter = it
-        mon.elapsed = time.perf_counter() - t0
-        self.last_posterior = post
+                e['iteration'] = iteration
+            return (post, stats[1]), events
+
+        params, stats = run_em(params, e_step, lambda p, stats: self.m_step(p, stats[0]),
+                               self.log_prior, mon, callback, reseed)
+        self.last_posterior = None if stats is None else stats[0]
         return params, mon
 
     # ------------------------------------------------------------------ initialization

@@ -87,15 +87,9 @@ def _merged_start(p, prob, idx):
 def _set_merged_fit(new, model, prob, params, mon, merged) -> None:
     """The fitted attributes of the merged model ``new`` (EM result ``params``, ``mon``);
     its training summary is ``model``'s updated with the merge."""
-    new.params_ = params
-    new.monitor_ = mon
-    new.feature_spec_ = model.feature_spec_
-    new.feature_scaling_ = (params.feature_mean.copy(), params.feature_scale.copy())
-    new.n_state_, new.n_action_, new.n_features_ = model.n_state_, model.n_action_, model.n_features_
-    new.offset_ = new.resolved_offset()
-    new.set_fitted_names(model.n_state_, model.n_action_)
-    new.training_summary_ = dict(getattr(model, 'training_summary_', {}))
     occ = prob.e_step(params)[0].gamma.sum(0)
-    new.training_summary_.update(log_likelihood=float(mon.history[-1]), n_iter=mon.n_iter,
-                                 converged=mon.converged, merged=merged,
-                                 phase_occupancy=(occ / occ.sum()).tolist())
+    summary = dict(getattr(model, 'training_summary_', {}))
+    summary.update(log_likelihood=float(mon.history[-1]), n_iter=mon.n_iter,
+                   converged=mon.converged, merged=merged,
+                   phase_occupancy=(occ / occ.sum()).tolist())
+    new.set_fitted(params, mon, model.feature_spec_, model.n_state_, model.n_action_, summary)

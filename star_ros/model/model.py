@@ -64,8 +64,8 @@ class StarModel(ModelConfiguration, FittedModelQueries):
     ``components()``, ``feature_spec_for(n)``, ``em_problem(batch)``, ``initialize(...)``,
     ``check_init_params(...)``, ``resolved_offset()`` (from :class:`ModelConfiguration`,
     ``configuration.py``), ``check_fitted()`` (from :class:`FittedModelQueries`,
-    ``queries.py``, with the inference methods), ``set_fitted_names(n, m)``,
-    ``time_order(batch, gamma)``.
+    ``queries.py``, with the inference methods), ``set_fitted(...)`` (the fitted attributes),
+    ``set_fitted_names(n, m)``, ``time_order(batch, gamma)``.
     """
 
     def __init__(self, n_phases: int = 3, transitions: str = 'star', dynamics: str = 'full',
@@ -131,15 +131,8 @@ class StarModel(ModelConfiguration, FittedModelQueries):
             post = hmm.Posterior(post.gamma[:, perm], post.xi[:, perm][:, :, perm],
                                  post.log_likelihood, post.alpha[:, perm])
         self.initial_params_ = mon.initial_params
-        self.params_ = params
-        self.monitor_ = mon
-        self.feature_spec_ = spec
-        self.feature_scaling_ = (params.feature_mean.copy(), params.feature_scale.copy())
-        self.n_state_, self.n_action_, self.n_features_ = n, m, spec.dim
-        self.offset_ = self.resolved_offset()
-        self.set_fitted_names(n, m)
         occ = post.gamma.sum(0)
-        self.training_summary_ = {
+        return self.set_fitted(params, mon, spec, n, m, {
             'n_trajectories': len(trajs), 'n_transitions': int(batch.n_samples),
             'log_likelihood': float(mon.history[-1]), 'objective': float(mon.objective_history[-1]),
             'n_iter': int(mon.n_iter), 'converged': bool(mon.converged),
@@ -147,7 +140,22 @@ class StarModel(ModelConfiguration, FittedModelQueries):
             'phase_occupancy': (occ / occ.sum()).tolist(), 'reseeded': list(mon.reseeded),
             'init': 'init_params' if init_params is not None else self.init,
             'fit_seconds': time.perf_counter() - t0,
-        }
+        })
+
+    def set_fitted(self, params: StarParams, monitor: ConvergenceMonitor, features: FeatureSpec,
+                   n_state: int, n_action: int, training_summary: dict) -> 'StarModel':
+        """Set the fitted attributes (``params_``, ``monitor_``, ``feature_spec_``, the feature
+        scaling, the sizes, ``offset_``, the fitted names, ``training_summary_``): the one
+        place every fit (``fit``, ``star_ros.training``, ``merge_phases``, ``from_params``)
+        sets them.  Returns self."""
+        self.params_ = params
+        self.monitor_ = monitor
+        self.feature_spec_ = features
+        self.feature_scaling_ = (params.feature_mean.copy(), params.feature_scale.copy())
+        self.n_state_, self.n_action_, self.n_features_ = n_state, n_action, features.dim
+        self.offset_ = self.resolved_offset()
+        self.set_fitted_names(n_state, n_action)
+        self.training_summary_ = training_summary
         return self
 
     @staticmethod
@@ -159,6 +167,7 @@ class StarModel(ModelConfiguration, FittedModelQueries):
         occ = gamma.sum(0)
         mean_u = (gamma * u[:, None]).sum(0) / np.maximum(occ, 1e-300)
         return np.argsort(mean_u, kind='stable')
+
     def set_fitted_names(self, n: int, m: int) -> None:
         """Fitted names: the given ones, else the feature spec's / defaults."""
         given = self.__dict__
@@ -222,16 +231,8 @@ class StarModel(ModelConfiguration, FittedModelQueries):
             offset = bool(np.any(params.c != 0)) or dynamics == 'full'
         model = cls(n_phases=params.n_phases, transitions=transitions, dynamics=dynamics, A=A,
                     features=features, offset=offset, **kwargs)
-        model.params_ = params
-        model.feature_spec_ = features
-        model.feature_scaling_ = (params.feature_mean.copy(), params.feature_scale.copy())
-        model.n_state_, model.n_action_, model.n_features_ = (params.n_state, params.n_action,
-                                                              params.n_features)
-        model.monitor_ = ConvergenceMonitor(model.tol, model.max_iter)
-        model.training_summary_ = {}
-        model.offset_ = bool(offset)
-        model.set_fitted_names(params.n_state, params.n_action)
-        return model
+        return model.set_fitted(params, ConvergenceMonitor(model.tol, model.max_iter), features,
+                                params.n_state, params.n_action, {})
 
     # ================================================================= model size
     def n_free_parameters(self) -> int:

@@ -6,23 +6,21 @@ global feature and dynamics scalings (two passes of column sums), E-step suffici
 statistics, and per Newton step of each softmax regression its value and gradient (or
 Hessian) on the shard's rows.  Only these small arrays move.  The iteration is the
 single-process one: the same scalings, the same moment solve, the same ``newton_minimize``
-(over summed terms), the same convergence test, so a sharded fit equals the single-process
+(over summed terms), the same loop (``run_em``: the monitor decides), so a sharded fit equals the single-process
 fit from the same start up to the order of floating-point sums.  Phases that lose their
 samples are not re-seeded here (that needs a global ranking of samples); the monitor records
 such a phase instead.
 """
 from __future__ import annotations
 
-import math
 import time
-import warnings
 
 import numpy as np
 
 from star_ros.model import StarModel
 from star_ros.model.components import newton_minimize
 from star_ros.model.data import pack
-from star_ros.model.em import ConvergenceMonitor, feature_scaling_from_sums
+from star_ros.model.em import ConvergenceMonitor, feature_scaling_from_sums, run_em
 
 __all__ = ['fit_sharded', 'call_all']
 
@@ -112,51 +110,27 @@ class _Driver:
                 upd.update(self.regression(component, which, comp, True))
         return params.replace(**upd)
 
-    def run(self, params, tol, max_iter, callback=None):
-        """The EM loop of EMProblem.run over shards (no re-seeding)."""
+    def e_step(self, params):
+        stats = call_all(self.shards, 'e_step', params)
+        return float(sum(s['log_likelihood'] for s in stats)), stats
+
+    def unseeded(self, stats, iteration: int):
+        """Phases that lost their samples, recorded (``n_seed`` 0): re-seeding needs a global
+        ranking of the samples, which the shards do not have."""
+        occ = _sum([s['occupancy'] for s in stats])
+        return stats, [{'iteration': iteration, 'phase': int(k), 'weight': float(occ[k]),
+                        'n_seed': 0, 'note': 'not re-seeded (sharded fit)'}
+                       for k in np.flatnonzero(occ < self.model.min_phase_weight)]
+
+    def run(self, params, tol, max_iter, n_samples: int, callback=None):
+        """The EM loop of every fit (``run_em``) over the shards; returns (params, monitor,
+        the shards' E-step statistics of params)."""
         mon = ConvergenceMonitor(tol, max_iter)
-        t0 = time.perf_counter()
-        prev_params, prev_obj, it, stats = None, None, 0, None
-        N = None
-        while True:
-            stats = call_all(self.shards, 'e_step', params)
-            ll = float(sum(s['log_likelihood'] for s in stats))
-            obj = ll + self.log_prior(params)
-            N = N or int(round(float(_sum([s['occupancy'] for s in stats]).sum())))
-            if not math.isfinite(obj):
-                if prev_params is None:
-                    raise FloatingPointError('EM: non-finite log-likelihood at the initial parameters')
-                params, mon.decreased = prev_params, True
-                warnings.warn('EM: non-finite objective; keeping the previous parameters')
-                stats = None
-                break
-            if prev_obj is not None and obj < prev_obj - 1e-9 * max(1.0, abs(prev_obj)):
-                mon.decreased = True
-                warnings.warn(f'EM: objective decreased at iteration {it} '
-                              f'({prev_obj:.6g} -> {obj:.6g}); keeping the previous parameters')
-                params, stats = prev_params, None
-                break
-            mon.history.append(ll)
-            mon.objective_history.append(obj)
-            if callback is not None:
-                callback(it, ll)
-            if prev_obj is not None and obj - prev_obj < tol * N:
-                mon.converged = True
-                break
-            if it >= max_iter:
-                break
-            occ = _sum([s['occupancy'] for s in stats])
-            for k in np.flatnonzero(occ < self.model.min_phase_weight):
-                mon.reseeded.append({'iteration': it, 'phase': int(k), 'weight': float(occ[k]),
-                                     'n_seed': 0, 'note': 'not re-seeded (sharded fit)'})
-            prev_params, prev_obj = params, obj
-            params = self.m_step(params, stats)
-            it += 1
+        mon.n_samples = n_samples
+        params, stats = run_em(params, self.e_step, self.m_step, self.log_prior, mon, callback,
+                               self.unseeded)
         if stats is None:
             stats = call_all(self.shards, 'e_step', params)
-        mon.n_iter = it
-        mon.n_samples = N
-        mon.elapsed = time.perf_counter() - t0
         return params, mon, stats
 
 
@@ -185,7 +159,7 @@ def fit_sharded(model: StarModel, shards, init_params=None, callback=None) -> St
                for t in part]
         p0 = model.initialize(model.em_problem(pack(sub)), sub, rng, mean, scale)
     driver = _Driver(model, shards, dyn_scaling, sizes)
-    params, mon, stats = driver.run(p0, model.tol, model.max_iter, callback)
+    params, mon, stats = driver.run(p0, model.tol, model.max_iter, n_trans, callback)
     mon.initial_params = p0
     occ = _sum([s['occupancy'] for s in stats])
     if model.phase_order == 'time' and model.n_phases > 1:
@@ -193,14 +167,7 @@ def fit_sharded(model: StarModel, shards, init_params=None, callback=None) -> St
         perm = np.argsort(mean_u, kind='stable')
         params, p0, occ = params.permuted(perm), p0.permuted(perm), occ[perm]
     model.initial_params_ = p0
-    model.params_ = params
-    model.monitor_ = mon
-    model.feature_spec_ = spec
-    model.feature_scaling_ = (params.feature_mean.copy(), params.feature_scale.copy())
-    model.n_state_, model.n_action_, model.n_features_ = sizes['n_state'], sizes['n_action'], spec.dim
-    model.offset_ = model.resolved_offset()
-    model.set_fitted_names(sizes['n_state'], sizes['n_action'])
-    model.training_summary_ = {
+    return model.set_fitted(params, mon, spec, sizes['n_state'], sizes['n_action'], {
         'n_trajectories': n_trajs, 'n_transitions': n_trans,
         'log_likelihood': float(mon.history[-1]), 'objective': float(mon.objective_history[-1]),
         'n_iter': int(mon.n_iter), 'converged': bool(mon.converged),
@@ -208,5 +175,4 @@ def fit_sharded(model: StarModel, shards, init_params=None, callback=None) -> St
         'phase_occupancy': (occ / occ.sum()).tolist(), 'reseeded': list(mon.reseeded),
         'init': 'init_params' if init_params is not None else model.init,
         'fit_seconds': time.perf_counter() - t0, 'shards': len(shards),
-    }
-    return model
+    })
