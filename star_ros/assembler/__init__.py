@@ -6,9 +6,10 @@ duck-typed (``msg.header.stamp.sec``, ``msg.name``, ``msg.wrench.force.x``...). 
 subscribes to JointState topics raw and hands over the CDR bytes, which ``cdr`` reads in place
 (the stamp and the used columns; any other encoding is deserialized first), with the same
 values, checks and counters as the message object.  Modules: ``readers`` (message fields ->
-values), ``cdr`` (serialized JointState), ``core`` (:class:`Assembler`: state, ``push``) with
-its mixins ``timebase`` (stray stamps, episodes, missed steps), ``matching`` (:class:`Step`,
-matching, assembly, set-point actions) and ``report`` (``stats``, ``hints``), ``offline`` (bags).
+values), ``cdr`` (serialized JointState), ``core`` (:class:`Assembler`: the input path,
+``push``), which owns a ``timebase.TimeBase`` (stray stamps, episodes, missed steps), a
+``matching.Matcher`` (buffers, pending steps) and a ``matching.StepBuilder`` (:class:`Step` s,
+set-point actions), ``report`` (counters, ``stats``, ``hints``), ``offline`` (bags).
 
 Stepping rules (``TaskSpec.step``):
 

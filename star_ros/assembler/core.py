@@ -4,7 +4,6 @@ The rules are documented in the package docstring (``star_ros/assembler/__init__
 """
 from __future__ import annotations
 
-from collections import Counter, deque
 from pathlib import Path
 from typing import Any
 
@@ -12,22 +11,19 @@ import numpy as np
 
 from ..taskspec import TaskSpec, field_def, load_task_spec
 from .cdr import STAMP as _STAMP
-from .matching import Step, StepMatching
+from .matching import Matcher, Step, StepBuilder
 from .readers import Skip, TopicReader, stamp_of
-from .report import AssemblerReport
-from .timebase import MEDIAN_WINDOW, TimeBase
+from .report import MESSAGE_REASONS, Counts, assembler_hints, assembler_stats
+from .timebase import TimeBase
 
 __all__ = ['Assembler', 'MESSAGE_REASONS', 'Step']
-
-MESSAGE_REASONS = ('missing_joint', 'wrong_size', 'non_finite', 'out_of_order', 'zero_stamp',
-                   'bad_quaternion', 'bad_message', 'stamp_jump')
 
 
 def _bound(deserialize, topic):
     return lambda raw: deserialize(topic, raw)
 
 
-class Assembler(TimeBase, StepMatching, AssemblerReport):
+class Assembler:
     """Turns a time-ordered stream of ``(topic, stamp_ns, msg)`` into :class:`Step` s.
 
     ``push(topic, stamp_ns, msg)`` returns the steps completed by this message (usually 0 or 1).
@@ -38,11 +34,12 @@ class Assembler(TimeBase, StepMatching, AssemblerReport):
     other serialized message is first deserialized with ``deserialize(topic, raw)``; the
     steps are those of the deserialized messages.
 
-    Split by concern into mixins (their methods are the Assembler's own, no extra call
-    frames): :class:`~.timebase.TimeBase` (stray stamps, episodes, missed steps),
-    :class:`~.matching.StepMatching` (matching, assembly, set-point actions),
-    :class:`~.report.AssemblerReport` (``stats``, ``hints``); this module keeps the state and
-    the input path (``push``, ``flush``, ``expire``).
+    The Assembler owns, by composition: its readers (message -> values), its
+    :class:`~.timebase.TimeBase` (``time``: stray stamps, episodes, missed steps), its
+    :class:`~.matching.Matcher` (``matcher``: buffers, pending steps) and its
+    :class:`~.matching.StepBuilder` (``builder``: values -> steps, set-point actions); the
+    counters and their words are in ``report``.  One message's path is :meth:`push` ->
+    :meth:`_accept` -> :meth:`_new_trigger` / :meth:`_advance_grid` -> :meth:`_resolve`.
     """
 
     def __init__(self, spec: TaskSpec | str | Path | dict, *, max_pending: int = 8,
@@ -55,8 +52,6 @@ class Assembler(TimeBase, StepMatching, AssemblerReport):
         self.tol_ns = int(round(spec.tolerance * 1e9))
         self.gap_ns = int(round(spec.episode_gap * 1e9))
         self.max_pending = max_pending
-        self.buffer_len = buffer_len
-        self.max_quarantine = max_quarantine
         self.n_state, self.n_action = spec.n_state, spec.n_action
         self._arrival = spec.arrival_topics
         chans = [*spec.state, *spec.action]
@@ -69,59 +64,57 @@ class Assembler(TimeBase, StepMatching, AssemblerReport):
         # topics whose serialized messages are read in place (a raw subscription pays off)
         self.raw_topics = frozenset(t for t, r in self._readers.items() if r.reads_raw)
         self._buffered = [t for t in spec.topics if t != self.trigger and self._readers[t].n]
-        # A step's values come as the trigger's then each buffered topic's, in channel order;
-        # `_order` puts them into [state, action] order (None: they are in it already).
-        order = [i for t in [self.trigger, *self._buffered] if t is not None
-                 for i, c in enumerate(chans) if c.topic == t]
-        self._order = (None if order == list(range(len(chans)))
-                       else np.argsort(np.array(order, dtype=np.intp)))
-        self._unwrap = np.array([i for i, c in enumerate(spec.state) if c.unwrap], dtype=np.intp)
-        self._sp = np.array([i for i, c in enumerate(spec.action) if c.setpoint], dtype=np.intp)
-        self._has_unwrap, self._has_sp = bool(self._unwrap.size), bool(self._sp.size)
-        self._sp_angle = np.array([field_def(spec.topics[c.topic], c.field).kind == 'angle'
-                                   for c in spec.action if c.setpoint], dtype=bool)
-        self.skipped: Counter = Counter()             # message reason -> count
-        self.skipped_by_topic: Counter = Counter()    # (topic, reason) -> count
-        self.dropped_steps: Counter = Counter()       # step reason ('no_match:<topic>', ...) -> count
-        self.received: Counter = Counter()            # topic -> valid messages
-        self.missed_steps = 0                         # steps detected missing from stamp gaps
-        self.steps_out = 0
+        self.counts = Counts()
+        self.skipped = self.counts.skipped                    # message reason -> count
+        self.skipped_by_topic = self.counts.skipped_by_topic  # (topic, reason) -> count
+        self.dropped_steps = self.counts.dropped_steps        # step reason -> count
+        self.received = self.counts.received                  # topic -> valid messages
+        self.last_detail = self.counts.last_detail            # reason -> last detail text
+        self._count = self.counts.count
         self.resets = 0
-        self.last_detail: dict[str, str] = {}         # reason -> last detail text
-        self.episode = -1
-        self._intervals: deque = deque(maxlen=MEDIAN_WINDOW)
-        self._n_intervals = 0
-        self.step_ns: int | None = self.period_ns     # the reference step (period or median)
-        self._full_reset()
+        self.time = TimeBase(gap_ns=self.gap_ns, tol_ns=self.tol_ns, period_ns=self.period_ns,
+                             single_topic=len(self._readers) == 1, trigger=self.trigger,
+                             max_quarantine=max_quarantine, count=self._count)
+        self.matcher = Matcher(self._buffered, self.trigger, self.tol_ns, buffer_len)
+        self.builder = _step_builder(spec, chans, self.trigger, self._buffered,
+                                     self.dropped_steps)
 
-    # -- state ---------------------------------------------------------------------------
-    def _full_reset(self) -> None:
-        self._buffers = {t: deque(maxlen=self.buffer_len) for t in self._buffered}
-        self._last_stamp: dict[str, int] = {}
-        self._pending: deque = deque()   # [stamp, trigger_values, episode, index, valid, brk]
-        self._last_step_stamp: int | None = None     # last trigger / grid time
-        self._index = -1
-        self._next_grid: int | None = None
-        self._last_any: int | None = None
-        self._base: int | None = None                # newest accepted stamp of any topic
-        self._quarantine: list = []                  # (topic, stamp, msg): far from _base
-        self._q_base: int | None = None              # _base when the quarantine began
-        self._break = True                           # next emitted step starts a segment
-        self._prev_state: np.ndarray | None = None
-        self._last_emitted_episode = None
-        self._held: Step | None = None               # set-point actions: waits for step t+1
-        self._held_sp: np.ndarray | None = None
+    # -- what others read ----------------------------------------------------------------
+    @property
+    def episode(self) -> int:
+        """The current episode (-1 before the first step)."""
+        return self.time.episode
+
+    @property
+    def missed_steps(self) -> int:
+        """Steps detected missing from stamp gaps."""
+        return self.time.missed_steps
+
+    @property
+    def step_ns(self) -> int | None:
+        """The reference step: the period, or the running median trigger interval."""
+        return self.time.step_ns
+
+    @property
+    def steps_out(self) -> int:
+        return self.builder.steps_out
+
+    def stats(self) -> dict:
+        return assembler_stats(self)
+
+    def hints(self) -> list[str]:
+        """Likely misconfigurations, in words (for diagnostics and error messages)."""
+        return assembler_hints(self)
 
     def reset(self) -> None:
         """Forget everything buffered; the next step starts a new episode."""
         self._full_reset()
         self.resets += 1
 
-    def _count(self, topic: str, reason: str, detail: str = '') -> None:
-        self.skipped[reason] += 1
-        self.skipped_by_topic[(topic, reason)] += 1
-        if detail:
-            self.last_detail[reason] = f'{topic}: {detail}'
+    def _full_reset(self) -> None:
+        self.matcher.clear()
+        self.time.restart()
+        self.builder.clear()
 
     # -- input ---------------------------------------------------------------------------
     def push(self, topic: str, stamp_ns: int, msg: Any) -> list[Step]:
@@ -155,24 +148,38 @@ class Assembler(TimeBase, StepMatching, AssemblerReport):
             self._count(topic, 'stamp_jump', f'negative stamp {st}')
             return []
         out: list[Step] = []
-        if self._base is not None and abs(st - self._base) > self.gap_ns:
+        if self.time.is_stray(st):
             self._hold_back(topic, st, msg, out)
         else:
             self._accept(topic, st, msg, out)
-            if self._pending:
+            if self.matcher.pending:
                 self._resolve(out, force=False)
         return out
 
+    def _hold_back(self, topic: str, st: int, msg, out: list) -> None:
+        """A stray stamp waits aside until it is confirmed as a new time base; time going
+        back (a bag played again) starts the assembler over."""
+        confirmed = self.time.hold_back(topic, st, msg)
+        if confirmed is None:
+            return
+        agree, went_back = confirmed
+        if went_back:
+            self._finish_all(out)
+            self._full_reset()
+            self.resets += 1
+        for t, s, m in agree:
+            self._accept(t, s, m, out)
+            self._resolve(out, force=False)
+
     def _accept(self, topic: str, st: int, msg, out: list) -> None:
-        if self._quarantine and st > self._q_base:
-            self._reject_quarantine()
-        last = self._last_stamp.get(topic)
+        self.time.accepting(st)
+        last_stamp = self.matcher.last_stamp
+        last = last_stamp.get(topic)
         if last is not None and st <= last:
             self._count(topic, 'out_of_order', f'{st} after {last}')
             return
-        self._last_stamp[topic] = st
-        if self._base is None or st > self._base:
-            self._base = st
+        last_stamp[topic] = st
+        self.time.advance(st)
         reader = self._readers[topic]
         try:
             values = reader.values(msg) if reader.n else []
@@ -186,25 +193,79 @@ class Assembler(TimeBase, StepMatching, AssemblerReport):
             if topic == self.trigger:
                 self._new_trigger(st, values, valid, out)
             elif valid and reader.n:
-                self._buffers[topic].append((st, values))
+                self.matcher.buffers[topic].append((st, values))
         else:
             self._advance_grid(st, out)
             if valid and reader.n:
-                self._buffers[topic].append((st, values))
+                self.matcher.buffers[topic].append((st, values))
+
+    def _slot(self, t: int, out: list) -> tuple[int, int, bool]:
+        """(episode, index, break before) of a new step at t; a new episode first resolves
+        what still waits from the previous one."""
+        ep, idx, brk, new_episode = self.time.slot(t)
+        if new_episode:
+            self._finish_all(out)
+            self.builder.start_segment()
+        return ep, idx, brk
+
+    def _new_trigger(self, t: int, values, valid: bool, out: list) -> None:
+        ep, idx, brk = self._slot(t, out)
+        pending = self.matcher.pending
+        if not self._buffered and not pending:
+            # the trigger is the only topic: its step is complete now (what `_resolve`
+            # would do with it at once, without the queue; the 1 kHz path)
+            self.builder.complete(t, values if valid else None, ep, idx, brk,
+                                  None if valid else f'bad_trigger:{self.trigger}', out)
+            return
+        pending.append([t, values, ep, idx, valid, brk])
+        while len(pending) > self.max_pending:
+            self._resolve(out, force=True, one=True)
+
+    def _advance_grid(self, st: int, out: list) -> None:
+        pending = self.matcher.pending
+        for t in self.time.grid_times(st):
+            ep, idx, _ = self._slot(t, out)
+            pending.append([t, None, ep, idx, True, False])
+            while len(pending) > self.max_pending:
+                self._resolve(out, force=True, one=True)
+
+    def _resolve(self, out: list, force: bool, one: bool = False, all_: bool = False) -> None:
+        complete = self.builder.complete
+        for t, values, ep, idx, brk, reason in self.matcher.resolve(force, one, all_):
+            complete(t, values, ep, idx, brk, reason, out)
+
+    def _finish_all(self, out: list) -> None:
+        """Resolve every waiting step with what has arrived; release the held one."""
+        self._resolve(out, force=True, all_=True)
+        self.builder.release_held(out)
 
     def flush(self) -> list[Step]:
         """Resolve all waiting steps with what has been received (end of a bag)."""
         out: list[Step] = []
-        self._resolve(out, force=True, all_=True)
-        self._release_held(out)
+        self._finish_all(out)
         return out
 
     def expire(self, now_ns: int) -> list[Step]:
         """Live end of an episode: once ``now_ns`` (the node clock) is more than episode_gap
         past the newest stamp, nothing can still complete the waiting steps; resolve them
         (and the last set-point step) as ``flush`` does."""
-        if self._base is None or now_ns - self._base <= self.gap_ns:
+        base = self.time.base
+        if base is None or now_ns - base <= self.gap_ns:
             return []
-        if not self._pending and self._held is None:
+        if not self.matcher.pending and not self.builder.holding:
             return []
         return self.flush()
+
+
+def _step_builder(spec: TaskSpec, chans, trigger, buffered, dropped_steps) -> StepBuilder:
+    """The StepBuilder of a spec: a step's values come as the trigger's then each buffered
+    topic's, in channel order; ``order`` puts them into [state, action] order."""
+    order = [i for t in [trigger, *buffered] if t is not None
+             for i, c in enumerate(chans) if c.topic == t]
+    order = (None if order == list(range(len(chans)))
+             else np.argsort(np.array(order, dtype=np.intp)))
+    unwrap = np.array([i for i, c in enumerate(spec.state) if c.unwrap], dtype=np.intp)
+    sp = np.array([i for i, c in enumerate(spec.action) if c.setpoint], dtype=np.intp)
+    sp_angle = np.array([field_def(spec.topics[c.topic], c.field).kind == 'angle'
+                         for c in spec.action if c.setpoint], dtype=bool)
+    return StepBuilder(spec.n_state, order, unwrap, sp, sp_angle, dropped_steps)

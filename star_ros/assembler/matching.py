@@ -1,19 +1,18 @@
-"""Step matching and assembly of the :class:`~star_ros.assembler.Assembler`: a pending step
-takes each buffered topic's closest message within tolerance (or waits, or is dropped), its
-values become a :class:`Step` (angles unwrapped), and set-point actions hold step t back until
-step t+1 gives its action.  No rclpy.
-
-A mixin: the state it works on is set up in ``Assembler.__init__`` / ``_full_reset``.  Its
-methods are the Assembler's own (no wrapper frames on the per-message path).
+"""Step matching and assembly of the :class:`~star_ros.assembler.Assembler`, as two objects it
+owns: :class:`Matcher` (each topic's recent messages and the steps waiting for them: a pending
+step takes each buffered topic's closest message within tolerance, or waits, or is dropped)
+and :class:`StepBuilder` (resolved values -> :class:`Step`: angles unwrapped, set-point actions
+holding step t back until step t+1 gives its action).  No rclpy.
 """
 from __future__ import annotations
 
 import math
+from collections import Counter, deque
 from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ['Step', 'StepMatching']
+__all__ = ['Matcher', 'Step', 'StepBuilder']
 
 TWO_PI = 2.0 * math.pi
 
@@ -33,13 +32,27 @@ class Step:
     action_known: bool = True
 
 
-class StepMatching:
-    """Matching pending steps to buffered messages, and delivering them (mixin)."""
+class Matcher:
+    """Each topic's last stamp, the buffered topics' recent values, the pending steps.
 
-    # -- matching ------------------------------------------------------------------------
-    def _match(self, topic: str, t: int, force: bool):
+    A pending step is ``[stamp, trigger_values, episode, index, valid, brk]``;
+    :meth:`resolve` turns the ones that can be decided into
+    ``(stamp, values, episode, index, brk, reason)`` (``reason`` None: complete).
+    """
+
+    def __init__(self, buffered: list[str], trigger: str | None, tol_ns: int, buffer_len: int):
+        self.buffered, self.trigger = buffered, trigger
+        self.tol_ns, self.buffer_len = tol_ns, buffer_len
+        self.clear()
+
+    def clear(self) -> None:
+        self.buffers = {t: deque(maxlen=self.buffer_len) for t in self.buffered}
+        self.last_stamp: dict[str, int] = {}
+        self.pending: deque = deque()
+
+    def match(self, topic: str, t: int, force: bool):
         """('ok', values) | ('wait', None) | ('missing', None) for the step at t."""
-        buf = self._buffers[topic]
+        buf = self.buffers[topic]
         tol = self.tol_ns
         best, best_d = None, None
         latest = None
@@ -50,17 +63,21 @@ class StepMatching:
                 best, best_d = v, d
         if latest is not None and latest >= t:
             return ('ok', best) if best is not None else ('missing', None)
-        last_seen = self._last_stamp.get(topic)
+        last_seen = self.last_stamp.get(topic)
         if last_seen is not None and last_seen > t + tol:
             return ('ok', best) if best is not None else ('missing', None)
         if force:
             return ('ok', best) if best is not None else ('missing', None)
         return ('wait', None)
 
-    def _resolve(self, out: list, force: bool, one: bool = False, all_: bool = False) -> None:
+    def resolve(self, force: bool, one: bool = False, all_: bool = False) -> list[tuple]:
+        """The pending steps decided now, oldest first (``force``: the first, or with
+        ``all_`` every one, takes what has arrived; ``one``: at most one)."""
+        done = []
         first = True
-        while self._pending:
-            t, tvals, ep, idx, valid, brk = self._pending[0]
+        pending = self.pending
+        while pending:
+            t, tvals, ep, idx, valid, brk = pending[0]
             do_force = force and (all_ or first)
             first = False
             values = list(tvals) if tvals else []
@@ -68,21 +85,72 @@ class StepMatching:
             if not valid:
                 reason = f'bad_trigger:{self.trigger}'
             else:
-                for topic in self._buffered:
-                    status, v = self._match(topic, t, do_force)
+                for topic in self.buffered:
+                    status, v = self.match(topic, t, do_force)
                     if status == 'wait':
-                        return
+                        return done
                     if status == 'missing':
                         reason = f'no_match:{topic}'
                         break
                     values += v
-            self._pending.popleft()
+            pending.popleft()
             self._prune(t)
-            self._complete(t, values, ep, idx, brk, reason, out)
+            done.append((t, values, ep, idx, brk, reason))
             if one:
-                return
+                return done
+        return done
 
-    def _complete(self, t, values, ep, idx, brk, reason, out: list) -> None:
+    def _prune(self, t: int) -> None:
+        lim = t - self.tol_ns
+        for buf in self.buffers.values():
+            # keep the newest entry even if old: it may still be the latest seen
+            while len(buf) > 1 and buf[0][0] < lim:
+                buf.popleft()
+
+
+class StepBuilder:
+    """Resolved step values -> :class:`Step` s, delivered in order.
+
+    Parameters
+    ----------
+    n_state
+        State dimension n (the values' first n entries after ``order``).
+    order
+        Permutation into [state, action] order, or None (already in it).
+    unwrap
+        State indices unwrapped within a segment.
+    setpoint, setpoint_angle
+        Action indices that are set-point differences, and which of them are angles.
+    dropped_steps
+        Counter of dropped steps by reason (the Assembler's).
+    """
+
+    def __init__(self, n_state: int, order, unwrap: np.ndarray, setpoint: np.ndarray,
+                 setpoint_angle: np.ndarray, dropped_steps: Counter):
+        self.n_state, self._order = n_state, order
+        self._unwrap, self._sp, self._sp_angle = unwrap, setpoint, setpoint_angle
+        self._has_unwrap, self._has_sp = bool(unwrap.size), bool(setpoint.size)
+        self.dropped_steps = dropped_steps
+        self.steps_out = 0
+        self.clear()
+
+    def clear(self) -> None:
+        self._break = True                           # next emitted step starts a segment
+        self._prev_state: np.ndarray | None = None
+        self._last_emitted_episode = None
+        self._held: Step | None = None               # set-point actions: waits for step t+1
+        self._held_sp: np.ndarray | None = None
+
+    @property
+    def holding(self) -> bool:
+        """A set-point step waits for its successor."""
+        return self._held is not None
+
+    def start_segment(self) -> None:
+        """The next step starts a segment (an episode began)."""
+        self._break = True
+
+    def complete(self, t, values, ep, idx, brk, reason, out: list) -> None:
         """A resolved step: delivered, or counted in ``dropped_steps`` under ``reason``."""
         if brk:                          # missed steps before this one
             self._segment_end(out)
@@ -91,13 +159,6 @@ class StepMatching:
             self._segment_end(out)
         else:
             self._deliver(self._emit(t, values, ep, idx), out)
-
-    def _prune(self, t: int) -> None:
-        lim = t - self.tol_ns
-        for buf in self._buffers.values():
-            # keep the newest entry even if old: it may still be the latest seen
-            while len(buf) > 1 and buf[0][0] < lim:
-                buf.popleft()
 
     def _emit(self, t, values, ep, idx) -> Step:
         n = self.n_state
@@ -121,7 +182,7 @@ class StepMatching:
     # -- set-point actions: step t goes out when step t+1 gives its action -----------------
     def _segment_end(self, out: list) -> None:
         self._break = True
-        self._release_held(out)
+        self.release_held(out)
 
     def _deliver(self, step: Step, out: list) -> None:
         if not self._has_sp:
@@ -132,7 +193,7 @@ class StepMatching:
         raw = step.action[self._sp].copy()
         if held is not None:
             if step.new_episode:
-                self._release_held(out)
+                self.release_held(out)
             else:
                 d = raw - self._held_sp
                 if self._sp_angle.any():
@@ -143,7 +204,7 @@ class StepMatching:
                 out.append(held)
         self._held, self._held_sp = step, raw
 
-    def _release_held(self, out: list) -> None:
+    def release_held(self, out: list) -> None:
         """The last step of a segment: no set-point follows, its set-point actions are 0."""
         held = self._held
         if held is None:

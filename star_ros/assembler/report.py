@@ -1,55 +1,78 @@
-"""Counters in words: :meth:`stats` and :meth:`hints` of the :class:`~star_ros.assembler.Assembler`.
-No rclpy.  A mixin over the counters set up in ``Assembler.__init__``.
+"""The :class:`~star_ros.assembler.Assembler`'s counters (:class:`Counts`) and their words:
+:func:`assembler_stats` (``Assembler.stats``) and :func:`assembler_hints` (``Assembler.hints``).
+No rclpy.
 """
 from __future__ import annotations
 
-__all__ = ['AssemblerReport']
+from collections import Counter
+
+__all__ = ['Counts', 'MESSAGE_REASONS', 'assembler_hints', 'assembler_stats']
+
+MESSAGE_REASONS = ('missing_joint', 'wrong_size', 'non_finite', 'out_of_order', 'zero_stamp',
+                   'bad_quaternion', 'bad_message', 'stamp_jump')
 
 
-class AssemblerReport:
-    """The Assembler's counters as a dict and as likely misconfigurations (mixin)."""
+class Counts:
+    """What was skipped and why: messages by reason and by (topic, reason), dropped steps by
+    reason, valid messages by topic, and the last detail text of each reason."""
 
-    # -- reporting -----------------------------------------------------------------------
-    def stats(self) -> dict:
-        return {
-            'steps': self.steps_out,
-            'skipped_messages': dict(self.skipped),
-            'skipped_by_topic': {f'{t}:{r}': n for (t, r), n in self.skipped_by_topic.items()},
-            'dropped_steps': dict(self.dropped_steps),
-            'received': dict(self.received),
-            'missed_steps': self.missed_steps,
-            'resets': self.resets,
-        }
+    def __init__(self):
+        self.skipped: Counter = Counter()
+        self.skipped_by_topic: Counter = Counter()
+        self.dropped_steps: Counter = Counter()
+        self.received: Counter = Counter()
+        self.last_detail: dict[str, str] = {}
 
-    def hints(self) -> list[str]:
-        """Likely misconfigurations, in words (for diagnostics and error messages)."""
-        hints = []
-        for topic in self.spec.topics:
-            bad = sum(n for (t, _), n in self.skipped_by_topic.items() if t == topic)
-            if self.received[topic] == 0 and bad == 0:
-                hints.append(f'no message on {topic} yet')
-            elif self.received[topic] == 0:
-                reasons = sorted(r for (t, r) in self.skipped_by_topic if t == topic)
-                hints.append(f'every message on {topic} was rejected ({", ".join(reasons)})')
-            reader = self._readers[topic]
-            if reader.missing_joints:
-                hints.append(f'{topic} lacks joint(s) {", ".join(sorted(reader.missing_joints)[:5])}')
-            if self.skipped_by_topic[(topic, 'zero_stamp')]:
-                hints.append(f'{topic} has zero header stamps (the publisher does not stamp)')
-            jumps = self.skipped_by_topic[(topic, 'stamp_jump')]
-            if jumps:
-                hints.append(f'{jumps} message(s) on {topic} stamped negative or more than '
-                             f'{self.spec.episode_gap} s away from the other topics (a second '
-                             f'publisher on another clock? wall time instead of sim time?)')
-        for reason, n in self.dropped_steps.most_common(3):
-            if reason.startswith('no_match:'):
-                hints.append(f'{n} steps had no {reason[9:]} message within '
-                             f'{self.spec.tolerance} s (stamps from different clocks? '
-                             f'tolerance too small?)')
-        if self.missed_steps:
-            what = (f'gaps in the {self.trigger} stamps' if self.trigger
-                    else 'grid times without any message')
-            hints.append(f'{self.missed_steps} steps missed ({what}, against a '
-                         f'{(self.step_ns or 0) / 1e9:g} s step): messages lost before they '
-                         f'reached the node, or a publisher that skipped steps')
-        return hints
+    def count(self, topic: str, reason: str, detail: str = '') -> None:
+        """One message on ``topic`` skipped for ``reason``."""
+        self.skipped[reason] += 1
+        self.skipped_by_topic[(topic, reason)] += 1
+        if detail:
+            self.last_detail[reason] = f'{topic}: {detail}'
+
+
+def assembler_stats(asm) -> dict:
+    """The counters of an Assembler as a plain dict (``Assembler.stats``)."""
+    return {
+        'steps': asm.steps_out,
+        'skipped_messages': dict(asm.skipped),
+        'skipped_by_topic': {f'{t}:{r}': n for (t, r), n in asm.skipped_by_topic.items()},
+        'dropped_steps': dict(asm.dropped_steps),
+        'received': dict(asm.received),
+        'missed_steps': asm.missed_steps,
+        'resets': asm.resets,
+    }
+
+
+def assembler_hints(asm) -> list[str]:
+    """Likely misconfigurations of an Assembler's inputs, in words (``Assembler.hints``)."""
+    hints = []
+    for topic in asm.spec.topics:
+        bad = sum(n for (t, _), n in asm.skipped_by_topic.items() if t == topic)
+        if asm.received[topic] == 0 and bad == 0:
+            hints.append(f'no message on {topic} yet')
+        elif asm.received[topic] == 0:
+            reasons = sorted(r for (t, r) in asm.skipped_by_topic if t == topic)
+            hints.append(f'every message on {topic} was rejected ({", ".join(reasons)})')
+        reader = asm._readers[topic]
+        if reader.missing_joints:
+            hints.append(f'{topic} lacks joint(s) {", ".join(sorted(reader.missing_joints)[:5])}')
+        if asm.skipped_by_topic[(topic, 'zero_stamp')]:
+            hints.append(f'{topic} has zero header stamps (the publisher does not stamp)')
+        jumps = asm.skipped_by_topic[(topic, 'stamp_jump')]
+        if jumps:
+            hints.append(f'{jumps} message(s) on {topic} stamped negative or more than '
+                         f'{asm.spec.episode_gap} s away from the other topics (a second '
+                         f'publisher on another clock? wall time instead of sim time?)')
+    for reason, n in asm.dropped_steps.most_common(3):
+        if reason.startswith('no_match:'):
+            hints.append(f'{n} steps had no {reason[9:]} message within '
+                         f'{asm.spec.tolerance} s (stamps from different clocks? '
+                         f'tolerance too small?)')
+    if asm.missed_steps:
+        what = (f'gaps in the {asm.trigger} stamps' if asm.trigger
+                else 'grid times without any message')
+        hints.append(f'{asm.missed_steps} steps missed ({what}, against a '
+                     f'{(asm.step_ns or 0) / 1e9:g} s step): messages lost before they '
+                     f'reached the node, or a publisher that skipped steps')
+    return hints

@@ -1,13 +1,18 @@
-"""Stamps and episodes of the :class:`~star_ros.assembler.Assembler`: stray stamps waiting aside
-(a new time base or ``stamp_jump``), step slots (episodes, indices, missed steps against the
-running median interval), triggers and period-grid times entering the pending queue.  No rclpy.
+"""The time base of the :class:`~star_ros.assembler.Assembler`: stray stamps waiting aside (a new
+time base or ``stamp_jump``), step slots (episodes, indices, missed steps against the running
+median interval) and the grid times of period stepping.  No rclpy.
 
-A mixin: the state it works on is set up in ``Assembler.__init__`` / ``_full_reset``.  Its
-methods are the Assembler's own (no wrapper frames on the per-message path).
+:class:`TimeBase` is an object the Assembler owns.  It decides; the Assembler acts: a slot
+that opens an episode, or a confirmed jump back of the stamps, is returned to the Assembler,
+which first resolves what still waits.  Counting a rejected message goes through the
+``count(topic, reason, detail)`` it is given (the Assembler's counters).
 """
 from __future__ import annotations
 
-__all__ = ['TimeBase']
+from collections import deque
+from typing import Callable
+
+__all__ = ['MEDIAN_WINDOW', 'TimeBase']
 
 MEDIAN_WINDOW = 31        # trigger intervals of the running median step
 MEDIAN_EVERY = 8          # the median is recomputed every this many intervals
@@ -15,60 +20,102 @@ MIN_INTERVALS = 4         # intervals needed before missed steps are detected
 
 
 class TimeBase:
-    """Stamp / episode bookkeeping of the Assembler (mixin)."""
+    """Stamps and episodes: which stamps belong to the current time base, where each step
+    goes (episode, index), how many steps are missing between two steps.
 
-    def _hold_back(self, topic: str, st: int, msg, out: list) -> None:
-        """A stamp more than episode_gap from the newest one: a new time base (an episode
-        starts, a bag is played again) only if the trigger and another topic agree on it
-        (or, with a single topic, two of its messages); until then it waits aside."""
+    Parameters
+    ----------
+    gap_ns, tol_ns, period_ns
+        The task spec's episode gap, tolerance and period (None: trigger stepping), in ns.
+    single_topic
+        The spec has one topic only (two of its messages confirm a new time base).
+    trigger
+        The trigger topic (None: period stepping).
+    count
+        ``count(topic, reason, detail)``: counts a message rejected as ``stamp_jump``.
+    """
+
+    def __init__(self, *, gap_ns: int, tol_ns: int, period_ns: int | None, single_topic: bool,
+                 trigger: str | None, max_quarantine: int,
+                 count: Callable[[str, str, str], None]):
+        self.gap_ns, self.tol_ns, self.period_ns = gap_ns, tol_ns, period_ns
+        self.single_topic, self.trigger = single_topic, trigger
+        self.max_quarantine = max_quarantine
+        self._count = count
+        self.episode = -1
+        self.missed_steps = 0                  # steps detected missing from stamp gaps
+        self.step_ns: int | None = period_ns   # the reference step (period or median)
+        self._intervals: deque = deque(maxlen=MEDIAN_WINDOW)
+        self._n_intervals = 0
+        self.restart()
+
+    def restart(self) -> None:
+        """Forget the current time base (an assembler reset, a jump back of the stamps)."""
+        self.base: int | None = None           # newest accepted stamp of any topic
+        self.last_step: int | None = None      # last trigger / grid time
+        self.index = -1
+        self._next_grid: int | None = None
+        self._last_any: int | None = None
+        self._quarantine: list = []            # (topic, stamp, msg): far from base
+        self._q_base: int | None = None        # base when the quarantine began
+
+    # -- stray stamps --------------------------------------------------------------------
+    def is_stray(self, st: int) -> bool:
+        """A stamp more than episode_gap from the newest accepted one."""
+        return self.base is not None and abs(st - self.base) > self.gap_ns
+
+    def hold_back(self, topic: str, st: int, msg) -> tuple[list, bool] | None:
+        """A stray stamp waits aside.  A new time base (an episode starts, a bag is played
+        again) once the trigger and another topic agree on it (a single topic: two of its
+        messages): then ``(the messages that agree, True if time went back)``, else None."""
         q = self._quarantine
         if not q:
-            self._q_base = self._base
+            self._q_base = self.base
         q.append((topic, st, msg))
         if len(q) > self.max_quarantine:
             t, s, _ = q.pop(0)
-            self._count(t, 'stamp_jump', f'{s} is more than episode_gap from {self._base}')
+            self._count(t, 'stamp_jump', f'{s} is more than episode_gap from {self.base}')
         agree = [e for e in q if abs(e[1] - st) <= self.gap_ns]
         topics = {e[0] for e in agree}
-        if len(self._readers) == 1:
+        if self.single_topic:
             confirmed = len(agree) >= 2
         else:
             confirmed = len(topics) >= 2 and (self.trigger is None or self.trigger in topics)
-        if confirmed:
-            self._quarantine = []
-            for t, s, _ in q:
-                if abs(s - st) > self.gap_ns:
-                    self._count(t, 'stamp_jump', f'{s} is far from the new time base {st}')
-            if st < self._base:             # time went back (a bag played again): start over
-                self._resolve(out, force=True, all_=True)
-                self._release_held(out)
-                self._full_reset()
-                self.resets += 1
-            for t, s, m in agree:
-                self._accept(t, s, m, out)
-                self._resolve(out, force=False)
-
-    def _reject_quarantine(self) -> None:
-        """Time moved on at the old base: what waited aside were stray stamps."""
-        for t, s, _ in self._quarantine:
-            self._count(t, 'stamp_jump', f'{s} is more than episode_gap from {self._q_base}')
+        if not confirmed:
+            return None
         self._quarantine = []
+        for t, s, _ in q:
+            if abs(s - st) > self.gap_ns:
+                self._count(t, 'stamp_jump', f'{s} is far from the new time base {st}')
+        return agree, st < self.base
 
-    def _start_slot(self, t: int, out: list) -> tuple[int, int, bool]:
-        """(episode, index, break before this step) of a new step at t."""
-        last = self._last_step_stamp
-        self._last_step_stamp = t
+    def accepting(self, st: int) -> None:
+        """A message at ``st`` of the current base comes in: if time moved on at the old
+        base, what waited aside were stray stamps."""
+        if self._quarantine and st > self._q_base:
+            for t, s, _ in self._quarantine:
+                self._count(t, 'stamp_jump', f'{s} is more than episode_gap from {self._q_base}')
+            self._quarantine = []
+
+    def advance(self, st: int) -> None:
+        """``st`` was accepted (in order on its topic)."""
+        if self.base is None or st > self.base:
+            self.base = st
+
+    # -- step slots ----------------------------------------------------------------------
+    def slot(self, t: int) -> tuple[int, int, bool, bool]:
+        """Where a new step at ``t`` (a trigger stamp or a grid time) goes: ``(episode,
+        index, brk, new_episode)``; ``brk``: steps are missing before it (it starts a
+        segment).  A plain tuple: this runs once per step."""
+        last = self.last_step
+        self.last_step = t
         if last is None or t - last > self.gap_ns:
-            # new episode: resolve what still waits from the previous one first
-            self._resolve(out, force=True, all_=True)
-            self._release_held(out)
             self.episode += 1
-            self._index = 0
-            self._break = True
-            return self.episode, self._index, False
+            self.index = 0
+            return self.episode, 0, False, True
         missed = self._missed_between(last, t) if self.period_ns is None else 0
-        self._index += 1 + missed
-        return self.episode, self._index, missed > 0
+        self.index += 1 + missed
+        return self.episode, self.index, missed > 0, False
 
     def _missed_between(self, last: int, t: int) -> int:
         """Trigger steps missing between two consecutive triggers, against the running median
@@ -92,34 +139,21 @@ class TimeBase:
             self.step_ns = ordered[len(ordered) // 2]
         return missed
 
-    def _new_trigger(self, t: int, values, valid: bool, out: list) -> None:
-        ep, idx, brk = self._start_slot(t, out)
-        if not self._buffered and not self._pending:
-            # the trigger is the only topic: its step is complete now (what `_resolve`
-            # would do with it at once, without the queue; the 1 kHz path)
-            self._complete(t, values if valid else None, ep, idx, brk,
-                           None if valid else f'bad_trigger:{self.trigger}', out)
-            return
-        self._pending.append([t, values, ep, idx, valid, brk])
-        while len(self._pending) > self.max_pending:
-            self._resolve(out, force=True, one=True)
-
-    def _advance_grid(self, st: int, out: list) -> None:
+    def grid_times(self, st: int) -> list[int]:
+        """Period stepping: the grid times a message at ``st`` completes (counts the grid
+        times with no message of any topic near them in ``missed_steps``)."""
         P = self.period_ns
         last = self._last_any
         if last is None or st - last > self.gap_ns:
             self._next_grid = -(-st // P) * P
-            self._last_step_stamp = None
+            self.last_step = None
         elif st > last:
-            # grid times with no message of any topic near them were missed
             first = (last + self.tol_ns) // P + 1
             final = -(-(st - self.tol_ns) // P) - 1
             self.missed_steps += max(0, final - first + 1)
         self._last_any = max(st, last or st)
+        times = []
         while self._next_grid <= st:
-            t = self._next_grid
-            ep, idx, _ = self._start_slot(t, out)
-            self._pending.append([t, None, ep, idx, True, False])
+            times.append(self._next_grid)
             self._next_grid += P
-            while len(self._pending) > self.max_pending:
-                self._resolve(out, force=True, one=True)
+        return times
