@@ -43,7 +43,8 @@ class Assembler:
     """
 
     def __init__(self, spec: TaskSpec | str | Path | dict, *, max_pending: int = 8,
-                 buffer_len: int = 2048, max_quarantine: int = 64, deserialize=None):
+                 buffer_len: int = 2048, max_quarantine: int = 64, deserialize=None,
+                 episode_markers: bool = False):
         spec = load_task_spec(spec)
         spec.require_complete()
         self.spec = spec
@@ -75,6 +76,8 @@ class Assembler:
         self.time = TimeBase(gap_ns=self.gap_ns, tol_ns=self.tol_ns, period_ns=self.period_ns,
                              single_topic=len(self._readers) == 1, trigger=self.trigger,
                              max_quarantine=max_quarantine, count=self._count)
+        self.time.markers = bool(episode_markers)
+        self.lost_messages = self.counts.lost_messages      # topic -> reported lost
         self.matcher = Matcher(self._buffered, self.trigger, self.tol_ns, buffer_len)
         self.builder = _step_builder(spec, chans, self.trigger, self._buffered,
                                      self.dropped_steps)
@@ -98,6 +101,32 @@ class Assembler:
     @property
     def steps_out(self) -> int:
         return self.builder.steps_out
+
+    @property
+    def loss_gaps(self) -> int:
+        """Gaps longer than episode_gap taken as losses (their steps are in missed_steps)."""
+        return self.time.loss_gaps
+
+    @property
+    def jumps_back(self) -> int:
+        """Times the stamps went back (a clock stepped back, a bag played again)."""
+        return self.time.jumps_back
+
+    # -- what the middleware and the caller know -----------------------------------------
+    def note_lost(self, topic: str, count: int = 1) -> None:
+        """``count`` messages on ``topic`` were reported lost by the middleware (rclpy's
+        ``message_lost`` event): counted in ``lost_messages``; a gap longer than
+        episode_gap before the next step is then a loss, not an episode boundary."""
+        if count > 0:
+            self.lost_messages[topic] += int(count)
+            self.time.note_lost()
+
+    def mark_episode(self, stamp_ns: int) -> None:
+        """An explicit episode marker (e.g. a message on an episode-marker topic): the first
+        step stamped at or after ``stamp_ns`` opens a new episode (what still waits is
+        resolved first, as at a gap), and from now on gaps alone never open one (they are
+        counted as losses)."""
+        self.time.mark_episode(stamp_ns)
 
     def stats(self) -> dict:
         return assembler_stats(self)
@@ -177,6 +206,8 @@ class Assembler:
         last = last_stamp.get(topic)
         if last is not None and st <= last:
             self._count(topic, 'out_of_order', f'{st} after {last}')
+            if topic == self.trigger or self.period_ns is not None:
+                self.time.went_back(st, last)       # the clock stepped back a little
             return
         last_stamp[topic] = st
         self.time.advance(st)
@@ -224,8 +255,8 @@ class Assembler:
     def _advance_grid(self, st: int, out: list) -> None:
         pending = self.matcher.pending
         for t in self.time.grid_times(st):
-            ep, idx, _ = self._slot(t, out)
-            pending.append([t, None, ep, idx, True, False])
+            ep, idx, brk = self._slot(t, out)
+            pending.append([t, None, ep, idx, True, brk])
             while len(pending) > self.max_pending:
                 self._resolve(out, force=True, one=True)
 

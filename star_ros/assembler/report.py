@@ -21,6 +21,7 @@ class Counts:
         self.skipped_by_topic: Counter = Counter()
         self.dropped_steps: Counter = Counter()
         self.received: Counter = Counter()
+        self.lost_messages: Counter = Counter()     # topic -> reported lost (middleware)
         self.last_detail: dict[str, str] = {}
 
     def count(self, topic: str, reason: str, detail: str = '') -> None:
@@ -40,6 +41,9 @@ def assembler_stats(asm) -> dict:
         'dropped_steps': dict(asm.dropped_steps),
         'received': dict(asm.received),
         'missed_steps': asm.missed_steps,
+        'loss_gaps': asm.loss_gaps,
+        'lost_messages': dict(asm.lost_messages),
+        'jumps_back': asm.jumps_back,
         'resets': asm.resets,
     }
 
@@ -75,4 +79,11 @@ def assembler_hints(asm) -> list[str]:
         hints.append(f'{asm.missed_steps} steps missed ({what}, against a '
                      f'{(asm.step_ns or 0) / 1e9:g} s step): messages lost before they '
                      f'reached the node, or a publisher that skipped steps')
+    if asm.loss_gaps:
+        hints.append(f'{asm.loss_gaps} gap(s) longer than {asm.spec.episode_gap} s taken as '
+                     f'losses, not episode starts (the other topics kept coming, or the '
+                     f'middleware reported lost messages)')
+    if asm.jumps_back:
+        hints.append(f'the stamps went back {asm.jumps_back} time(s) (a clock stepped back, '
+                     f'a bag played again, a simulator reset)')
     return hints

@@ -6,6 +6,18 @@ median interval) and the grid times of period stepping.  No rclpy.
 that opens an episode, or a confirmed jump back of the stamps, is returned to the Assembler,
 which first resolves what still waits.  Counting a rejected message goes through the
 ``count(topic, reason, detail)`` it is given (the Assembler's counters).
+
+Losses and episode boundaries.  A trigger gap longer than episode_gap opens an episode only
+when nothing says it was a loss: it is a *lost stretch* (its steps counted in
+``missed_steps``, the stretch in ``loss_gaps``, the next step starts a segment of the same
+episode) when the other topics kept coming during it (no hole longer than episode_gap in the
+stamps of all topics together), when the middleware reported lost messages since the last
+step (:meth:`note_lost`), or when episodes are marked explicitly (:meth:`mark_episode`; with
+markers a gap never opens an episode).  The trigger's receive rate is not used: a
+simulator's episode boundary (its clock jumps ahead at the step rate) and a burst of losses
+(the publisher kept sending) look the same in it.  A stamp going back on the trigger (a
+wall clock stepped back by less than episode_gap) is counted once per jump in
+``jumps_back`` and the next step starts a segment: a transition is never built across it.
 """
 from __future__ import annotations
 
@@ -44,6 +56,9 @@ class TimeBase:
         self._count = count
         self.episode = -1
         self.missed_steps = 0                  # steps detected missing from stamp gaps
+        self.loss_gaps = 0                     # gaps > episode_gap taken as losses
+        self.jumps_back = 0                    # the stamps went back (small or large)
+        self.markers = False                   # episodes are marked: gaps never open one
         self.step_ns: int | None = period_ns   # the reference step (period or median)
         self._intervals: deque = deque(maxlen=MEDIAN_WINDOW)
         self._n_intervals = 0
@@ -58,6 +73,10 @@ class TimeBase:
         self._last_any: int | None = None
         self._quarantine: list = []            # (topic, stamp, msg): far from base
         self._q_base: int | None = None        # base when the quarantine began
+        self._hole = 0                         # longest stamp hole (all topics) since a step
+        self._loss_reported = False            # lost messages reported since the last step
+        self._back = False                     # the trigger went back since the last step
+        self._marked: int | None = None        # the next step at or after it opens an episode
 
     # -- stray stamps --------------------------------------------------------------------
     def is_stray(self, st: int) -> bool:
@@ -87,7 +106,9 @@ class TimeBase:
         for t, s, _ in q:
             if abs(s - st) > self.gap_ns:
                 self._count(t, 'stamp_jump', f'{s} is far from the new time base {st}')
-        return agree, st < self.base
+        went_back = st < self.base
+        self.jumps_back += went_back
+        return agree, went_back
 
     def accepting(self, st: int) -> None:
         """A message at ``st`` of the current base comes in: if time moved on at the old
@@ -99,8 +120,32 @@ class TimeBase:
 
     def advance(self, st: int) -> None:
         """``st`` was accepted (in order on its topic)."""
-        if self.base is None or st > self.base:
+        base = self.base
+        if base is None:
             self.base = st
+        elif st > base:
+            if st - base > self._hole:
+                self._hole = st - base
+            self.base = st
+
+    def went_back(self, st: int, last: int) -> None:
+        """The trigger (period stepping: any topic) came stamped ``st`` before its last
+        stamp ``last``: counted once per jump; the next step starts a segment."""
+        if st < last and not self._back:
+            self._back = True
+            self.jumps_back += 1
+
+    # -- what the middleware and the caller know -----------------------------------------
+    def note_lost(self) -> None:
+        """Messages were reported lost (a middleware event): a gap before the next step
+        is a loss, not an episode boundary."""
+        self._loss_reported = True
+
+    def mark_episode(self, stamp_ns: int) -> None:
+        """An explicit episode marker: the first step stamped at or after ``stamp_ns``
+        opens a new episode; from now on gaps alone never do."""
+        self.markers = True
+        self._marked = int(stamp_ns)
 
     # -- step slots ----------------------------------------------------------------------
     def slot(self, t: int) -> tuple[int, int, bool, bool]:
@@ -109,13 +154,29 @@ class TimeBase:
         segment).  A plain tuple: this runs once per step."""
         last = self.last_step
         self.last_step = t
-        if last is None or t - last > self.gap_ns:
+        hole, self._hole = self._hole, 0
+        marked = self._marked is not None and t >= self._marked
+        if last is None or marked or (t - last > self.gap_ns and self._opens_episode(hole)):
+            self._marked = None if marked else self._marked
+            self._loss_reported = self._back = False
             self.episode += 1
             self.index = 0
             return self.episode, 0, False, True
-        missed = self._missed_between(last, t) if self.period_ns is None else 0
+        if t - last > self.gap_ns:              # a lost stretch, not a new episode
+            self.loss_gaps += 1
+            missed = max(0, int(round((t - last) / self.step_ns)) - 1) if self.step_ns else 0
+            self.missed_steps += missed
+        else:
+            missed = self._missed_between(last, t) if self.period_ns is None else 0
+        brk = missed > 0 or self._back or t - last > self.gap_ns
+        self._loss_reported = self._back = False
         self.index += 1 + missed
-        return self.episode, self.index, missed > 0, False
+        return self.episode, self.index, brk, False
+
+    def _opens_episode(self, hole: int) -> bool:
+        """A gap longer than episode_gap before this step opens an episode (see the module
+        docstring for when it is a loss instead)."""
+        return not self.markers and not self._loss_reported and hole > self.gap_ns
 
     def _missed_between(self, last: int, t: int) -> int:
         """Trigger steps missing between two consecutive triggers, against the running median
