@@ -112,7 +112,10 @@ def test_bag_replay_equals_offline_filter(trained_model, recorded_bags, tmp_path
     assert d['name'] == '/estimator: phase estimation' and d['hardware_id'] == ''
     assert outs['diagnostics'][-1]['stamp'] > 0
     assert int(v['steps']) == n_steps and int(v['episodes']) == len(episodes)
-    assert v['skipped_total'] == '0' and d['level'] == 0, d
+    # the bag's stamps are sim time and the node runs on the wall clock (no use_sim_time):
+    # everything is estimated, and the status says so with the fix, at WARN only for that
+    assert v['skipped_total'] == '0' and d['level'] == 1, d
+    assert d['message'].endswith('use_sim_time:=true likely needed'), d
     assert math.isfinite(float(v['log_likelihood_mean'])) and 'latency_us_p99' in v
 
 

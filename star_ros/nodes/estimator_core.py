@@ -1,18 +1,22 @@
-"""What the plain and the managed estimator share: inputs, the per-step filter, the typed
-outputs, reload/reset and diagnostics (:class:`EstimatorCore`, a mixin for an rclpy
-``Node`` or ``LifecycleNode``)."""
+"""What the plain and the managed estimator share: inputs, the typed outputs, reload/reset,
+diagnostics and the checks of the graph (:class:`EstimatorCore`, a mixin for an rclpy
+``Node`` or ``LifecycleNode``).  The per-step logic is
+:class:`star_ros.estimation.PhaseEstimator` (no rclpy); this module wires it to rclpy."""
 from __future__ import annotations
 
-import math
 import time
 from collections import deque
 
-import numpy as np
-
+from star_ros.estimation import DiagnosticsState, PhaseEstimator, duplicate_problem
+from star_ros.estimation.node_status import NodeView, estimator_status
 
 from ._common import StartupError, declare_parameters, import_msg, one_line
-from .estimator_diag import DiagnosticsState, assembler_counts, latency_values
+from .diagnostics import diagnostic_array
 from .estimator_model import LoadedModel, load_for_estimation
+
+# seconds after start-up at which the graph is checked for a namesake, then every GRAPH_EVERY
+GRAPH_CHECKS = (0.5, 1.5, 3.0, 6.0)
+GRAPH_EVERY = 10.0
 
 INTERFACES = ('star_ros_interfaces/msg/PhaseEstimate', 'star_ros_interfaces/msg/PhaseChange',
               'star_ros_interfaces/msg/StatePrediction')
@@ -32,19 +36,17 @@ class EstimatorCore:
         self.lm = None
         self.asm = None
         self.out = None
-        self.fs = None
+        self.estimator: PhaseEstimator | None = None    # the per-step logic (no rclpy)
         self.subs = {}
         self.pubs = None
-        self.steps = 0
-        self.k = 0                  # step index within the episode
-        self.last_ml = -1
-        self.last_stamp = 0
         self.lat_us = deque(maxlen=2000)
-        self.lls = deque(maxlen=2000)
         self.want_pred = False
-        self.counters = {'episodes': 0, 'filter_errors': 0, 'internal_errors': 0,
-                         'non_finite_outputs': 0, 'reloads': 0}
+        self.counters = {'internal_errors': 0, 'reloads': 0, 'node_clock_jumps_back': 0}
         self._last_error = ''
+        self._started = time.monotonic()
+        self._graph_checks = 0
+        self._duplicate = ''        # another node of this name, in words ('' if none)
+        self._last_clock_ns = 0
         from std_srvs.srv import Trigger
         self.create_service(Trigger, '~/reset', self._on_reset)
         self.add_on_set_parameters_callback(self._on_params)
@@ -59,6 +61,8 @@ class EstimatorCore:
 
         def matched(info):          # predicted_state is computed only while someone listens
             self.want_pred = info.current_count > 0
+            if self.estimator is not None:
+                self.estimator.want_prediction = self.want_pred
         pred = self.create_publisher(StatePrediction, 'predicted_state', oq,
                                      event_callbacks=PublisherEventCallbacks(matched=matched))
         self.want_pred = pred.get_subscription_count() > 0
@@ -78,6 +82,8 @@ class EstimatorCore:
         self.pubs = None
         self.out = None
         self.want_pred = False
+        if self.estimator is not None:
+            self.estimator.want_prediction = False
 
     def _close_inputs(self):
         for sub, _ in self.subs.values():
@@ -99,11 +105,16 @@ class EstimatorCore:
         # header-less inputs (`stamp: arrival` in the spec) are stamped by the node clock
         self._arrival_topics = lm.spec.arrival_topics
         self._idle = (self.activity, time.monotonic())   # (activity seen, since) for _flush_idle
-        self.fs = None
         self.out = EstimateOutputs(self.pubs['phase'], self.pubs['predicted_state'],
                                    self.pubs['phase/change'], lm.phase_names,
                                    lm.spec.state_names, lm.spec.task,
                                    self.p['publish_covariance'])
+        if self.estimator is None:
+            self.estimator = PhaseEstimator(lm.filter, self.out)
+        else:                       # a reload or a reactivation: the counters go on
+            self.estimator.filter, self.estimator.outputs = lm.filter, self.out
+            self.estimator.reset()
+        self.estimator.want_prediction = self.want_pred
         wanted = lm.spec.topics
         for t in list(self.subs):
             if t not in wanted or self.subs[t][1] != wanted[t]:
@@ -111,8 +122,20 @@ class EstimatorCore:
         iq = input_qos(self.p['input_qos_depth'], self.p['input_reliability'])
         for t, mt in wanted.items():
             if t not in self.subs:
-                self.subs[t] = (self.create_subscription(types[t], t, self._callback(t), iq,
-                                                         raw=t in self.asm.raw_topics), mt)
+                self.subs[t] = (self._subscribe(types[t], t, iq), mt)
+
+    def _subscribe(self, msg_type, topic, qos):
+        """A subscription whose middleware message-lost events reach the assembler (Fast DDS
+        reports messages lost on the wire, not those dropped from a full history queue)."""
+        from rclpy.event_handler import SubscriptionEventCallbacks
+
+        def lost(info):
+            self.activity += 1
+            if self.asm is not None:
+                self.asm.note_lost(topic, int(info.total_count_change))
+        return self.create_subscription(
+            msg_type, topic, self._callback(topic), qos, raw=topic in self.asm.raw_topics,
+            event_callbacks=SubscriptionEventCallbacks(message_lost=lost))
 
     @property
     def running(self) -> bool:
@@ -131,62 +154,16 @@ class EstimatorCore:
                 self.counters['internal_errors'] += 1
                 self._last_error = f'internal error on {topic}: {type(exc).__name__}: ' \
                                    f'{one_line(exc)}'
-                self.fs = None
+                self.estimator.restart(self._last_error)
                 if self.counters['internal_errors'] == 1:
                     self.get_logger().error(self._last_error)
         return cb
 
     # -- per step ------------------------------------------------------------------------
     def _step(self, step, t0):
-        online = self.lm.filter
-        fs = self.fs
-        if fs is None or step.new_episode:
-            fs = online.initial_state()
-            self.counters['episodes'] += 1
-            self.k, self.last_ml = 0, -1
-        try:
-            res = online.update(fs, step.state, step.action)
-        except Exception as exc:
-            self.counters['filter_errors'] += 1
-            self._last_error = one_line(exc)
-            self.fs = None
-            return
-        post = res.phase_posterior
-        # lists, not numpy calls, from here on: between 1 kHz steps the caches go cold and
-        # each numpy call then costs several microseconds
-        prior = res.phase_prior.tolist()
-        posterior = None if post is None else post.tolist()
-        # probabilities lie in [0, 1]: a sum is finite unless one of its terms is not
-        check = sum(prior) + res.switch_probability + res.log_likelihood
-        if posterior is not None:
-            check += sum(posterior)
-        if not math.isfinite(check):
-            self.counters['non_finite_outputs'] += 1
-            self.fs = None          # restart the filter rather than carry NaN along
-            return
-        self.fs = res.state
-        ep, k, stamp = self.counters['episodes'], self.k, step.stamp_ns
-        self.k = k + 1
-        self.steps += 1
-        self.last_stamp = stamp
-        out = self.out
-        if posterior is None:
-            out.publish_estimate(stamp, res, -1, ep, k, prior)
-        else:
-            ml = posterior.index(max(posterior))     # the first maximum, as argmax gives
-            out.publish_estimate(stamp, res, ml, ep, k, prior, posterior)
-            if ml != self.last_ml:
-                out.publish_change(stamp, self.last_ml, ml, posterior[ml], ep, k)
-                self.last_ml = ml
-            self.lls.append(res.log_likelihood)
-        if self.want_pred and step.action_known:
-            mean = res.predicted_mean
-            cov = res.predicted_cov if out.covariance else None
-            if math.isfinite(mean.sum() + (cov.sum() if cov is not None else 0.0)):
-                out.publish_prediction(stamp, mean, cov, ep, k)
-            else:
-                self.counters['non_finite_outputs'] += 1
-        self.lat_us.append((time.perf_counter_ns() - t0) / 1e3)
+        """One assembled step through the filter to the outputs (a hook subclasses extend)."""
+        if self.estimator.step(step):
+            self.lat_us.append((time.perf_counter_ns() - t0) / 1e3)
 
     # -- services / parameters -----------------------------------------------------------
     def _on_reset(self, request, response):
@@ -195,7 +172,7 @@ class EstimatorCore:
             response.message = 'no model loaded (configure the node first)'
             return response
         self.asm.reset()
-        self.fs = None
+        self.estimator.reset()
         response.success = True
         response.message = 'filter and assembler reset; the next step starts an episode'
         return response
@@ -235,6 +212,8 @@ class EstimatorCore:
             self._idle = (self.activity, now)
         else:
             self._flush_idle(now)
+        if self._graph_checks < len(GRAPH_CHECKS) or now >= self._next_diag:
+            self._check_graph(now)
         if self.out is not None and now >= self._next_diag:
             period = float(self.p['diagnostics_period'])
             self._next_diag = max(self._next_diag + period, now + 0.5 * period)
@@ -255,30 +234,41 @@ class EstimatorCore:
                 self._step(step, t0)
 
     def diagnostics(self, now, period):
-        from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-        counts = assembler_counts(self.asm)
-        hints = self.asm.hints()
-        c = self.counters
-        level, message, rate = self.dstate.update(
-            now, period, self.steps, c['filter_errors'] + c['internal_errors'],
-            counts['skipped_total'], counts['missed_steps'], c['non_finite_outputs'],
-            self._last_error, hints[0] if hints else '')
-        kv = {'steps': self.steps, 'step_rate_hz': f'{rate:.2f}', **latency_values(self.lat_us)}
-        clock_ns = self.get_clock().now().nanoseconds
-        if self.last_stamp and clock_ns:
-            kv['stamp_age_ms_last'] = f'{(clock_ns - self.last_stamp) / 1e6:.2f}'
-        kv['log_likelihood_last'] = f'{self.lls[-1]:.6g}' if self.lls else 'nan'
-        kv['log_likelihood_mean'] = f'{np.mean(self.lls):.6g}' if self.lls else 'nan'
-        kv.update(counts)
-        kv.update(c)
-        kv['last_error'] = self._last_error
-        kv.update(self.lm.info)
-        if hints:
-            kv['hints'] = '; '.join(hints)
-        st = DiagnosticStatus(level=bytes([level]),
-                              name=f'{self.get_fully_qualified_name()}: phase estimation',
-                              message=message, hardware_id=self.p['hardware_id'],
-                              values=[KeyValue(key=k, value=str(v)) for k, v in kv.items()])
-        arr = DiagnosticArray(status=[st])
-        arr.header.stamp = self.get_clock().now().to_msg()
-        return arr
+        """The /diagnostics message of the period ending at ``now`` (monotonic s)."""
+        clock = self.get_clock().now()
+        if clock.nanoseconds < self._last_clock_ns:     # /clock went back (bag loop, reset)
+            self.counters['node_clock_jumps_back'] += 1
+        self._last_clock_ns = clock.nanoseconds
+        view = NodeView(f'{self.get_fully_qualified_name()}: phase estimation',
+                        self.p['hardware_id'], clock.nanoseconds,
+                        bool(self.get_parameter('use_sim_time').value), self._duplicate,
+                        self._last_error, self.counters, self.lm.info)
+        st = estimator_status(self.estimator, self.asm, self.dstate, now, period, view,
+                              self.lat_us)
+        return diagnostic_array([st], clock.to_msg())
+
+    # -- the graph -----------------------------------------------------------------------
+    def _check_graph(self, now):
+        """Another node with this node's name and namespace: an ERROR line (once per
+        change) and an ERROR status while it lasts.  Checked soon after start-up, while
+        discovery completes, then every GRAPH_EVERY s."""
+        due = GRAPH_CHECKS[self._graph_checks] if self._graph_checks < len(GRAPH_CHECKS) \
+            else GRAPH_CHECKS[-1] + GRAPH_EVERY * (self._graph_checks - len(GRAPH_CHECKS) + 1)
+        if now - self._started < due:
+            return
+        self._graph_checks += 1
+        names = self.get_node_names_and_namespaces()
+        pubs = []
+        if self.pubs is not None and sum(1 for n, ns in names if n == self.get_name()
+                                         and ns == self.get_namespace()) > 1:
+            pubs = [(i.node_name, i.node_namespace, _gid(i.endpoint_gid))
+                    for i in self.get_publishers_info_by_topic(self.pubs['phase'].topic_name)]
+        problem = duplicate_problem(names, self.get_name(), self.get_namespace(), pubs)
+        if problem and problem != self._duplicate:
+            self.get_logger().error(problem)
+        self._duplicate = problem
+
+
+def _gid(gid) -> str:
+    """The first bytes of an endpoint gid in hex: enough to tell two publishers apart."""
+    return bytes(gid[:8]).hex() if gid is not None else '?'

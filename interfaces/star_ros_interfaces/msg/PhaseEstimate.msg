@@ -30,8 +30,13 @@ float64 switch_probability
 float64 log_likelihood
 
 # Episodes started since the node started (or the model was loaded), counting from 1; a gap
-# larger than the spec's episode_gap, a dropped step, ~/reset or a reload start a new one.
+# larger than the spec's episode_gap (unless it was a loss: the other inputs kept coming, the
+# middleware reported lost messages, episodes are marked), ~/reset or a reload start a new one.
+# Steps lost within an episode (missed, dropped, a clock stepping back) do not: the filter
+# restarts from the prior and `step` starts again at 0 (counted as restarts_after_loss in
+# /diagnostics).
 uint64 episode
 
-# Index of step k within its episode (0 = the first state of the episode).
+# Index of step k since the filter started from the prior: the episode's start, or the first
+# step after a loss within it (0: the first state, no posterior).
 uint64 step
