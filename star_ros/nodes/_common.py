@@ -5,11 +5,20 @@ same table declares them in rclpy (type, default, description, read-only), print
 writes ``config/<node>.yaml`` (``--write-config``) and the reference tables of ``README.md``
 (``--markdown``), and a test checks that the committed files match it.
 
-The spin loop (:func:`run_node`) installs its own SIGINT/SIGTERM/SIGHUP handlers, drives the
-executor with ``spin_once`` in the main thread (the only way rclpy's EventsExecutor
-dispatches), drains what is already queued after a signal, then calls the node's ``close()``
-(bags are closed, nothing received is lost) and shuts rclpy down.  Start-up errors (:class:`StartupError`) print
-ONE line ``<node>: error: <reason>`` and exit with status 2.
+The spin loop (:func:`run_node`) drives the executor with ``spin_once`` in the main thread (the
+only way rclpy's EventsExecutor dispatches), drains what is already queued after a signal, then
+calls the node's ``close()`` (bags are closed, nothing received is lost) and shuts rclpy down.
+Start-up errors (:class:`StartupError`) print ONE line ``<node>: error: <reason>`` and exit
+with status 2.
+
+Signals: :func:`node_main` installs the SIGINT/SIGTERM/SIGHUP handlers first thing and keeps
+them until the process ends, so a signal at any moment from then on -- while rclpy starts,
+the model loads, during the spin, a node's exit linger, the drain, ``close()`` or rclpy's
+shutdown -- ends the node the same way: what was received is drained and closed, exit 0.
+A node that ends by itself (the simulator after its episodes) says so with ``finished()``;
+it is never ended by an exception from a callback.  Only a signal that arrives while Python
+is still importing the node's modules, before ``main`` runs (nothing has been received yet),
+gets the signal's default action (killed by it: status -2 / -15 as Python reports it).
 """
 from __future__ import annotations
 
@@ -26,7 +35,7 @@ from ._params import Param, declare_parameters, render_help, render_markdown, re
 
 __all__ = ['Param', 'StartupError', 'checked_phase_names', 'declare_parameters',
            'default_phase_names', 'import_msg',
-           'input_qos', 'one_line', 'output_qos', 'render_markdown', 'render_yaml', 'run_node',
+           'input_qos', 'install_stop_handlers', 'one_line', 'output_qos', 'render_markdown', 'render_yaml', 'run_node',
            'split_ros_args', 'wants_help']
 
 
@@ -139,7 +148,7 @@ def _ensure_log_dir() -> None:
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 
 
-def _install_stop_handlers() -> tuple[dict, dict]:
+def install_stop_handlers() -> tuple[dict, dict]:
     """Our own SIGINT/SIGTERM/SIGHUP handlers: (``{'sig': signum or None}``, the old handlers)."""
     stop = {'sig': None}
 
@@ -174,12 +183,15 @@ def _spin_until_stopped(ex, node, stop: dict) -> bool:
     # rclpy.ok() is not asked at every event (~1 us each): after an external shutdown
     # spin_once raises (ExternalShutdownException, or RCLError from single_threaded).
     tick = getattr(node, 'tick', None)
+    finished = getattr(node, 'finished', None)     # a node that ends by itself (the sim)
     spin_once, monotonic = ex.spin_once, time.monotonic
     try:
         while stop['sig'] is None:
             spin_once(timeout_sec=0.05)
             if tick is not None:
                 tick(monotonic())
+            if finished is not None and finished():
+                break
     except Exception:
         if rclpy.ok():
             raise
@@ -222,20 +234,25 @@ def _shut_down(name: str, node, old_handlers: dict) -> None:
 
 
 def run_node(name: str, make_node: Callable[[], Any], argv: Sequence[str] | None = None,
-             executor: str | Callable[[Any], str] = 'events') -> int:
+             executor: str | Callable[[Any], str] = 'events', stop: dict | None = None) -> int:
     """rclpy.init, build the node, spin until SIGINT/SIGTERM/SIGHUP, drain, close, shut down.
 
     ``make_node()`` may raise :class:`StartupError` (one-line reason, exit 2).  ``executor``
     is 'events' (rclpy.experimental.EventsExecutor, the cheapest) or 'single_threaded', or a
     function of the node returning one of them (read from a parameter).  The node counts the
     callbacks it ran in ``activity`` (the drain stops when it stays put) and may have
-    ``tick(now)`` (called from the loop with ``time.monotonic()``) and ``close()``.
+    ``tick(now)`` (called from the loop with ``time.monotonic()``), ``finished()`` (True:
+    it is done, end as after a signal) and ``close()``.  ``stop``: the state of handlers
+    installed already (:func:`install_stop_handlers`, kept to the end of the process);
+    None installs them here and restores the previous ones on return (in-process use).
     """
     argv = list(sys.argv if argv is None else argv)
+    old: dict = {}
+    if stop is None:
+        stop, old = install_stop_handlers()
     _ensure_log_dir()
     import rclpy
     from rclpy.signals import SignalHandlerOptions
-    stop, old = _install_stop_handlers()
     try:
         rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
     except Exception as exc:
@@ -270,6 +287,8 @@ def run_node(name: str, make_node: Callable[[], Any], argv: Sequence[str] | None
 def node_main(name: str, summary: str, table: Sequence[Param], topics: str,
               make_node: Callable[[], Any], argv: Sequence[str] | None, intro: str) -> int:
     """``main`` of a node: --help, --write-config FILE, --markdown, else run the node."""
+    # first thing: from here to the end of the process a signal ends the node cleanly
+    stop, _ = install_stop_handlers()
     argv = list(sys.argv if argv is None else argv)
     own, _ = split_ros_args(argv)
     if wants_help(argv):
@@ -293,4 +312,4 @@ def node_main(name: str, summary: str, table: Sequence[Param], topics: str,
               f'--ros-args: -p NAME:=VALUE; see --help)', file=sys.stderr)
         return 2
 
-    return run_node(name, make_node, argv, executor=lambda node: node.p['executor'])
+    return run_node(name, make_node, argv, executor=lambda node: node.p['executor'], stop=stop)

@@ -210,33 +210,16 @@ class ControllerNode(Node):
             self._diag()
 
     def _diag(self):
-        from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-        c = self.counters
-        kv = list(c.items())
-        if self.plan_ms:
-            ms = np.asarray(self.plan_ms)
-            kv += [('step_ms_p50', f'{np.percentile(ms, 50):.2f}'),
-                   ('step_ms_max', f'{ms.max():.2f}')]
-        kv += list(self.last.items())
-        for reason, n in sorted(self.asm.skipped.items()):
-            kv.append((f'skipped_{reason}', n))
-        for reason, n in sorted(self.asm.dropped_steps.items()):
-            kv.append((f'dropped_step_{reason}', n))
-        kv += list(self.lm.info.items()) + [('control_spec', self.cs.source)]
-        if c['filter_errors'] or c['internal_errors']:
-            level, text = DiagnosticStatus.ERROR, f'errors: {self._last_error}'
-        elif self.ctl.goal_message is None:
-            level, text = DiagnosticStatus.WARN, f'no goal yet (on {self.cs.goal_topic})'
-        elif c['steps'] == 0:
-            level, text = DiagnosticStatus.WARN, 'no state yet'
-        else:
-            level, text = DiagnosticStatus.OK, f'{c["planned"]} steps planned'
-        st = DiagnosticStatus(level=level, name=f'{self.get_name()}: phase-aware MPC',
-                              message=text, hardware_id=self.lm.info['model_file'],
-                              values=[KeyValue(key=k, value=str(v)) for k, v in kv])
-        arr = DiagnosticArray(status=[st])
-        arr.header.stamp = self.get_clock().now().to_msg()
-        self.pub_diag.publish(arr)
+        from star_ros.estimation.node_status import NodeView, controller_status
+        from .diagnostics import diagnostic_array
+        view = NodeView(f'{self.get_name()}: phase-aware MPC', self.lm.info['model_file'],
+                        last_error=self._last_error,
+                        info={**self.lm.info, 'control_spec': self.cs.source})
+        st = controller_status(self.counters, self.asm, view,
+                               goal_set=self.ctl.goal_message is not None,
+                               goal_topic=self.cs.goal_topic, step_ms=self.plan_ms,
+                               last_plan=self.last)
+        self.pub_diag.publish(diagnostic_array([st], self.get_clock().now().to_msg()))
 
 
 def main(argv=None) -> int:

@@ -58,6 +58,7 @@ class SimNode(Node):
         self.clock_ns = FIRST_STAMP_NS
         self.episode = 0
         self.activity = 0
+        self._done = False
         self.stats = {'episodes': 0, 'steps': 0, 'command_timeouts': 0, 'stale_commands': 0}
         self._start_episode()
         rtf = float(self.p['real_time_factor'])
@@ -169,13 +170,20 @@ class SimNode(Node):
             self.get_logger().info(f'done: {self.stats}')
             self.timer.cancel()
             # linger a little so that subscribers get the last messages, then exit
-            self.create_timer(EXIT_LINGER, self._exit)
+            self._linger = self.create_timer(EXIT_LINGER, self._exit)
             return
         self.clock_ns += STEP_NS + int(round(self.p['episode_gap'] * 1e9))
         self._start_episode()
 
     def _exit(self):
-        raise SystemExit(0)
+        self._linger.cancel()
+        self._done = True
+
+    def finished(self) -> bool:
+        """True once the episodes are done and the exit linger is over: the spin loop
+        (run_node) then ends the node as after SIGINT (drain, close, exit 0).  Spinning it
+        yourself, stop when this turns True."""
+        return self._done
 
     def close(self):
         self.task.scene.close()
