@@ -78,6 +78,7 @@ class Assembler:
                              max_quarantine=max_quarantine, count=self._count)
         self.time.markers = bool(episode_markers)
         self.lost_messages = self.counts.lost_messages      # topic -> reported lost
+        self.sequence_gaps = self.counts.sequence_gaps      # topic -> missing by sequence
         self.matcher = Matcher(self._buffered, self.trigger, self.tol_ns, buffer_len)
         self.builder = _step_builder(spec, chans, self.trigger, self._buffered,
                                      self.dropped_steps)
@@ -119,6 +120,15 @@ class Assembler:
         episode_gap before the next step is then a loss, not an episode boundary."""
         if count > 0:
             self.lost_messages[topic] += int(count)
+            self.time.note_lost()
+
+    def note_sequence_gap(self, topic: str, count: int) -> None:
+        """``count`` messages on ``topic`` are missing by their publisher's sequence numbers
+        (DDS publication sequence numbers, or a counter in the message): counted in
+        ``sequence_gaps``; like :meth:`note_lost`, a long gap before the next step is a
+        loss."""
+        if count > 0:
+            self.sequence_gaps[topic] += int(count)
             self.time.note_lost()
 
     def mark_episode(self, stamp_ns: int) -> None:

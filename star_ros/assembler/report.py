@@ -22,6 +22,7 @@ class Counts:
         self.dropped_steps: Counter = Counter()
         self.received: Counter = Counter()
         self.lost_messages: Counter = Counter()     # topic -> reported lost (middleware)
+        self.sequence_gaps: Counter = Counter()     # topic -> missing by sequence numbers
         self.last_detail: dict[str, str] = {}
 
     def count(self, topic: str, reason: str, detail: str = '') -> None:
@@ -43,6 +44,7 @@ def assembler_stats(asm) -> dict:
         'missed_steps': asm.missed_steps,
         'loss_gaps': asm.loss_gaps,
         'lost_messages': dict(asm.lost_messages),
+        'sequence_gaps': dict(asm.sequence_gaps),
         'jumps_back': asm.jumps_back,
         'resets': asm.resets,
     }
@@ -82,7 +84,7 @@ def assembler_hints(asm) -> list[str]:
     if asm.loss_gaps:
         hints.append(f'{asm.loss_gaps} gap(s) longer than {asm.spec.episode_gap} s taken as '
                      f'losses, not episode starts (the other topics kept coming, or the '
-                     f'middleware reported lost messages)')
+                     f'middleware reported lost messages or sequence gaps)')
     if asm.jumps_back:
         hints.append(f'the stamps went back {asm.jumps_back} time(s) (a clock stepped back, '
                      f'a bag played again, a simulator reset)')

@@ -164,7 +164,8 @@ class TimeBase:
             return self.episode, 0, False, True
         if t - last > self.gap_ns:              # a lost stretch, not a new episode
             self.loss_gaps += 1
-            missed = max(0, int(round((t - last) / self.step_ns)) - 1) if self.step_ns else 0
+            step = self.step_ns or self._interval_so_far()
+            missed = max(0, int(round((t - last) / step)) - 1) if step else 0
             self.missed_steps += missed
         else:
             missed = self._missed_between(last, t) if self.period_ns is None else 0
@@ -177,6 +178,14 @@ class TimeBase:
         """A gap longer than episode_gap before this step opens an episode (see the module
         docstring for when it is a loss instead)."""
         return not self.markers and not self._loss_reported and hole > self.gap_ns
+
+    def _interval_so_far(self) -> int | None:
+        """The median of the few trigger intervals seen before the running median exists
+        (None before the second step: a loss that early has no known length)."""
+        if not self._intervals:
+            return None
+        ordered = sorted(self._intervals)
+        return ordered[len(ordered) // 2]
 
     def _missed_between(self, last: int, t: int) -> int:
         """Trigger steps missing between two consecutive triggers, against the running median

@@ -64,11 +64,14 @@ def assembler_counts(asm) -> dict:
     for key in ('loss_gaps', 'jumps_back'):
         if hasattr(asm, key):
             kv[key] = int(getattr(asm, key))
-    lost = getattr(asm, 'lost_messages', None)
-    if lost is not None:
-        kv['lost_messages'] = sum(lost.values())
-        for topic, n in sorted(lost.items()):
-            kv[f'lost_messages:{topic}'] = n
+    for topic, n in sorted(getattr(asm, 'received', {}).items()):
+        kv[f'received:{topic}'] = n
+    for key in ('lost_messages', 'sequence_gaps'):
+        lost = getattr(asm, key, None)
+        if lost is not None:
+            kv[key] = sum(lost.values())
+            for topic, n in sorted(lost.items()):
+                kv[f'{key}:{topic}'] = n
     return kv
 
 

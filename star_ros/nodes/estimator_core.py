@@ -126,16 +126,39 @@ class EstimatorCore:
 
     def _subscribe(self, msg_type, topic, qos):
         """A subscription whose middleware message-lost events reach the assembler (Fast DDS
-        reports messages lost on the wire, not those dropped from a full history queue)."""
+        reports messages lost on the wire, not those dropped from a full history queue).
+        With the single_threaded executor the callback also gets the message info, whose
+        publication sequence numbers count every message lost before the node (rclpy's
+        EventsExecutor does not deliver message info), while the topic has one publisher."""
         from rclpy.event_handler import SubscriptionEventCallbacks
+        publishers = {'n': 0}
 
         def lost(info):
             self.activity += 1
             if self.asm is not None:
                 self.asm.note_lost(topic, int(info.total_count_change))
-        return self.create_subscription(
-            msg_type, topic, self._callback(topic), qos, raw=topic in self.asm.raw_topics,
-            event_callbacks=SubscriptionEventCallbacks(message_lost=lost))
+
+        def matched(info):
+            publishers['n'] = info.current_count
+        events = SubscriptionEventCallbacks(message_lost=lost, matched=matched)
+        cb = self._callback(topic)
+        if self.p['executor'] == 'single_threaded':
+            cb = self._with_sequence(topic, cb, publishers)
+        return self.create_subscription(msg_type, topic, cb, qos,
+                                        raw=topic in self.asm.raw_topics, event_callbacks=events)
+
+    def _with_sequence(self, topic, cb, publishers):
+        """``cb`` behind a callback that takes the message info and reports sequence gaps."""
+        last = {'seq': None}
+
+        def cb_info(msg, info):
+            seq = info.get('publication_sequence_number')
+            if seq is not None and 0 < seq < 1 << 63:       # else: not supported by the rmw
+                prev, last['seq'] = last['seq'], seq
+                if prev is not None and seq > prev + 1 and publishers['n'] == 1:
+                    self.asm.note_sequence_gap(topic, seq - prev - 1)
+            cb(msg)
+        return cb_info
 
     @property
     def running(self) -> bool:
