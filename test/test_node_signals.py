@@ -81,13 +81,19 @@ def after_handlers(delay):
     return moment
 
 
-def after_line(text, delay=0.0, twice=False):
+def after_line(text, delay=0.0, storm=False):
+    """After ``text`` on stderr (+ ``delay``); ``storm``: then a signal every 5 ms until the
+    process has ended, so that some land in every stage of its shutdown."""
     def moment(proc, lines):
         ok = lines.wait(text, 60)
         time.sleep(delay)
-        if twice and proc.poll() is None:       # a second signal while the first one ends it
-            proc.send_signal(signal.SIGINT)
-            time.sleep(0.02)
+        end = time.monotonic() + 30
+        while storm and proc.poll() is None and time.monotonic() < end:
+            try:
+                proc.send_signal(signal.SIGINT)
+            except ProcessLookupError:
+                break
+            time.sleep(0.005)
         return ok
     return moment
 
@@ -96,7 +102,7 @@ def after_line(text, delay=0.0, twice=False):
     (after_handlers(0.0), 'as main starts'),
     (after_handlers(0.15), 'while rclpy starts / the model loads'),
     (after_line('model '), 'spinning'),
-    (after_line('model ', twice=True), 'twice: while shutting down'),
+    (after_line('model ', storm=True), 'again and again while shutting down'),
 ])
 @pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM])
 def test_the_estimator_exits_0_on_a_signal_at_any_moment(tiny_model, tmp_path, moment, name, sig):
@@ -108,14 +114,15 @@ def test_the_estimator_exits_0_on_a_signal_at_any_moment(tiny_model, tmp_path, m
     assert 'Traceback' not in err, err
 
 
-@pytest.mark.parametrize('when', ['linger', 'done'])
+@pytest.mark.parametrize('when', ['linger', 'storm', 'done'])
 def test_the_sim_exits_0_in_its_exit_linger_and_by_itself(tmp_path, when):
     """What failed in CI at load 5-7: SIGINT while the sim lingers after its last episode."""
     env = ros_env(tmp_path)
     args = [PY, '-m', 'star_ros.nodes.sim', '--ros-args', '-p', 'task:=push', '-p', 'episodes:=1',
             '-p', 'max_steps:=3', '-p', 'real_time_factor:=0']
-    if when == 'linger':
-        rc, came, err = run_and_signal(args, env, after_line('done: ', delay=0.3))
+    if when in ('linger', 'storm'):
+        rc, came, err = run_and_signal(args, env, after_line('done: ', delay=0.3,
+                                                             storm=when == 'storm'))
         assert came, err
     else:                                   # no signal: it ends by itself after the linger
         rc, came, err = run_and_signal(args, env, lambda proc, lines: proc.wait(90) is not None)

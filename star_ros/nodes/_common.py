@@ -16,7 +16,9 @@ them until the process ends, so a signal at any moment from then on -- while rcl
 the model loads, during the spin, a node's exit linger, the drain, ``close()`` or rclpy's
 shutdown -- ends the node the same way: what was received is drained and closed, exit 0.
 A node that ends by itself (the simulator after its episodes) says so with ``finished()``;
-it is never ended by an exception from a callback.  Only a signal that arrives while Python
+it is never ended by an exception from a callback.  Once it has ended, the signals are
+ignored (Python's finalization would otherwise restore their default action while DDS
+tears down).  Only a signal that arrives while Python
 is still importing the node's modules, before ``main`` runs (nothing has been received yet),
 gets the signal's default action (killed by it: status -2 / -15 as Python reports it).
 """
@@ -312,4 +314,12 @@ def node_main(name: str, summary: str, table: Sequence[Param], topics: str,
               f'--ros-args: -p NAME:=VALUE; see --help)', file=sys.stderr)
         return 2
 
-    return run_node(name, make_node, argv, executor=lambda node: node.p['executor'], stop=stop)
+    try:
+        return run_node(name, make_node, argv, executor=lambda node: node.p['executor'],
+                        stop=stop)
+    finally:
+        # Python's finalization puts the default action back for every signal it handles
+        # (a SIGINT while DDS and pybullet tear down then kills the process, status -2); an
+        # ignored signal stays ignored: the node has ended, a late signal changes nothing
+        for s in STOP_SIGNALS:
+            signal.signal(s, signal.SIG_IGN)
