@@ -191,3 +191,32 @@ def test_diagnostics_state_reports_jumps_back_once():
     assert level == WARN and 'went back 1 time' in msg
     level, msg, _ = d.update(2.0, 1.0, 20, 0, 0, 0, 0, jumps_back=1)
     assert level == OK
+
+
+def test_the_estimation_package_imports_no_ros():
+    import subprocess
+    import sys
+    code = ('import sys, star_ros.estimation, star_ros.estimation.node_status; '
+            'bad = [m for m in sys.modules if m.split(".")[0] in ("rclpy", "diagnostic_msgs")]; '
+            'assert not bad, bad')
+    p = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, timeout=60)
+    assert p.returncode == 0, p.stderr
+
+
+def test_the_controller_status_from_the_same_builder():
+    from collections import Counter
+    from star_ros.estimation.node_status import controller_status
+    asm = SimpleNamespace(skipped=Counter({'non_finite': 2}), dropped_steps=Counter())
+    c = dict.fromkeys(('steps', 'planned', 'held_no_goal', 'episodes', 'goals', 'bad_goals',
+                       'filter_errors', 'non_finite_actions', 'internal_errors'), 0)
+    view = NodeView('controller: phase-aware MPC', 'push.npz', info={'model_file': 'push.npz'})
+    st = controller_status(c, asm, view, goal_set=False, goal_topic='goal')
+    assert (st.level, st.message) == (WARN, 'no goal yet (on goal)')
+    assert st.values['skipped_non_finite'] == 2 and st.hardware_id == 'push.npz'
+    c.update(steps=5, planned=5)
+    st = controller_status(c, asm, view, goal_set=True, goal_topic='goal', step_ms=[10, 20, 30])
+    assert (st.level, st.message) == (OK, '5 steps planned') and st.values['step_ms_p50'] == '20.0'
+    c['filter_errors'] = 1
+    st = controller_status(c, asm, NodeView('c', last_error='ValueError: x'), goal_set=True,
+                           goal_topic='goal')
+    assert (st.level, st.message) == (ERROR, 'errors: ValueError: x')

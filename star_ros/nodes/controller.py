@@ -122,7 +122,8 @@ class ControllerNode(Node):
         self.m_cmd = JointState(name=list(self.lm.spec.action_names))
         self.counters = dict.fromkeys(('steps', 'planned', 'held_no_goal', 'episodes', 'goals',
                                        'bad_goals', 'filter_errors', 'non_finite_actions',
-                                       'internal_errors'), 0)
+                                       'internal_errors', 'restarts_after_loss'), 0)
+        self._episode = None             # the assembler's episode of the last step
         self.plan_ms = deque(maxlen=500)
         self.last = {}
         self._last_error = ''
@@ -159,8 +160,10 @@ class ControllerNode(Node):
     # -- per step ---------------------------------------------------------------------
     def _step(self, step):
         t0 = time.perf_counter()
-        if step.new_episode:
-            self.counters['episodes'] += 1
+        if step.new_episode:            # an episode, or a segment after lost steps within one
+            new = step.episode != self._episode
+            self.counters['episodes' if new else 'restarts_after_loss'] += 1
+            self._episode = step.episode
         try:
             dec = self.ctl.step(step.state, new_episode=step.new_episode)
         except ValueError as exc:
