@@ -14,6 +14,7 @@ from star_ros.estimation import (ERROR, OK, WARN, DiagnosticsState, PhaseEstimat
 from star_ros.estimation.node_status import NodeView, estimator_status
 
 S = 1_000_000_000
+DT = S // 10
 
 
 class Outputs:
@@ -220,3 +221,27 @@ def test_the_controller_status_from_the_same_builder():
     st = controller_status(c, asm, NodeView('c', last_error='ValueError: x'), goal_set=True,
                            goal_topic='goal')
     assert (st.level, st.message) == (ERROR, 'errors: ValueError: x')
+
+
+def test_a_clock_stepping_back_builds_no_transition_across_it(model, tiny_data):
+    """Stamps step back 0.3 s (< episode_gap) after step 15: the filter restarts at the first
+    step after the hidden ones, and every posterior is the offline filter's on the segments
+    (before the fix one posterior spanned the jump with a log-likelihood of -45,247)."""
+    (s, a, _), = tiny_data['episodes'][:1]
+    f = Factory('ns')
+    msgs = list(tiny_stream([(s, a, None)], f, labels=False))
+    cut, shift = 2 * 16, 3 * DT
+    later = [(t, ns - shift, f.pose(ns - shift, x=m.pose.position.x, y=m.pose.position.y)
+              if t == 'hand_pose' else f.joints(ns - shift, ['u'], list(m.position)))
+             for t, ns, m in msgs[cut:]]
+    stream = msgs[:cut] + later
+    est, asm = estimate(model, stream)
+    assert asm.jumps_back == 1 and est.counters['episodes'] == 1
+    assert est.counters['restarts_after_loss'] == 1
+    episodes, _ = assemble_messages(stream, TINY_SPEC)
+    assert len(episodes) == 2
+    ref = np.concatenate([model.filter((e.states, e.actions)) for e in episodes])
+    got = np.array([e[4] for e in est.outputs.estimates if e[4] is not None])
+    np.testing.assert_allclose(got, ref, rtol=1e-12, atol=1e-14)
+    lls = np.array(est.log_likelihoods)
+    assert lls.min() > -1e3, lls.min()
