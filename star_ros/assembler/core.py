@@ -7,9 +7,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
-from ..taskspec import TaskSpec, field_def, load_task_spec
+from ..taskspec import TaskSpec, load_task_spec
 from .cdr import STAMP as _STAMP
 from .matching import Matcher, Step, StepBuilder
 from .readers import Skip, TopicReader, stamp_of
@@ -80,8 +78,7 @@ class Assembler:
         self.lost_messages = self.counts.lost_messages      # topic -> reported lost
         self.sequence_gaps = self.counts.sequence_gaps      # topic -> missing by sequence
         self.matcher = Matcher(self._buffered, self.trigger, self.tol_ns, buffer_len)
-        self.builder = _step_builder(spec, chans, self.trigger, self._buffered,
-                                     self.dropped_steps)
+        self.builder = StepBuilder.for_spec(spec, self._buffered, self.dropped_steps)
 
     # -- what others read ----------------------------------------------------------------
     @property
@@ -297,16 +294,3 @@ class Assembler:
             return []
         return self.flush()
 
-
-def _step_builder(spec: TaskSpec, chans, trigger, buffered, dropped_steps) -> StepBuilder:
-    """The StepBuilder of a spec: a step's values come as the trigger's then each buffered
-    topic's, in channel order; ``order`` puts them into [state, action] order."""
-    order = [i for t in [trigger, *buffered] if t is not None
-             for i, c in enumerate(chans) if c.topic == t]
-    order = (None if order == list(range(len(chans)))
-             else np.argsort(np.array(order, dtype=np.intp)))
-    unwrap = np.array([i for i, c in enumerate(spec.state) if c.unwrap], dtype=np.intp)
-    sp = np.array([i for i, c in enumerate(spec.action) if c.setpoint], dtype=np.intp)
-    sp_angle = np.array([field_def(spec.topics[c.topic], c.field).kind == 'angle'
-                         for c in spec.action if c.setpoint], dtype=bool)
-    return StepBuilder(spec.n_state, order, unwrap, sp, sp_angle, dropped_steps)

@@ -12,6 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..taskspec import field_def
+
 __all__ = ['Matcher', 'Step', 'StepBuilder']
 
 TWO_PI = 2.0 * math.pi
@@ -133,6 +135,21 @@ class StepBuilder:
         self.dropped_steps = dropped_steps
         self.steps_out = 0
         self.clear()
+
+    @classmethod
+    def for_spec(cls, spec, buffered: list[str], dropped_steps: Counter) -> 'StepBuilder':
+        """The StepBuilder of a task spec: a step's values come as the trigger's then each
+        buffered topic's, in channel order; ``order`` puts them into [state, action] order."""
+        chans = [*spec.state, *spec.action]
+        order = [i for t in [spec.trigger, *buffered] if t is not None
+                 for i, c in enumerate(chans) if c.topic == t]
+        order = (None if order == list(range(len(chans)))
+                 else np.argsort(np.array(order, dtype=np.intp)))
+        unwrap = np.array([i for i, c in enumerate(spec.state) if c.unwrap], dtype=np.intp)
+        sp = np.array([i for i, c in enumerate(spec.action) if c.setpoint], dtype=np.intp)
+        sp_angle = np.array([field_def(spec.topics[c.topic], c.field).kind == 'angle'
+                             for c in spec.action if c.setpoint], dtype=bool)
+        return cls(spec.n_state, order, unwrap, sp, sp_angle, dropped_steps)
 
     def clear(self) -> None:
         self._break = True                           # next emitted step starts a segment
