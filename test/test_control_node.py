@@ -231,7 +231,9 @@ def test_malformed_states_are_counted_and_no_nan_is_published(push_model, tmp_pa
     assert all(np.all(np.isfinite(c.position)) for c in cmds)
     values = {kv.key: kv.value for kv in diags[-1].status[0].values}
     assert values['skipped_non_finite'] == '1' and values['dropped_step_no_match:marker_pose'] == '1'
-    assert values['steps'] == '5' and values['episodes'] == '2'   # the filter restarts after the gap
+    # the dropped step is a loss within the episode: the filter restarts, no second episode
+    assert values['steps'] == '5' and values['episodes'] == '1'
+    assert values['restarts_after_loss'] == '1'
 
 
 def test_goal_values_from_pose_and_float64_messages():

@@ -55,7 +55,9 @@ def test_lifecycle_transitions(tiny_model, tiny_data, tmp_path):
     np.testing.assert_allclose(posteriors(outs), offline_rows(load_model(tiny_model), episodes),
                                rtol=1e-9, atol=1e-12)
     levels = [(d['status'][0]['level'], d['status'][0]['message']) for d in outs['diagnostics']]
-    assert any(lv == 0 and msg.endswith('steps/s') for lv, msg in levels), levels
+    # steps flow; the bag's sim-time stamps on a node without use_sim_time: said beside them
+    assert any(lv == 1 and 'steps/s; the stamps are sim time' in msg
+               and msg.endswith('use_sim_time:=true likely needed') for lv, msg in levels), levels
     # the feed ends 1.5 s before the last status: > 3 periods without a step is a WARN
     assert levels[-1][0] == 1 and levels[-1][1].startswith('no model step for'), levels
     assert second[:2] == [['deactivate', True], ['get', 'inactive']]

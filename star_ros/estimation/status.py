@@ -87,15 +87,21 @@ class DiagnosticsState:
 
     def update(self, now: float, period: float, steps: int, errors: int, skipped: int,
                missed: int, non_finite: int, last_error: str = '', hint: str = '', *,
-               restarts: int = 0, jumps_back: int = 0, standing=()):
+               restarts: int = 0, jumps_back: int = 0, standing: list = ()):
         """(level, message, step_rate_hz) of the period that ends at ``now`` (monotonic s);
         ``period``: the diagnostics period; ``standing``: problems ``(level, text)`` that
         hold now whatever the period saw."""
         cur = dict(zip(self.KEYS, (steps, errors, skipped, missed, non_finite, restarts,
                                    jumps_back)))
         problems, rate = self._period_problems(now, period, cur, last_error, hint)
-        problems += list(standing)
-        st = status_of(problems, f'{rate:.1f} steps/s', '', '', {})
+        flowing = f'{rate:.1f} steps/s'
+        standing = sorted(standing, key=lambda p: -p[0])
+        if not problems and standing and standing[0][0] < ERROR:
+            # steps flow, but a warning stands: say both
+            problems = [(standing[0][0], f'{flowing}; {standing[0][1]}'), *standing[1:]]
+        else:
+            problems += list(standing)
+        st = status_of(problems, flowing, '', '', {})
         return st.level, st.message, rate
 
     def _period_problems(self, now, period, cur, last_error, hint):

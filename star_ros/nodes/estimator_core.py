@@ -161,6 +161,11 @@ class EstimatorCore:
         return cb_info
 
     @property
+    def steps(self) -> int:
+        """Estimates published since start (the PhaseEstimator's count)."""
+        return self.estimator.steps if self.estimator is not None else 0
+
+    @property
     def running(self) -> bool:
         return self.out is not None
 
