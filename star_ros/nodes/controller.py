@@ -23,7 +23,7 @@ from collections import deque
 import numpy as np
 from rclpy.node import Node
 
-from ._common import (Param, StartupError, declare_parameters, import_msg, input_qos, node_main,
+from .runtime import (Param, StartupError, declare_parameters, import_msg, input_qos, node_main,
                       one_line, output_qos)
 from .estimator import load_for_estimation
 
@@ -214,7 +214,7 @@ class ControllerNode(Node):
 
     def _diag(self):
         from star_ros.estimation.node_status import NodeView, controller_status
-        from .diagnostics import diagnostic_array
+        from .runtime import diagnostic_array
         view = NodeView(f'{self.get_name()}: phase-aware MPC', self.lm.info['model_file'],
                         last_error=self._last_error,
                         info={**self.lm.info, 'control_spec': self.cs.source})
