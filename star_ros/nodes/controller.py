@@ -122,7 +122,8 @@ class ControllerNode(Node):
         self.m_cmd = JointState(name=list(self.lm.spec.action_names))
         self.counters = dict.fromkeys(('steps', 'planned', 'held_no_goal', 'episodes', 'goals',
                                        'bad_goals', 'filter_errors', 'non_finite_actions',
-                                       'internal_errors'), 0)
+                                       'internal_errors', 'restarts_after_loss'), 0)
+        self._episode = None             # the assembler's episode of the last step
         self.plan_ms = deque(maxlen=500)
         self.last = {}
         self._last_error = ''
@@ -159,8 +160,10 @@ class ControllerNode(Node):
     # -- per step ---------------------------------------------------------------------
     def _step(self, step):
         t0 = time.perf_counter()
-        if step.new_episode:
-            self.counters['episodes'] += 1
+        if step.new_episode:            # an episode, or a segment after lost steps within one
+            new = step.episode != self._episode
+            self.counters['episodes' if new else 'restarts_after_loss'] += 1
+            self._episode = step.episode
         try:
             dec = self.ctl.step(step.state, new_episode=step.new_episode)
         except ValueError as exc:
@@ -210,33 +213,16 @@ class ControllerNode(Node):
             self._diag()
 
     def _diag(self):
-        from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-        c = self.counters
-        kv = list(c.items())
-        if self.plan_ms:
-            ms = np.asarray(self.plan_ms)
-            kv += [('step_ms_p50', f'{np.percentile(ms, 50):.2f}'),
-                   ('step_ms_max', f'{ms.max():.2f}')]
-        kv += list(self.last.items())
-        for reason, n in sorted(self.asm.skipped.items()):
-            kv.append((f'skipped_{reason}', n))
-        for reason, n in sorted(self.asm.dropped_steps.items()):
-            kv.append((f'dropped_step_{reason}', n))
-        kv += list(self.lm.info.items()) + [('control_spec', self.cs.source)]
-        if c['filter_errors'] or c['internal_errors']:
-            level, text = DiagnosticStatus.ERROR, f'errors: {self._last_error}'
-        elif self.ctl.goal_message is None:
-            level, text = DiagnosticStatus.WARN, f'no goal yet (on {self.cs.goal_topic})'
-        elif c['steps'] == 0:
-            level, text = DiagnosticStatus.WARN, 'no state yet'
-        else:
-            level, text = DiagnosticStatus.OK, f'{c["planned"]} steps planned'
-        st = DiagnosticStatus(level=level, name=f'{self.get_name()}: phase-aware MPC',
-                              message=text, hardware_id=self.lm.info['model_file'],
-                              values=[KeyValue(key=k, value=str(v)) for k, v in kv])
-        arr = DiagnosticArray(status=[st])
-        arr.header.stamp = self.get_clock().now().to_msg()
-        self.pub_diag.publish(arr)
+        from star_ros.estimation.node_status import NodeView, controller_status
+        from .runtime import diagnostic_array
+        view = NodeView(f'{self.get_name()}: phase-aware MPC', self.lm.info['model_file'],
+                        last_error=self._last_error,
+                        info={**self.lm.info, 'control_spec': self.cs.source})
+        st = controller_status(self.counters, self.asm, view,
+                               goal_set=self.ctl.goal_message is not None,
+                               goal_topic=self.cs.goal_topic, step_ms=self.plan_ms,
+                               last_plan=self.last)
+        self.pub_diag.publish(diagnostic_array([st], self.get_clock().now().to_msg()))
 
 
 def main(argv=None) -> int:

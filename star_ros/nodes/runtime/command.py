@@ -4,11 +4,12 @@ line ``<node>: error: <reason>`` and exit with status 2.
 """
 from __future__ import annotations
 
+import signal
 import sys
 from typing import Any, Callable, Sequence
 
 from .params import Param, render_help, render_markdown, render_yaml
-from .spin import run_node
+from .spin import STOP_SIGNALS, install_stop_handlers, run_node
 
 __all__ = ['node_main', 'split_ros_args', 'wants_help']
 
@@ -43,6 +44,19 @@ def split_ros_args(argv: Sequence[str]) -> tuple[list[str], list[str]]:
 def node_main(name: str, summary: str, table: Sequence[Param], topics: str,
               make_node: Callable[[], Any], argv: Sequence[str] | None, intro: str) -> int:
     """``main`` of a node: --help, --write-config FILE, --markdown, else run the node."""
+    # first thing: from here to the end of the process a signal ends the node cleanly
+    stop, _ = install_stop_handlers()
+    try:
+        return _main(name, summary, table, topics, make_node, argv, intro, stop)
+    finally:
+        # Python's finalization puts the default action back for every signal it handles
+        # (a SIGINT while DDS and pybullet tear down then kills the process, status -2); an
+        # ignored signal stays ignored: the node has ended, a late signal changes nothing
+        for s in STOP_SIGNALS:
+            signal.signal(s, signal.SIG_IGN)
+
+
+def _main(name, summary, table, topics, make_node, argv, intro, stop) -> int:
     argv = list(sys.argv if argv is None else argv)
     own, _ = split_ros_args(argv)
     if wants_help(argv):
@@ -66,4 +80,4 @@ def node_main(name: str, summary: str, table: Sequence[Param], topics: str,
               f'--ros-args: -p NAME:=VALUE; see --help)', file=sys.stderr)
         return 2
 
-    return run_node(name, make_node, argv, executor=lambda node: node.p['executor'])
+    return run_node(name, make_node, argv, executor=lambda node: node.p['executor'], stop=stop)

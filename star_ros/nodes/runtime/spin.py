@@ -1,10 +1,21 @@
 """The spin loop of the star_ros nodes (:func:`run_node`).
 
-It installs its own SIGINT/SIGTERM/SIGHUP handlers, drives the executor with ``spin_once`` in
-the main thread (the only way rclpy's EventsExecutor dispatches), drains what is already
-queued after a signal, then calls the node's ``close()`` (bags are closed, nothing received is
-lost) and shuts rclpy down.  A :class:`StartupError` while building the node prints ONE line
-``<node>: error: <reason>`` and exits with status 2.
+It drives the executor with ``spin_once`` in the main thread (the only way rclpy's
+EventsExecutor dispatches), drains what is already queued after a signal, then calls the
+node's ``close()`` (bags are closed, nothing received is lost) and shuts rclpy down.  A
+:class:`StartupError` while building the node prints ONE line ``<node>: error: <reason>`` and
+exits with status 2.
+
+Signals: ``node_main`` installs the SIGINT/SIGTERM/SIGHUP handlers first thing
+(:func:`install_stop_handlers`) and keeps them until the process ends, so a signal at any
+moment from then on -- while rclpy starts, the model loads, during the spin, a node's exit
+linger, the drain, ``close()`` or rclpy's shutdown -- ends the node the same way: drained,
+closed, exit 0.  A node that ends by itself (the simulator after its episodes) says so with
+``finished()``; it is never ended by an exception from a callback.  Once it has ended, the
+signals are ignored (Python's finalization would otherwise restore their default action
+while DDS tears down).  Only a signal that arrives while Python is still importing the
+node's modules, before ``main`` runs (nothing has been received yet), gets the signal's
+default action (killed by it: status -2 / -15 as Python reports it).
 """
 from __future__ import annotations
 
@@ -17,7 +28,7 @@ from typing import Any, Callable, Sequence
 
 from .errors import StartupError
 
-__all__ = ['STOP_SIGNALS', 'run_node']
+__all__ = ['STOP_SIGNALS', 'install_stop_handlers', 'run_node']
 
 
 def _ensure_log_dir() -> None:
@@ -37,7 +48,7 @@ def _ensure_log_dir() -> None:
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 
 
-def _install_stop_handlers() -> tuple[dict, dict]:
+def install_stop_handlers() -> tuple[dict, dict]:
     """Our own SIGINT/SIGTERM/SIGHUP handlers: (``{'sig': signum or None}``, the old handlers)."""
     stop = {'sig': None}
 
@@ -72,12 +83,15 @@ def _spin_until_stopped(ex, node, stop: dict) -> bool:
     # rclpy.ok() is not asked at every event (~1 us each): after an external shutdown
     # spin_once raises (ExternalShutdownException, or RCLError from single_threaded).
     tick = getattr(node, 'tick', None)
+    finished = getattr(node, 'finished', None)     # a node that ends by itself (the sim)
     spin_once, monotonic = ex.spin_once, time.monotonic
     try:
         while stop['sig'] is None:
             spin_once(timeout_sec=0.05)
             if tick is not None:
                 tick(monotonic())
+            if finished is not None and finished():
+                break
     except Exception:
         if rclpy.ok():
             raise
@@ -120,20 +134,25 @@ def _shut_down(name: str, node, old_handlers: dict) -> None:
 
 
 def run_node(name: str, make_node: Callable[[], Any], argv: Sequence[str] | None = None,
-             executor: str | Callable[[Any], str] = 'events') -> int:
+             executor: str | Callable[[Any], str] = 'events', stop: dict | None = None) -> int:
     """rclpy.init, build the node, spin until SIGINT/SIGTERM/SIGHUP, drain, close, shut down.
 
     ``make_node()`` may raise :class:`StartupError` (one-line reason, exit 2).  ``executor``
     is 'events' (rclpy.experimental.EventsExecutor, the cheapest) or 'single_threaded', or a
     function of the node returning one of them (read from a parameter).  The node counts the
     callbacks it ran in ``activity`` (the drain stops when it stays put) and may have
-    ``tick(now)`` (called from the loop with ``time.monotonic()``) and ``close()``.
+    ``tick(now)`` (called from the loop with ``time.monotonic()``), ``finished()`` (True:
+    it is done, end as after a signal) and ``close()``.  ``stop``: the state of handlers
+    installed already (:func:`install_stop_handlers`, kept to the end of the process);
+    None installs them here and restores the previous ones on return (in-process use).
     """
     argv = list(sys.argv if argv is None else argv)
+    old: dict = {}
+    if stop is None:
+        stop, old = install_stop_handlers()
     _ensure_log_dir()
     import rclpy
     from rclpy.signals import SignalHandlerOptions
-    stop, old = _install_stop_handlers()
     try:
         rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
     except Exception as exc:
