@@ -16,78 +16,15 @@ from __future__ import annotations
 
 import numpy as np
 
+from star_ros.model.forecast import OneStepPredictor, softmax_last as _softmax_last
+
 __all__ = ['ModelRollout', 'rollout_naive']
 
 
-def _softmax_last(z):
-    """Softmax over the last (short: K) axis, in place.  Column by column: numpy's
-    reductions over a length-3 axis cost twice the whole exp."""
-    K = z.shape[-1]
-    top = z[..., 0].copy()
-    for j in range(1, K):
-        np.maximum(top, z[..., j], out=top)
-    z -= top[..., None]
-    np.exp(z, out=z)
-    total = z[..., 0].copy()
-    for j in range(1, K):
-        total += z[..., j]
-    z /= total[..., None]
-    return z
-
-
-class ModelRollout:
-    """Vectorized rollouts of one model's parameters."""
-
-    def __init__(self, params):
-        self.params = params
-        self.K, self.n, self.m = params.n_phases, params.n_state, params.n_action
-        self.star = params.kind == 'star'
-        K, n, m = self.K, self.n, self.m
-        # [A_j B_j c_j] stacked: all phases' means from one product with [s, a, 1]
-        G = np.concatenate([params.A, params.B, params.c[:, :, None]], axis=2)  # (K, n, n+m+1)
-        self.G = G
-        self.Gflat_T = G.reshape(K * n, n + m + 1).T.copy()
-        if self.star:
-            self.fM, self.fo = params.std_feature_map()
-            self.W = params.W                                   # (K, K, d)
-            self.Wflat_T = params.W.reshape(K * K, -1).T.copy()  # (d, K*K)
-        else:
-            self.P = params.P
-
-    # -- pieces ------------------------------------------------------------------------
-    def transition_matrices(self, S: np.ndarray) -> np.ndarray:
-        """(N, K, K) p(rho_{t+1} = j | rho_t = i, s_{t+1} = S[n]) (ARHMM: P for every n)."""
-        N = S.shape[0]
-        if not self.star:
-            return np.broadcast_to(self.P, (N, self.K, self.K))
-        phi = S @ self.fM + self.fo
-        return _softmax_last((phi @ self.Wflat_T).reshape(N, self.K, self.K))
-
-    def _design(self, S, a):
-        return np.concatenate([S, a, np.ones((S.shape[0], 1))], axis=1)
-
-    # -- rollouts ----------------------------------------------------------------------
-    def mixture(self, s0, b0, actions):
-        """states (N, H+1, n) (``[:, 0] = s0``), phase probabilities (N, H, K)."""
-        actions = np.asarray(actions, dtype=float)
-        N, H, _ = actions.shape
-        K, n = self.K, self.n
-        states = np.empty((N, H + 1, n))
-        phases = np.empty((N, H, K))
-        S = np.broadcast_to(np.asarray(s0, dtype=float), (N, n))
-        b = np.broadcast_to(np.asarray(b0, dtype=float), (N, K))
-        states[:, 0] = S
-        for t in range(H):
-            mu = (self._design(S, actions[:, t]) @ self.Gflat_T).reshape(N, K, n)
-            phases[:, t] = b
-            S = np.einsum('nk,nki->ni', b, mu)
-            states[:, t + 1] = S
-            if t + 1 < H:
-                if self.star:
-                    b = np.einsum('ni,nij->nj', b, self.transition_matrices(S))
-                else:
-                    b = b @ self.P
-        return states, phases
+class ModelRollout(OneStepPredictor):
+    """Vectorized rollouts of one model's parameters: the mixture rollout and the one-step
+    prediction are :class:`~star_ros.model.forecast.OneStepPredictor`'s (the library's
+    forecast runs the same code); sampled phase paths are added here."""
 
     def sampled(self, s0, b0, actions, rng: np.random.Generator):
         """One phase path per row: states (N, H+1, n), one-hot phases (N, H, K)."""

@@ -48,13 +48,14 @@ def transition_probs(params: StarParams, states: np.ndarray) -> np.ndarray:
 
 
 def sample_trajectories(params: StarParams, s0: np.ndarray, actions: np.ndarray,
-                        n_samples: int, rng=None):
+                        n_samples: int, rng=None, phase_prior=None):
     """Sample phases and states forward from ``s0`` under a fixed action sequence.
 
     The paper's Fig. 4 protocol: ``rho_0 ~ p(rho_0 | s_0)``; for t = 0..T-1
     ``s_{t+1} ~ N(A s_t + B a_t + c, Sigma)`` in phase rho_t, then
     ``rho_{t+1} ~ p(rho_{t+1} | rho_t, s_{t+1})``.  Returns states (n_samples, T+1, n) and
-    phases (n_samples, T).
+    phases (n_samples, T).  ``phase_prior`` (K,): draw rho_0 from it instead of the
+    initial-phase model (a forecast from the middle of an episode, :mod:`.forecast`).
     """
     rng = np.random.default_rng(rng)
     s0 = np.asarray(s0, dtype=float)
@@ -81,7 +82,10 @@ def sample_trajectories(params: StarParams, s0: np.ndarray, actions: np.ndarray,
         u = rng.random((p.shape[0], 1))
         return np.minimum((np.cumsum(p, 1) < u).sum(1), K - 1)
 
-    p0 = np.exp(initial_log_probs(params, s))
+    if phase_prior is None:
+        p0 = np.exp(initial_log_probs(params, s))
+    else:
+        p0 = np.broadcast_to(np.asarray(phase_prior, dtype=float) / np.sum(phase_prior), (Ns, K))
     rho = draw(p0)
     for t in range(T):
         phases[:, t] = rho

@@ -95,6 +95,17 @@ class FittedModelQueries:
         """
         return inf.sample_trajectories(self.check_fitted(), s0, actions, n_samples, rng)
 
+    def forecast(self, states, actions, future_actions, n_samples: int = 0, rng=None):
+        """Predict ahead from the middle of an episode: filter the prefix ``states``
+        s_0..s_t (t+1, n) / ``actions`` a_0..a_{t-1} (t, m), then roll the phase mixture (and
+        ``n_samples`` sampled futures) over ``future_actions`` a_t..a_{t+H-1} (H, m).
+
+        Returns a :class:`~star_ros.model.forecast.Forecast`: ``mean`` (H, n) of
+        s_{t+1}..s_{t+H}, ``phase_probs`` (H, K), ``samples`` (S, H, n) or None.
+        """
+        from .forecast import forecast
+        return forecast(self, states, actions, future_actions, n_samples, rng)
+
     def online_filter(self) -> OnlineFilter:
         """An :class:`OnlineFilter` of the fitted parameters (for live use)."""
         return OnlineFilter(self.check_fitted())
