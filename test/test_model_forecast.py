@@ -7,7 +7,7 @@ from scipy.special import logsumexp
 from scipy.stats import multivariate_normal
 
 from star_ros.model import FeatureSpec, StarModel, StarParams
-from star_ros.model.forecast import OneStepPredictor
+from star_ros.model.forecast import OneStepPredictor, forecast_every_step
 
 NAMES = ['x', 'y']
 
@@ -157,3 +157,16 @@ def test_forecast_refuses_bad_shapes():
         model.forecast(states, actions, np.zeros((0, 1)))
     with pytest.raises(ValueError, match='NaN'):
         model.forecast(states, actions, np.array([[np.nan]]))
+
+
+@pytest.mark.parametrize('kind', ['star', 'arhmm'])
+def test_forecast_every_step_is_forecast_of_each_prefix(kind):
+    rng = np.random.default_rng(9)
+    model = StarModel.from_params(tiny_params(kind, rng))
+    states, actions = episode(rng, 7)
+    starts, means = forecast_every_step(model, states, actions, 3)
+    assert starts.tolist() == [0, 1, 2, 3, 4]
+    for i, t in enumerate(starts):
+        fc = model.forecast(states[:t + 1], actions[:t], actions[t:t + 3])
+        np.testing.assert_allclose(means[i], fc.mean, rtol=1e-9, atol=1e-12)
+    assert forecast_every_step(model, states, actions, 8)[1].shape == (0, 8, 2)

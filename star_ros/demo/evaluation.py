@@ -10,11 +10,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from star_ros.model.describe import action_effects, transition_drivers
-from star_ros.model.selection import segmentation_accuracy
+from star_ros.model.scores import tolerant_accuracy
+from star_ros.model.selection import one_standard_error_choice, segmentation_accuracy
 
 __all__ = [
     'PredictionErrors', 'prediction_errors', 'segmentation_scores', 'turning_phase_analysis',
     'describe_dynamics', 'strongest_transition_weights',
+    'one_standard_error_choice', 'tolerant_accuracy',     # star_ros.model's, used here
 ]
 
 
@@ -136,24 +138,6 @@ def strongest_transition_weights(model, feature_names, phase_names, top: int = 2
 
 # ---------------------------------------------------------------------------- issue 9 metrics
 
-def tolerant_accuracy(true_paths, pred_paths, permutation, tolerance: int = 1) -> float:
-    """Share of steps whose relabelled predicted phase equals the true phase at that step or
-    at a step at most ``tolerance`` away within the same episode (a boundary placed one step
-    early or late counts as right; a wrong phase in the middle of a segment does not).
-
-    ``permutation`` maps predicted to true labels (from the strict matching, not re-optimized)."""
-    hits, total = 0, 0
-    for true, pred in zip(true_paths, pred_paths):
-        true = np.asarray(true)
-        mapped = np.asarray(permutation)[np.asarray(pred)]
-        T = len(true)
-        for t in range(T):
-            window = true[max(0, t - tolerance):min(T, t + tolerance + 1)]
-            hits += bool(np.any(window == mapped[t]))
-        total += T
-    return hits / total if total else float('nan')
-
-
 def segmentation_report(model, episodes, labels=None) -> dict:
     """Strict and ±1-step tolerant Viterbi segmentation accuracy (``labels`` override the
     episodes' own, e.g. relabelled with another threshold)."""
@@ -192,20 +176,3 @@ def transition_probabilities(params, states: np.ndarray, source: int) -> np.ndar
     logits -= logits.max(axis=1, keepdims=True)
     prob = np.exp(logits)
     return prob / prob.sum(axis=1, keepdims=True)
-
-
-def one_standard_error_choice(fold_loglik: dict) -> dict:
-    """The declared K rule (one standard error, paired over the CV folds): the smallest K
-    whose held-out log-likelihood per transition falls short of the best K's by no more than
-    one standard error of that shortfall over the folds (the folds are the same for every K,
-    so the per-fold difference removes the spread between folds that no K explains)."""
-    means = {k: float(np.mean(v)) for k, v in fold_loglik.items()}
-    best = max(means, key=means.get)
-    shortfall, se = {}, {}
-    for k, v in fold_loglik.items():
-        d = np.asarray(fold_loglik[best], dtype=float) - np.asarray(v, dtype=float)
-        shortfall[k] = float(d.mean())
-        se[k] = float(d.std(ddof=1) / np.sqrt(len(d))) if len(d) > 1 else 0.0
-    chosen = min(k for k in means if shortfall[k] <= se[k])
-    return {'chosen': int(chosen), 'best_mean': int(best), 'means': means,
-            'shortfall': shortfall, 'standard_errors': se}

@@ -9,7 +9,7 @@ import numpy as np
 
 from .params import StarParams
 
-__all__ = ['action_effects', 'transition_drivers']
+__all__ = ['action_effects', 'implausible_phases', 'transition_drivers']
 
 
 def action_effects(params: StarParams, state_names: Sequence[str], action_names: Sequence[str],
@@ -55,3 +55,36 @@ def transition_drivers(params: StarParams, feature_names: Sequence[str], top: in
                          'strength': float(max(abs(relative[f]) for f in keep)) if keep else 0.0})
     rows.sort(key=lambda r: -r['strength'])
     return rows
+
+
+def implausible_phases(params: StarParams, occupancy: Sequence[float],
+                       min_occupancy: float = 0.02, gain_ratio: float = 10.0,
+                       max_spectral_radius: float = 1.1) -> list[dict]:
+    """Phases that look like an artefact of the fit rather than a mode of the task.
+
+    A phase is flagged when it holds less than ``min_occupancy`` of the data; when one of
+    its action gains |B[k, :, j]| exceeds ``gain_ratio`` times the median over the phases of
+    that action's largest gain (a phase that explains a few steps with an extreme gain);
+    or when its A (full dynamics) has a spectral radius above ``max_spectral_radius``
+    (a phase that diverges on its own).  Returns ``[{'phase', 'reasons': [str, ...]}]``.
+    """
+    B, A = np.asarray(params.B), np.asarray(params.A)
+    occ = np.asarray(occupancy, dtype=float)
+    occ = occ / occ.sum() if occ.sum() > 0 else occ
+    gains = np.max(np.abs(B), axis=1)                    # (K, m) largest gain per action
+    typical = np.median(gains, axis=0)
+    out = []
+    for k in range(B.shape[0]):
+        reasons = []
+        if occ[k] < min_occupancy:
+            reasons.append(f'occupancy {occ[k]:.1%} < {min_occupancy:.0%}')
+        for j in range(B.shape[2]):
+            if typical[j] > 0 and gains[k, j] > gain_ratio * typical[j]:
+                reasons.append(f'gain {gains[k, j]:.3g} on action {j}, {gains[k, j] / typical[j]:.0f}x '
+                               f'the median phase')
+        radius = float(np.max(np.abs(np.linalg.eigvals(A[k]))))
+        if radius > max_spectral_radius:
+            reasons.append(f'A has spectral radius {radius:.3g} > {max_spectral_radius}')
+        if reasons:
+            out.append({'phase': k, 'reasons': reasons})
+    return out

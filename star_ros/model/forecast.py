@@ -27,7 +27,8 @@ from typing import Optional
 
 import numpy as np
 
-__all__ = ['Forecast', 'OneStepPredictor', 'filtered_phase_prior', 'forecast']
+__all__ = ['Forecast', 'OneStepPredictor', 'filtered_phase_prior', 'filtered_phase_priors',
+           'forecast', 'forecast_every_step']
 
 
 def softmax_last(z: np.ndarray) -> np.ndarray:
@@ -183,3 +184,33 @@ def forecast(model, states, actions, future_actions, n_samples: int = 0,
                                                    phase_prior=prior)
         samples = drawn[:, 1:]
     return Forecast(roll[0, 1:], phases[0], samples, sample_phases)
+
+
+def filtered_phase_priors(model, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
+    """(T, K): row t is p(rho_t | s_0..s_t, a_0..a_{t-1}) of an episode of T transitions
+    (:func:`filtered_phase_prior` of every prefix, from one filter pass)."""
+    from .inference import initial_log_probs, transition_probs
+    p = model.check_fitted()
+    T = actions.shape[0]
+    out = np.empty((T, p.n_phases))
+    out[0] = np.exp(initial_log_probs(p, states[:1]))[0]
+    if T > 1:
+        alpha = np.asarray(model.filter((states, actions)))            # (T, K)
+        P = transition_probs(p, states[1:T])
+        out[1:] = np.einsum('ti,tij->tj', alpha[:T - 1], P) if P.ndim == 3 else alpha[:T - 1] @ P
+    return out / out.sum(1, keepdims=True)
+
+
+def forecast_every_step(model, states, actions, horizon: int):
+    """Mixture forecasts of ``horizon`` steps from every step t with t + horizon <= T of one
+    episode: (starts (N,), means (N, horizon, n)), the same numbers as
+    ``forecast(states[:t+1], actions[:t], actions[t:t+horizon]).mean`` for each start t."""
+    states, actions = np.asarray(states, dtype=float), np.asarray(actions, dtype=float)
+    T = actions.shape[0]
+    starts = np.arange(0, T - horizon + 1)
+    if starts.size == 0:
+        return starts, np.empty((0, horizon, states.shape[1]))
+    priors = filtered_phase_priors(model, states, actions)[starts]
+    windows = np.stack([actions[t:t + horizon] for t in starts])
+    roll, _ = OneStepPredictor(model.check_fitted()).mixture(states[starts], priors, windows)
+    return starts, roll[:, 1:]

@@ -10,7 +10,7 @@ from .data import as_trajectories
 from .numerics import design
 
 __all__ = ['segmentation_accuracy', 'phase_order_from_labels', 'cross_validate_n_phases', 'CVResult', 'bic',
-           'find_redundant_phases', 'merge_redundant_phases']
+           'find_redundant_phases', 'merge_redundant_phases', 'one_standard_error_choice']
 
 
 def _concat_labels(x) -> np.ndarray:
@@ -186,3 +186,26 @@ def phase_order_from_labels(model, labelled) -> np.ndarray:
     pred = np.concatenate([np.asarray(model.predict(t)) for t in labelled])
     _, perm = segmentation_accuracy(true, pred, K)   # K x K: always a full permutation
     return np.argsort(perm)          # new index j <- old phase k with perm[k] == j
+
+
+def one_standard_error_choice(fold_loglik: dict) -> dict:
+    """The declared K rule (one standard error, paired over the CV folds): the smallest K
+    whose held-out log-likelihood per transition falls short of the best K's by no more than
+    one standard error of that shortfall over the folds (the folds are the same for every K,
+    so the per-fold difference removes the spread between folds that no K explains).
+
+    ``fold_loglik``: K -> held-out log-likelihood per transition of each fold (the same folds
+    for every K; :func:`cross_validate_n_phases`' ``fold_loglik``).  Returns ``chosen``,
+    ``best_mean`` (K of the largest mean), ``means``, ``shortfall`` and ``standard_errors``
+    (K -> the best K's mean minus this K's, and its standard error over the folds).
+    """
+    means = {k: float(np.mean(v)) for k, v in fold_loglik.items()}
+    best = max(means, key=means.get)
+    shortfall, se = {}, {}
+    for k, v in fold_loglik.items():
+        d = np.asarray(fold_loglik[best], dtype=float) - np.asarray(v, dtype=float)
+        shortfall[k] = float(d.mean())
+        se[k] = float(d.std(ddof=1) / np.sqrt(len(d))) if len(d) > 1 else 0.0
+    chosen = min(k for k in means if shortfall[k] <= se[k])
+    return {'chosen': int(chosen), 'best_mean': int(best), 'means': means,
+            'shortfall': shortfall, 'standard_errors': se}

@@ -41,8 +41,27 @@ def build_parser() -> argparse.ArgumentParser:
                     help='task spec: which topics/fields make the state and action (a path, '
                          'or the name of a shipped spec: push, mill)')
     ap.add_argument('--out', required=True, metavar='MODEL.npz', help='model file to write')
-    ap.add_argument('--phases', type=int, default=None, metavar='K',
-                    help='number of phases (default: the spec\'s model.n_phases)')
+    ap.add_argument('--phases', type=_phases_arg, default=None, metavar='K|auto',
+                    help='number of phases, or auto: the one-SE rule over cross-validation '
+                         'folds of the episodes, BIC printed beside, over --phases-range '
+                         '(default: the spec\'s model.n_phases)')
+    ap.add_argument('--phases-range', type=int, nargs=2, default=(2, 6), metavar=('LO', 'HI'),
+                    help='candidate K of --phases auto, inclusive (default 2 6)')
+    ap.add_argument('--cv-folds', type=int, default=5, metavar='N',
+                    help='cross-validation folds of --phases auto (default 5; at most the '
+                         'number of episodes)')
+    ap.add_argument('--labels-file', default=None, metavar='FILE',
+                    help='ground-truth phases keyed by stamp: CSV with header stamp_ns,phase or '
+                         'JSON list of {stamp_ns, phase}; phase an integer or a name '
+                         '(docs/trainer.md); instead of the labels topic')
+    ap.add_argument('--labels-match', choices=['nearest', 'in-force'], default='nearest',
+                    help='nearest: the label nearest each step stamp within the tolerance; '
+                         'in-force: the latest label at or before the step (a change-point '
+                         'file) (default nearest)')
+    ap.add_argument('--name-phases', choices=['labels', 'neutral', 'by-order'], default=None,
+                    help='labels: by majority vote of the labels (default when there are '
+                         'labels); neutral: phase_0..; by-order: the spec\'s phase_names in '
+                         'time order (with a warning) (default without labels: neutral)')
     ap.add_argument('--baseline', choices=['arhmm'], default=None,
                     help='fit the standard ARHMM (state-independent transitions) instead of STAR')
     ap.add_argument('--dynamics', choices=['b_only', 'full'], default=None,
@@ -56,7 +75,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument('--min-transitions', type=int, default=2, metavar='T',
                     help='ignore trajectories shorter than this (default 2)')
     ap.add_argument('--phase-names', default=None, metavar='A,B,C',
-                    help='names of the phases (default: the spec\'s model.phase_names)')
+                    help='names of the phases in the fitted order (phase 0 first in time), '
+                         'used as given (default: see --name-phases)')
     ap.add_argument('--no-align-labels', action='store_true',
                     help='keep EM\'s phase order even when the bags hold labels (default: '
                          'phases are reordered to best match the labels, so phase i is the '
@@ -73,6 +93,18 @@ def build_parser() -> argparse.ArgumentParser:
                          'round-robin); ignored with --scheduler')
     ap.add_argument('--quiet', action='store_true', help='no progress output')
     return ap
+
+
+def _phases_arg(text: str):
+    if text == 'auto':
+        return 'auto'
+    try:
+        k = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'expected an integer >= 1 or auto, not {text!r}') from None
+    if k < 1:
+        raise argparse.ArgumentTypeError(f'expected an integer >= 1 or auto, not {k}')
+    return k
 
 
 def expand_bags(args_bags) -> list[Path]:
@@ -158,6 +190,7 @@ def main(argv=None) -> int:
 
 
 def _run(args) -> int:
+    from star_ros.evaluation.episodes import InputError, read_episodes
     from star_ros.taskspec import TaskSpecError, load_task_spec
     try:
         spec = load_task_spec(args.task)
@@ -169,10 +202,17 @@ def _run(args) -> int:
         raise TrainerError(f'{out.parent}: no such directory for --out')
     bags = expand_bags(args.bags)
     if args.scheduler or args.workers:
+        if args.phases == 'auto' or args.labels_file:
+            raise TrainerError('--phases auto and --labels-file need the episodes here; not '
+                               'with --scheduler / --workers')
         return _run_distributed(args, spec, bags, out)
-    trajs, per_bag = _read_bags(args, spec, bags)
+    try:
+        trajs, per_bag, label_names = read_episodes(bags, spec, args, NAME)
+    except InputError as exc:
+        raise TrainerError(str(exc)) from None
     n_trans = int(sum(t.T for t in trajs))
-    model, K, names, transitions, dynamics = _new_model(args, spec)
+    choice = _choose_k(args, spec, trajs) if args.phases == 'auto' else None
+    model, K, _, transitions, dynamics = _new_model(args, spec, choice and choice['chosen'])
     _check_size(K, n_trans, len(trajs))
     if not args.quiet:
         print(f'{NAME}: fitting {transitions.upper()} K={K} dynamics={dynamics} on '
@@ -181,71 +221,51 @@ def _run(args) -> int:
     t0 = time.monotonic()
     model.fit(trajs, callback=_progress(args.quiet))
     fit_s = time.monotonic() - t0
-    labelled = [t for t in trajs if t.labels is not None]
-    aligned = False
-    if labelled and not args.no_align_labels:
-        aligned = _align_to_labels(model, labelled, names)
+    from .trainer_phases import PhaseNamingError, name_phases
+    try:
+        naming = name_phases(model, trajs, spec, args, label_names, NAME)
+    except PhaseNamingError as exc:
+        raise TrainerError(str(exc)) from None
+    names = naming['names']
     _save(args, spec, model, out, per_bag, len(trajs), n_trans, names, transitions, dynamics,
-          fit_s, aligned)
+          fit_s, naming, choice)
     report(model, spec, trajs, names)
-    if aligned:
-        print('  (phases ordered to best match the labels: phase i = label i)')
+    labelled = [t for t in trajs if t.labels is not None]
     if labelled:
-        _print_accuracy(model, labelled, K)
+        _print_accuracy(model, labelled, K, label_names)
     print(f'wrote {out} (K={K}, {len(trajs)} trajectories, {n_trans} transitions, '
           f'{len(model.monitor_.history)} EM iterations, {fit_s:.1f} s)')
     return 0
 
 
-def _read_bags(args, spec, bags) -> tuple[list, list[dict]]:
-    """(trajectories, per-bag summary for the model file); one progress line per bag."""
-    from star_ros import bagio
-    from star_ros.assembler import load_bag
-    trajs, per_bag = [], []
-    for b in bags:
-        try:
-            res = load_bag(b, spec, min_transitions=args.min_transitions,
-                           allow_partial=args.allow_partial)
-        except bagio.BagError as exc:
-            raise TrainerError(one_line(exc)) from None
-        trajs.extend(res.episodes)
-        per_bag.append({'bag': str(Path(b).resolve()), 'episodes': len(res.episodes),
-                        'transitions': int(sum(e.T for e in res.episodes)),
-                        'dropped_steps': res.stats['dropped_steps'],
-                        'skipped_messages': res.stats['skipped_messages']})
-        if not args.quiet:
-            skipped = sum(res.stats['skipped_messages'].values()) + \
-                sum(res.stats['dropped_steps'].values())
-            print(f'{NAME}: {b}: {len(res.episodes)} episode(s), '
-                  f'{per_bag[-1]["transitions"]} transitions'
-                  + (f', {skipped} skipped ({res.stats["dropped_steps"]} '
-                     f'{res.stats["skipped_messages"]})' if skipped else ''),
-                  file=sys.stderr, flush=True)
-    return trajs, per_bag
-
-
-def _align_to_labels(model, labelled, names) -> bool:
-    """Reorder the fitted phases to best match the labels; whether it was done."""
-    from star_ros.model.selection import phase_order_from_labels
+def _choose_k(args, spec, trajs) -> dict:
+    """K by the one-SE rule over CV folds (printed with BIC)."""
+    from star_ros.evaluation.choose_k import choose_n_phases, print_choice
+    lo, hi = args.phases_range
+    if not 1 <= lo <= hi:
+        raise TrainerError(f'--phases-range {lo} {hi}: need 1 <= LO <= HI')
+    _, _, _, transitions, dynamics = _new_model(args, spec, lo)
+    kw = _model_kw(args, spec, transitions, dynamics)
+    if not args.quiet:
+        print(f'{NAME}: --phases auto: cross-validating K = {lo}..{hi} over {len(trajs)} '
+              f'episodes ({args.cv_folds} folds)', file=sys.stderr, flush=True)
     try:
-        order = phase_order_from_labels(model, labelled)
-    except ValueError as exc:  # negative labels
-        print(f'{NAME}: warning: phases not aligned to the labels ({exc})', file=sys.stderr)
-        return False
-    if order is None:
-        return False
-    # phase i becomes label i, so the spec's names (label names) apply as given
-    model.permute_phases(order, phase_names=names)
-    return True
+        choice = choose_n_phases(trajs, range(lo, hi + 1), args.cv_folds, kw)
+    except ValueError as exc:
+        raise TrainerError(str(exc)) from None
+    print_choice(choice)
+    return choice
 
 
-def _print_accuracy(model, labelled, K) -> None:
-    from star_ros.model.selection import segmentation_accuracy
-    true = np.concatenate([t.labels for t in labelled])
-    pred = np.concatenate([np.asarray(model.predict(t)) for t in labelled])
-    acc, _ = segmentation_accuracy(true, pred, K)
-    print(f'  segmentation accuracy vs labels: {acc:.1%} ({len(labelled)} labelled '
-          f'trajectories)')
+def _print_accuracy(model, labelled, K, label_names) -> None:
+    from star_ros.model.scores import segmentation_scores
+    res = segmentation_scores([t.labels for t in labelled],
+                              [np.asarray(model.predict((t.states, t.actions))) for t in labelled],
+                              K, len(label_names) or None)
+    o, m = res['one_to_one'], res['many_to_one']
+    print(f'  segmentation accuracy vs labels (training data, {len(labelled)} labelled '
+          f'trajectories): one-to-one {o["strict"]:.1%} (±1 step {o["tolerant"]:.1%}), '
+          f'many-to-one {m["strict"]:.1%}')
 
 
 def _check_size(K: int, n_trans: int, n_trajs: int) -> None:
@@ -254,29 +274,32 @@ def _check_size(K: int, n_trans: int, n_trajs: int) -> None:
                            f'for {K} phases')
 
 
-def _new_model(args, spec):
-    """(StarModel, K, phase names, transitions, dynamics) from the options and the spec."""
-    K = args.phases or spec.model.get('n_phases')
-    if not K:
-        raise TrainerError('number of phases unknown: pass --phases K (or set model.n_phases '
-                           'in the task spec)')
-    dynamics = args.dynamics or spec.model.get('dynamics', 'b_only')
-    transitions = 'arhmm' if args.baseline == 'arhmm' else spec.model.get('transitions', 'star')
-    names = default_phase_names(
-        K, args.phase_names and [s.strip() for s in args.phase_names.split(',')],
-        spec.phase_names)
-    from star_ros.model import StarModel
+def _model_kw(args, spec, transitions, dynamics) -> dict:
+    """StarModel arguments other than n_phases and the names."""
     kw = {k: v for k, v in (('n_restarts', args.restarts), ('max_iter', args.max_iter),
                             ('tol', args.tol)) if v is not None}
-    model = StarModel(n_phases=K, transitions=transitions, dynamics=dynamics,
-                      features=spec.feature_spec(), random_state=args.seed,
-                      state_names=spec.state_names, action_names=spec.action_names,
-                      phase_names=names, **kw)
+    return dict(transitions=transitions, dynamics=dynamics, features=spec.feature_spec(),
+                random_state=args.seed, **kw)
+
+
+def _new_model(args, spec, K=None):
+    """(StarModel, K, phase names, transitions, dynamics) from the options and the spec;
+    the names are neutral until the fit is named (trainer_phases)."""
+    K = K or (args.phases if args.phases != 'auto' else None) or spec.model.get('n_phases')
+    if not K:
+        raise TrainerError('number of phases unknown: pass --phases K or --phases auto (or '
+                           'set model.n_phases in the task spec)')
+    dynamics = args.dynamics or spec.model.get('dynamics', 'b_only')
+    transitions = 'arhmm' if args.baseline == 'arhmm' else spec.model.get('transitions', 'star')
+    names = default_phase_names(K)
+    from star_ros.model import StarModel
+    model = StarModel(n_phases=K, state_names=spec.state_names, action_names=spec.action_names,
+                      phase_names=names, **_model_kw(args, spec, transitions, dynamics))
     return model, K, names, transitions, dynamics
 
 
 def _save(args, spec, model, out, per_bag, n_trajs, n_trans, names, transitions, dynamics,
-          fit_s, aligned):
+          fit_s, naming, choice=None):
     from star_ros.model import save_model
     hist = list(model.monitor_.history)
     metadata = {
@@ -290,7 +313,10 @@ def _save(args, spec, model, out, per_bag, n_trajs, n_trans, names, transitions,
         'transitions': transitions,
         'dynamics': dynamics,
         'seed': args.seed,
-        'phases_aligned_to_labels': aligned,
+        'phases_aligned_to_labels': bool(naming and naming['aligned']),
+        'phase_naming': naming['rule'] if naming else 'neutral',
+        'implausible_phases': naming['implausible'] if naming else [],
+        'phase_count_choice': choice,
         'log_likelihood': float(hist[-1]) if hist else None,
         'em_iterations': len(hist),
         'fit_seconds': round(fit_s, 3),
@@ -338,7 +364,7 @@ def _run_distributed(args, spec, bags, out) -> int:
     finally:
         client.close()
     _save(args, spec, model, out, per_bag, n_trajs, n_trans, names, transitions, dynamics,
-          fit_s, False)
+          fit_s, None)
     report(model, spec, None, names)
     print(f'wrote {out} (K={K}, {n_trajs} trajectories, {n_trans} transitions, '
           f'{len(model.monitor_.history)} EM iterations, {fit_s:.1f} s, {len(shards)} shards)')

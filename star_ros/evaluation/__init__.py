@@ -1,0 +1,5 @@
+"""Evaluating phase models as a user does: ground truth from a side file (``labels_file``),
+bags -> labelled episodes (``episodes``), K by a declared rule (``choose_k``), names and
+descriptions of the phases (``phases``), held-out scores (``scoring``) and their figure
+(``plot``).  No rclpy; the executables are ``trainer`` and ``evaluate`` (star_ros.nodes).
+"""

@@ -1,0 +1,94 @@
+"""The trainer's phase names: from the labels when there are any (phases reordered to best
+match them, named by majority vote, the confusion printed), otherwise neutral names and a
+description of each phase; the spec's ``phase_names`` only by a rule the user asks for.
+Implausible phases are warned about either way."""
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+
+from star_ros.evaluation.phases import (describe_phases, names_by_majority, print_confusion,
+                                        print_descriptions, warn_implausible)
+from star_ros.model.scores import confusion, hungarian_mapping
+
+__all__ = ['PhaseNamingError', 'name_phases']
+
+
+class PhaseNamingError(ValueError):
+    pass
+
+
+def _label_confusion(model, labelled, n_labels: int) -> np.ndarray:
+    true = np.concatenate([np.asarray(t.labels) for t in labelled])
+    pred = np.concatenate([np.asarray(model.predict((t.states, t.actions))) for t in labelled])
+    return confusion(true, pred, model.n_phases, max(n_labels, int(true.max()) + 1, 1))
+
+
+def _from_labels(model, labelled, label_names, align: bool, file) -> tuple[list, bool]:
+    """Names by majority vote (after reordering so phase i matches label i when ``align``)."""
+    C = _label_confusion(model, labelled, len(label_names))
+    aligned = False
+    if align:
+        L = C.shape[1]
+        match = hungarian_mapping(C)
+        order = sorted(range(model.n_phases), key=lambda k: match[k] if match[k] >= 0 else L + k)
+        if order != list(range(model.n_phases)):
+            model.permute_phases(order)
+            C = C[order]
+        aligned = True
+    labels = list(label_names) + [f'label_{j}' for j in range(len(label_names), C.shape[1])]
+    names = names_by_majority(C, labels)
+    print(f'  phase names from the labels (majority vote per learned phase'
+          f'{"; phases ordered to match the labels one-to-one" if aligned else ""}):', file=file)
+    print_confusion(C, names, labels, file=file)
+    return names, aligned
+
+
+def _without_labels(model, spec, args, prog: str, file) -> list[str]:
+    K = model.n_phases
+    if args.phase_names:
+        names = [s.strip() for s in args.phase_names.split(',')]
+        if len(names) != K:
+            raise PhaseNamingError(f'--phase-names: {len(names)} names for {K} phases')
+        print(f'{prog}: note: --phase-names attached in the fitted order (phase 0 is the one '
+              f'that occurs first in time); check them against the descriptions below',
+              file=sys.stderr)
+        return names
+    if args.name_phases == 'by-order':
+        names = spec.phase_names
+        if not names or len(names) != K:
+            raise PhaseNamingError(f'--name-phases by-order: the spec names '
+                                   f'{len(names or [])} phases, the model has {K}')
+        print(f'{prog}: warning: the spec\'s phase_names are attached by time order (the '
+              f'phase occurring first is {names[0]!r}, ...), not by what the phases do: check '
+              f'them against the descriptions below', file=sys.stderr)
+        return list(names)
+    if spec.phase_names:
+        print(f'{prog}: note: no labels, so the spec\'s phase_names are not attached (phases '
+              f'are named phase_0..phase_{K - 1}); --name-phases by-order attaches them in '
+              f'time order, or train with labels (--labels-file)', file=sys.stderr)
+    return [f'phase_{k}' for k in range(K)]
+
+
+def name_phases(model, trajs, spec, args, label_names, prog: str, file=None) -> dict:
+    """Decide, print and set the model's phase names; returns ``{'names', 'aligned',
+    'rule', 'descriptions', 'implausible'}``."""
+    file = file or sys.stdout
+    labelled = [t for t in trajs if t.labels is not None]
+    use_labels = labelled and args.name_phases in (None, 'labels') and not args.phase_names
+    if args.name_phases == 'labels' and not labelled:
+        raise PhaseNamingError('--name-phases labels: no labelled episode (labels topic or '
+                               '--labels-file)')
+    if use_labels:
+        names, aligned = _from_labels(model, labelled, label_names, not args.no_align_labels, file)
+        rule = 'labels'
+    else:
+        names, aligned = _without_labels(model, spec, args, prog, file), False
+        rule = 'given' if args.phase_names else (args.name_phases or 'neutral')
+    model.phase_names = names
+    rows = describe_phases(model, trajs, spec.state_names)
+    print_descriptions(rows, names, file=file)
+    flagged = warn_implausible(model, [r['occupancy'] for r in rows], names, prog)
+    return {'names': names, 'aligned': aligned, 'rule': rule, 'descriptions': rows,
+            'implausible': flagged}
