@@ -85,6 +85,7 @@ setup(
             'estimator = star_ros.nodes.estimator:main',
             'lifecycle_estimator = star_ros.nodes.estimator_lifecycle:main',
             'trainer = star_ros.nodes.trainer:main',
+            'evaluate = star_ros.nodes.evaluate:main',
             'recorder = star_ros.nodes.recorder:main',
             'sim = star_ros.nodes.sim:main',
             'controller = star_ros.nodes.controller:main',

@@ -71,7 +71,8 @@ def print_evaluation(res: dict, file=None) -> None:
         for key, title in (('one_to_one', 'one-to-one (Hungarian)'),
                            ('many_to_one', 'many-to-one (majority)')):
             s = seg[key]
-            mapped = ', '.join(f'{names[k]}->{labels[j] if 0 <= j < len(labels) else j}'
+            mapped = ', '.join(f'{names[k]}->'
+                               f'{(labels[j] if j < len(labels) else j) if j >= 0 else "unmatched"}'
                                for k, j in enumerate(s['mapping']))
             print(f'    {title:>24}: strict {s["strict"]:.3f}, ±1 step {s["tolerant"]:.3f} '
                   f'({mapped})', file=file)
