@@ -7,7 +7,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from .spec_checks import check_mapping, spec_error
-from .spec_fields import ANGLE_FIELDS, FLOAT64_MULTI_ARRAY, JOINT_STATE, MESSAGE_FIELDS, field_list
+from .spec_fields import (ANGLE_FIELDS, FLOAT64_MULTI_ARRAY, JOINT_STATE, MESSAGE_FIELDS,
+                          field_def, field_list)
 
 __all__ = ['Channel', 'feature_spec_of', 'read_channels', 'read_features']
 
@@ -78,10 +79,9 @@ def _check_field(src: str, key: str, chan: Channel, msgtype: str, projections: d
     the field's kind."""
     topic, fld, joint, projection = chan.topic, chan.field, chan.joint, chan.projection
     index, unwrap = chan.index, chan.unwrap
-    fdef = MESSAGE_FIELDS[msgtype].get(fld) if isinstance(fld, str) else None
+    fdef = MESSAGE_FIELDS.get(msgtype, {}).get(fld) if isinstance(fld, str) else None
     if fdef is None:
-        raise spec_error(src, f'{key}.field', f'{fld!r} is not a field of {msgtype} '
-                                              f'(one of {field_list(msgtype)})')
+        fdef = _path_field(src, key, msgtype, fld)
     if msgtype != JOINT_STATE and (joint is not None or projection is not None):
         raise spec_error(src, f'{key}.joint' if joint is not None else f'{key}.projection',
                          f'only for {JOINT_STATE} topics; {topic} is {msgtype}')
@@ -103,6 +103,22 @@ def _check_field(src: str, key: str, chan: Channel, msgtype: str, projections: d
         if isinstance(index, bool) or not isinstance(index, int) or index < 0:
             raise spec_error(src, f'{key}.index', f'a {msgtype} channel needs `index: N` '
                                                   f'(an integer >= 0), not {index!r}')
+
+
+def _path_field(src: str, key: str, msgtype: str, fld):
+    """A field that the common types' short names do not cover: its path through the
+    installed definition (``wrench.force.x``, ``position[3]``)."""
+    from .spec_paths import FieldPathError
+    if msgtype == JOINT_STATE:
+        raise spec_error(src, f'{key}.field', f'{fld!r}: a {JOINT_STATE} channel reads '
+                                              f'position, velocity or effort with `joint: NAME`')
+    try:
+        return field_def(msgtype, fld)
+    except FieldPathError as exc:
+        short = field_list(msgtype)
+        raise spec_error(src, f'{key}.field', f'{fld!r} is not a field of {msgtype} '
+                         + (f'(one of {short}, or a full path: {exc})' if short
+                            else f'({exc})')) from None
 
 
 def read_features(src: str, data: dict, state_names: list) -> list:

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 from .spec_fields import CHANNEL_TYPES, UNSTAMPED_TYPES
 
-__all__ = ['DYNAMICS', 'LABEL_TYPES', 'LabelSpec', 'TRANSITIONS', 'TaskSpecError', 'check_mapping',
+__all__ = ['DYNAMICS', 'FRAME_MISMATCH', 'FrameCheck', 'LABEL_TYPES', 'LabelSpec', 'TRANSITIONS', 'TaskSpecError', 'check_mapping',
            'check_number', 'check_relative', 'read_labels', 'read_model', 'read_projections',
            'read_step', 'read_topics', 'spec_error']
 
@@ -60,50 +60,92 @@ def check_relative(source, key, name) -> str:
     return name
 
 
-def read_topics(src: str, data: dict) -> tuple[dict[str, str], set[str]]:
+FRAME_MISMATCH = ('warn', 'skip')
+TOPIC_KEYS = ('type', 'stamp', 'frame', 'frame_mismatch')
+
+
+@dataclass(frozen=True)
+class FrameCheck:
+    """The frame a topic's messages must be in (``header.frame_id``), and what a message in
+    another frame gets: counted and used (``warn``) or counted and skipped (``skip``)."""
+    frame: str
+    mismatch: str = 'warn'
+
+
+def _topic_type(src: str, key: str, msgtype, stamp: str) -> str:
+    """A type the spec can read: the common ones, or any installed type (a header-less type
+    only with ``stamp: arrival``)."""
+    from .spec_paths import has_header, known_type
+    if not isinstance(msgtype, str) or msgtype.count('/') != 2:
+        raise spec_error(src, f'{key}.type', f'must be a message type like '
+                                             f'geometry_msgs/msg/WrenchStamped, not {msgtype!r}')
+    if msgtype not in CHANNEL_TYPES and not known_type(msgtype):
+        raise spec_error(src, f'{key}.type', f'{msgtype} is not an installed message type (no '
+                                             f'.msg definition found in the ament index)')
+    unstamped = msgtype in UNSTAMPED_TYPES or (msgtype not in CHANNEL_TYPES
+                                               and not has_header(msgtype))
+    if unstamped and stamp != 'arrival':
+        raise spec_error(src, f'{key}.stamp',
+                         f'{msgtype} has no header: set `stamp: arrival` to '
+                         f'stamp it with its receive time (the node clock '
+                         f'live, the log time in a bag), or publish a '
+                         f'stamped type')
+    return msgtype
+
+
+def _frame_check(src: str, key: str, entry: dict, stamp: str) -> FrameCheck | None:
+    if 'frame' not in entry:
+        if 'frame_mismatch' in entry:
+            raise spec_error(src, f'{key}.frame_mismatch', 'needs `frame: NAME` beside it')
+        return None
+    frame, mode = entry['frame'], entry.get('frame_mismatch', 'warn')
+    if not isinstance(frame, str) or not frame:
+        raise spec_error(src, f'{key}.frame', f'must be a frame name, not {frame!r}')
+    if stamp == 'arrival':
+        raise spec_error(src, f'{key}.frame', 'a topic stamped on arrival has no header, so '
+                                              'no frame_id to check')
+    if mode not in FRAME_MISMATCH:
+        raise spec_error(src, f'{key}.frame_mismatch', f'must be warn or skip, not {mode!r}')
+    return FrameCheck(frame, mode)
+
+
+def read_topics(src: str, data: dict) -> tuple[dict[str, str], set[str], dict]:
+    """(topic -> type, topics stamped on arrival, topic -> FrameCheck)."""
     topics_raw = check_mapping(src, 'topics', data['topics'])
     if not topics_raw:
         raise spec_error(src, 'topics', 'no topics')
     topics: dict[str, str] = {}
     arrival: set[str] = set()
+    frames: dict[str, FrameCheck] = {}
     for name, entry in topics_raw.items():
         key = f'topics.{name}'
         check_relative(src, key, name)
-        stamp = 'header'
         if isinstance(entry, str):
-            msgtype = entry
-        else:
-            entry = check_mapping(src, key, entry)
-            extra = [k for k in entry if k not in ('type', 'stamp')]
-            if extra:
-                raise spec_error(src, f'{key}.{extra[0]}', 'unknown key (known: type, stamp)')
-            if 'type' not in entry:
-                raise spec_error(src, f'{key}.type', 'missing (required)')
-            msgtype = entry['type']
-            stamp = entry.get('stamp', 'header')
-            if stamp not in ('header', 'arrival'):
-                raise spec_error(src, f'{key}.stamp', f'must be header or arrival, not {stamp!r}')
-        if msgtype not in CHANNEL_TYPES:
-            raise spec_error(src, f'{key}.type', f'unsupported type {msgtype!r} '
-                                                 f'(supported: {", ".join(CHANNEL_TYPES)})')
-        if msgtype in UNSTAMPED_TYPES and stamp != 'arrival':
-            raise spec_error(src, f'{key}.stamp',
-                             f'{msgtype} has no header: set `stamp: arrival` to '
-                             f'stamp it with its receive time (the node clock '
-                             f'live, the log time in a bag), or publish a '
-                             f'stamped type')
+            entry = {'type': entry}
+        entry = check_mapping(src, key, entry)
+        extra = [k for k in entry if k not in TOPIC_KEYS]
+        if extra:
+            raise spec_error(src, f'{key}.{extra[0]}', f'unknown key (known: {", ".join(TOPIC_KEYS)})')
+        if 'type' not in entry:
+            raise spec_error(src, f'{key}.type', 'missing (required)')
+        stamp = entry.get('stamp', 'header')
+        if stamp not in ('header', 'arrival'):
+            raise spec_error(src, f'{key}.stamp', f'must be header or arrival, not {stamp!r}')
+        topics[name] = _topic_type(src, key, entry['type'], stamp)
         if stamp == 'arrival':
             arrival.add(name)
-        topics[name] = msgtype
-    return topics, arrival
+        check = _frame_check(src, key, entry, stamp)
+        if check is not None:
+            frames[name] = check
+    return topics, arrival, frames
 
 
 def read_step(src: str, data: dict, topics: dict) -> tuple:
     step = check_mapping(src, 'step', data['step'])
-    unknown = [k for k in step if k not in ('trigger', 'period', 'tolerance', 'episode_gap')]
+    known = ('trigger', 'period', 'tolerance', 'episode_gap', 'episode_marker')
+    unknown = [k for k in step if k not in known]
     if unknown:
-        raise spec_error(src, f'step.{unknown[0]}',
-                         'unknown key (known: trigger, period, tolerance, episode_gap)')
+        raise spec_error(src, f'step.{unknown[0]}', f'unknown key (known: {", ".join(known)})')
     trigger = step.get('trigger')
     period = step.get('period')
     if (trigger is None) == (period is None):
@@ -121,6 +163,30 @@ def read_step(src: str, data: dict, topics: dict) -> tuple:
     if period is not None and episode_gap <= period:
         raise spec_error(src, 'step.episode_gap', f'must exceed step.period ({period} s)')
     return trigger, period, tolerance, episode_gap
+
+
+def read_episode_marker(src: str, data: dict, topics: dict) -> tuple[str, str] | None:
+    """``step.episode_marker: {topic: NAME, type: TYPE}``: a message on it ends the current
+    episode (its waiting steps are released) and the next step starts a new one."""
+    marker = data['step'].get('episode_marker')
+    if marker is None:
+        return None
+    key = 'step.episode_marker'
+    marker = check_mapping(src, key, marker)
+    extra = [k for k in marker if k not in ('topic', 'type')]
+    if extra:
+        raise spec_error(src, f'{key}.{extra[0]}', 'unknown key (known: topic, type)')
+    for req in ('topic', 'type'):
+        if req not in marker:
+            raise spec_error(src, f'{key}.{req}', 'missing (required)')
+    topic = check_relative(src, f'{key}.topic', marker['topic'])
+    if topic in topics:
+        raise spec_error(src, f'{key}.topic', f'{topic!r} is also an input topic')
+    from .spec_paths import known_type
+    if not isinstance(marker['type'], str) or not known_type(marker['type']):
+        raise spec_error(src, f'{key}.type', f'{marker["type"]!r} is not an installed message '
+                                             f'type')
+    return topic, marker['type']
 
 
 def read_projections(src: str, data: dict) -> dict[str, dict[str, float]]:

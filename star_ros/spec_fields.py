@@ -34,11 +34,13 @@ JOINT_FIELDS = ('position', 'velocity', 'effort')
 class FieldDef:
     """Where a channel's value is in a message: an attribute path (``pose.position.x``), or
     an angle (``angle`` = roll|pitch|yaw) of the quaternion at ``path``; ``kind`` 'joint'
-    (JointState column ``path``) or 'index' (element ``index`` of the sequence at ``path``)."""
+    (JointState column ``path``), 'index' (element ``index`` of the sequence at ``path``) or
+    'path' (any numeric field of any installed type: ``steps`` from the type's definition)."""
 
     path: str
     angle: str | None = None
-    kind: str = 'scalar'          # 'scalar' | 'angle' | 'joint' | 'index'
+    kind: str = 'scalar'          # 'scalar' | 'angle' | 'joint' | 'index' | 'path'
+    steps: tuple = ()             # 'path': ((attribute, index or None), ...) (spec_paths)
 
 
 def _xyz(prefix: str, short: str, parts: str = 'xyz') -> dict:
@@ -80,9 +82,15 @@ CHANNEL_TYPES = tuple(MESSAGE_FIELDS)
 
 
 def field_def(msgtype: str, fld: str) -> FieldDef:
-    return MESSAGE_FIELDS[msgtype][fld]
+    """The field as the fast path of the common types reads it, else as a path through the
+    installed definition (raises :class:`~star_ros.spec_paths.FieldPathError`)."""
+    known = MESSAGE_FIELDS.get(msgtype, {}).get(fld)
+    if known is not None:
+        return known
+    from .spec_paths import resolve_path
+    return FieldDef(fld, kind='path', steps=resolve_path(msgtype, fld))
 
 
 def field_list(msgtype: str) -> str:
     """The short names of a type's fields (error messages)."""
-    return ', '.join(_SHORT_FIELDS[msgtype])
+    return ', '.join(_SHORT_FIELDS.get(msgtype, ()))

@@ -23,15 +23,16 @@ __all__ = [
 ]
 
 from .spec_channels import Channel, feature_spec_of, read_channels, read_features
-from .spec_checks import (LabelSpec, TaskSpecError, read_labels, read_model, read_projections,
-                          read_step, read_topics, spec_error)
+from .spec_checks import (FrameCheck, LabelSpec, TaskSpecError, read_episode_marker,  # noqa: F401
+                          read_labels, read_model, read_projections, read_step, read_topics,
+                          spec_error)
 from .spec_fields import (ANGLE_FIELDS, FLOAT64, FLOAT64_MULTI_ARRAY, JOINT_FIELDS,  # noqa: F401
                           JOINT_STATE, MESSAGE_FIELDS, ODOMETRY, POINT_STAMPED, POSE_FIELDS,
                           POSE_STAMPED, TWIST_STAMPED, UNSTAMPED_TYPES, VECTOR3_STAMPED,
                           WRENCH_STAMPED, FieldDef, field_def)
 
 TOP_KEYS = ('task', 'version', 'step', 'topics', 'projections', 'state', 'action',
-            'features', 'labels', 'model', 'control')   # control: read by star_ros.control
+            'features', 'labels', 'model', 'control', 'output_frame')   # control: read by star_ros.control
 
 
 @dataclass(frozen=True)
@@ -52,6 +53,18 @@ class TaskSpec:
     model: dict[str, Any]
     source: str = '<dict>'
     raw: dict = field(default_factory=dict, repr=False, compare=False)
+    frames: dict = field(default_factory=dict)     # topic -> FrameCheck (declared `frame:`)
+    episode_marker: tuple | None = None            # (topic, type): a message ends an episode
+    output_frame_name: str | None = None           # the spec's `output_frame`
+
+    @property
+    def output_frame(self) -> str | None:
+        """The frame_id of the estimator's outputs: the spec's ``output_frame``, else the
+        trigger topic's declared ``frame``; None: the trigger messages' own frame_id."""
+        if self.output_frame_name:
+            return self.output_frame_name
+        check = self.frames.get(self.trigger) if self.trigger else None
+        return check.frame if check is not None else None
 
     @property
     def state_names(self) -> list[str]:
@@ -84,6 +97,8 @@ class TaskSpec:
         out = dict(self.topics)
         if self.labels is not None:
             out[self.labels.topic] = self.labels.type
+        if self.episode_marker is not None:
+            out[self.episode_marker[0]] = self.episode_marker[1]
         return out
 
     def empty_projections(self) -> list[str]:
@@ -180,8 +195,15 @@ def _validate(data: dict, src: str) -> TaskSpec:
     version = data.get('version', 1)
     if version != 1:
         raise spec_error(src, 'version', f'unsupported version {version!r} (this star_ros reads 1)')
-    topics, arrival = read_topics(src, data)
+    topics, arrival, frames = read_topics(src, data)
     trigger, period, tolerance, episode_gap = read_step(src, data, topics)
+    marker = read_episode_marker(src, data, topics)
+    labels = read_labels(src, data, topics)
+    if marker is not None and labels is not None and marker[0] == labels.topic:
+        raise spec_error(src, 'step.episode_marker.topic', f'{marker[0]!r} is the labels topic')
+    output_frame = data.get('output_frame')
+    if output_frame is not None and (not isinstance(output_frame, str) or not output_frame):
+        raise spec_error(src, 'output_frame', f'must be a frame name, not {output_frame!r}')
     projections = read_projections(src, data)
     names_seen: dict[str, str] = {}
     state = read_channels(src, data, 'state', topics, projections, names_seen)
@@ -192,6 +214,6 @@ def _validate(data: dict, src: str) -> TaskSpec:
                     tolerance=tolerance, episode_gap=episode_gap, topics=topics,
                     arrival_topics=frozenset(arrival), state=state,
                     action=action, features=copy.deepcopy(features), projections=projections,
-                    labels=read_labels(src, data, topics), model=read_model(src, data), source=src,
-                    raw=data)
+                    labels=labels, model=read_model(src, data), source=src,
+                    raw=data, frames=frames, episode_marker=marker, output_frame_name=output_frame)
 

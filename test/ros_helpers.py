@@ -34,6 +34,7 @@ TINY_SPEC = {
     'features': [{'state': 'x'}, 'bias'],
     'labels': {'topic': 'true_phase', 'type': 'std_msgs/msg/Int32'},
     'model': {'n_phases': 2, 'dynamics': 'b_only', 'phase_names': ['slow', 'fast']},
+    'output_frame': 'world',      # the estimator's outputs (the trigger's frame_id is empty)
 }
 
 

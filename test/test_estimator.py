@@ -87,7 +87,7 @@ def test_bag_replay_equals_offline_filter(trained_model, recorded_bags, tmp_path
         (i + 1, k) for i, e in enumerate(episodes) for k in range(len(e.states))]
     assert all(m['posterior'] == [] and m['most_likely'] == -1 for m in phase if m['step'] == 0)
     assert [m['most_likely'] for m in phase if m['step'] > 0] == list(ref.argmax(1))
-    assert all(m['phase_names'] == ['slow', 'fast'] and m['frame_id'] == 'tiny' for m in phase)
+    assert all(m['phase_names'] == ['slow', 'fast'] and m['frame_id'] == 'world' for m in phase)
     assert all(abs(sum(m['prior']) - 1) < 1e-9 and math.isfinite(m['log_likelihood'])
                for m in phase)
     # phase/change: the first transition of every episode, then each change of the argmax

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import struct
 
-__all__ = ['CDR_LE', 'CdrLayoutError', 'JointStateCdr', 'STAMP', 'raw_stamp']
+__all__ = ['CDR_LE', 'CdrLayoutError', 'JointStateCdr', 'STAMP', 'raw_frame_id', 'raw_stamp']
 
 CDR_LE = b'\x00\x01'            # encapsulation kind of plain little-endian CDR
 _U32 = struct.Struct('<I').unpack_from
@@ -34,6 +34,20 @@ def raw_stamp(raw: bytes) -> int:
         raise CdrLayoutError('not little-endian CDR')
     sec, nanosec = STAMP(raw, 4)
     return sec * 1_000_000_000 + nanosec
+
+
+def raw_frame_id(raw: bytes) -> str:
+    """``header.frame_id`` of a serialized message that starts with a std_msgs/Header."""
+    if len(raw) < _HEADER_END or not raw.startswith(CDR_LE):
+        raise CdrLayoutError('not little-endian CDR')
+    n = _U32(raw, 12)[0]
+    end = _HEADER_END + n
+    if end > len(raw) or (n and raw[end - 1] != 0):
+        raise CdrLayoutError('frame_id')
+    try:
+        return raw[_HEADER_END:end - 1].decode() if n else ''
+    except UnicodeDecodeError as exc:
+        raise CdrLayoutError(str(exc)) from None
 
 
 def _align(pos: int, size: int) -> int:

@@ -12,22 +12,23 @@ import numpy as np
 
 from ..taskspec import TaskSpec, field_def, load_task_spec
 from .cdr import STAMP as _STAMP
+from .frames import FramesAndMarkers
 from .matching import Step, StepMatching
-from .readers import Skip, TopicReader, stamp_of
+from .readers import Skip, TopicReader, frame_of, stamp_of
 from .report import AssemblerReport
 from .timebase import MEDIAN_WINDOW, TimeBase
 
 __all__ = ['Assembler', 'MESSAGE_REASONS', 'Step']
 
 MESSAGE_REASONS = ('missing_joint', 'wrong_size', 'non_finite', 'out_of_order', 'zero_stamp',
-                   'bad_quaternion', 'bad_message', 'stamp_jump')
+                   'bad_quaternion', 'bad_message', 'stamp_jump', 'frame_mismatch')
 
 
 def _bound(deserialize, topic):
     return lambda raw: deserialize(topic, raw)
 
 
-class Assembler(TimeBase, StepMatching, AssemblerReport):
+class Assembler(TimeBase, StepMatching, AssemblerReport, FramesAndMarkers):
     """Turns a time-ordered stream of ``(topic, stamp_ns, msg)`` into :class:`Step` s.
 
     ``push(topic, stamp_ns, msg)`` returns the steps completed by this message (usually 0 or 1).
@@ -92,6 +93,13 @@ class Assembler(TimeBase, StepMatching, AssemblerReport):
         self._intervals: deque = deque(maxlen=MEDIAN_WINDOW)
         self._n_intervals = 0
         self.step_ns: int | None = self.period_ns     # the reference step (period or median)
+        self._frames = dict(spec.frames)              # topic -> FrameCheck (frames.py)
+        self.frame_mismatches: Counter = Counter()    # topic -> messages in another frame
+        self.last_frames: dict[str, str | None] = {}  # topic -> the last mismatching frame
+        self.trigger_frame: str | None = None         # frame_id of the first trigger message
+        self._trigger_frame_known = False
+        self._marker = spec.episode_marker[0] if spec.episode_marker else None
+        self.episode_markers = 0                      # episode-marker messages received
         self._full_reset()
 
     # -- state ---------------------------------------------------------------------------
@@ -127,6 +135,8 @@ class Assembler(TimeBase, StepMatching, AssemblerReport):
     def push(self, topic: str, stamp_ns: int, msg: Any) -> list[Step]:
         reader = self._readers.get(topic)
         if reader is None:
+            if topic == self._marker:
+                return self.mark_episode_boundary()
             return []
         raw = msg.__class__ is bytes
         if raw and not reader.reads_in_place(msg):
@@ -154,6 +164,11 @@ class Assembler(TimeBase, StepMatching, AssemblerReport):
         if st < 0:
             self._count(topic, 'stamp_jump', f'negative stamp {st}')
             return []
+        if self._frames and topic in self._frames and \
+                not self._frame_ok(topic, self._frames[topic], msg):
+            return []
+        if not self._trigger_frame_known and topic == self.trigger:
+            self.trigger_frame, self._trigger_frame_known = frame_of(msg), True
         out: list[Step] = []
         if self._base is not None and abs(st - self._base) > self.gap_ns:
             self._hold_back(topic, st, msg, out)

@@ -159,6 +159,8 @@ def load_bag(path: str | Path, spec, *, min_transitions: int = 1,
                                  f'{by_name[spec.labels.topic][0]}, expected {spec.labels.type}; '
                                  f'the bag contains {bagio.describe_topics(available)}')
         wanted.append(spec.labels.topic)
+    if spec.episode_marker is not None and spec.episode_marker[0] in by_name:
+        wanted.append(spec.episode_marker[0])
     stream = ((m.topic, m.log_time_ns, m.msg) for m in bagio.read_messages(bag, topics=wanted))
     episodes, asm = assemble_messages(stream, spec, source=str(path),
                                       min_transitions=min_transitions)

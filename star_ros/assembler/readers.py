@@ -19,9 +19,9 @@ from typing import Any
 import numpy as np
 
 from ..taskspec import JOINT_STATE, field_def
-from .cdr import CDR_LE, CdrLayoutError, JointStateCdr, raw_stamp
+from .cdr import CDR_LE, CdrLayoutError, JointStateCdr, raw_frame_id, raw_stamp
 
-__all__ = ['Skip', 'TopicReader', 'stamp_of']
+__all__ = ['Skip', 'TopicReader', 'frame_of', 'stamp_of']
 
 
 class Skip(Exception):
@@ -41,6 +41,18 @@ def stamp_of(msg: Any) -> int | None:
         return None
     st = header.stamp
     return int(st.sec) * 1_000_000_000 + int(st.nanosec)
+
+
+def frame_of(msg: Any) -> str | None:
+    """``header.frame_id``, or None for a message without a header (or unreadable bytes)."""
+    if msg.__class__ is bytes:
+        try:
+            return raw_frame_id(msg)
+        except CdrLayoutError:
+            return None
+    header = getattr(msg, 'header', None)
+    frame = getattr(header, 'frame_id', None)
+    return frame if isinstance(frame, str) else None
 
 
 def _unit_quat(q):
@@ -72,9 +84,31 @@ _F64 = struct.Struct('<d').unpack_from
 _ANGLES = {'roll': _roll, 'pitch': _pitch, 'yaw': _yaw}
 
 
+def _path_getter(f):
+    """msg -> float along a field path of any type (``wrench.force.x``, ``position[3]``);
+    an element beyond a sequence's end is Skip('wrong_size')."""
+    if all(i is None for _, i in f.steps):
+        get = attrgetter(f.path)
+        return lambda msg: float(get(msg))
+    steps = f.steps
+
+    def value(msg):
+        x = msg
+        for name, i in steps:
+            x = getattr(x, name)
+            if i is not None:
+                if len(x) <= i:
+                    raise Skip('wrong_size', f'{name} has {len(x)} values, [{i}] is used')
+                x = x[i]
+        return float(x)
+    return value
+
+
 def _getter(msgtype: str, channel):
     """A function msg -> float for one channel of a non-JointState topic."""
     f = field_def(msgtype, channel.field)
+    if f.kind == 'path':
+        return _path_getter(f)
     get = attrgetter(f.path)
     if f.kind == 'angle':
         angle = _ANGLES[f.angle]

@@ -19,6 +19,8 @@ class AssemblerReport:
             'received': dict(self.received),
             'missed_steps': self.missed_steps,
             'resets': self.resets,
+            'frame_mismatches': dict(self.frame_mismatches),
+            'episode_markers': self.episode_markers,
         }
 
     def hints(self) -> list[str]:
@@ -46,6 +48,7 @@ class AssemblerReport:
                 hints.append(f'{n} steps had no {reason[9:]} message within '
                              f'{self.spec.tolerance} s (stamps from different clocks? '
                              f'tolerance too small?)')
+        hints += self.frame_hints()
         if self.missed_steps:
             what = (f'gaps in the {self.trigger} stamps' if self.trigger
                     else 'grid times without any message')

@@ -100,10 +100,7 @@ class EstimatorCore:
         self._arrival_topics = lm.spec.arrival_topics
         self._idle = (self.activity, time.monotonic())   # (activity seen, since) for _flush_idle
         self.fs = None
-        self.out = EstimateOutputs(self.pubs['phase'], self.pubs['predicted_state'],
-                                   self.pubs['phase/change'], lm.phase_names,
-                                   lm.spec.state_names, lm.spec.task,
-                                   self.p['publish_covariance'])
+        self.out = self._outputs(lm, lm.spec.output_frame or '')
         wanted = lm.spec.topics
         for t in list(self.subs):
             if t not in wanted or self.subs[t][1] != wanted[t]:
@@ -113,6 +110,20 @@ class EstimatorCore:
             if t not in self.subs:
                 self.subs[t] = (self.create_subscription(types[t], t, self._callback(t), iq,
                                                          raw=t in self.asm.raw_topics), mt)
+
+    def _outputs(self, lm: LoadedModel, frame: str) -> EstimateOutputs:
+        """The output messages, stamped with ``frame``: the spec's output frame, else the
+        trigger's frame (known from its first message: see ``_step``)."""
+        return EstimateOutputs(self.pubs['phase'], self.pubs['predicted_state'],
+                               self.pubs['phase/change'], lm.phase_names, lm.spec.state_names,
+                               frame, self.p['publish_covariance'])
+
+    def _follow_trigger_frame(self) -> None:
+        """At an episode start: outputs in the trigger messages' frame when the spec names
+        no output frame."""
+        frame = self.asm.trigger_frame
+        if frame and self.lm.spec.output_frame is None and frame != self.out.frame_id:
+            self.out = self._outputs(self.lm, frame)
 
     @property
     def running(self) -> bool:
@@ -141,6 +152,7 @@ class EstimatorCore:
         online = self.lm.filter
         fs = self.fs
         if fs is None or step.new_episode:
+            self._follow_trigger_frame()
             fs = online.initial_state()
             self.counters['episodes'] += 1
             self.k, self.last_ml = 0, -1

@@ -160,6 +160,7 @@ class EstimateOutputs:
                  covariance: bool):
         from star_ros_interfaces.msg import PhaseChange, PhaseEstimate, StatePrediction
         K, n = len(phase_names), len(state_names)
+        self.frame_id = frame_id
         self.pub_phase, self.pub_pred, self.pub_change = pub_phase, pub_pred, pub_change
         self.names = list(phase_names)
         scalars = [('switch_probability', 'f64'), ('log_likelihood', 'f64'),
