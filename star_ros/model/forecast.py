@@ -27,7 +27,7 @@ from typing import Optional
 
 import numpy as np
 
-__all__ = ['Forecast', 'OneStepPredictor', 'filtered_phase_prior', 'filtered_phase_priors',
+__all__ = ['Forecast', 'OneStepPredictor', 'filtered_phase_prior', 'filtered_phase_priors', 'softmax_last',
            'forecast', 'forecast_every_step']
 
 

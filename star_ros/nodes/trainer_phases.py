@@ -64,7 +64,7 @@ def _without_labels(model, spec, args, prog: str, file) -> list[str]:
               f'phase occurring first is {names[0]!r}, ...), not by what the phases do: check '
               f'them against the descriptions below', file=sys.stderr)
         return list(names)
-    if spec.phase_names:
+    if spec.phase_names and args.name_phases is None:
         print(f'{prog}: note: no labels, so the spec\'s phase_names are not attached (phases '
               f'are named phase_0..phase_{K - 1}); --name-phases by-order attaches them in '
               f'time order, or train with labels (--labels-file)', file=sys.stderr)
