@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any, Mapping
 
 __all__ = [
-    'Channel', 'FieldDef', 'LabelSpec', 'TaskSpec', 'TaskSpecError', 'load_task_spec',
+    'Channel', 'FieldDef', 'FrameCheck', 'LabelSpec', 'TaskSpec', 'TaskSpecError', 'load_task_spec',
     'resolve_spec_path', 'field_def', 'MESSAGE_FIELDS', 'UNSTAMPED_TYPES',
     'JOINT_STATE', 'POSE_STAMPED', 'WRENCH_STAMPED', 'TWIST_STAMPED', 'ODOMETRY',
     'POINT_STAMPED', 'VECTOR3_STAMPED', 'FLOAT64_MULTI_ARRAY', 'FLOAT64',

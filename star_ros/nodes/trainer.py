@@ -17,9 +17,8 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
 from ._common import default_phase_names, one_line
+from .trainer_phases import print_accuracy, print_report
 
 NAME = 'trainer'
 
@@ -45,23 +44,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help='number of phases, or auto: the one-SE rule over cross-validation '
                          'folds of the episodes, BIC printed beside, over --phases-range '
                          '(default: the spec\'s model.n_phases)')
-    ap.add_argument('--phases-range', type=int, nargs=2, default=(2, 6), metavar=('LO', 'HI'),
-                    help='candidate K of --phases auto, inclusive (default 2 6)')
-    ap.add_argument('--cv-folds', type=int, default=5, metavar='N',
-                    help='cross-validation folds of --phases auto (default 5; at most the '
-                         'number of episodes)')
-    ap.add_argument('--labels-file', default=None, metavar='FILE',
-                    help='ground-truth phases keyed by stamp: CSV with header stamp_ns,phase or '
-                         'JSON list of {stamp_ns, phase}; phase an integer or a name '
-                         '(docs/trainer.md); instead of the labels topic')
-    ap.add_argument('--labels-match', choices=['nearest', 'in-force'], default='nearest',
-                    help='nearest: the label nearest each step stamp within the tolerance; '
-                         'in-force: the latest label at or before the step (a change-point '
-                         'file) (default nearest)')
-    ap.add_argument('--name-phases', choices=['labels', 'neutral', 'by-order'], default=None,
-                    help='labels: by majority vote of the labels (default when there are '
-                         'labels); neutral: phase_0..; by-order: the spec\'s phase_names in '
-                         'time order (with a warning) (default without labels: neutral)')
+    _add_phase_arguments(ap)
     ap.add_argument('--baseline', choices=['arhmm'], default=None,
                     help='fit the standard ARHMM (state-independent transitions) instead of STAR')
     ap.add_argument('--dynamics', choices=['b_only', 'full'], default=None,
@@ -93,6 +76,27 @@ def build_parser() -> argparse.ArgumentParser:
                          'round-robin); ignored with --scheduler')
     ap.add_argument('--quiet', action='store_true', help='no progress output')
     return ap
+
+
+def _add_phase_arguments(ap) -> None:
+    """--phases auto's range and folds, labels from a file, the naming rule."""
+    ap.add_argument('--phases-range', type=int, nargs=2, default=(2, 6), metavar=('LO', 'HI'),
+                    help='candidate K of --phases auto, inclusive (default 2 6)')
+    ap.add_argument('--cv-folds', type=int, default=5, metavar='N',
+                    help='cross-validation folds of --phases auto (default 5; at most the '
+                         'number of episodes)')
+    ap.add_argument('--labels-file', default=None, metavar='FILE',
+                    help='ground-truth phases keyed by stamp: CSV with header stamp_ns,phase or '
+                         'JSON list of {stamp_ns, phase}; phase an integer or a name '
+                         '(docs/trainer.md); instead of the labels topic')
+    ap.add_argument('--labels-match', choices=['nearest', 'in-force'], default='nearest',
+                    help='nearest: the label nearest each step stamp within the tolerance; '
+                         'in-force: the latest label at or before the step (a change-point '
+                         'file) (default nearest)')
+    ap.add_argument('--name-phases', choices=['labels', 'neutral', 'by-order'], default=None,
+                    help='labels: by majority vote of the labels (default when there are '
+                         'labels); neutral: phase_0..; by-order: the spec\'s phase_names in '
+                         'time order (with a warning) (default without labels: neutral)')
 
 
 def _phases_arg(text: str):
@@ -137,46 +141,6 @@ def _progress(quiet: bool):
         print(f'{NAME}: iter {iteration:>4} log-likelihood {log_likelihood:.4f}{extra}  '
               f'({time.monotonic() - t0:.1f} s)', file=sys.stderr, flush=True)
     return callback
-
-
-def report(model, spec, trajs, phase_names, file=None) -> dict:
-    """Per-phase B, largest transition weights and phase occupancy; returns the numbers.
-    ``trajs`` None (a distributed fit: the data stayed on the workers): the occupancy of
-    the training summary."""
-    from star_ros.model.describe import transition_drivers
-    file = file or sys.stdout
-    p = model.params_
-    B = np.asarray(p.B)
-    K = B.shape[0]
-    if trajs is None:
-        occ = np.asarray(model.training_summary_['phase_occupancy'])
-    else:
-        occ = np.concatenate(model.predict_proba(list(trajs))).sum(0)
-    occ = occ / occ.sum()
-    out = {'phases': []}
-    print(f'\nlearned {K} phases ({p.kind}, features {", ".join(map(str, spec.features))}):',
-          file=file)
-    for k in range(K):
-        print(f'  phase {k} {phase_names[k]!r}: occupancy {occ[k]:.1%}', file=file)
-        print('    B (rows: state, cols: ' + ', '.join(spec.action_names) + ')', file=file)
-        for i, s in enumerate(spec.state_names):
-            print(f'      {s:>18}: ' + ' '.join(f'{v:+9.4f}' for v in B[k, i]), file=file)
-        out['phases'].append({'name': phase_names[k], 'occupancy': float(occ[k]),
-                              'B': B[k].tolist()})
-    if p.transitions.state_dependent:
-        rows = transition_drivers(p, list(model.feature_spec_.names), top=3)
-        print('  largest transition weights (i -> j: feature weight, relative to staying, on '
-              'standardized features):', file=file)
-        for row in rows[:max(3, K)]:
-            print(f'    {phase_names[row["from"]]} -> {phase_names[row["to"]]}: '
-                  + ', '.join(f'{f} {v:+.3f}' for f, v in row['features']), file=file)
-        out['transition_weights'] = [{'from': phase_names[r['from']], 'to': phase_names[r['to']],
-                                      'weights': dict(r['features'])} for r in rows]
-    else:
-        print('  transition matrix P:', file=file)
-        for i in range(K):
-            print('    ' + ' '.join(f'{v:.3f}' for v in p.P[i]), file=file)
-    return out
 
 
 def main(argv=None) -> int:
@@ -229,10 +193,10 @@ def _run(args) -> int:
     names = naming['names']
     _save(args, spec, model, out, per_bag, len(trajs), n_trans, names, transitions, dynamics,
           fit_s, naming, choice)
-    report(model, spec, trajs, names)
+    print_report(model, spec, trajs, names)
     labelled = [t for t in trajs if t.labels is not None]
     if labelled:
-        _print_accuracy(model, labelled, K, label_names)
+        print_accuracy(model, labelled, K, label_names)
     print(f'wrote {out} (K={K}, {len(trajs)} trajectories, {n_trans} transitions, '
           f'{len(model.monitor_.history)} EM iterations, {fit_s:.1f} s)')
     return 0
@@ -255,17 +219,6 @@ def _choose_k(args, spec, trajs) -> dict:
         raise TrainerError(str(exc)) from None
     print_choice(choice)
     return choice
-
-
-def _print_accuracy(model, labelled, K, label_names) -> None:
-    from star_ros.model.scores import segmentation_scores
-    res = segmentation_scores([t.labels for t in labelled],
-                              [np.asarray(model.predict((t.states, t.actions))) for t in labelled],
-                              K, len(label_names) or None)
-    o, m = res['one_to_one'], res['many_to_one']
-    print(f'  segmentation accuracy vs labels (training data, {len(labelled)} labelled '
-          f'trajectories): one-to-one {o["strict"]:.1%} (±1 step {o["tolerant"]:.1%}), '
-          f'many-to-one {m["strict"]:.1%}')
 
 
 def _check_size(K: int, n_trans: int, n_trajs: int) -> None:
@@ -365,7 +318,7 @@ def _run_distributed(args, spec, bags, out) -> int:
         client.close()
     _save(args, spec, model, out, per_bag, n_trajs, n_trans, names, transitions, dynamics,
           fit_s, None)
-    report(model, spec, None, names)
+    print_report(model, spec, None, names)
     print(f'wrote {out} (K={K}, {n_trajs} trajectories, {n_trans} transitions, '
           f'{len(model.monitor_.history)} EM iterations, {fit_s:.1f} s, {len(shards)} shards)')
     return 0

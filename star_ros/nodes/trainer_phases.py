@@ -1,4 +1,5 @@
-"""The trainer's phase names: from the labels when there are any (phases reordered to best
+"""The trainer's report of the learned phases (B, transition weights, accuracy) and their
+names: from the labels when there are any (phases reordered to best
 match them, named by majority vote, the confusion printed), otherwise neutral names and a
 description of each phase; the spec's ``phase_names`` only by a rule the user asks for.
 Implausible phases are warned about either way."""
@@ -12,7 +13,7 @@ from star_ros.evaluation.phases import (describe_phases, names_by_majority, prin
                                         print_descriptions, warn_implausible)
 from star_ros.model.scores import confusion, hungarian_mapping
 
-__all__ = ['PhaseNamingError', 'name_phases']
+__all__ = ['PhaseNamingError', 'name_phases', 'print_accuracy', 'print_report']
 
 
 class PhaseNamingError(ValueError):
@@ -92,3 +93,55 @@ def name_phases(model, trajs, spec, args, label_names, prog: str, file=None) -> 
     flagged = warn_implausible(model, [r['occupancy'] for r in rows], names, prog)
     return {'names': names, 'aligned': aligned, 'rule': rule, 'descriptions': rows,
             'implausible': flagged}
+
+
+def print_report(model, spec, trajs, phase_names, file=None) -> dict:
+    """Per-phase B, largest transition weights and phase occupancy; returns the numbers.
+    ``trajs`` None (a distributed fit: the data stayed on the workers): the occupancy of
+    the training summary."""
+    from star_ros.model.describe import transition_drivers
+    file = file or sys.stdout
+    p = model.params_
+    B = np.asarray(p.B)
+    K = B.shape[0]
+    if trajs is None:
+        occ = np.asarray(model.training_summary_['phase_occupancy'])
+    else:
+        occ = np.concatenate(model.predict_proba(list(trajs))).sum(0)
+    occ = occ / occ.sum()
+    out = {'phases': []}
+    print(f'\nlearned {K} phases ({p.kind}, features {", ".join(map(str, spec.features))}):',
+          file=file)
+    for k in range(K):
+        print(f'  phase {k} {phase_names[k]!r}: occupancy {occ[k]:.1%}', file=file)
+        print('    B (rows: state, cols: ' + ', '.join(spec.action_names) + ')', file=file)
+        for i, s in enumerate(spec.state_names):
+            print(f'      {s:>18}: ' + ' '.join(f'{v:+9.4f}' for v in B[k, i]), file=file)
+        out['phases'].append({'name': phase_names[k], 'occupancy': float(occ[k]),
+                              'B': B[k].tolist()})
+    if p.transitions.state_dependent:
+        rows = transition_drivers(p, list(model.feature_spec_.names), top=3)
+        print('  largest transition weights (i -> j: feature weight, relative to staying, on '
+              'standardized features):', file=file)
+        for row in rows[:max(3, K)]:
+            print(f'    {phase_names[row["from"]]} -> {phase_names[row["to"]]}: '
+                  + ', '.join(f'{f} {v:+.3f}' for f, v in row['features']), file=file)
+        out['transition_weights'] = [{'from': phase_names[r['from']], 'to': phase_names[r['to']],
+                                      'weights': dict(r['features'])} for r in rows]
+    else:
+        print('  transition matrix P:', file=file)
+        for i in range(K):
+            print('    ' + ' '.join(f'{v:.3f}' for v in p.P[i]), file=file)
+    return out
+
+
+def print_accuracy(model, labelled, K, label_names) -> None:
+    """One-to-one and many-to-one accuracy on the (labelled) training data."""
+    from star_ros.model.scores import segmentation_scores
+    res = segmentation_scores([t.labels for t in labelled],
+                              [np.asarray(model.predict((t.states, t.actions))) for t in labelled],
+                              K, len(label_names) or None)
+    o, m = res['one_to_one'], res['many_to_one']
+    print(f'  segmentation accuracy vs labels (training data, {len(labelled)} labelled '
+          f'trajectories): one-to-one {o["strict"]:.1%} (±1 step {o["tolerant"]:.1%}), '
+          f'many-to-one {m["strict"]:.1%}')
