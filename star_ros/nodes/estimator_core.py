@@ -87,7 +87,6 @@ class EstimatorCore:
     def _install(self, lm: LoadedModel):
         from star_ros.assembler import Assembler
         from ._common import input_qos
-        from .estimator_outputs import EstimateOutputs
         from rclpy.serialization import deserialize_message
         self.lm = lm
         types = {t: import_msg(mt) for t, mt in lm.spec.topics.items()}
@@ -111,9 +110,10 @@ class EstimatorCore:
                 self.subs[t] = (self.create_subscription(types[t], t, self._callback(t), iq,
                                                          raw=t in self.asm.raw_topics), mt)
 
-    def _outputs(self, lm: LoadedModel, frame: str) -> EstimateOutputs:
-        """The output messages, stamped with ``frame``: the spec's output frame, else the
-        trigger's frame (known from its first message: see ``_step``)."""
+    def _outputs(self, lm: LoadedModel, frame: str):
+        """The output messages (EstimateOutputs), stamped with ``frame``: the spec's output
+        frame, else the trigger's frame (known from its first message: see ``_step``)."""
+        from .estimator_outputs import EstimateOutputs
         return EstimateOutputs(self.pubs['phase'], self.pubs['predicted_state'],
                                self.pubs['phase/change'], lm.phase_names, lm.spec.state_names,
                                frame, self.p['publish_covariance'])
