@@ -198,3 +198,16 @@ def test_episode_marker_splits_a_continuous_recording(vendor_type):
     del plain['step']['episode_marker']
     episodes, _ = assemble_messages([m for m in msgs if m[0] != 'reset'], plain)
     assert [e.T for e in episodes] == [7]
+
+
+def test_the_trigger_frame_is_kept_for_the_outputs(vendor_type):
+    d = spec()
+    d['step']['trigger'] = 'arm'
+    asm = Assembler(d)
+    for m in stream(n=3, frame='tool0'):
+        asm.push(*m)
+    assert asm.trigger_frame == 'tool0'          # the estimator's outputs use it by default
+    asm = Assembler(spec())
+    for m in stream(n=3):
+        asm.push(*m)
+    assert asm.trigger_frame is None             # a header-less trigger has none
