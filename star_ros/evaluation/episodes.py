@@ -35,13 +35,13 @@ def attach_file_labels(episodes, table, rule: str, tolerance_ns: int) -> int:
 
 
 def _one_bag(path, spec, args, prog):
-    from star_ros import bagio
+    from star_ros import bags as bagstore
     from star_ros.assembler import load_bag
     try:
         res = load_bag(path, spec, min_transitions=args.min_transitions,
                        allow_partial=args.allow_partial)
-    except bagio.BagError as exc:
-        from star_ros.nodes._common import one_line
+    except bagstore.BagError as exc:
+        from star_ros.nodes.runtime import one_line
         raise InputError(one_line(exc)) from None
     summary = {'bag': str(Path(path).resolve()), 'episodes': len(res.episodes),
                'transitions': int(sum(e.T for e in res.episodes)),

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ._common import one_line
+from .runtime import one_line
 
 NAME = 'evaluate'
 

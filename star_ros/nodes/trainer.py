@@ -17,7 +17,7 @@ import sys
 import time
 from pathlib import Path
 
-from ._common import default_phase_names, one_line
+from .runtime import default_phase_names, one_line
 from .trainer_phases import print_accuracy, print_report
 
 NAME = 'trainer'
