@@ -89,7 +89,10 @@ class EstimatorCore:
         from ..runtime import input_qos
         from rclpy.serialization import deserialize_message
         self.lm = lm
-        types = {t: import_msg(mt) for t, mt in lm.spec.topics.items()}
+        wanted = dict(lm.spec.topics)
+        if lm.spec.episode_marker is not None:      # a message on it ends the episode
+            wanted[lm.spec.episode_marker[0]] = lm.spec.episode_marker[1]
+        types = {t: import_msg(mt) for t, mt in wanted.items()}
         # JointState topics are subscribed raw: the assembler reads the few values it needs
         # from the CDR bytes (rclpy's full deserialization cost more than the assembler);
         # serialized messages it does not read in place it deserializes with this
@@ -100,7 +103,6 @@ class EstimatorCore:
         self._idle = (self.activity, time.monotonic())   # (activity seen, since) for _flush_idle
         self.fs = None
         self.out = self._outputs(lm, lm.spec.output_frame or '')
-        wanted = lm.spec.topics
         for t in list(self.subs):
             if t not in wanted or self.subs[t][1] != wanted[t]:
                 self.destroy_subscription(self.subs.pop(t)[0])
