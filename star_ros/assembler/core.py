@@ -10,6 +10,7 @@ from typing import Any
 from ..taskspec import TaskSpec, load_task_spec
 from .cdr import STAMP as _STAMP
 from .matching import Matcher, Step, StepBuilder
+from .frames import FrameChecks
 from .readers import Skip, TopicReader, stamp_of
 from .report import MESSAGE_REASONS, Counts, assembler_hints, assembler_stats
 from .timebase import TimeBase
@@ -79,6 +80,10 @@ class Assembler:
         self.sequence_gaps = self.counts.sequence_gaps      # topic -> missing by sequence
         self.matcher = Matcher(self._buffered, self.trigger, self.tol_ns, buffer_len)
         self.builder = StepBuilder.for_spec(spec, self._buffered, self.dropped_steps)
+        self.frames = FrameChecks(spec, self._count)
+        self._frame_topics = frozenset(spec.frames)
+        self._marker = spec.episode_marker[0] if spec.episode_marker else None
+        self.episode_markers = 0                      # episode-marker messages received
 
     # -- what others read ----------------------------------------------------------------
     @property
@@ -99,6 +104,16 @@ class Assembler:
     @property
     def steps_out(self) -> int:
         return self.builder.steps_out
+
+    @property
+    def trigger_frame(self) -> str | None:
+        """The frame_id of the first trigger message (None: none yet, or header-less)."""
+        return self.frames.trigger_frame
+
+    @property
+    def frame_mismatches(self):
+        """topic -> messages in another frame than the spec declares."""
+        return self.frames.mismatches
 
     @property
     def loss_gaps(self) -> int:
@@ -156,6 +171,8 @@ class Assembler:
     def push(self, topic: str, stamp_ns: int, msg: Any) -> list[Step]:
         reader = self._readers.get(topic)
         if reader is None:
+            if topic == self._marker:
+                return self._episode_marker(stamp_ns, msg)
             return []
         raw = msg.__class__ is bytes
         if raw and not reader.reads_in_place(msg):
@@ -184,6 +201,9 @@ class Assembler:
             self._count(topic, 'stamp_jump', f'negative stamp {st}')
             return []
         out: list[Step] = []
+        if (topic in self._frame_topics or not self.frames.trigger_known) and \
+                not self.frames.accept(topic, msg):
+            return []
         if self.time.is_stray(st):
             self._hold_back(topic, st, msg, out)
         else:
@@ -276,6 +296,19 @@ class Assembler:
         """Resolve every waiting step with what has arrived; release the held one."""
         self._resolve(out, force=True, all_=True)
         self.builder.release_held(out)
+
+    def _episode_marker(self, stamp_ns: int, msg) -> list[Step]:
+        """A message on the spec's episode-marker topic ends the current episode now: what
+        waits is resolved with what has arrived (the last set-point step released), and the
+        first step stamped at or after the marker opens a new episode."""
+        try:
+            st = stamp_of(msg)
+        except (AttributeError, TypeError, ValueError):
+            st = None
+        out = self.flush()
+        self.mark_episode(int(stamp_ns) if not st else st)
+        self.episode_markers += 1
+        return out
 
     def flush(self) -> list[Step]:
         """Resolve all waiting steps with what has been received (end of a bag)."""

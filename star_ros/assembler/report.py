@@ -9,7 +9,7 @@ from collections import Counter
 __all__ = ['Counts', 'MESSAGE_REASONS', 'assembler_hints', 'assembler_stats']
 
 MESSAGE_REASONS = ('missing_joint', 'wrong_size', 'non_finite', 'out_of_order', 'zero_stamp',
-                   'bad_quaternion', 'bad_message', 'stamp_jump')
+                   'bad_quaternion', 'bad_message', 'stamp_jump', 'frame_mismatch')
 
 
 class Counts:
@@ -47,6 +47,8 @@ def assembler_stats(asm) -> dict:
         'sequence_gaps': dict(asm.sequence_gaps),
         'jumps_back': asm.jumps_back,
         'resets': asm.resets,
+        'frame_mismatches': dict(asm.frame_mismatches),
+        'episode_markers': asm.episode_markers,
     }
 
 
@@ -75,6 +77,7 @@ def assembler_hints(asm) -> list[str]:
             hints.append(f'{n} steps had no {reason[9:]} message within '
                          f'{asm.spec.tolerance} s (stamps from different clocks? '
                          f'tolerance too small?)')
+    hints += asm.frames.hints()
     if asm.missed_steps:
         what = (f'gaps in the {asm.trigger} stamps' if asm.trigger
                 else 'grid times without any message')

@@ -4,10 +4,11 @@
 :class:`TaskSpecError` naming the file and the key.  ``spec`` (the TaskSpec and its loading),
 ``checks`` (the sections ``topics``, ``step``, ``projections``, ``labels``, ``model``),
 ``channels`` (``state``, ``action``, ``features``), ``fields`` (the message types and their
-fields).  No rclpy here.
+fields), ``paths`` (any field of any installed type by its ``ros2 topic echo --field``
+path).  No rclpy here.
 """
 from .channels import Channel
-from .checks import LabelSpec, TaskSpecError
+from .checks import FrameCheck, LabelSpec, TaskSpecError
 from .fields import (ANGLE_FIELDS, FLOAT64, FLOAT64_MULTI_ARRAY, JOINT_FIELDS, JOINT_STATE,
                      MESSAGE_FIELDS, ODOMETRY, POINT_STAMPED, POSE_FIELDS, POSE_STAMPED,
                      TWIST_STAMPED, UNSTAMPED_TYPES, VECTOR3_STAMPED, WRENCH_STAMPED, FieldDef,
@@ -15,7 +16,7 @@ from .fields import (ANGLE_FIELDS, FLOAT64, FLOAT64_MULTI_ARRAY, JOINT_FIELDS, J
 from .spec import TaskSpec, load_task_spec, resolve_spec_path
 
 __all__ = [
-    'Channel', 'FieldDef', 'LabelSpec', 'TaskSpec', 'TaskSpecError', 'load_task_spec',
+    'Channel', 'FieldDef', 'FrameCheck', 'LabelSpec', 'TaskSpec', 'TaskSpecError', 'load_task_spec',
     'resolve_spec_path', 'field_def', 'MESSAGE_FIELDS', 'UNSTAMPED_TYPES',
     'JOINT_STATE', 'POSE_STAMPED', 'WRENCH_STAMPED', 'TWIST_STAMPED', 'ODOMETRY',
     'POINT_STAMPED', 'VECTOR3_STAMPED', 'FLOAT64_MULTI_ARRAY', 'FLOAT64',

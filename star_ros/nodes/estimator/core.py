@@ -92,10 +92,12 @@ class EstimatorCore:
     def _install(self, lm: LoadedModel):
         from star_ros.assembler import Assembler
         from ..runtime import input_qos
-        from .outputs import EstimateOutputs
         from rclpy.serialization import deserialize_message
         self.lm = lm
-        types = {t: import_msg(mt) for t, mt in lm.spec.topics.items()}
+        wanted = dict(lm.spec.topics)
+        if lm.spec.episode_marker is not None:      # a message on it ends the episode
+            wanted[lm.spec.episode_marker[0]] = lm.spec.episode_marker[1]
+        types = {t: import_msg(mt) for t, mt in wanted.items()}
         # JointState topics are subscribed raw: the assembler reads the few values it needs
         # from the CDR bytes (rclpy's full deserialization cost more than the assembler);
         # serialized messages it does not read in place it deserializes with this
@@ -104,17 +106,13 @@ class EstimatorCore:
         # header-less inputs (`stamp: arrival` in the spec) are stamped by the node clock
         self._arrival_topics = lm.spec.arrival_topics
         self._idle = (self.activity, time.monotonic())   # (activity seen, since) for _flush_idle
-        self.out = EstimateOutputs(self.pubs['phase'], self.pubs['predicted_state'],
-                                   self.pubs['phase/change'], lm.phase_names,
-                                   lm.spec.state_names, lm.spec.task,
-                                   self.p['publish_covariance'])
+        self.out = self._outputs(lm, lm.spec.output_frame or '')
         if self.estimator is None:
             self.estimator = PhaseEstimator(lm.filter, self.out)
         else:                       # a reload or a reactivation: the counters go on
             self.estimator.filter, self.estimator.outputs = lm.filter, self.out
             self.estimator.reset()
         self.estimator.want_prediction = self.want_pred
-        wanted = lm.spec.topics
         for t in list(self.subs):
             if t not in wanted or self.subs[t][1] != wanted[t]:
                 self.destroy_subscription(self.subs.pop(t)[0])
@@ -164,6 +162,21 @@ class EstimatorCore:
         """Estimates published since start (the PhaseEstimator's count)."""
         return self.estimator.steps if self.estimator is not None else 0
 
+    def _outputs(self, lm: LoadedModel, frame: str):
+        """The output messages (EstimateOutputs), stamped with ``frame``: the spec's output
+        frame, else the trigger's frame (known from its first message: see ``_step``)."""
+        from .outputs import EstimateOutputs
+        return EstimateOutputs(self.pubs['phase'], self.pubs['predicted_state'],
+                               self.pubs['phase/change'], lm.phase_names, lm.spec.state_names,
+                               frame, self.p['publish_covariance'])
+
+    def _follow_trigger_frame(self) -> None:
+        """At an episode start: outputs in the trigger messages' frame when the spec names
+        no output frame."""
+        frame = self.asm.trigger_frame
+        if frame and self.lm.spec.output_frame is None and frame != self.out.frame_id:
+            self.out = self.estimator.outputs = self._outputs(self.lm, frame)
+
     @property
     def running(self) -> bool:
         return self.out is not None
@@ -189,6 +202,8 @@ class EstimatorCore:
     # -- per step ------------------------------------------------------------------------
     def _step(self, step, t0):
         """One assembled step through the filter to the outputs (a hook subclasses extend)."""
+        if step.new_episode:
+            self._follow_trigger_frame()
         if self.estimator.step(step):
             self.lat_us.append((time.perf_counter_ns() - t0) / 1e3)
 
