@@ -114,6 +114,17 @@ def test_distributed_training_on_a_two_worker_cluster(tiny_data, tmp_path, capsy
         [str(__import__('pathlib').Path(b).resolve()) for b in bags]
     trajs = [(s, a) for s, a, _ in tiny_data['episodes']]
     assert two.score(trajs) >= one.score(trajs) - 1e-3 * abs(one.score(trajs))
+    # the same bags and seed: the same start and the same fit as one process (which keeps
+    # EM's phase order here, as the distributed fit does)
+    assert trainer.main([*bags, *common, '--no-align-labels',
+                         '--out', str(tmp_path / 'one_em_order.npz')]) == 0
+    capsys.readouterr()
+    same = load_model(tmp_path / 'one_em_order.npz')
+    assert two.monitor_.n_iter == same.monitor_.n_iter
+    np.testing.assert_allclose(two.monitor_.history, same.monitor_.history, rtol=1e-12)
+    for name, x in same.params_.arrays().items():
+        np.testing.assert_allclose(two.params_.arrays()[name], x, rtol=1e-9, atol=1e-9,
+                                   err_msg=name)
     # a bad bag on a worker: one line, exit 2
     err = _err(capsys, [str(tmp_path / 'nope'), *common, '--workers', '2',
                         '--out', str(tmp_path / 'bad.npz')])

@@ -68,3 +68,27 @@ def test_two_worker_dask_cluster_equals_single_process():
         client.close()
     _assert_same_fit(sharded, single)
     assert len(mem) == 2 and all(v > 0 for v in mem.values())
+
+
+@pytest.mark.parametrize('init,max_samples,restarts', [('kmeans', 20000, 1), ('kmeans', 700, 1),
+                                                       ('random', 20000, 2)])
+def test_sharded_fit_starts_where_the_single_process_fit_starts(init, max_samples, restarts,
+                                                                monkeypatch):
+    """No init_params: the same data and seed give the same start and the same fit, also when
+    the initialization runs on a random subset (few samples) and over restarts."""
+    monkeypatch.setattr(StarModel, 'init_max_samples', max_samples)
+    opts = dict(n_phases=3, init=init, random_state=5, max_iter=10, n_restarts=restarts)
+    single = StarModel(**opts).fit(_data())
+    shards = [EMShard('synthetic', args, StarModel(**opts).get_params()) for args in SHARDS]
+    sharded = fit_sharded(StarModel(**opts), shards)
+    for name, x in single.initial_params_.arrays().items():
+        np.testing.assert_allclose(sharded.initial_params_.arrays()[name], x, rtol=1e-9,
+                                   atol=1e-9, err_msg=name)
+    _assert_same_fit(sharded, single)
+    assert len(sharded.training_summary_['restart_objectives']) == restarts
+    if init == 'random':          # a random start does not look at the order
+        return
+    # another global order is another start: the order is part of "the same data"
+    order = [(s, i) for s in (2, 1, 0) for i in range(SHARDS[s][1])]
+    other = fit_sharded(StarModel(**opts), shards, order=order)
+    assert not np.allclose(other.initial_params_.B, single.initial_params_.B)

@@ -149,27 +149,39 @@ class ModelConfiguration:
     #: drops one sticky transition of the segmentation)
     init_piece_length = 200
 
-    def initialize(self, prob: EMProblem, trajs, rng, mean, scale) -> StarParams:
+    def init_pieces(self, lengths, rng) -> list[tuple[int, int, int]] | None:
+        """The pieces of data the initialization runs on: ``(trajectory, first, end)``
+        transition ranges in the order they are packed, or None for all trajectories as they
+        are.  Needs only the trajectories' lengths (T each, in their order), so a sharded
+        fit chooses the same pieces from the same ``rng`` without gathering the data."""
         L = self.init_piece_length
-        if any(a.shape[0] > 2 * L for _, a in trajs):
+        lengths = [int(T) for T in lengths]
+        pieces = [(i, 0, T) for i, T in enumerate(lengths)]
+        if any(T > 2 * L for T in lengths):
             pieces = []
-            for s, a in trajs:
-                T = a.shape[0]
-                cuts = range(0, T, L) if T > 2 * L else [0]
-                for c in cuts:
+            for i, T in enumerate(lengths):
+                for c in (range(0, T, L) if T > 2 * L else [0]):
                     end = T if (T <= 2 * L or c + L >= T) else c + L
                     if end - c >= 1:
-                        pieces.append((s[c:end + 1], a[c:end]))
-            trajs = pieces
-        if sum(a.shape[0] for _, a in trajs) > self.init_max_samples:
-            order = rng.permutation(len(trajs))
-            lens = np.array([trajs[i][1].shape[0] for i in order])
+                        pieces.append((i, c, end))
+        if sum(e - c for _, c, e in pieces) > self.init_max_samples:
+            order = rng.permutation(len(pieces))
+            lens = np.array([pieces[i][2] - pieces[i][1] for i in order])
             k = int(np.searchsorted(np.cumsum(lens), self.init_max_samples)) + 1
-            sub = self.em_problem(pack([trajs[i] for i in order[:k]]))
-        elif len(trajs) != prob.batch.n_seq:
-            sub = self.em_problem(pack(trajs))
-        else:
+            return [pieces[i] for i in order[:k]]
+        return None if len(pieces) == len(lengths) else pieces
+
+    def initialize(self, prob: EMProblem, trajs, rng, mean, scale) -> StarParams:
+        pieces = self.init_pieces([a.shape[0] for _, a in trajs], rng)
+        if pieces is None:
             sub = prob
+        else:
+            sub = self.em_problem(pack([(trajs[i][0][c:e + 1], trajs[i][1][c:e])
+                                        for i, c, e in pieces]))
+        return self.initialize_on(sub, rng, mean, scale)
+
+    def initialize_on(self, sub: EMProblem, rng, mean, scale) -> StarParams:
+        """The starting parameters (``init``) fitted on the problem of the chosen pieces."""
         if self.init == 'random':
             return sub.init_random(rng, mean, scale)
         return sub.init_kmeans(rng, mean, scale)

@@ -305,15 +305,15 @@ def _run_distributed(args, spec, bags, out) -> int:
     sharded EM (star_ros.training), the same model file.  Labels stay on the workers, so the
     phases keep EM's (time) order and no accuracy is printed."""
     from star_ros.training import fit_sharded
-    from star_ros.training.dask_cluster import connect, make_shards
+    from star_ros.training.dask_cluster import (connect, make_shards, round_robin,
+                                                round_robin_order)
     try:
         client = connect(args.scheduler, args.workers)
     except (RuntimeError, OSError) as exc:
         raise TrainerError(one_line(exc)) from None
     try:
         n_workers = max(1, len(client.scheduler_info()['workers']))
-        groups = [[str(Path(b).resolve()) for b in bags[i::n_workers]]
-                  for i in range(min(n_workers, len(bags)))]
+        groups = round_robin([str(Path(b).resolve()) for b in bags], n_workers)
         task = str(Path(args.task).resolve()) if Path(args.task).exists() else args.task
         model, K, names, transitions, dynamics = _new_model(args, spec)
         try:
@@ -323,7 +323,8 @@ def _run_distributed(args, spec, bags, out) -> int:
             raise TrainerError(one_line(exc)) from None
         from star_ros.training.sharded import call_all
         sizes = call_all(shards, 'sizes')
-        per_bag = [src for s in sizes for src in s['sources']]
+        n_sources = sum(len(s['sources']) for s in sizes)       # in the order of `bags`
+        per_bag = [sizes[j % len(sizes)]['sources'][j // len(sizes)] for j in range(n_sources)]
         n_trans = sum(s['n_transitions'] for s in sizes)
         n_trajs = sum(s['n_seq'] for s in sizes)
         _check_size(K, n_trans, n_trajs)
@@ -333,7 +334,9 @@ def _run_distributed(args, spec, bags, out) -> int:
                   f'in {len(shards)} shard(s) on {n_workers} Dask worker(s)',
                   file=sys.stderr, flush=True)
         t0 = time.monotonic()
-        fit_sharded(model, shards, callback=_progress(args.quiet))
+        # the single-process trainer's trajectory order (bag after bag): the same start
+        order = round_robin_order([[src['episodes'] for src in s['sources']] for s in sizes])
+        fit_sharded(model, shards, callback=_progress(args.quiet), order=order)
         fit_s = time.monotonic() - t0
     finally:
         client.close()

@@ -7,7 +7,7 @@ come back (see ``sharded.py``).
 """
 from __future__ import annotations
 
-__all__ = ['connect', 'make_shards', 'worker_peak_memory']
+__all__ = ['connect', 'make_shards', 'round_robin', 'round_robin_order', 'worker_peak_memory']
 
 
 def connect(scheduler: str | None = None, workers: int | None = None):
@@ -35,6 +35,26 @@ def make_shards(client, loader: str, loader_args: list, options: dict):
                              workers=[workers[i % len(workers)]], pure=False)
                for i, args in enumerate(loader_args)]
     return [f.result() for f in futures]
+
+
+def round_robin(items: list, n_groups: int) -> list[list]:
+    """``items`` dealt out to ``min(n_groups, len(items))`` groups: item j to group j % n."""
+    return [items[i::n_groups] for i in range(min(n_groups, len(items)))]
+
+
+def round_robin_order(episodes_per_source: list[list[int]]) -> list[tuple[int, int]]:
+    """The global trajectory order ``[(shard, index in the shard)]`` of sources dealt out by
+    :func:`round_robin`: source j (in the order given) is source j // n of shard j % n, and
+    its episodes follow one another.  ``episodes_per_source[shard]`` lists the episode count
+    of each source of that shard, in its order."""
+    n = len(episodes_per_source)
+    starts = [[sum(c[:i]) for i in range(len(c))] for c in episodes_per_source]
+    order = []
+    for j in range(sum(len(c) for c in episodes_per_source)):
+        shard, src = j % n, j // n
+        order += [(shard, starts[shard][src] + e)
+                  for e in range(episodes_per_source[shard][src])]
+    return order
 
 
 def worker_peak_memory(client) -> dict:

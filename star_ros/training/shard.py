@@ -81,16 +81,14 @@ class EMShard:
         X, Y = self.dyn.regression_arrays(self.batch, self.model.n_phases)
         return self.dyn.column_sums(X, Y, x_mean)
 
-    def sample_trajectories(self, max_transitions: int, seed: int):
-        """Whole trajectories, at most ``max_transitions`` of them in total (initialization)."""
-        rng = np.random.default_rng(seed)
-        out, total = [], 0
-        for i in rng.permutation(len(self.trajs)):
-            if total >= max_transitions:
-                break
-            out.append(self.trajs[i])
-            total += self.trajs[i][1].shape[0]
-        return out
+    def lengths(self) -> list[int]:
+        """T of each trajectory, in the shard's order (the order its loader read them)."""
+        return [int(a.shape[0]) for _, a in self.trajs]
+
+    def pieces(self, ranges):
+        """``(states[c:e+1], actions[c:e])`` of each ``(trajectory, c, e)`` of ``ranges``
+        (the initialization's data, chosen by the driver)."""
+        return [(self.trajs[i][0][c:e + 1], self.trajs[i][1][c:e]) for i, c, e in ranges]
 
     def setup(self, dynamics_scaling):
         self.prob = EMProblem(self.batch, self.model.n_phases, self.dyn, self.init, self.trans,

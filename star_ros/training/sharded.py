@@ -24,7 +24,7 @@ from star_ros.model.components import newton_minimize
 from star_ros.model.data import pack
 from star_ros.model.em import ConvergenceMonitor, feature_scaling_from_sums
 
-__all__ = ['fit_sharded', 'call_all']
+__all__ = ['fit_sharded', 'call_all', 'shard_order']
 
 
 def call_all(shards, method: str, *args):
@@ -160,12 +160,47 @@ class _Driver:
         return params, mon, stats
 
 
-def fit_sharded(model: StarModel, shards, init_params=None, callback=None) -> StarModel:
+def _gather_pieces(shards, order, pieces):
+    """The initialization's pieces, fetched from the shards that hold them, in ``pieces``'
+    order (``pieces`` index ``order``, the global trajectory order)."""
+    wanted = {}
+    for j, (g, c, e) in enumerate(pieces):
+        shard, local = order[g]
+        wanted.setdefault(shard, []).append((j, (local, c, e)))
+    got = {}
+    for shard, items in wanted.items():
+        arrays = call_all([shards[shard]], 'pieces', [r for _, r in items])[0]
+        got.update(zip((j for j, _ in items), arrays))
+    return [got[j] for j in range(len(pieces))]
+
+
+def _initialize(model: StarModel, shards, order, rng, mean, scale):
+    """The start a single-process fit on the same trajectories in the global ``order``
+    (``[(shard, index in the shard)]``) draws from the same ``rng``: the same pieces
+    (chosen from the lengths alone), packed in the same order, the same init."""
+    lengths_by_shard = call_all(shards, 'lengths')
+    lengths = [lengths_by_shard[s][i] for s, i in order]
+    pieces = model.init_pieces(lengths, rng)
+    if pieces is None:
+        pieces = [(g, 0, T) for g, T in enumerate(lengths)]
+    sub = model.em_problem(pack(_gather_pieces(shards, order, pieces)))
+    return model.initialize_on(sub, rng, mean, scale)
+
+
+def shard_order(shards) -> list[tuple[int, int]]:
+    """The default global trajectory order: shard after shard, each in its own order."""
+    return [(s, i) for s, n in enumerate(call_all(shards, 'lengths')) for i in range(len(n))]
+
+
+def fit_sharded(model: StarModel, shards, init_params=None, callback=None,
+                order=None) -> StarModel:
     """Fit ``model`` (its constructor options) by EM on the data of ``shards``; returns the
     model with the fitted attributes a single-process ``fit`` sets.  ``init_params``
-    (default: the model's) starts EM; otherwise the initialization runs on the driver on at
-    most ``model.init_max_samples`` transitions gathered from the shards (the global feature
-    scaling applies)."""
+    (default: the model's) starts EM; otherwise the initialization runs on the driver, on the
+    pieces a single-process fit on the trajectories in ``order`` (``[(shard, index in the
+    shard)]``, default :func:`shard_order`) would choose with the model's ``random_state``,
+    so the same data and seed give the same start (up to the order of the scalings' sums).
+    ``n_restarts`` initializations run one after the other from one rng; the best wins."""
     t0 = time.perf_counter()
     sizes_all = call_all(shards, 'sizes')
     sizes = sizes_all[0]
@@ -175,18 +210,21 @@ def fit_sharded(model: StarModel, shards, init_params=None, callback=None) -> St
     call_all(shards, 'setup', dyn_scaling)
     spec = model.feature_spec_for(sizes['n_state'])
     init_params = model.init_params if init_params is None else init_params
-    if init_params is not None:
-        p0 = model.check_init_params(init_params, sizes['n_state'], sizes['n_action'], spec)
-    else:
-        rng = np.random.default_rng(model.random_state)
-        per = max(1, model.init_max_samples // len(shards))
-        sub = [t for part in call_all(shards, 'sample_trajectories', per,
-                                      int(rng.integers(2 ** 31)))
-               for t in part]
-        p0 = model.initialize(model.em_problem(pack(sub)), sub, rng, mean, scale)
+    order = shard_order(shards) if order is None else list(order)
+    rng = np.random.default_rng(model.random_state)
     driver = _Driver(model, shards, dyn_scaling, sizes)
-    params, mon, stats = driver.run(p0, model.tol, model.max_iter, callback)
-    mon.initial_params = p0
+    best, restarts = None, []
+    for r in range(max(1, model.n_restarts)):
+        if init_params is not None and r == 0:
+            p0 = model.check_init_params(init_params, sizes['n_state'], sizes['n_action'], spec)
+        else:
+            p0 = _initialize(model, shards, order, rng, mean, scale)
+        params, mon, stats = driver.run(p0, model.tol, model.max_iter, callback)
+        mon.initial_params = p0
+        restarts.append(float(mon.objective_history[-1]))
+        if best is None or mon.objective_history[-1] > best[1].objective_history[-1]:
+            best = (params, mon, stats, p0)
+    params, mon, stats, p0 = best
     occ = _sum([s['occupancy'] for s in stats])
     if model.phase_order == 'time' and model.n_phases > 1:
         mean_u = _sum([s['time_sum'] for s in stats]) / np.maximum(occ, 1e-300)
@@ -204,7 +242,7 @@ def fit_sharded(model: StarModel, shards, init_params=None, callback=None) -> St
         'n_trajectories': n_trajs, 'n_transitions': n_trans,
         'log_likelihood': float(mon.history[-1]), 'objective': float(mon.objective_history[-1]),
         'n_iter': int(mon.n_iter), 'converged': bool(mon.converged),
-        'restart_objectives': [float(mon.objective_history[-1])],
+        'restart_objectives': restarts,
         'phase_occupancy': (occ / occ.sum()).tolist(), 'reseeded': list(mon.reseeded),
         'init': 'init_params' if init_params is not None else model.init,
         'fit_seconds': time.perf_counter() - t0, 'shards': len(shards),
