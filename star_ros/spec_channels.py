@@ -6,8 +6,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from .spec_checks import check_mapping, spec_error
+from .spec_checks import check_mapping, short as _short, spec_error
 from .spec_fields import ANGLE_FIELDS, FLOAT64_MULTI_ARRAY, JOINT_STATE, MESSAGE_FIELDS, field_list
+
+MAX_INDEX = 1 << 20          # a Float64MultiArray channel index (a million values)
 
 __all__ = ['Channel', 'feature_spec_of', 'read_channels', 'read_features']
 
@@ -58,8 +60,9 @@ def _channel(src: str, key: str, item, section: str, topics: dict, projections: 
         raise spec_error(src, f'{key}.name', f'{name!r} is already used by {names_seen[name]}')
     names_seen[name] = key
     topic = item['topic']
-    if topic not in topics:
-        raise spec_error(src, f'{key}.topic', f'{topic!r} is not in topics ({", ".join(topics)})')
+    if not isinstance(topic, str) or topic not in topics:
+        raise spec_error(src, f'{key}.topic', f'{_short(topic)} is not in topics '
+                                              f'({", ".join(topics)})')
     for flag in ('unwrap', 'setpoint'):
         if not isinstance(item.get(flag, False), bool):
             raise spec_error(src, f'{key}.{flag}', f'must be true or false, not {item[flag]!r}')
@@ -96,13 +99,16 @@ def _check_field(src: str, key: str, chan: Channel, msgtype: str, projections: d
                                        f'`joint: NAME` or `projection: NAME`')
         if joint is not None and (not isinstance(joint, str) or not joint):
             raise spec_error(src, f'{key}.joint', f'must be a joint name, not {joint!r}')
-        if projection is not None and projection not in projections:
-            raise spec_error(src, f'{key}.projection', f'{projection!r} is not in projections '
+        if projection is not None and (not isinstance(projection, str)
+                                       or projection not in projections):
+            raise spec_error(src, f'{key}.projection', f'{_short(projection)} is not in '
+                                                       f'projections '
                                                        f'({", ".join(projections) or "none"})')
     elif fdef.kind == 'index':
-        if isinstance(index, bool) or not isinstance(index, int) or index < 0:
+        if isinstance(index, bool) or not isinstance(index, int) or not 0 <= index <= MAX_INDEX:
             raise spec_error(src, f'{key}.index', f'a {msgtype} channel needs `index: N` '
-                                                  f'(an integer >= 0), not {index!r}')
+                                                  f'(an integer in [0, {MAX_INDEX}]), not '
+                                                  f'{_short(index)}')
 
 
 def read_features(src: str, data: dict, state_names: list) -> list:

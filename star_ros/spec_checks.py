@@ -8,10 +8,12 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from .ros_names import relative_topic_problem
 from .spec_fields import CHANNEL_TYPES, UNSTAMPED_TYPES
 
 __all__ = ['DYNAMICS', 'LABEL_TYPES', 'LabelSpec', 'TRANSITIONS', 'TaskSpecError', 'check_mapping',
-           'check_number', 'check_relative', 'read_labels', 'read_model', 'read_projections',
+           'check_number', 'check_relative', 'short',
+           'read_labels', 'read_model', 'read_projections',
            'read_step', 'read_topics', 'spec_error']
 
 # Label messages: any type with an integer ``data`` field.
@@ -19,6 +21,9 @@ LABEL_TYPES = ('std_msgs/msg/Int32', 'std_msgs/msg/Int64', 'std_msgs/msg/UInt8',
                'std_msgs/msg/Int16', 'std_msgs/msg/Int8', 'std_msgs/msg/UInt32')
 DYNAMICS = ('b_only', 'full')
 TRANSITIONS = ('star', 'arhmm')
+# bounds of the step (s): a step at most every millisecond (1 kHz) and at least every hour;
+# an episode gap of at most a day; phases a fit and a filter handle
+MIN_PERIOD, MAX_PERIOD, MAX_GAP, MAX_PHASES = 1e-3, 3600.0, 86400.0, 64
 
 
 class TaskSpecError(ValueError):
@@ -35,14 +40,31 @@ def spec_error(source: str, key: str, msg: str) -> TaskSpecError:
     return TaskSpecError(f'{source}: {key}: {msg}' if key else f'{source}: {msg}')
 
 
-def check_number(source, key, value, *, positive=False, nonneg=False) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise spec_error(source, key, f'must be a number, not {value!r}')
+def check_number(source, key, value, *, positive=False, nonneg=False,
+                 low: float | None = None, high: float | None = None) -> float:
+    """A finite number (not a bool), optionally > 0, >= 0 and within ``[low, high]``."""
+    try:
+        ok = not isinstance(value, bool) and isinstance(value, (int, float)) \
+            and math.isfinite(value)
+    except OverflowError:          # an integer too large for a float (hundreds of digits)
+        ok = False
+    if not ok:
+        raise spec_error(source, key, f'must be a number, not {short(value)} (finite, not a bool)')
     if positive and value <= 0:
         raise spec_error(source, key, f'must be > 0, not {value!r}')
     if nonneg and value < 0:
         raise spec_error(source, key, f'must be >= 0, not {value!r}')
+    if low is not None and value < low:
+        raise spec_error(source, key, f'must be >= {low:g}, not {value!r}')
+    if high is not None and value > high:
+        raise spec_error(source, key, f'must be <= {high:g}, not {value!r}')
     return float(value)
+
+
+def short(value) -> str:
+    """``repr(value)``, cut to 40 characters (an error message stays one readable line)."""
+    text = repr(value)
+    return text if len(text) <= 40 else f'{text[:37]}... ({type(value).__name__})'
 
 
 def check_mapping(source, key, value) -> dict:
@@ -52,11 +74,10 @@ def check_mapping(source, key, value) -> dict:
 
 
 def check_relative(source, key, name) -> str:
-    if not isinstance(name, str) or not name:
-        raise spec_error(source, key, f'must be a topic name, not {name!r}')
-    if name.startswith('/') or name.startswith('~'):
-        raise spec_error(source, key, f'topic names are relative (write {name.lstrip("/~")!r}, not '
-                                      f'{name!r}) so that remapping and namespaces work')
+    """A valid relative ROS topic name (rules in ``star_ros.ros_names``)."""
+    problem = relative_topic_problem(name)
+    if problem:
+        raise spec_error(source, key, problem)
     return name
 
 
@@ -67,7 +88,7 @@ def read_topics(src: str, data: dict) -> tuple[dict[str, str], set[str]]:
     topics: dict[str, str] = {}
     arrival: set[str] = set()
     for name, entry in topics_raw.items():
-        key = f'topics.{name}'
+        key = f'topics.{short(name) if not isinstance(name, str) else name}'
         check_relative(src, key, name)
         stamp = 'header'
         if isinstance(entry, str):
@@ -115,11 +136,16 @@ def read_step(src: str, data: dict, topics: dict) -> tuple:
             raise spec_error(src, 'step.trigger',
                              f'{trigger!r} is not in topics ({", ".join(topics)})')
     if period is not None:
-        period = check_number(src, 'step.period', period, positive=True)
-    tolerance = check_number(src, 'step.tolerance', step.get('tolerance', 0.0), nonneg=True)
-    episode_gap = check_number(src, 'step.episode_gap', step.get('episode_gap', 1.0), positive=True)
+        period = check_number(src, 'step.period', period, low=MIN_PERIOD, high=MAX_PERIOD)
+    episode_gap = check_number(src, 'step.episode_gap', step.get('episode_gap', 1.0),
+                               positive=True, high=MAX_GAP)
+    tolerance = check_number(src, 'step.tolerance', step.get('tolerance', 0.0), nonneg=True,
+                             high=MAX_PERIOD)
     if period is not None and episode_gap <= period:
         raise spec_error(src, 'step.episode_gap', f'must exceed step.period ({period} s)')
+    if tolerance >= episode_gap:
+        raise spec_error(src, 'step.tolerance', f'must be below step.episode_gap '
+                                                f'({episode_gap} s)')
     return trigger, period, tolerance, episode_gap
 
 
@@ -159,8 +185,9 @@ def read_model(src: str, data: dict) -> dict:
     model = dict(check_mapping(src, 'model', data.get('model') or {}))
     if 'n_phases' in model:
         k = model['n_phases']
-        if isinstance(k, bool) or not isinstance(k, int) or k < 1:
-            raise spec_error(src, 'model.n_phases', f'must be an integer >= 1, not {k!r}')
+        if isinstance(k, bool) or not isinstance(k, int) or not 1 <= k <= MAX_PHASES:
+            raise spec_error(src, 'model.n_phases',
+                             f'must be an integer in [1, {MAX_PHASES}], not {short(k)}')
     if 'dynamics' in model and model['dynamics'] not in DYNAMICS:
         raise spec_error(src, 'model.dynamics', f'must be one of {", ".join(DYNAMICS)}, '
                                                 f'not {model["dynamics"]!r}')

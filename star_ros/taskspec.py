@@ -1,6 +1,7 @@
 """Task specs (``config/<task>.yaml``): which message fields become the model's state and action.
 
-``load_task_spec(path_or_dict)`` reads the YAML with ``yaml.safe_load``, validates every key
+``load_task_spec(path_or_dict)`` reads the YAML with ``star_ros.safe_yaml`` (``yaml.safe_load`` with
+bounds on size, nesting and alias expansion), validates every key
 and returns a frozen :class:`TaskSpec`.  Errors are :class:`TaskSpecError` naming the file and
 the key (``config/push.yaml: state[2].topic: ...``).  No rclpy here: the trainer, the demo and
 the tests use it on machines without ROS.
@@ -147,15 +148,13 @@ def load_task_spec(spec: 'str | Path | Mapping | TaskSpec', *, source: str | Non
     if isinstance(spec, (str, Path)):
         path = resolve_spec_path(spec)
         src = source or str(path)
+        from .safe_yaml import YamlLimitError, load_yaml_file
+        if not path.exists():
+            raise TaskSpecError(f'{src}: cannot read task spec (No such file or directory)')
         try:
-            text = path.read_text()
-        except OSError as exc:
-            raise TaskSpecError(f'{src}: cannot read task spec ({exc.strerror or exc})') from exc
-        import yaml
-        try:
-            data = yaml.safe_load(text)
-        except yaml.YAMLError as exc:
-            raise TaskSpecError(f'{src}: not valid YAML ({str(exc).splitlines()[0]})') from exc
+            data = load_yaml_file(path, src)
+        except YamlLimitError as exc:
+            raise TaskSpecError(str(exc)) from None
     elif isinstance(spec, Mapping):
         src = source or '<dict>'
         data = copy.deepcopy(dict(spec))

@@ -34,12 +34,14 @@ Errors raise :class:`ControlSpecError` naming the source and the key.
 from __future__ import annotations
 
 import copy
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Mapping
 
 import numpy as np
-import yaml
+
+from star_ros.ros_names import relative_topic_problem
 
 __all__ = ['Constraint', 'ControlSpec', 'ControlSpecError',
            'load_control_spec', 'GOAL_FIELDS']
@@ -110,8 +112,24 @@ def _err(src, key, msg):
     return ControlSpecError(f'{src}: control.{key}: {msg}')
 
 
+def _mapping(src, key, v) -> Mapping:
+    """An optional mapping section (absent or null: empty)."""
+    if v is None:
+        return {}
+    if not isinstance(v, Mapping):
+        raise _err(src, key, f'must be a mapping, not {type(v).__name__}')
+    return v
+
+
+def _finite(v) -> bool:
+    try:
+        return math.isfinite(v)
+    except OverflowError:            # an integer of hundreds of digits
+        return False
+
+
 def _num(src, key, v, *, positive=False):
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not _finite(v):
         raise _err(src, key, f'must be a finite number, not {v!r}')
     if positive and v <= 0:
         raise _err(src, key, f'must be > 0, not {v!r}')
@@ -121,7 +139,7 @@ def _num(src, key, v, *, positive=False):
 
 
 def _signed(src, key, v):
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not _finite(v):
         raise _err(src, key, f'must be a finite number, not {v!r}')
     return float(v)
 
@@ -159,11 +177,12 @@ def load_control_spec(task_spec, control=None, *, phase_names=None) -> ControlSp
         if section is None:
             section, src = _shipped_section(task_spec.task, src)
     elif isinstance(control, (str, Path)):
+        from star_ros.safe_yaml import YamlLimitError, load_yaml_file
         path = Path(control)
         try:
-            doc = yaml.safe_load(path.read_text())
-        except (OSError, yaml.YAMLError) as exc:
-            raise ControlSpecError(f'{path}: cannot read ({" ".join(str(exc).split())})') from None
+            doc = load_yaml_file(path)
+        except YamlLimitError as exc:
+            raise ControlSpecError(str(exc)) from None
         if not isinstance(doc, dict) or 'control' not in doc:
             raise ControlSpecError(f'{path}: no top-level control: section')
         section, src = doc['control'], str(path)
@@ -185,10 +204,14 @@ def _parse(d, src, ts, phases) -> ControlSpec:
         raise _err(src, unknown[0], f'unknown key (known: {", ".join(KNOWN)})')
     states, actions = ts.state_names, ts.action_names
     goal = _goal(src, d, states)
-    lo, hi = _action_bounds(src, d.get('action_bounds') or {}, actions)
-    nominal = _nominal_action(src, d.get('nominal_action') or {}, lo, hi, actions)
+    lo, hi = _action_bounds(src, _mapping(src, 'action_bounds', d.get('action_bounds')), actions)
+    nominal = _nominal_action(src, _mapping(src, 'nominal_action', d.get('nominal_action')),
+                              lo, hi, actions)
+    listed = d.get('constraints') or []
+    if not isinstance(listed, list):
+        raise _err(src, 'constraints', f'must be a list, not {type(listed).__name__}')
     constraints = tuple(_constraint(src, i, c, states, actions, phases)
-                        for i, c in enumerate(d.get('constraints') or []))
+                        for i, c in enumerate(listed))
     pg, pgw = _phase_goal(src, d.get('phase_goal'), phases)
     planner = _planner_defaults(src, d)
     return ControlSpec(task=ts.task, **goal,
@@ -207,26 +230,27 @@ def _goal(src, d, states) -> dict:
     if not isinstance(goal, Mapping):
         raise _err(src, 'goal', 'missing or not a mapping')
     gtype = goal.get('type', POSE)
-    if gtype not in GOAL_FIELDS:
+    if not isinstance(gtype, str) or gtype not in GOAL_FIELDS:
         raise _err(src, 'goal.type', f'{gtype!r} is not one of {", ".join(GOAL_FIELDS)}')
     topic = goal.get('topic', 'goal')
-    if not isinstance(topic, str) or not topic or topic.startswith('/'):
-        raise _err(src, 'goal.topic', f'must be a relative topic name, not {topic!r}')
+    problem = relative_topic_problem(topic)
+    if problem:
+        raise _err(src, 'goal.topic', problem)
     dims = goal.get('dims')
     if not isinstance(dims, Mapping) or not dims:
         raise _err(src, 'goal.dims', 'must map goal state names to message fields')
     gidx, gfields = [], []
     for name, fld in dims.items():
         gidx.append(_index(src, f'goal.dims.{name}', name, states, 'state'))
-        if fld not in GOAL_FIELDS[gtype]:
+        if not isinstance(fld, str) or fld not in GOAL_FIELDS[gtype]:
             raise _err(src, f'goal.dims.{name}', f'{fld!r} is not one of '
                                                  f'{", ".join(GOAL_FIELDS[gtype])} of {gtype}')
         gfields.append(fld)
     gnames = list(dims)
-    tol = goal.get('tolerance') or {}
+    tol = _mapping(src, 'goal.tolerance', goal.get('tolerance'))
     tolerance = np.array([_num(src, f'goal.tolerance.{n}', tol.get(n, 0.01), positive=True)
                           for n in gnames])
-    w = d.get('weights') or {}
+    w = _mapping(src, 'weights', d.get('weights'))
     for what, given in (('weights', w), ('goal.tolerance', tol)):
         stray = [k for k in given if k not in gnames]
         if stray:
