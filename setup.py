@@ -71,7 +71,8 @@ setup(
         # trainer --scheduler / --workers (sharded EM on a Dask cluster)
         'distributed': ['dask[distributed]>=2024.1'],
         # bench/bench_dynamax.py and bench_model.py's baselines (benchmarks only, not CI)
-        'compare': ['dynamax>=1.0', 'hmmlearn>=0.3'],
+        # bench/bench_mcap_crc.py's library baseline (benchmarks only, not CI)
+        'compare': ['dynamax>=1.0', 'hmmlearn>=0.3', 'mcap>=1.2'],
         'test': ['pytest>=7', 'colcon-core', 'colcon-ros', 'colcon-cmake', 'colcon-python-setup-py',
                  'colcon-defaults', 'colcon-package-information', 'dask[distributed]>=2024.1'],
     },

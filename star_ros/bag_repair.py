@@ -145,7 +145,8 @@ def _rewrite_mcap(f: Path, content, backup: bool) -> tuple[list[_Topic], tuple[i
     from rosbags.interfaces import (Connection, ConnectionExtRosbag2, MessageDefinition,
                                     MessageDefinitionFormat)
     from rosbags.rosbag2.enums import CompressionMode
-    from rosbags.rosbag2.storage_mcap import McapWriter
+
+    from star_ros.bag_mcap_crc import CrcMcapWriter as McapWriter
     tmpdir = f.parent / f'.{f.stem}.repair'
     tmpdir.mkdir()
     writer = McapWriter(tmpdir, CompressionMode.NONE)

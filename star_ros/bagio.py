@@ -58,7 +58,9 @@ class BagWriter:
 
     def __init__(self, path: str | Path, storage: str = 'sqlite3',
                  flush_period: float = DEFAULT_FLUSH_PERIOD) -> None:
-        from rosbags.rosbag2 import StoragePlugin, Writer
+        from rosbags.rosbag2 import StoragePlugin
+
+        from .bag_mcap_crc import CrcWriter as Writer      # MCAP chunks carry their CRC
         if storage not in STORAGE_FORMATS:
             raise BagError(f'{path}: storage must be one of {STORAGE_FORMATS}, not {storage!r}')
         self.path = Path(path)

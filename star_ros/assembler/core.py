@@ -88,6 +88,7 @@ class Assembler(TimeBase, StepMatching, AssemblerReport):
         self.steps_out = 0
         self.resets = 0
         self.last_detail: dict[str, str] = {}         # reason -> last detail text
+        self.first_detail: dict[str, str] = {}        # reason -> first detail text
         self.episode = -1
         self._intervals: deque = deque(maxlen=MEDIAN_WINDOW)
         self._n_intervals = 0
@@ -122,6 +123,7 @@ class Assembler(TimeBase, StepMatching, AssemblerReport):
         self.skipped_by_topic[(topic, reason)] += 1
         if detail:
             self.last_detail[reason] = f'{topic}: {detail}'
+            self.first_detail.setdefault(reason, self.last_detail[reason])
 
     # -- input ---------------------------------------------------------------------------
     def push(self, topic: str, stamp_ns: int, msg: Any) -> list[Step]:
@@ -178,7 +180,8 @@ class Assembler(TimeBase, StepMatching, AssemblerReport):
             values = reader.values(msg) if reader.n else []
             valid = True
         except Skip as skip:
-            self._count(topic, skip.reason, skip.detail)
+            self._count(topic, skip.reason, f'{skip.detail} at stamp {st} ns' if skip.detail
+                        else '')
             values, valid = None, False
         if valid:
             self.received[topic] += 1

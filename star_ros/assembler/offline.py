@@ -46,6 +46,7 @@ class BagResult:
     stats: dict = field(default_factory=dict)
     hints: list[str] = field(default_factory=list)
     topics: dict = field(default_factory=dict)     # what the bag contains
+    first_skipped: dict = field(default_factory=dict)   # reason -> 'topic: what, at stamp'
 
 
 def assemble_messages(messages: Iterable[tuple[str, int, Any]], spec, *, source: str = '',
@@ -162,7 +163,7 @@ def load_bag(path: str | Path, spec, *, min_transitions: int = 1,
     stream = ((m.topic, m.log_time_ns, m.msg) for m in bagio.read_messages(bag, topics=wanted))
     episodes, asm = assemble_messages(stream, spec, source=str(path),
                                       min_transitions=min_transitions)
-    result = BagResult(episodes, asm.stats(), asm.hints(), available)
+    result = BagResult(episodes, asm.stats(), asm.hints(), available, dict(asm.first_detail))
     if not episodes:
         st = result.stats
         raise bagio.BagError(

@@ -175,7 +175,7 @@ class TopicReader:
             except CdrLayoutError:      # a layout not read in place: the full deserialization
                 return self.values(self.deserialized(msg))
             if not math.isfinite(sum(out)) and not all(map(math.isfinite, out)):
-                raise Skip('non_finite')
+                raise self._non_finite(out)
             return out
         try:
             if self.msgtype == JOINT_STATE:
@@ -186,8 +186,14 @@ class TopicReader:
             raise Skip('bad_message', str(exc)) from None
         if not math.isfinite(sum(out)):          # NaN/inf propagate into the sum
             if not all(map(math.isfinite, out)):
-                raise Skip('non_finite')
+                raise self._non_finite(out)
         return out
+
+    def _non_finite(self, out) -> Skip:
+        """Skip('non_finite') naming the channels (state/action names) and their fields."""
+        bad = [f'{c.name} ({c.field}{f" {c.joint}" if c.joint else ""}) = {v}'
+               for c, v in zip(self.channels, out) if not math.isfinite(v)]
+        return Skip('non_finite', ', '.join(bad))
 
     def _joint_values(self, msg) -> list:
         names = msg.name

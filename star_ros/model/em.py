@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 from typing import Callable, List, Optional
 
 import numpy as np
+from scipy.cluster.vq import ClusterError
 
 from .components import (DynamicsData, GaussianDynamics, emission_log_likelihoods,
                          emission_regressors)
@@ -360,7 +361,11 @@ class EMProblem:
         D, _ = self.dyn.fit_phase(dd, np.ones(N))
         R = dd.Y - dd.X @ D.T
         R = R / (R.std(0) + np.sqrt(dd.floor))
-        starts = [kmeans(R, K, rng)] + [self._random_blocks(rng) for _ in range(n_candidates - 1)]
+        try:
+            first = kmeans(R, K, rng)
+        except ClusterError:        # fewer distinct residuals than phases (data standing still)
+            first = self._random_blocks(rng)
+        starts = [first] + [self._random_blocks(rng) for _ in range(n_candidates - 1)]
         best, best_score = None, -np.inf
         for lab in starts:
             lab, score = self._hard_em(lab, rng, n_refine)

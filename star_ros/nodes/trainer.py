@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from . import trainer_checks
 from ._common import default_phase_names, one_line
 
 NAME = 'trainer'
@@ -72,6 +73,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help='fit on a local Dask cluster of N worker processes (bags shared out '
                          'round-robin); ignored with --scheduler')
     ap.add_argument('--quiet', action='store_true', help='no progress output')
+    trainer_checks.add_arguments(ap)
     return ap
 
 
@@ -152,7 +154,7 @@ def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return _run(args)
-    except TrainerError as exc:
+    except (TrainerError, trainer_checks.DataRefused) as exc:
         print(f'{NAME}: error: {exc}', file=sys.stderr)
         return 2
 
@@ -171,6 +173,8 @@ def _run(args) -> int:
     if args.scheduler or args.workers:
         return _run_distributed(args, spec, bags, out)
     trajs, per_bag = _read_bags(args, spec, bags)
+    trajs = trainer_checks.screen(trajs, spec, args.outliers, trainer_checks.warner(NAME))
+    trainer_checks.check_motion(trajs)
     n_trans = int(sum(t.T for t in trajs))
     model, K, names, transitions, dynamics = _new_model(args, spec)
     _check_size(K, n_trans, len(trajs))
@@ -179,8 +183,9 @@ def _run(args) -> int:
               f'{len(trajs)} trajectories ({n_trans} transitions) from {len(bags)} bag(s)',
               file=sys.stderr, flush=True)
     t0 = time.monotonic()
-    model.fit(trajs, callback=_progress(args.quiet))
+    trainer_checks.fit(model, trajs, _progress(args.quiet))
     fit_s = time.monotonic() - t0
+    trainer_checks.check_parameters(model)
     labelled = [t for t in trajs if t.labels is not None]
     aligned = False
     if labelled and not args.no_align_labels:
@@ -201,7 +206,7 @@ def _read_bags(args, spec, bags) -> tuple[list, list[dict]]:
     """(trajectories, per-bag summary for the model file); one progress line per bag."""
     from star_ros import bagio
     from star_ros.assembler import load_bag
-    trajs, per_bag = [], []
+    trajs, per_bag, firsts = [], [], []
     for b in bags:
         try:
             res = load_bag(b, spec, min_transitions=args.min_transitions,
@@ -209,6 +214,7 @@ def _read_bags(args, spec, bags) -> tuple[list, list[dict]]:
         except bagio.BagError as exc:
             raise TrainerError(one_line(exc)) from None
         trajs.extend(res.episodes)
+        firsts.append(res.first_skipped)
         per_bag.append({'bag': str(Path(b).resolve()), 'episodes': len(res.episodes),
                         'transitions': int(sum(e.T for e in res.episodes)),
                         'dropped_steps': res.stats['dropped_steps'],
@@ -221,6 +227,8 @@ def _read_bags(args, spec, bags) -> tuple[list, list[dict]]:
                   + (f', {skipped} skipped ({res.stats["dropped_steps"]} '
                      f'{res.stats["skipped_messages"]})' if skipped else ''),
                   file=sys.stderr, flush=True)
+    trainer_checks.check_non_finite(per_bag, firsts, args.non_finite,
+                                    trainer_checks.warner(NAME))
     return trajs, per_bag
 
 
@@ -325,6 +333,8 @@ def _run_distributed(args, spec, bags, out) -> int:
         sizes = call_all(shards, 'sizes')
         n_sources = sum(len(s['sources']) for s in sizes)       # in the order of `bags`
         per_bag = [sizes[j % len(sizes)]['sources'][j // len(sizes)] for j in range(n_sources)]
+        trainer_checks.check_non_finite(per_bag, None, args.non_finite,
+                                        trainer_checks.warner(NAME))
         n_trans = sum(s['n_transitions'] for s in sizes)
         n_trajs = sum(s['n_seq'] for s in sizes)
         _check_size(K, n_trans, n_trajs)
@@ -338,6 +348,7 @@ def _run_distributed(args, spec, bags, out) -> int:
         order = round_robin_order([[src['episodes'] for src in s['sources']] for s in sizes])
         fit_sharded(model, shards, callback=_progress(args.quiet), order=order)
         fit_s = time.monotonic() - t0
+        trainer_checks.check_parameters(model)
     finally:
         client.close()
     _save(args, spec, model, out, per_bag, n_trajs, n_trans, names, transitions, dynamics,
