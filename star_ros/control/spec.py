@@ -41,7 +41,7 @@ from typing import Mapping
 
 import numpy as np
 
-from star_ros.ros_names import relative_topic_problem
+from star_ros.taskspec.ros_names import relative_topic_problem
 
 __all__ = ['Constraint', 'ControlSpec', 'ControlSpecError',
            'load_control_spec', 'GOAL_FIELDS']
@@ -177,7 +177,7 @@ def load_control_spec(task_spec, control=None, *, phase_names=None) -> ControlSp
         if section is None:
             section, src = _shipped_section(task_spec.task, src)
     elif isinstance(control, (str, Path)):
-        from star_ros.safe_yaml import YamlLimitError, load_yaml_file
+        from star_ros.taskspec.safe_yaml import YamlLimitError, load_yaml_file
         path = Path(control)
         try:
             doc = load_yaml_file(path)

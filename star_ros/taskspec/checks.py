@@ -1,0 +1,206 @@
+"""Task spec validation, one section at a time (``topics``, ``step``, ``projections``,
+``labels``, ``model``), and the checks they share.  Every error is a :class:`TaskSpecError`
+naming the file and the key.  The channels (``state``, ``action``) and ``features`` are
+checked in ``channels``; ``spec.load_task_spec`` puts the sections together.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from .fields import CHANNEL_TYPES, UNSTAMPED_TYPES
+from .ros_names import relative_topic_problem
+
+__all__ = ['DYNAMICS', 'LABEL_TYPES', 'LabelSpec', 'TRANSITIONS', 'TaskSpecError', 'check_mapping',
+           'check_number', 'check_relative', 'short',
+           'read_labels', 'read_model', 'read_projections',
+           'read_step', 'read_topics', 'spec_error']
+
+# Label messages: any type with an integer ``data`` field.
+LABEL_TYPES = ('std_msgs/msg/Int32', 'std_msgs/msg/Int64', 'std_msgs/msg/UInt8',
+               'std_msgs/msg/Int16', 'std_msgs/msg/Int8', 'std_msgs/msg/UInt32')
+DYNAMICS = ('b_only', 'full')
+TRANSITIONS = ('star', 'arhmm')
+# bounds of the step (s): a step at most every millisecond (1 kHz) and at least every hour;
+# an episode gap of at most a day; phases a fit and a filter handle
+MIN_PERIOD, MAX_PERIOD, MAX_GAP, MAX_PHASES = 1e-3, 3600.0, 86400.0, 64
+
+
+class TaskSpecError(ValueError):
+    """An invalid task spec; the message names the file and the key."""
+
+
+@dataclass(frozen=True)
+class LabelSpec:
+    topic: str
+    type: str
+
+
+def spec_error(source: str, key: str, msg: str) -> TaskSpecError:
+    return TaskSpecError(f'{source}: {key}: {msg}' if key else f'{source}: {msg}')
+
+
+def check_number(source, key, value, *, positive=False, nonneg=False,
+                 low: float | None = None, high: float | None = None) -> float:
+    """A finite number (not a bool), optionally > 0, >= 0 and within ``[low, high]``."""
+    try:
+        ok = not isinstance(value, bool) and isinstance(value, (int, float)) \
+            and math.isfinite(value)
+    except OverflowError:          # an integer too large for a float (hundreds of digits)
+        ok = False
+    if not ok:
+        raise spec_error(source, key, f'must be a number, not {short(value)} (finite, not a bool)')
+    if positive and value <= 0:
+        raise spec_error(source, key, f'must be > 0, not {value!r}')
+    if nonneg and value < 0:
+        raise spec_error(source, key, f'must be >= 0, not {value!r}')
+    if low is not None and value < low:
+        raise spec_error(source, key, f'must be >= {low:g}, not {value!r}')
+    if high is not None and value > high:
+        raise spec_error(source, key, f'must be <= {high:g}, not {value!r}')
+    return float(value)
+
+
+def short(value) -> str:
+    """``repr(value)``, cut to 40 characters (an error message stays one readable line)."""
+    text = repr(value)
+    return text if len(text) <= 40 else f'{text[:37]}... ({type(value).__name__})'
+
+
+def check_mapping(source, key, value) -> dict:
+    if not isinstance(value, dict):
+        raise spec_error(source, key, f'must be a mapping, not {type(value).__name__} {value!r}')
+    return value
+
+
+def check_relative(source, key, name) -> str:
+    """A valid relative ROS topic name (rules in ``star_ros.ros_names``)."""
+    problem = relative_topic_problem(name)
+    if problem:
+        raise spec_error(source, key, problem)
+    return name
+
+
+def read_topics(src: str, data: dict) -> tuple[dict[str, str], set[str]]:
+    topics_raw = check_mapping(src, 'topics', data['topics'])
+    if not topics_raw:
+        raise spec_error(src, 'topics', 'no topics')
+    topics: dict[str, str] = {}
+    arrival: set[str] = set()
+    for name, entry in topics_raw.items():
+        key = f'topics.{short(name) if not isinstance(name, str) else name}'
+        check_relative(src, key, name)
+        stamp = 'header'
+        if isinstance(entry, str):
+            msgtype = entry
+        else:
+            entry = check_mapping(src, key, entry)
+            extra = [k for k in entry if k not in ('type', 'stamp')]
+            if extra:
+                raise spec_error(src, f'{key}.{extra[0]}', 'unknown key (known: type, stamp)')
+            if 'type' not in entry:
+                raise spec_error(src, f'{key}.type', 'missing (required)')
+            msgtype = entry['type']
+            stamp = entry.get('stamp', 'header')
+            if stamp not in ('header', 'arrival'):
+                raise spec_error(src, f'{key}.stamp', f'must be header or arrival, not {stamp!r}')
+        if msgtype not in CHANNEL_TYPES:
+            raise spec_error(src, f'{key}.type', f'unsupported type {msgtype!r} '
+                                                 f'(supported: {", ".join(CHANNEL_TYPES)})')
+        if msgtype in UNSTAMPED_TYPES and stamp != 'arrival':
+            raise spec_error(src, f'{key}.stamp',
+                             f'{msgtype} has no header: set `stamp: arrival` to '
+                             f'stamp it with its receive time (the node clock '
+                             f'live, the log time in a bag), or publish a '
+                             f'stamped type')
+        if stamp == 'arrival':
+            arrival.add(name)
+        topics[name] = msgtype
+    return topics, arrival
+
+
+def read_step(src: str, data: dict, topics: dict) -> tuple:
+    step = check_mapping(src, 'step', data['step'])
+    unknown = [k for k in step if k not in ('trigger', 'period', 'tolerance', 'episode_gap')]
+    if unknown:
+        raise spec_error(src, f'step.{unknown[0]}',
+                         'unknown key (known: trigger, period, tolerance, episode_gap)')
+    trigger = step.get('trigger')
+    period = step.get('period')
+    if (trigger is None) == (period is None):
+        raise spec_error(src, 'step',
+                         'set exactly one of `trigger: <topic>` or `period: <seconds>`')
+    if trigger is not None:
+        check_relative(src, 'step.trigger', trigger)
+        if trigger not in topics:
+            raise spec_error(src, 'step.trigger',
+                             f'{trigger!r} is not in topics ({", ".join(topics)})')
+    if period is not None:
+        period = check_number(src, 'step.period', period, low=MIN_PERIOD, high=MAX_PERIOD)
+    episode_gap = check_number(src, 'step.episode_gap', step.get('episode_gap', 1.0),
+                               positive=True, high=MAX_GAP)
+    tolerance = check_number(src, 'step.tolerance', step.get('tolerance', 0.0), nonneg=True,
+                             high=MAX_PERIOD)
+    if period is not None and episode_gap <= period:
+        raise spec_error(src, 'step.episode_gap', f'must exceed step.period ({period} s)')
+    if tolerance >= episode_gap:
+        raise spec_error(src, 'step.tolerance', f'must be below step.episode_gap '
+                                                f'({episode_gap} s)')
+    return trigger, period, tolerance, episode_gap
+
+
+def read_projections(src: str, data: dict) -> dict[str, dict[str, float]]:
+    projections: dict[str, dict[str, float]] = {}
+    for pname, weights in check_mapping(src, 'projections', data.get('projections') or {}).items():
+        key = f'projections.{pname}'
+        weights = check_mapping(src, key, weights if weights is not None else {})
+        projections[str(pname)] = {}
+        for joint, w in weights.items():
+            projections[str(pname)][str(joint)] = check_number(src, f'{key}.{joint}', w)
+    return projections
+
+
+def read_labels(src: str, data: dict, topics: dict) -> LabelSpec | None:
+    labels = None
+    if data.get('labels') is not None:
+        lab = check_mapping(src, 'labels', data['labels'])
+        extra = [k for k in lab if k not in ('topic', 'type')]
+        if extra:
+            raise spec_error(src, f'labels.{extra[0]}', 'unknown key (known: topic, type)')
+        if 'topic' not in lab:
+            raise spec_error(src, 'labels.topic', 'missing (required)')
+        check_relative(src, 'labels.topic', lab['topic'])
+        if lab['topic'] in topics:
+            raise spec_error(src, 'labels.topic', f'{lab["topic"]!r} is also an input topic')
+        ltype = lab.get('type', 'std_msgs/msg/Int32')
+        if ltype not in LABEL_TYPES:
+            raise spec_error(src, 'labels.type',
+                             f'unsupported type {ltype!r} (an integer std_msgs type: '
+                             f'{", ".join(LABEL_TYPES)})')
+        labels = LabelSpec(lab['topic'], ltype)
+    return labels
+
+
+def read_model(src: str, data: dict) -> dict:
+    model = dict(check_mapping(src, 'model', data.get('model') or {}))
+    if 'n_phases' in model:
+        k = model['n_phases']
+        if isinstance(k, bool) or not isinstance(k, int) or not 1 <= k <= MAX_PHASES:
+            raise spec_error(src, 'model.n_phases',
+                             f'must be an integer in [1, {MAX_PHASES}], not {short(k)}')
+    if 'dynamics' in model and model['dynamics'] not in DYNAMICS:
+        raise spec_error(src, 'model.dynamics', f'must be one of {", ".join(DYNAMICS)}, '
+                                                f'not {model["dynamics"]!r}')
+    if 'transitions' in model and model['transitions'] not in TRANSITIONS:
+        raise spec_error(src, 'model.transitions', f'must be one of {", ".join(TRANSITIONS)}, '
+                                                   f'not {model["transitions"]!r}')
+    if 'phase_names' in model:
+        pn = model['phase_names']
+        if not isinstance(pn, list) or not all(isinstance(x, str) and x for x in pn):
+            raise spec_error(src, 'model.phase_names', f'must be a list of names, not {pn!r}')
+        if len(set(pn)) != len(pn):
+            raise spec_error(src, 'model.phase_names', f'names repeat: {pn!r}')
+        if 'n_phases' in model and len(pn) != model['n_phases']:
+            raise spec_error(src, 'model.phase_names', f'{len(pn)} names for n_phases = '
+                                                       f'{model["n_phases"]}')
+    return model
