@@ -19,7 +19,9 @@ One line per bag on stdout; errors as one line on stderr, exit status 2.
 from __future__ import annotations
 
 import argparse
+import errno
 import os
+import shutil
 import sqlite3
 import sys
 from dataclasses import dataclass
@@ -82,8 +84,23 @@ def _metadata(storage: str, files: list[Path], topics: list[_Topic], t_min: int,
 def _write_yaml(path: Path, content: dict) -> None:
     import yaml
     tmp = path.with_name(path.name + '.tmp')
-    tmp.write_text(yaml.safe_dump(content, sort_keys=False, default_flow_style=False))
-    os.replace(tmp, path)
+    try:
+        tmp.write_text(yaml.safe_dump(content, sort_keys=False, default_flow_style=False))
+        os.replace(tmp, path)
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        raise RepairError(os_problem(path, exc, 'writing metadata.yaml')) from None
+
+
+def _sqlite_problem(f: Path, exc: sqlite3.Error) -> str:
+    text = ' '.join(str(exc).split())
+    if 'full' in text.lower():
+        return (f'{f}: the disk is full: sqlite3 cannot fold the write-ahead log into the file '
+                f'({text}); free space or move the bag to a disk with room and run bag_repair '
+                f'again (nothing is lost: the log stays beside the file)')
+    if isinstance(exc, sqlite3.DatabaseError) and 'not a database' in text:
+        return f'{f}: not a readable sqlite3 file ({text})'
+    return f'{f}: sqlite3 cannot repair it ({text})'
 
 
 def repair_sqlite3(bag: Path, files: list[Path]) -> str:
@@ -112,7 +129,7 @@ def repair_sqlite3(bag: Path, files: list[Path]) -> str:
             finally:
                 db.close()
         except sqlite3.Error as exc:
-            raise RepairError(f'{f}: not a readable sqlite3 file ({exc})') from None
+            raise RepairError(_sqlite_problem(f, exc)) from None
         if n:
             t_min, t_max = min(t_min, a), max(t_max, b)
         per_file.append((a or 0, b or 0, n))
@@ -141,14 +158,44 @@ def _digest(msgtype: str, schema) -> str:
 
 
 def _rewrite_mcap(f: Path, content, backup: bool) -> tuple[list[_Topic], tuple[int, int, int]]:
-    """A terminated MCAP file with the readable messages of ``content``, replacing ``f``."""
+    """A terminated MCAP file with the readable messages of ``content``, replacing ``f``.
+
+    The copy is written in ``.<stem>.repair/`` beside ``f`` and moved in place; that
+    directory never outlives the repair (a full disk, an error), and one left by an
+    interrupted repair (its copy never replaced anything) is removed first, so a repair can
+    always be run again."""
+    tmpdir = f.parent / f'.{f.stem}.repair'
+    shutil.rmtree(tmpdir, ignore_errors=True)
+    try:
+        tmpdir.mkdir()
+        path, topics, span = _write_terminated(tmpdir, f, content)
+        if backup:
+            os.replace(f, f.with_name(f.name + '.unrepaired'))
+        os.replace(path, f)
+    except OSError as exc:
+        raise RepairError(os_problem(f, exc, 'writing the repaired copy beside it')) from None
+    finally:
+        shutil.rmtree(tmpdir, ignore_errors=True)
+    return topics, span
+
+
+def os_problem(f: Path, exc: OSError, doing: str) -> str:
+    """One line for an OSError of a repair: a full disk says what to do."""
+    if exc.errno == errno.ENOSPC:
+        size = f.stat().st_size if f.exists() else 0
+        return (f'{f}: the disk is full ({doing}; about {size} bytes needed): free space or '
+                f'move the bag to a disk with room and run bag_repair again; the bag is '
+                f'unchanged')
+    return f'{f}: {doing} failed ({exc.strerror or exc}); the bag is unchanged'
+
+
+def _write_terminated(tmpdir: Path, f: Path, content):
+    """(path of the new file in ``tmpdir``, topics, (t_min, t_max, n)) of ``content``."""
     from rosbags.interfaces import (Connection, ConnectionExtRosbag2, MessageDefinition,
                                     MessageDefinitionFormat)
     from rosbags.rosbag2.enums import CompressionMode
 
     from star_ros.bags.mcap_crc import CrcMcapWriter as McapWriter
-    tmpdir = f.parent / f'.{f.stem}.repair'
-    tmpdir.mkdir()
     writer = McapWriter(tmpdir, CompressionMode.NONE)
     conns, topics, seen_types = {}, [], set()
     for cid, ch in sorted(content.channels.items()):
@@ -179,11 +226,7 @@ def _rewrite_mcap(f: Path, content, backup: bool) -> tuple[list[_Topic], tuple[i
     span = ((t_min if n else 0), t_max, n)
     inner = _metadata('mcap', [f], topics, t_min, t_max, [span])['rosbag2_bagfile_information']
     writer.close(9, yaml.safe_dump(inner, sort_keys=False).strip())   # rosbag2's 'rosbag2' record
-    if backup:
-        os.replace(f, f.with_name(f.name + '.unrepaired'))
-    os.replace(writer.path, f)
-    tmpdir.rmdir()
-    return topics, span
+    return writer.path, topics, span
 
 
 def repair_mcap(bag: Path, files: list[Path], backup: bool = True) -> str:

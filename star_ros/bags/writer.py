@@ -60,6 +60,7 @@ class BagWriter:
         self._connections: dict[str, Any] = {}
         self._msgtypes: dict[str, str] = {}
         self.counts: dict[str, int] = {}
+        self.flushed: dict[str, int] = {}   # counts as of the last flush (on disk then)
         self._unflushed = 0
         self._oldest_unflushed = 0.0
         self._closed = False
@@ -122,6 +123,7 @@ class BagWriter:
                 storage.close_chunk()
             storage.bio.flush()
         self._unflushed = 0
+        self.flushed = dict(self.counts)
 
     def close(self) -> None:
         if self._closed:

@@ -9,13 +9,19 @@ durability under ``qos_reliability: auto`` (as ``ros2 bag record`` does).  The l
 message is its receive time on the node clock (sim time under ``use_sim_time``).
 SIGINT/SIGTERM/SIGHUP: what is queued is drained and written, then the bag is closed.
 SIGKILL: at most the last ``flush_period`` of messages is lost; ``ros2 run star_ros
-bag_repair BAG`` then completes the bag.
+bag_repair BAG`` then completes the bag.  A storage error (the disk full: ``Errno 28``,
+sqlite3's ``database or disk is full``) stops the recording: one line says what happened
+and what to do, the summary lists what was flushed to the bag (kept), and the process
+exits with status 3 (:data:`STORAGE_FAILED`); ``bag_repair`` completes the bag once there is
+room (or after moving it).  Exit status 0: stopped by a signal; 2: bad parameters.
 
     ros2 run star_ros recorder --ros-args -p topics:=[joint_states,command] -p output:=bag1
     ros2 run star_ros recorder --ros-args -p task_spec:=config/push.yaml -p storage:=mcap
 """
 from __future__ import annotations
 
+import errno
+import sqlite3
 import sys
 import time
 
@@ -25,6 +31,7 @@ from rclpy.node import Node
 from .runtime import Param, StartupError, declare_parameters, import_msg, node_main
 
 NAME = 'recorder'
+STORAGE_FAILED = 3      # exit status: writing the bag failed (disk full); what was flushed is kept
 
 PARAMS = (
     Param('topics', 'string_array', [],
@@ -92,6 +99,9 @@ class RecorderNode(Node):
         from star_ros.taskspec import TaskSpecError, load_task_spec
         self.p = declare_parameters(self, PARAMS)
         self.activity = 0
+        self.exit_status = None              # STORAGE_FAILED once the bag cannot be written
+        self.failure = ''
+        self.subs = {}
         wanted: dict[str, str | None] = {}
         for entry in self.p['topics']:
             name, _, mt = entry.replace(':', '=', 1).partition('=')
@@ -118,7 +128,6 @@ class RecorderNode(Node):
         except bags.BagError as exc:
             raise StartupError(str(exc)) from None
         self.output = out
-        self.subs = {}
         self.incompatible: dict[str, int] = {}   # topic -> publishers whose QoS did not match
         self.unrecordable: dict[str, str] = {}   # topic -> why its discovered type cannot be
         self.pending = dict(wanted)          # topic -> type (None: not known yet)
@@ -140,7 +149,13 @@ class RecorderNode(Node):
     def tick(self, now):
         """Called by the spin loop with ``time.monotonic()``: flush the bag when due, and
         poll the graph for the publishers of topics not subscribed yet."""
-        self.bag.tick(now)
+        if self.exit_status is not None:
+            return
+        try:
+            self.bag.tick(now)
+        except (OSError, sqlite3.Error) as exc:
+            self._storage_failed(exc)
+            return
         if self.pending and now >= self._next_discovery:
             self._next_discovery = now + float(self.p['discovery_period'])
             self._discover()
@@ -204,15 +219,42 @@ class RecorderNode(Node):
 
         def cb(data):
             ns = clock.now().nanoseconds or time.time_ns()
-            write(resolved, ns, data)
+            try:
+                write(resolved, ns, data)
+            except (OSError, sqlite3.Error) as exc:
+                self._storage_failed(exc)
+                return
             self.activity += 1
         return cb
 
+    def _storage_failed(self, exc) -> None:
+        """Stop recording after a write error; the bag is left as it is for bag_repair (a
+        close would write its summary after a torn record)."""
+        if self.exit_status is not None:
+            return
+        self.exit_status = STORAGE_FAILED
+        full = getattr(exc, 'errno', None) == errno.ENOSPC or 'full' in str(exc).lower()
+        what = 'the disk is full' if full else 'writing the bag failed'
+        self.failure = (f'{what} ({type(exc).__name__}: {" ".join(str(exc).split())}) while '
+                        f'recording {self.output}: recording stopped, what was flushed is kept; '
+                        f'free space (or move the bag to a disk with room) and run `ros2 run '
+                        f'star_ros bag_repair {self.output}` to complete it')
+        for sub in self.subs.values():
+            self.destroy_subscription(sub)
+        self.subs = {}
+
     def close(self):
-        self.bag.close()
-        n = sum(self.bag.counts.values())
-        print(f'{NAME}: wrote {n} messages on {len(self.bag.counts)} topic(s) to '
-              f'{self.output} ({", ".join(f"{t}: {c}" for t, c in sorted(self.bag.counts.items()))})',
+        counts = self.bag.counts
+        if self.exit_status is None:
+            self.bag.close()
+        else:
+            print(f'{NAME}: error: {self.failure}', file=sys.stderr)
+            counts = self.bag.flushed
+        n = sum(counts.values())
+        print(f'{NAME}: wrote {n} messages on {len(counts)} topic(s) to '
+              f'{self.output} ({", ".join(f"{t}: {c}" for t, c in sorted(counts.items()))})'
+              + (f'; {sum(self.bag.counts.values()) - n} received after the last flush are '
+                 f'lost' if self.exit_status is not None else ''),
               file=sys.stderr)
         if self.pending:
             print(f'{NAME}: never saw a publisher on {", ".join(self.pending)}', file=sys.stderr)

@@ -74,7 +74,7 @@ def _spin_until_stopped(ex, node, stop: dict) -> bool:
     tick = getattr(node, 'tick', None)
     spin_once, monotonic = ex.spin_once, time.monotonic
     try:
-        while stop['sig'] is None:
+        while stop['sig'] is None and getattr(node, 'exit_status', None) is None:
             spin_once(timeout_sec=0.05)
             if tick is not None:
                 tick(monotonic())
@@ -127,7 +127,9 @@ def run_node(name: str, make_node: Callable[[], Any], argv: Sequence[str] | None
     is 'events' (rclpy.experimental.EventsExecutor, the cheapest) or 'single_threaded', or a
     function of the node returning one of them (read from a parameter).  The node counts the
     callbacks it ran in ``activity`` (the drain stops when it stays put) and may have
-    ``tick(now)`` (called from the loop with ``time.monotonic()``) and ``close()``.
+    ``tick(now)`` (called from the loop with ``time.monotonic()``) and ``close()``.  A node
+    that sets ``exit_status`` (an int) stops the loop: it is closed and the process exits
+    with that status (the recorder on a full disk).
     """
     argv = list(sys.argv if argv is None else argv)
     _ensure_log_dir()
@@ -151,9 +153,9 @@ def run_node(name: str, make_node: Callable[[], Any], argv: Sequence[str] | None
         # cyclic GC from walking it again and again (full collections stalled the 1 kHz path).
         gc.collect()
         gc.freeze()
-        if _spin_until_stopped(ex, node, stop):
+        if _spin_until_stopped(ex, node, stop) and getattr(node, 'exit_status', None) is None:
             _drain(ex, node)
-        return 0
+        return getattr(node, 'exit_status', None) or 0
     except KeyboardInterrupt:
         return 0
     except Exception as exc:  # a bug: report it in one line too, with the traceback in the log
