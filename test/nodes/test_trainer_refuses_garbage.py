@@ -190,3 +190,19 @@ def test_absurd_parameters_are_named():
     S = np.array(m.params_.Sigma)
     S[0] = np.diag([1.0, 1e-20])
     assert 'condition number' in ' '.join(parameter_problems(m.params_.replace(Sigma=S)))
+
+
+def test_the_estimator_refuses_a_model_with_absurd_parameters(tmp_path, tiny_model):
+    """A model file written by other means (an older trainer) with a B entry of 3.8e32."""
+    from star_ros.model import load_model, save_model
+    from star_ros.nodes.estimator.model import load_for_estimation
+    from star_ros.nodes.runtime import StartupError
+    m = load_model(tiny_model)
+    load_for_estimation(str(tiny_model))                  # the sane model loads
+    B = np.array(m.params_.B)
+    B[0, 0, 0] = 3.8e32
+    m.params_ = m.params_.replace(B=B)
+    bad = tmp_path / 'absurd.npz'
+    save_model(bad, m, metadata=m.metadata_)
+    with pytest.raises(StartupError, match='absurd parameters .*B has an entry of 3.8e\\+32'):
+        load_for_estimation(str(bad))

@@ -45,6 +45,11 @@ def load_for_estimation(model_file: str, task_spec: str = '', phase_names=()) ->
     except Exception as exc:
         raise StartupError(f'model file {model_file}: not a star_ros model '
                            f'({type(exc).__name__}: {one_line(exc)})') from None
+    from star_ros.training.screening import parameter_problems
+    problems = parameter_problems(model.params_)
+    if problems:       # a model trained on garbage: its estimates would be garbage too
+        raise StartupError(f'model file {model_file}: absurd parameters '
+                           f'({"; ".join(problems[:3])}); retrain on screened bags')
     meta = model.metadata_
     try:
         if task_spec:
