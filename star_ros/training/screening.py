@@ -82,7 +82,8 @@ def screen_outliers(episodes, state_names, action_names, describe=lambda name: n
 def constant_data(episodes) -> bool:
     """True if no state dimension varies over all ``episodes`` (nothing moves)."""
     states = np.concatenate([np.asarray(e.states, dtype=float) for e in episodes])
-    return bool(np.all(states.max(0) - states.min(0) <= 1e-12 * np.maximum(1.0, np.abs(states).max(0))))
+    span = states.max(0) - states.min(0)
+    return bool(np.all(span <= 1e-12 * np.maximum(1.0, np.abs(states).max(0))))
 
 
 def parameter_problems(params) -> list[str]:
