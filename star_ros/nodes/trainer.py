@@ -268,6 +268,9 @@ def _new_model(args, spec):
     if not K:
         raise TrainerError('number of phases unknown: pass --phases K (or set model.n_phases '
                            'in the task spec)')
+    from star_ros.taskspec.checks import MAX_PHASES
+    if not 1 <= K <= MAX_PHASES:
+        raise TrainerError(f'--phases: must be in [1, {MAX_PHASES}], not {K}')
     dynamics = args.dynamics or spec.model.get('dynamics', 'b_only')
     transitions = 'arhmm' if args.baseline == 'arhmm' else spec.model.get('transitions', 'star')
     names = default_phase_names(

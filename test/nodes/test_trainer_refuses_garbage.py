@@ -163,6 +163,14 @@ def test_nan_is_refused_by_default_and_skipped_on_request(tmp_path, tiny_data, c
     assert rc == 0 and out.exists() and 'skipped (--non-finite skip)' in err[0], err
 
 
+def test_a_huge_phase_count_is_one_line(tiny_data, tmp_path, capsys):
+    rc = trainer.main([str(tiny_data['bag']), '--task', str(tiny_data['spec']), '--phases',
+                       str(10 ** 18), '--out', str(tmp_path / 'm.npz'), '--quiet'])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and err == ['trainer: error: --phases: must be in [1, 64], not '
+                               f'{10 ** 18}'], err
+
+
 def test_a_robot_standing_still_is_one_line(tmp_path, tiny_data, capsys):
     eps = [(np.ones_like(s) * 0.3, a, lab) for s, a, lab in _episodes()]
     bag = _bag(tmp_path / 'c', eps)
