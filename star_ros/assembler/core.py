@@ -84,6 +84,7 @@ class Assembler:
         self._frame_topics = frozenset(spec.frames)
         self._marker = spec.episode_marker[0] if spec.episode_marker else None
         self.episode_markers = 0                      # episode-marker messages received
+        self.first_detail = self.counts.first_detail          # reason -> first detail text
 
     # -- what others read ----------------------------------------------------------------
     @property
@@ -243,7 +244,8 @@ class Assembler:
             values = reader.values(msg) if reader.n else []
             valid = True
         except Skip as skip:
-            self._count(topic, skip.reason, skip.detail)
+            self._count(topic, skip.reason, f'{skip.detail} at stamp {st} ns' if skip.detail
+                        else '')
             values, valid = None, False
         if valid:
             self.received[topic] += 1

@@ -24,6 +24,7 @@ class Counts:
         self.lost_messages: Counter = Counter()     # topic -> reported lost (middleware)
         self.sequence_gaps: Counter = Counter()     # topic -> missing by sequence numbers
         self.last_detail: dict[str, str] = {}
+        self.first_detail: dict[str, str] = {}
 
     def count(self, topic: str, reason: str, detail: str = '') -> None:
         """One message on ``topic`` skipped for ``reason``."""
@@ -31,6 +32,7 @@ class Counts:
         self.skipped_by_topic[(topic, reason)] += 1
         if detail:
             self.last_detail[reason] = f'{topic}: {detail}'
+            self.first_detail.setdefault(reason, self.last_detail[reason])
 
 
 def assembler_stats(asm) -> dict:

@@ -35,7 +35,9 @@ class BagWriter:
 
     def __init__(self, path: str | Path, storage: str = 'sqlite3',
                  flush_period: float = DEFAULT_FLUSH_PERIOD) -> None:
-        from rosbags.rosbag2 import StoragePlugin, Writer
+        from rosbags.rosbag2 import StoragePlugin
+
+        from .mcap_crc import CrcWriter as Writer      # MCAP chunks carry their CRC
         if storage not in STORAGE_FORMATS:
             raise BagError(f'{path}: storage must be one of {STORAGE_FORMATS}, not {storage!r}')
         self.path = Path(path)
@@ -58,6 +60,7 @@ class BagWriter:
         self._connections: dict[str, Any] = {}
         self._msgtypes: dict[str, str] = {}
         self.counts: dict[str, int] = {}
+        self.flushed: dict[str, int] = {}   # counts as of the last flush (on disk then)
         self._unflushed = 0
         self._oldest_unflushed = 0.0
         self._closed = False
@@ -120,6 +123,7 @@ class BagWriter:
                 storage.close_chunk()
             storage.bio.flush()
         self._unflushed = 0
+        self.flushed = dict(self.counts)
 
     def close(self) -> None:
         if self._closed:

@@ -47,6 +47,8 @@ def _one_bag(path, spec, args, prog):
                'transitions': int(sum(e.T for e in res.episodes)),
                'dropped_steps': res.stats['dropped_steps'],
                'skipped_messages': res.stats['skipped_messages']}
+    if res.first_skipped:                   # where the first bad message of each kind was
+        summary['first_skipped'] = dict(res.first_skipped)
     if not args.quiet:
         skipped = sum(res.stats['skipped_messages'].values()) + \
             sum(res.stats['dropped_steps'].values())

@@ -17,6 +17,7 @@ import sys
 import time
 from pathlib import Path
 
+from . import trainer_checks
 from .runtime import default_phase_names, one_line
 from .trainer_phases import print_accuracy, print_report
 
@@ -75,6 +76,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help='fit on a local Dask cluster of N worker processes (bags shared out '
                          'round-robin); ignored with --scheduler')
     ap.add_argument('--quiet', action='store_true', help='no progress output')
+    trainer_checks.add_arguments(ap)
     return ap
 
 
@@ -148,7 +150,7 @@ def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return _run(args)
-    except TrainerError as exc:
+    except (TrainerError, trainer_checks.DataRefused) as exc:
         print(f'{NAME}: error: {exc}', file=sys.stderr)
         return 2
 
@@ -174,6 +176,10 @@ def _run(args) -> int:
         trajs, per_bag, label_names = read_episodes(bags, spec, args, NAME)
     except InputError as exc:
         raise TrainerError(str(exc)) from None
+    trainer_checks.check_non_finite(per_bag, [b.get('first_skipped', {}) for b in per_bag],
+                                    args.non_finite, trainer_checks.warner(NAME))
+    trajs = trainer_checks.screen(trajs, spec, args.outliers, trainer_checks.warner(NAME))
+    trainer_checks.check_motion(trajs)
     n_trans = int(sum(t.T for t in trajs))
     choice = _choose_k(args, spec, trajs) if args.phases == 'auto' else None
     model, K, _, transitions, dynamics = _new_model(args, spec, choice and choice['chosen'])
@@ -183,8 +189,9 @@ def _run(args) -> int:
               f'{len(trajs)} trajectories ({n_trans} transitions) from {len(bags)} bag(s)',
               file=sys.stderr, flush=True)
     t0 = time.monotonic()
-    model.fit(trajs, callback=_progress(args.quiet))
+    trainer_checks.fit(model, trajs, _progress(args.quiet))
     fit_s = time.monotonic() - t0
+    trainer_checks.check_parameters(model)
     from .trainer_phases import PhaseNamingError, name_phases
     try:
         naming = name_phases(model, trajs, spec, args, label_names, NAME)
@@ -242,6 +249,9 @@ def _new_model(args, spec, K=None):
     if not K:
         raise TrainerError('number of phases unknown: pass --phases K or --phases auto (or '
                            'set model.n_phases in the task spec)')
+    from star_ros.taskspec.checks import MAX_PHASES
+    if not 1 <= K <= MAX_PHASES:
+        raise TrainerError(f'--phases: must be in [1, {MAX_PHASES}], not {K}')
     dynamics = args.dynamics or spec.model.get('dynamics', 'b_only')
     transitions = 'arhmm' if args.baseline == 'arhmm' else spec.model.get('transitions', 'star')
     names = default_phase_names(K)
@@ -284,15 +294,15 @@ def _run_distributed(args, spec, bags, out) -> int:
     sharded EM (star_ros.training), the same model file.  Labels stay on the workers, so the
     phases keep EM's (time) order and no accuracy is printed."""
     from star_ros.training import fit_sharded
-    from star_ros.training.dask_cluster import connect, make_shards
+    from star_ros.training.dask_cluster import (connect, make_shards, round_robin,
+                                                round_robin_order)
     try:
         client = connect(args.scheduler, args.workers)
     except (RuntimeError, OSError) as exc:
         raise TrainerError(one_line(exc)) from None
     try:
         n_workers = max(1, len(client.scheduler_info()['workers']))
-        groups = [[str(Path(b).resolve()) for b in bags[i::n_workers]]
-                  for i in range(min(n_workers, len(bags)))]
+        groups = round_robin([str(Path(b).resolve()) for b in bags], n_workers)
         task = str(Path(args.task).resolve()) if Path(args.task).exists() else args.task
         model, K, names, transitions, dynamics = _new_model(args, spec)
         try:
@@ -302,7 +312,10 @@ def _run_distributed(args, spec, bags, out) -> int:
             raise TrainerError(one_line(exc)) from None
         from star_ros.training.sharded import call_all
         sizes = call_all(shards, 'sizes')
-        per_bag = [src for s in sizes for src in s['sources']]
+        n_sources = sum(len(s['sources']) for s in sizes)       # in the order of `bags`
+        per_bag = [sizes[j % len(sizes)]['sources'][j // len(sizes)] for j in range(n_sources)]
+        trainer_checks.check_non_finite(per_bag, None, args.non_finite,
+                                        trainer_checks.warner(NAME))
         n_trans = sum(s['n_transitions'] for s in sizes)
         n_trajs = sum(s['n_seq'] for s in sizes)
         _check_size(K, n_trans, n_trajs)
@@ -312,8 +325,11 @@ def _run_distributed(args, spec, bags, out) -> int:
                   f'in {len(shards)} shard(s) on {n_workers} Dask worker(s)',
                   file=sys.stderr, flush=True)
         t0 = time.monotonic()
-        fit_sharded(model, shards, callback=_progress(args.quiet))
+        # the single-process trainer's trajectory order (bag after bag): the same start
+        order = round_robin_order([[src['episodes'] for src in s['sources']] for s in sizes])
+        fit_sharded(model, shards, callback=_progress(args.quiet), order=order)
         fit_s = time.monotonic() - t0
+        trainer_checks.check_parameters(model)
     finally:
         client.close()
     _save(args, spec, model, out, per_bag, n_trajs, n_trans, names, transitions, dynamics,

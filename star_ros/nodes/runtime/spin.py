@@ -86,7 +86,7 @@ def _spin_until_stopped(ex, node, stop: dict) -> bool:
     finished = getattr(node, 'finished', None)     # a node that ends by itself (the sim)
     spin_once, monotonic = ex.spin_once, time.monotonic
     try:
-        while stop['sig'] is None:
+        while stop['sig'] is None and getattr(node, 'exit_status', None) is None:
             spin_once(timeout_sec=0.05)
             if tick is not None:
                 tick(monotonic())
@@ -142,7 +142,9 @@ def run_node(name: str, make_node: Callable[[], Any], argv: Sequence[str] | None
     function of the node returning one of them (read from a parameter).  The node counts the
     callbacks it ran in ``activity`` (the drain stops when it stays put) and may have
     ``tick(now)`` (called from the loop with ``time.monotonic()``), ``finished()`` (True:
-    it is done, end as after a signal) and ``close()``.  ``stop``: the state of handlers
+    it is done, end as after a signal) and ``close()``.  A node that sets ``exit_status``
+    (an int) stops the loop: it is closed and the process exits with that status (the
+    recorder on a full disk).  ``stop``: the state of handlers
     installed already (:func:`install_stop_handlers`, kept to the end of the process);
     None installs them here and restores the previous ones on return (in-process use).
     """
@@ -170,9 +172,9 @@ def run_node(name: str, make_node: Callable[[], Any], argv: Sequence[str] | None
         # cyclic GC from walking it again and again (full collections stalled the 1 kHz path).
         gc.collect()
         gc.freeze()
-        if _spin_until_stopped(ex, node, stop):
+        if _spin_until_stopped(ex, node, stop) and getattr(node, 'exit_status', None) is None:
             _drain(ex, node)
-        return 0
+        return getattr(node, 'exit_status', None) or 0
     except KeyboardInterrupt:
         return 0
     except Exception as exc:  # a bug: report it in one line too, with the traceback in the log
