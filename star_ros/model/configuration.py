@@ -15,6 +15,7 @@ from .data import as_trajectories, pack
 from .em import EMProblem, feature_scaling
 from .features import FeatureSpec
 from .params import StarParams
+from .parallel import resolve_threads
 from .threads import blas_limited
 
 __all__ = ['ModelConfiguration']
@@ -27,7 +28,8 @@ class ModelConfiguration:
     _PARAM_NAMES = ('n_phases', 'transitions', 'dynamics', 'A', 'features', 'offset', 'init',
                     'init_params', 'n_restarts', 'max_iter', 'tol', 'ridge', 'cov_floor',
                     'transition_l2', 'pseudocount', 'min_phase_weight', 'random_state',
-                    'state_names', 'action_names', 'phase_names', 'phase_order', 'verbose')
+                    'state_names', 'action_names', 'phase_names', 'phase_order', 'verbose',
+                    'n_threads')
 
     def get_params(self) -> dict:
         """Constructor arguments as given (sklearn style)."""
@@ -46,6 +48,9 @@ class ModelConfiguration:
             raise ValueError(f"init must be 'kmeans' or 'random', not {params['init']!r}")
         if 'n_phases' in params and int(params['n_phases']) < 1:
             raise ValueError('n_phases must be >= 1')
+        if params.get('n_threads') is not None:
+            params['n_threads'] = int(params['n_threads'])
+            resolve_threads(params['n_threads'])                # ValueError if negative
         if params.get('phase_order', 'time') not in ('time', None):
             raise ValueError(f"phase_order must be 'time' or None, not {params['phase_order']!r}")
         casts = {'n_phases': int, 'n_restarts': int, 'max_iter': int, 'tol': float,
@@ -110,7 +115,8 @@ class ModelConfiguration:
         spec = self.feature_spec_for(batch.states.shape[1])
         dyn, ini, tr = self.components()
         return EMProblem(batch, self.n_phases, dyn, ini, tr, spec.matrix, spec.offset,
-                         spec.bias_mask, self.min_phase_weight)
+                         spec.bias_mask, self.min_phase_weight,
+                         n_threads=self.__dict__.get('n_threads'))
 
     def check_init_params(self, p: StarParams, n: int, m: int, spec: FeatureSpec) -> StarParams:
         if not isinstance(p, StarParams):

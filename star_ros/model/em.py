@@ -9,6 +9,7 @@ from typing import Callable, List, Optional
 
 import numpy as np
 
+from . import parallel
 from .components import (DynamicsData, GaussianDynamics, emission_log_likelihoods,
                          emission_regressors)
 from .components.softmax_regression import feature_products
@@ -97,8 +98,11 @@ class EMProblem:
 
     def __init__(self, batch: PackedBatch, K: int, dynamics: GaussianDynamics, initial,
                  transitions, feature_matrix, feature_offset, bias_mask,
-                 min_phase_weight: float = 1.0, dynamics_scaling=None):
+                 min_phase_weight: float = 1.0, dynamics_scaling=None,
+                 n_threads: Optional[int] = 1):
         self.batch, self.K = batch, K
+        # the row blocks and threads of the E- and M-steps (parallel.py); None: one block
+        self.parallel = parallel.plan_for(batch, n_threads)
         self.kind = transitions.name
         self.dyn, self.initial, self.trans = dynamics, initial, transitions
         # dynamics_scaling: that of all shards when this batch is one shard of a larger fit
@@ -155,6 +159,8 @@ class EMProblem:
 
     # ------------------------------------------------------------------ E and M
     def e_step(self, params: StarParams):
+        if self.parallel is not None:
+            return self.parallel.e_step(self, params)
         log_E = self.log_emissions(params)
         post = posterior(self.batch, self.initial_log(params), self.transition(params), log_E)
         return post, log_E
@@ -163,10 +169,12 @@ class EMProblem:
         S = self.batch.n_seq
         phi = self.std_phi(params)
         comp = params.component_arrays
-        upd = self.dyn.m_step(params, self.dd, post.gamma)
-        upd.update(self.initial.m_step(comp, phi[:S], post.gamma[:S]))
-        if self.batch.n_samples > S:
-            upd.update(self.trans.m_step(comp, phi[S:], post.xi, phi2=self.std_phi2(params)))
+        with parallel.active(self.parallel):      # the sums over rows by blocks, in threads
+            upd = self.dyn.m_step(params, self.dd, post.gamma)
+            upd.update(self.initial.m_step(comp, phi[:S], post.gamma[:S]))
+            if self.batch.n_samples > S:
+                upd.update(self.trans.m_step(comp, phi[S:], post.xi,
+                                             phi2=self.std_phi2(params)))
         return params.replace(**upd)
 
     def reseed(self, post: Posterior, log_E: np.ndarray):

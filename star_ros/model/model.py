@@ -55,6 +55,12 @@ class StarModel(ModelConfiguration, FittedModelQueries):
     state_names, action_names, phase_names : carried into model files (defaults filled in
         the fitted ``state_names_``, ``action_names_``, ``phase_names_``).
 
+    n_threads : threads of the EM iterations (E-step and the M-step's sums over rows, see
+        ``parallel.py``); None or 0: the cores available to the process (its CPU affinity,
+        capped by OMP_NUM_THREADS / NUMBA_NUM_THREADS and an OpenMP threadpoolctl limit).
+        The result does not depend on it: the rows are split into fixed blocks whose sums
+        are added in a fixed order, so every thread count gives the same fit to the bit.
+
     Constructor arguments are stored as given and never changed by :meth:`fit`
     (:meth:`get_params` / :meth:`set_params`, sklearn style); what fitting decides ends in
     ``_``.  For existing callers ``phase_names``/``state_names``/``action_names`` read the
@@ -77,7 +83,7 @@ class StarModel(ModelConfiguration, FittedModelQueries):
                  random_state=None, state_names: Optional[Sequence[str]] = None,
                  action_names: Optional[Sequence[str]] = None,
                  phase_names: Optional[Sequence[str]] = None, phase_order: Optional[str] = 'time',
-                 verbose: bool = False):
+                 verbose: bool = False, n_threads: Optional[int] = None):
         self.metadata_: dict = {}
         self.set_params(n_phases=n_phases, transitions=transitions, dynamics=dynamics, A=A,
                         features=features, offset=offset, init=init, init_params=init_params,
@@ -86,7 +92,7 @@ class StarModel(ModelConfiguration, FittedModelQueries):
                         pseudocount=pseudocount, min_phase_weight=min_phase_weight,
                         random_state=random_state, state_names=state_names,
                         action_names=action_names, phase_names=phase_names,
-                        phase_order=phase_order, verbose=verbose)
+                        phase_order=phase_order, verbose=verbose, n_threads=n_threads)
 
     # ================================================================= fitting
     @blas_limited

@@ -15,7 +15,8 @@ from ..data import PackedBatch
 from ..numerics import cholesky_whitening, design
 
 __all__ = ['GaussianDynamics', 'DynamicsData', 'DYNAMICS_ARRAYS', 'emission_log_likelihoods',
-           'emission_regressors', 'whitening', 'dynamics_matrix']
+           'emission_regressors', 'emission_whitening', 'whitened_emissions', 'whitening',
+           'dynamics_matrix']
 
 DYNAMICS_ARRAYS = ('A', 'B', 'c', 'Sigma')
 
@@ -46,17 +47,26 @@ def emission_log_likelihoods(params, states: np.ndarray, actions: np.ndarray,
     an (N, K*n) scratch array.  One product gives every phase's whitened residuals, one
     compiled pass their squared norms.
     """
-    from .. import rowkernels     # numba: imported (and compiled) on first use
-    K, n = params.A.shape[0], params.A.shape[1]
-    H, Q, logc = whitening(params.A, params.B, params.c, params.Sigma)
     if joint is None:
         joint = emission_regressors(states, actions, next_states)
-    G = np.concatenate([H, -Q], axis=1)                 # Z = H (s' - s) - Q [s, a, 1]
-    if work is None:
-        Z = joint @ G.T
-    else:
-        Z = np.matmul(joint, G.T, out=work)
-    return rowkernels.whitened_log_density(Z, K, n, logc)
+    G, logc = emission_whitening(params)
+    return whitened_emissions(joint, G, logc, params.A.shape[1], work)
+
+
+def emission_whitening(params):
+    """(G (K*n, 2n+m+1), logc (K,)): the whitened residuals of every phase are
+    Z = :func:`emission_regressors` @ G.T, Z = H (s' - s) - Q [s, a, 1] (see :func:`whitening`)."""
+    H, Q, logc = whitening(params.A, params.B, params.c, params.Sigma)
+    return np.concatenate([H, -Q], axis=1), logc
+
+
+def whitened_emissions(joint: np.ndarray, G: np.ndarray, logc: np.ndarray, n: int,
+                       work: Optional[np.ndarray] = None) -> np.ndarray:
+    """(N, K) log-densities of rows ``joint`` (N, 2n+m+1) under :func:`emission_whitening`
+    (G, logc); ``work`` an optional (N, K*n) scratch array."""
+    from .. import rowkernels     # numba: imported (and compiled) on first use
+    Z = joint @ G.T if work is None else np.matmul(joint, G.T, out=work)
+    return rowkernels.whitened_log_density(Z, logc.shape[0], n, logc)
 
 
 def emission_regressors(states: np.ndarray, actions: np.ndarray,
@@ -200,24 +210,31 @@ class GaussianDynamics:
         moment of its largest phase is then the constant unweighted moment minus the others'
         (one product fewer; that phase has the most weight, so the least cancellation).  A
         single column (K = 1) is any weighting."""
+        from ..parallel import current
+        plan = current()
+        if plan is not None and gamma.shape[0] == plan.n_rows:
+            from ..blocked import blocked_moments     # the row blocks in threads
+            return blocked_moments(plan, dd, gamma)
         K = gamma.shape[1]
         q = dd.XY.shape[1]
         M = np.empty((K, q, q))
         wsum = gamma.sum(0)
         rest = int(np.argmax(wsum)) if K > 1 else -1
         for k in range(K):
-            if k == rest:
-                continue
-            w = gamma[:, k]
-            keep = w > 1e-13                   # posteriors are peaked: skip negligible rows
-            if np.count_nonzero(keep) < 0.7 * w.shape[0]:
-                XY, w = dd.XY[keep], w[keep]
-            else:
-                XY = dd.XY
-            M[k] = XY.T @ (XY * w[:, None])
+            if k != rest:
+                M[k] = self.weighted_moment(dd.XY, gamma[:, k])
         if rest >= 0:
             M[rest] = dd.XY_moment - M[np.arange(K) != rest].sum(0)
         return M, wsum
+
+    @staticmethod
+    def weighted_moment(XY: np.ndarray, w: np.ndarray) -> np.ndarray:
+        """(q, q) XY^T diag(w) XY, rows of negligible weight skipped when they are many
+        (posteriors are peaked)."""
+        keep = w > 1e-13
+        if np.count_nonzero(keep) < 0.7 * w.shape[0]:
+            XY, w = XY[keep], w[keep]
+        return XY.T @ (XY * w[:, None])
 
     def m_step_from_moments(self, M, wsum, n: int, m: int, dd: DynamicsData) -> dict:
         """The dynamics M-step from summed :meth:`moments`."""

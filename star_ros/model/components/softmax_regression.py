@@ -9,7 +9,7 @@ from scipy.linalg import cho_factor, cho_solve
 
 __all__ = ['softmax_regression_objective', 'softmax_regression_hessian',
            'fit_softmax_regression', 'feature_products', 'newton_minimize',
-           'SoftmaxRegressionTerms']
+           'SoftmaxRegressionTerms', 'hessian_moments', 'assemble_hessian']
 
 
 def softmax_regression_objective(w: np.ndarray, Phi: np.ndarray, L: np.ndarray, l2: float,
@@ -56,9 +56,19 @@ def softmax_regression_hessian(w: np.ndarray, Phi: np.ndarray, L: np.ndarray, l2
         P = _objective_and_probs(w, Phi, L, 0.0, r)[2]
     if Phi2 is None:
         Phi2 = feature_products(Phi)
-    # the K(K+1)/2 distinct blocks (j <= l) in one product; block (l, j) = block (j, l)
-    # (this order of the product runs ~2x faster than Phi2.T @ C on (N, 28) x (N, 6))
-    T = (_kernels().softmax_hessian_weights(P, r).T @ Phi2).T   # (d(d+1)/2, K(K+1)/2)
+    return assemble_hessian(hessian_moments(P, r, Phi2), K, d, l2)
+
+
+def hessian_moments(P: np.ndarray, r: np.ndarray, Phi2: np.ndarray) -> np.ndarray:
+    """(d(d+1)/2, K(K+1)/2) the distinct entries of the softmax Hessian's distinct blocks
+    (j <= l) as one product over the rows (sums over row blocks add up)."""
+    # this order of the product runs ~2x faster than Phi2.T @ C on (N, 28) x (N, 6)
+    return (_kernels().softmax_hessian_weights(P, r).T @ Phi2).T
+
+
+def assemble_hessian(T: np.ndarray, K: int, d: int, l2: float) -> np.ndarray:
+    """(K*d, K*d) the Hessian from :func:`hessian_moments` (block (l, j) = block (j, l)),
+    plus l2 I."""
     pj, pl = np.triu_indices(K)
     TK = np.empty((T.shape[0], K, K))
     TK[:, pj, pl] = T
@@ -112,6 +122,14 @@ class SoftmaxRegressionTerms:
         if self.Phi2 is None:
             self.Phi2 = feature_products(self.Phi)
         return softmax_regression_hessian(w, self.Phi, self.L, 0.0, self.r, self._P, self.Phi2)
+
+    def hessian_moments(self, w):
+        """:func:`hessian_moments` at the ``w`` of the last ``value`` call (None without rows)."""
+        if self.n_rows == 0:
+            return None
+        if self.Phi2 is None:
+            self.Phi2 = feature_products(self.Phi)
+        return hessian_moments(self._P, self.r, self.Phi2)
 
 
 def newton_minimize(value, hessian, w0: np.ndarray, l2: float, weight: float,
@@ -176,7 +194,13 @@ def fit_softmax_regression(Phi: np.ndarray, L: np.ndarray, W_init: np.ndarray, l
     """Maximize the weighted softmax log-likelihood (minus the L2 penalty) -> W (K, d), by
     :func:`newton_minimize` on :class:`SoftmaxRegressionTerms` of the rows.  ``Phi2``
     (:func:`feature_products` of all rows) may be passed in to share it between calls."""
-    terms = SoftmaxRegressionTerms(Phi, L, prune, Phi2)
+    from ..parallel import current
+    plan = current()
+    if plan is not None and Phi.shape[0] > plan.block_rows:
+        from ..blocked import BlockedSoftmaxTerms   # the row blocks in threads
+        terms = BlockedSoftmaxTerms(plan, Phi, L, prune, Phi2)
+    else:
+        terms = SoftmaxRegressionTerms(Phi, L, prune, Phi2)
     if terms.n_rows == 0:
         return np.zeros_like(W_init) if l2 > 0 else np.array(W_init, dtype=float)
     w = newton_minimize(terms.value, terms.hessian, W_init, l2, terms.weight, maxiter)

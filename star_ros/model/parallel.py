@@ -1,0 +1,194 @@
+"""EM on the machine's cores: the E-step and the M-step's sums over rows in threads.
+
+Every kernel of an EM iteration releases the GIL (numba ``nogil`` kernels, BLAS products,
+numpy's elementwise loops), so plain threads run them side by side.  One mechanism covers the
+whole iteration, which is why it is threads and not numba's ``prange``: two thirds of an
+iteration are the M-step's BLAS products (dynamics moments, the softmax regressions'
+gradients and Hessians), which a parallel numba loop cannot reach.
+
+Determinism.  The rows are cut into fixed blocks of :data:`BLOCK_ROWS` (a property of the
+data, not of the thread count); every per-row quantity is computed block by block and every
+sum over rows is the sum of the blocks' sums taken in block order.  The threads only decide
+which thread computes which blocks, so a fit with 1 and with 16 threads does the same
+arithmetic in the same order: bit-identical results.  The time recursions run per range of
+sequences (one per thread), but a sequence's recursion does not depend on the others, so
+the split does not change a bit there either.  A batch of at most one block takes the
+single-block path of ``em.py`` (the fit of before, to the bit).  Against that path a
+multi-block fit differs only by the order of the sums over rows (~1e-16 relative).
+
+BLAS stays single-threaded inside (``threads.blas_threads``, which ``StarModel.fit`` holds).
+"""
+from __future__ import annotations
+
+import atexit
+import contextlib
+import contextvars
+import os
+from concurrent.futures import ThreadPoolExecutor, wait
+from typing import Callable, List, Optional, Sequence
+
+import numpy as np
+
+__all__ = ['BLOCK_ROWS', 'available_threads', 'resolve_threads', 'ThreadTeam', 'EMPlan',
+           'plan_for', 'active', 'current', 'ordered_sum']
+
+#: rows per block: small enough that 500 x 200 samples give 25 blocks (the threads' share
+#: balances to within a block), large enough that a block's products amortize their calls
+BLOCK_ROWS = 4096
+
+#: environment variables that cap the default thread count (OpenMP / numba style limits)
+THREAD_LIMIT_VARS = ('OMP_NUM_THREADS', 'NUMBA_NUM_THREADS')
+
+
+def available_threads() -> int:
+    """The default thread count: the cores this process may run on (its CPU affinity),
+    capped by ``OMP_NUM_THREADS`` / ``NUMBA_NUM_THREADS`` when set and by an OpenMP limit of
+    ``threadpoolctl.threadpool_limits`` when one is active."""
+    try:
+        n = len(os.sched_getaffinity(0))
+    except AttributeError:                    # not Linux
+        n = os.cpu_count() or 1
+    for var in THREAD_LIMIT_VARS:
+        value = os.environ.get(var, '').split(',')[0].strip()
+        if value.isdigit() and int(value) > 0:
+            n = min(n, int(value))
+    try:
+        from threadpoolctl import threadpool_info
+        omp = [i['num_threads'] for i in threadpool_info() if i.get('user_api') == 'openmp']
+        if omp:
+            n = min(n, min(omp))
+    except ImportError:                       # threadpoolctl is a dependency; be lenient
+        pass
+    return max(1, n)
+
+
+def resolve_threads(n_threads: Optional[int]) -> int:
+    """``n_threads`` as a count: None or 0 -> :func:`available_threads`, else >= 1."""
+    if n_threads is None or int(n_threads) == 0:
+        return available_threads()
+    if int(n_threads) < 0:
+        raise ValueError(f'n_threads must be >= 0 (0 or None: all available cores), not {n_threads}')
+    return int(n_threads)
+
+
+def ordered_sum(items: Sequence):
+    """items[0] + items[1] + ... in this order (the fixed reduction order)."""
+    total = items[0]
+    for x in items[1:]:
+        total = total + x
+    return total
+
+
+class ThreadTeam:
+    """``n`` threads (the caller's and n - 1 pooled ones) that map a function over items:
+    the items are split into n contiguous runs, one per thread; results in item order."""
+
+    def __init__(self, n: int):
+        self.n = int(n)
+        self._pool = ThreadPoolExecutor(self.n - 1, 'star_ros_em') if self.n > 1 else None
+
+    def map(self, fn: Callable, items: Sequence) -> list:
+        n = min(self.n, len(items))
+        if n <= 1:
+            return [fn(x) for x in items]
+        cuts = np.linspace(0, len(items), n + 1).round().astype(int)
+        runs = [items[cuts[i]:cuts[i + 1]] for i in range(n)]
+        futures = [self._pool.submit(_run, fn, run) for run in runs[1:]]
+        try:
+            out = _run(fn, runs[0])
+        finally:
+            wait(futures)
+        for f in futures:
+            out.extend(f.result())
+        return out
+
+    def close(self):
+        if self._pool is not None:
+            self._pool.shutdown()
+
+
+def _run(fn, items) -> list:
+    return [fn(x) for x in items]
+
+
+_TEAMS: dict = {}
+
+
+def team(n: int) -> ThreadTeam:
+    """The process's team of ``n`` threads (made once: fits reuse their threads)."""
+    t = _TEAMS.get(n)
+    if t is None:
+        t = _TEAMS[n] = ThreadTeam(n)
+    return t
+
+
+@atexit.register
+def _close_teams():
+    for t in _TEAMS.values():
+        t.close()
+
+
+def row_blocks(n_rows: int, size: int = BLOCK_ROWS) -> List[tuple]:
+    """[(start, stop)] of the fixed blocks of ``size`` rows (the last one shorter)."""
+    return [(a, min(a + size, n_rows)) for a in range(0, n_rows, size)]
+
+
+def sequence_ranges(batch, n: int) -> List[tuple]:
+    """[(r0, r1)] ranks of sequences cut into n ranges of about equal numbers of rows."""
+    S = batch.n_seq
+    rows = np.cumsum(batch.lengths[batch.order])
+    cuts = np.searchsorted(rows, rows[-1] * np.arange(1, n) / n, side='left') + 1
+    bounds = np.unique(np.r_[0, np.minimum(cuts, S), S])
+    return [(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:])]
+
+
+_ACTIVE: contextvars.ContextVar = contextvars.ContextVar('star_ros_em_plan', default=None)
+
+
+@contextlib.contextmanager
+def active(plan: Optional['EMPlan']):
+    """Make ``plan`` the one the M-step's sums over rows consult (:func:`current`); None
+    runs them in one piece (an initialization's sub-problem inside a fit, say)."""
+    token = _ACTIVE.set(plan)
+    try:
+        yield plan
+    finally:
+        _ACTIVE.reset(token)
+
+
+def current() -> Optional['EMPlan']:
+    return _ACTIVE.get()
+
+
+class EMPlan:
+    """The blocks and threads of one EM problem (see the module docstring).  The E-step is
+    :meth:`e_step`; inside :func:`active` the dynamics moments and the softmax regressions
+    of the M-step sum their row blocks through :meth:`map_rows`."""
+
+    def __init__(self, batch, n_threads: int, block_rows: int = BLOCK_ROWS):
+        self.n_threads = int(n_threads)
+        self.team = team(self.n_threads)
+        self.block_rows = int(block_rows)
+        self.n_rows = batch.n_samples
+        self.rows = row_blocks(batch.n_samples, self.block_rows)
+        self.sequences = sequence_ranges(batch, self.n_threads)
+        self._work = None
+
+    def blocks(self, n_rows: int) -> List[tuple]:
+        return self.rows if n_rows == self.n_rows else row_blocks(n_rows, self.block_rows)
+
+    def map_rows(self, fn: Callable, n_rows: int) -> list:
+        """[fn(start, stop)] over the fixed row blocks of ``n_rows`` rows, in block order."""
+        return self.team.map(lambda ab: fn(*ab), self.blocks(n_rows))
+
+    def e_step(self, prob, params):
+        from .blocked import blocked_e_step
+        return blocked_e_step(self, prob, params)
+
+
+def plan_for(batch, n_threads: Optional[int],
+             block_rows: int = BLOCK_ROWS) -> Optional[EMPlan]:
+    """The EMPlan of a batch, or None when it is one block (nothing to split)."""
+    if batch.n_samples <= block_rows:
+        return None
+    return EMPlan(batch, resolve_threads(n_threads), block_rows)
