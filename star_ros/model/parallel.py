@@ -165,7 +165,7 @@ class EMPlan:
     :meth:`e_step`; inside :func:`active` the dynamics moments and the softmax regressions
     of the M-step sum their row blocks through :meth:`map_rows`."""
 
-    def __init__(self, batch, n_threads: int, block_rows: int = BLOCK_ROWS):
+    def __init__(self, batch, n_threads: int, block_rows: int):
         self.n_threads = int(n_threads)
         self.team = team(self.n_threads)
         self.block_rows = int(block_rows)
@@ -187,8 +187,10 @@ class EMPlan:
 
 
 def plan_for(batch, n_threads: Optional[int],
-             block_rows: int = BLOCK_ROWS) -> Optional[EMPlan]:
-    """The EMPlan of a batch, or None when it is one block (nothing to split)."""
+             block_rows: Optional[int] = None) -> Optional[EMPlan]:
+    """The EMPlan of a batch (blocks of ``block_rows``, default :data:`BLOCK_ROWS`), or None
+    when it is one block (nothing to split)."""
+    block_rows = BLOCK_ROWS if block_rows is None else int(block_rows)
     if batch.n_samples <= block_rows:
         return None
     return EMPlan(batch, resolve_threads(n_threads), block_rows)

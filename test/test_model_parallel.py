@@ -1,0 +1,123 @@
+"""EM on several threads (model/parallel.py, blocked.py, rangekernels.py): every thread count
+gives the same fit to the bit, the fit of the single-block path to 1e-12, and the thread
+option is honoured."""
+import threading
+
+import numpy as np
+import pytest
+
+from star_ros.model import StarModel, hmm, parallel, rangekernels, synthetic
+from star_ros.model.data import as_trajectories, pack
+
+
+def _ragged(n_seq=40, T=100, seed=1):
+    """STAR trajectories of lengths 20..T (ragged: the packed blocks shrink over time)."""
+    p = synthetic.make_params(n=4, m=2, K=3, dynamics='full', noise=1e-2, rng=0)
+    trajs, _ = synthetic.sample_dataset(p, n_seq, T, rng=seed)
+    lengths = np.random.default_rng(seed).integers(20, T + 1, n_seq)
+    return [(s[:L + 1], a[:L]) for (s, a), L in zip(trajs, lengths)]
+
+
+@pytest.fixture
+def small_blocks(monkeypatch):
+    """Blocks of 256 rows: the ~2,400-row test data make ten of them."""
+    monkeypatch.setattr(parallel, 'BLOCK_ROWS', 256)
+
+
+def _fit(trajs, transitions='star', max_iter=15, **kw):
+    return StarModel(3, transitions=transitions, random_state=0, max_iter=max_iter,
+                     **kw).fit(trajs)
+
+
+def _same(a: StarModel, b: StarModel):
+    pa, pb = a.params_.arrays(), b.params_.arrays()
+    return all(np.array_equal(pa[k], pb[k]) for k in pa) and \
+        a.monitor_.history == b.monitor_.history
+
+
+@pytest.mark.parametrize('transitions', ['star', 'arhmm', 'recurrent'])
+def test_thread_counts_give_bit_identical_fits(small_blocks, transitions):
+    trajs = _ragged()
+    one = _fit(trajs, transitions, n_threads=1)
+    assert one.monitor_.n_iter >= 3
+    for n in (2, 3):
+        assert _same(one, _fit(trajs, transitions, n_threads=n)), n
+
+
+@pytest.mark.parametrize('transitions', ['star', 'arhmm'])
+def test_blocked_fit_equals_single_block_fit_to_1e12(small_blocks, monkeypatch, transitions):
+    trajs = _ragged()
+    blocked = _fit(trajs, transitions, n_threads=2)
+    monkeypatch.setattr(parallel, 'BLOCK_ROWS', 10 ** 9)      # one block: em.py's own path
+    single = _fit(trajs, transitions, n_threads=2)
+    assert blocked.monitor_.n_iter == single.monitor_.n_iter
+    pa, pb = blocked.params_.arrays(), single.params_.arrays()
+    for k in pa:
+        np.testing.assert_allclose(pa[k], pb[k], rtol=1e-12, atol=1e-12, err_msg=k)
+    np.testing.assert_allclose(blocked.monitor_.history, single.monitor_.history, rtol=1e-12)
+
+
+def test_range_smoother_equals_the_whole_batch_smoother():
+    """The smoother over ranges of sequences writes what the one-call smoother returns."""
+    model = _fit(_ragged(n_seq=12, T=60), max_iter=3)
+    batch = pack(as_trajectories(_ragged(n_seq=12, T=60, seed=3)))
+    from star_ros.model import inference as inf
+    S = batch.n_seq
+    log_E = inf.emission_log_likelihoods(model.params_, batch.states, batch.actions,
+                                         batch.next_states)
+    log_pi = inf.initial_log_probs(model.params_, batch.states[:S])
+    trans = inf.transition_probs(model.params_, batch.states[S:])
+    ref = hmm.posterior(batch, log_pi, trans, log_E)
+    N, K = log_E.shape
+    E, row_max = np.empty((N, K)), np.empty(N)
+    for a in range(0, N, 50):                                   # emissions by row blocks
+        rangekernels.shifted_exp_into(log_E[a:a + 50], E[a:a + 50], row_max[a:a + 50])
+    out = dict(alpha=np.empty((N, K)), scale=np.empty(N), vsum=np.empty(N),
+               beta=np.ones((N, K)), ll=np.empty(S), gamma=np.empty((N, K)),
+               xi=np.empty((K, N - S, K)))
+    fn = rangekernels.posterior_range(K)
+    for r0, r1 in ((0, 1), (1, 5), (5, 12)):
+        assert fn(batch.batch_sizes, batch.offsets, S, log_pi, E, row_max, trans, False, r0, r1,
+                  *out.values())
+    assert np.array_equal(out['gamma'], ref.gamma)
+    assert np.array_equal(out['xi'].transpose(1, 0, 2), ref.xi)
+    assert np.array_equal(out['ll'], ref.log_likelihood)
+    assert np.array_equal(out['alpha'], ref.alpha)
+
+
+def test_n_threads_is_honoured(small_blocks, monkeypatch):
+    trajs = _ragged()
+    seen = set()
+    map_ = parallel.ThreadTeam.map
+
+    def spy(self, fn, items):
+        return map_(self, lambda x: (seen.add(threading.get_ident()), fn(x))[1], items)
+    monkeypatch.setattr(parallel.ThreadTeam, 'map', spy)
+    model = StarModel(3, random_state=0, max_iter=2, n_threads=2)
+    assert model.em_problem(pack(as_trajectories(trajs))).parallel.n_threads == 2
+    model.fit(trajs)
+    assert len(seen) == 2
+    seen.clear()
+    StarModel(3, random_state=0, max_iter=2, n_threads=1).fit(trajs)
+    assert seen == {threading.get_ident()}
+
+
+def test_default_threads_are_the_available_cores_within_the_limits(monkeypatch):
+    for var in parallel.THREAD_LIMIT_VARS:
+        monkeypatch.delenv(var, raising=False)
+    cores = len(__import__('os').sched_getaffinity(0))
+    assert parallel.resolve_threads(None) == parallel.resolve_threads(0) == cores
+    monkeypatch.setenv('OMP_NUM_THREADS', '1')
+    assert parallel.resolve_threads(None) == 1
+    assert parallel.resolve_threads(3) == 3                     # an explicit count wins
+
+
+def test_negative_thread_count_is_refused():
+    with pytest.raises(ValueError, match='n_threads'):
+        StarModel(3, n_threads=-1)
+
+
+def test_one_block_batches_take_the_single_block_path():
+    batch = pack(as_trajectories(_ragged(n_seq=5, T=30)))
+    assert parallel.plan_for(batch, 2) is None
+    assert parallel.plan_for(batch, 2, block_rows=16).n_threads == 2
