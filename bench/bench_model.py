@@ -149,7 +149,8 @@ def bench_filter_step(p, traj, repeat):
 
 
 def bench_online_filter(p, traj, repeat):
-    """OnlineFilter.step per message (the estimator's path), min and median over episodes."""
+    """OnlineFilter.step per message (the estimator's path): median, min and 99th
+    percentile over episodes of the mean step time of each episode."""
     s, a = traj
     T = a.shape[0]
     f = OnlineFilter(p)
@@ -160,7 +161,7 @@ def bench_online_filter(p, traj, repeat):
         for k in range(T):
             f.step(s[k], a[k])
         ts.append((time.perf_counter() - t0) / T)
-    return med(ts) * 1e6, min(ts) * 1e6
+    return med(ts) * 1e6, min(ts) * 1e6, float(np.percentile(ts, 99)) * 1e6
 
 
 def bench_single_sequence(p, traj, repeat):
@@ -411,9 +412,9 @@ def main(argv=None):
     print(f'data: n=6, m=2, K=3, phi=[s, 1], full STAR, 200-step sequences, noise {NOISE}')
 
     us, us_cov, us_naive, us_min = bench_filter_step(p, train500[0], 10 * R)
-    of, of_min = bench_online_filter(p, train500[0], 10 * R)
-    print('\n[online filter]  per message (200-step episode)')
-    print(f'  OnlineFilter.step               {of:8.1f} us   (min {of_min:.1f}; target <= {TARGETS["filter_step_us"]:.0f} us)')
+    of, of_min, of_p99 = bench_online_filter(p, train500[0], 40 * R)
+    print(f'\n[online filter]  per message (200-step episode; {40 * R} episodes, load {os.getloadavg()[0]:.2f})')
+    print(f'  OnlineFilter.step               {of:8.1f} us   (min {of_min:.1f}, p99 {of_p99:.1f}; target <= {TARGETS["filter_step_us"]:.0f} us)')
     print(f'  filter_step (function wrapper)  {us:8.1f} us   (min {us_min:.1f})')
     print(f'  filter_step + predicted_cov     {us_cov:8.1f} us   (covariance is computed on access)')
     print(f'  naive reference                 {us_naive:8.1f} us   (x{us_naive / of:.0f})')

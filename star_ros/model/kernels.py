@@ -1,7 +1,8 @@
 """Compiled (numba) time recursions over the packed layout: the vectorized exp, the scaled
-forward pass, the fused backward pass with the smoothed and pairwise marginals, and Viterbi;
-the online update.  (The per-row passes of the M-step and the batch model terms are in
-``rowkernels.py``.)
+forward pass, the fused backward pass with the smoothed and pairwise marginals, and Viterbi.
+(The per-row passes of the M-step and the batch model terms are in ``rowkernels.py``, the
+smoother over a range of sequences in ``rangekernels.py``, the online update in
+``onlinekernel.py``.)
 
 These are the only implementations of the probability-space recursions (``hmm.py`` calls them;
 its log-space functions are the reference and the fallback for underflow).  Compiled on first
@@ -21,7 +22,7 @@ import numpy as np
 from numba import njit
 
 __all__ = ['exp_nonpositive', 'shifted_exp', 'scaled_forward', 'scaled_backward',
-           'viterbi_pass', 'Recursions', 'recursions', 'online_update']
+           'viterbi_pass', 'Recursions', 'recursions']
 
 
 # exp(x) for x <= 0 without a libm call per element: numba (without Intel's SVML) calls the
@@ -313,88 +314,3 @@ def _compile_recursions(K: int) -> Recursions:
         return viterbi_pass(batch_sizes, offsets, S, log_pi, log_E, log_trans, const, K)
 
     return Recursions(forward_scaled, posterior_scaled, viterbi_packed)
-
-
-@njit(cache=True, nogil=True)
-def online_update(big, x, step, prior, whitened, logc, K, n, state_dependent, P, pi):
-    """One online filter update (see ``online.OnlineFilter``), all in one compiled call.
-
-    Returns (posterior (K,) -- empty at step 0 --, prior of the next phase (K,), whitened
-    predicted means (K*n,), predicted mean (n,), per-phase means (K, n), switch probability,
-    log-likelihood).  Log-space throughout: an outlier state or an underflowing transition
-    row needs no fallback."""
-    R, p = big.shape
-    out = np.empty(R)
-    for r in range(R):
-        acc = 0.0
-        for c in range(p):
-            acc += big[r, c] * x[c]
-        out[r] = acc
-    Kn = K * n
-    new_prior = np.empty(K)
-    post = np.empty(0)
-    switch = 0.0
-    ll = 0.0
-    if step == 0:
-        if state_dependent:
-            base = 3 * Kn + K * K
-            mx = -np.inf
-            for k in range(K):
-                mx = max(mx, out[base + k])
-            tot = 0.0
-            for k in range(K):
-                new_prior[k] = np.exp(out[base + k] - mx)
-                tot += new_prior[k]
-            for k in range(K):
-                new_prior[k] /= tot
-        else:
-            for k in range(K):
-                new_prior[k] = pi[k]
-    else:
-        lw = np.empty(K)
-        mx = -np.inf
-        for k in range(K):
-            q = 0.0
-            for i in range(n):
-                z = out[2 * Kn + k * n + i] - whitened[k * n + i]
-                q += z * z
-            lw[k] = (np.log(prior[k]) if prior[k] > 0.0 else -np.inf) - 0.5 * q + logc[k]
-            mx = max(mx, lw[k])
-        post = np.empty(K)
-        tot = 0.0
-        for k in range(K):
-            post[k] = np.exp(lw[k] - mx) if mx > -np.inf else 1.0 / K
-            tot += post[k]
-        for k in range(K):
-            post[k] /= tot
-        ll = mx + np.log(tot)
-        for j in range(K):
-            new_prior[j] = 0.0
-        stay = 0.0
-        if state_dependent:
-            base = 3 * Kn
-            row = np.empty(K)
-            for i in range(K):
-                m = -np.inf
-                for j in range(K):
-                    m = max(m, out[base + i * K + j])
-                s = 0.0
-                for j in range(K):
-                    row[j] = np.exp(out[base + i * K + j] - m)
-                    s += row[j]
-                for j in range(K):
-                    new_prior[j] += post[i] * row[j] / s
-                stay += post[i] * row[i] / s
-        else:
-            for i in range(K):
-                for j in range(K):
-                    new_prior[j] += post[i] * P[i, j]
-                stay += post[i] * P[i, i]
-        switch = 1.0 - stay
-    mus = np.empty((K, n))
-    mean = np.zeros(n)
-    for k in range(K):
-        for i in range(n):
-            mus[k, i] = out[k * n + i]
-            mean[i] += new_prior[k] * out[k * n + i]
-    return post, new_prior, out[Kn:2 * Kn].copy(), mean, mus, switch, ll

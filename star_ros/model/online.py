@@ -8,7 +8,6 @@ result).  For k >= 1 the posterior over rho_{k-1} equals row k-1 of the offline 
 """
 from __future__ import annotations
 
-import math
 from typing import NamedTuple, Optional
 
 import numpy as np
@@ -17,11 +16,9 @@ from .numerics import cholesky_whitening
 
 __all__ = ['OnlineFilter', 'FilterState', 'FilterResult']
 
-_concat = np.concatenate
 _ndarray = np.ndarray
 _new_tuple = tuple.__new__
 _F8 = np.dtype(float)
-_isfinite = math.isfinite
 
 
 class FilterState(NamedTuple):
@@ -119,16 +116,31 @@ class OnlineFilter:
         self.logc_max = float(logc.max())
         self.logc = logc - self.logc_max                        # <= 0: exp never overflows
         self.sigma_rows = params.Sigma.reshape(K, n * n).copy()
-        self._one = np.ones(1)
         self._s_shape, self._a_shape = (n,), (m,)
-        self._ones_x = np.ones(p)
-        from .kernels import online_update       # numba: compiled on first use, cached
-        self._kernel = online_update
-        self._P = self.P if self.P is not None else np.zeros((K, K))
-        self._pi = self.pi if self.pi is not None else np.zeros(K)
+        from .onlinekernel import online_step, row_layout   # numba: compiled once, cached
+        self._kernel = online_step
+        self._layout = row_layout(K, n)
+        self._stationary = (np.zeros((0, K)) if self.state_dependent
+                            else np.ascontiguousarray(np.vstack([self.P, self.pi])))
+        self._work = np.empty(self.big.shape[0] + 2 * K)
         self._no_prior = np.ones(K) / K
         self._no_whitened = np.zeros(K * n)
+        self._new_block()
         self._state = self.initial_state()
+
+    #: steps per output block: the outputs of a step are views of one row of it, so a step
+    #: allocates nothing; a block is allocated every this many steps (rows are never reused:
+    #: results and states handed out stay valid)
+    BLOCK_STEPS = 256
+
+    def _new_block(self) -> None:
+        K, n = self.K, self.n
+        width = self._layout['mus'][1]
+        block = np.empty((self.BLOCK_STEPS, width))
+        cols = {k: block[:, a:b] for k, (a, b) in self._layout.items()}
+        self._block, self._row = block, 0
+        self._views = (cols['posterior'], cols['prior'], cols['whitened'], cols['mean'],
+                       cols['mus'].reshape(self.BLOCK_STEPS, K, n))
 
     # ------------------------------------------------------------------ stateful use
     def reset(self) -> None:
@@ -161,15 +173,22 @@ class OnlineFilter:
         if s.shape != self._s_shape or a.shape != self._a_shape:
             raise ValueError(f'filter_step: state must have shape ({self.n},) and action '
                              f'({self.m},), got {s.shape} and {a.shape}')
-        x = _concat((s, a, self._one))
-        if not _isfinite(x @ self._ones_x):
-            raise ValueError(f'filter_step: non-finite state or action at step {fs.step}')
+        row = self._row
+        if row == self.BLOCK_STEPS:
+            self._new_block()
+            row = 0
         step = fs.step
-        post, prior, wq, mean, mus, switch, ll = self._kernel(
-            self.big, x, step, fs.prior if step else self._no_prior,
-            fs.whitened if step else self._no_whitened, self.logc, self.K, self.n,
-            self.state_dependent, self._P, self._pi)
+        ok, switch, ll = self._kernel(
+            self.big, s, a, fs.prior if step else self._no_prior,
+            fs.whitened if step else self._no_whitened, self.logc, self._stationary,
+            self._work, self._block, row, step)
+        if not ok:
+            raise ValueError(f'filter_step: non-finite state or action at step {step}')
+        self._row = row + 1
+        post, prior, wq, mean, mus = self._views
+        prior = prior[row]
         # tuple.__new__ is FilterState(...) without the namedtuple's Python-level __new__
-        return FilterResult(_new_tuple(FilterState, (step + 1, prior, wq, self)),
-                            post if step else None,
-                            prior, mean, switch, ll + self.logc_max if step else 0.0, mus)
+        return FilterResult(_new_tuple(FilterState, (step + 1, prior, wq[row], self)),
+                            post[row] if step else None,
+                            prior, mean[row], switch, ll + self.logc_max if step else 0.0,
+                            mus[row])

@@ -1,0 +1,159 @@
+"""EM on several cores (prints figures, asserts nothing): the iteration at 1 and 2 threads.
+
+Data as bench_model.py (n=6, m=2, K=3, full STAR, noise 1e-2): 500 x 200 steps and a
+20,000-trajectory set (20,000 x 50).  For each: one EM iteration (E-step + M-step, from the
+fit's start) at 1 and at 2 threads, interleaved rounds, the min over rounds with the load
+beside it; the process CPU time (os.times: user + system) beside the wall time, which shows
+the split of the work when other processes hold the cores; the floor of bench_model.py (the
+iteration's arithmetic as a few large numpy calls, one thread) and the floor per core; the
+speedup and the parallel efficiency.  The serial fraction is measured at 1 thread (thread
+CPU time outside the parallel regions over the whole iteration) and the scaling to 16 cores
+is written down from it as a model (Amdahl's law with the block granularity), not a
+measurement.  With dynamax installed (the ``compare`` extra), its EM iteration on 500 x 200
+runs in the same process (bench_dynamax.py's ARHMM set-up) for the ratio.
+
+Usage: .venv/bin/python bench/bench_parallel.py [--quick] [--rounds N]
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / 'bench'))
+
+from bench_model import NOISE, em_floor  # noqa: E402
+from star_ros.model import StarModel, parallel, synthetic  # noqa: E402
+from star_ros.model.data import as_trajectories, pack  # noqa: E402
+from star_ros.model.threads import blas_threads  # noqa: E402
+
+
+def load() -> float:
+    return os.getloadavg()[0]
+
+
+def cpu_seconds() -> float:
+    t = os.times()
+    return t.user + t.system
+
+
+def iterations(prob, params, n_iter: int):
+    """[(wall s, process CPU s)] of n_iter EM iterations from ``params``."""
+    out = []
+    for _ in range(n_iter):
+        t0, c0 = time.perf_counter(), cpu_seconds()
+        post, _ = prob.e_step(params)
+        params = prob.m_step(params, post)
+        out.append((time.perf_counter() - t0, cpu_seconds() - c0))
+    return out
+
+
+def serial_fraction(prob, params, n_iter: int = 3) -> float:
+    """Share of one thread's CPU time spent outside ThreadTeam.map (the serial part)."""
+    inside = [0.0]
+    team = prob.parallel.team
+    plain = team.map
+
+    def timed(fn, items):
+        c0 = time.thread_time()
+        try:
+            return plain(fn, items)
+        finally:
+            inside[0] += time.thread_time() - c0
+    team.map = timed
+    try:
+        c0 = time.thread_time()
+        iterations(prob, params, n_iter)
+        total = time.thread_time() - c0
+    finally:
+        del team.map
+    return 1.0 - inside[0] / total
+
+
+def amdahl(f: float, n: int, blocks: int) -> float:
+    """Speedup on n threads: serial share f, the parallel share in ``blocks`` equal blocks
+    (a thread does ceil(blocks / n) of them)."""
+    return 1.0 / (f + (1.0 - f) * math.ceil(blocks / n) / blocks)
+
+
+def bench_set(name, trajs, rounds, n_iter):
+    """Rows of one data set: per thread count the min wall / CPU of an iteration."""
+    model = StarModel(3, random_state=0, max_iter=2, n_threads=1).fit(trajs)
+    batch = pack(as_trajectories(trajs))
+    probs = {n: StarModel(3, random_state=0, n_threads=n).em_problem(batch) for n in (1, 2)}
+    start = model.initial_params_
+    res = {n: [] for n in probs}
+    loads = []
+    with blas_threads():
+        for prob in probs.values():                     # warm: caches, pages, threads
+            iterations(prob, start, 1)
+        for _ in range(rounds):
+            for n, prob in probs.items():
+                loads.append(load())
+                res[n].extend(iterations(prob, start, n_iter))
+        f = serial_fraction(probs[1], start)
+        floor = em_floor(probs[1], start)
+    B = len(probs[1].parallel.rows)
+    print(f'\n[{name}]  N = {batch.n_samples} transitions, {B} blocks of '
+          f'{parallel.BLOCK_ROWS} rows; load {min(loads):.1f}..{max(loads):.1f} during the rounds')
+    best = {}
+    for n, rows in res.items():
+        wall = min(w for w, _ in rows)
+        cpu = float(np.median([c for _, c in rows]))
+        med_wall = float(np.median([w for w, _ in rows]))
+        best[n] = wall
+        print(f'  {n} thread{"s" if n > 1 else " "}: iteration min {wall * 1e3:7.1f} ms '
+              f'(median {med_wall * 1e3:7.1f}), CPU {cpu * 1e3:7.1f} ms (CPU/wall '
+              f'{cpu / med_wall:4.2f}); floor per core {floor / n * 1e3:6.1f} ms '
+              f'(x{wall / (floor / n):.1f})')
+    s = best[1] / best[2]
+    print(f'  speedup 1 -> 2 threads x{s:.2f} (efficiency {s / 2:.0%}; target x1.7)')
+    print(f'  serial fraction at 1 thread (thread CPU outside the parallel regions): {f:.3f}')
+    print('  model (Amdahl with the block granularity, not a measurement): '
+          + ', '.join(f'{n} cores x{amdahl(f, n, B):.1f}' for n in (2, 4, 8, 16)))
+    return best
+
+
+def dynamax_row(trajs, rounds):
+    """dynamax's EM iteration (min wall, median CPU) on ``trajs`` or None (not installed)."""
+    from bench_dynamax import dynamax_em, import_dynamax
+    jx, why = import_dynamax()
+    if jx is None:
+        print(f'\n[dynamax]  skipped: {why}')
+        return None
+    arhmm = StarModel(3, transitions='arhmm', random_state=0, max_iter=2).fit(trajs)
+    best = min(dynamax_em(jx, trajs, arhmm.initial_params_, 4)[1] for _ in range(rounds))
+    return best
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument('--quick', action='store_true', help='fewer rounds')
+    ap.add_argument('--rounds', type=int, default=None, help='interleaved rounds (default 5)')
+    args = ap.parse_args(argv)
+    rounds = args.rounds or (2 if args.quick else 5)
+    print(f'EM on several cores  (numpy {np.__version__}, {os.cpu_count()} CPUs, affinity '
+          f'{len(os.sched_getaffinity(0))}, default threads {parallel.available_threads()}, '
+          f'load {load():.2f}; min over {rounds} rounds)')
+    p = synthetic.make_params(n=6, m=2, K=3, dynamics='full', noise=NOISE, rng=0)
+    t500, _ = synthetic.sample_dataset(p, 500, 200, rng=1)
+    best = bench_set('500 x 200', t500, rounds, 3)
+    big, _ = synthetic.sample_dataset(p, 20000, 50, rng=1)
+    bench_set('20,000 x 50', big, max(2, rounds // 2), 2)
+    d = dynamax_row(t500, max(1, rounds // 2))
+    if d is not None:
+        print(f'\n[dynamax]  LinearRegressionHMM (= ARHMM) EM iteration on 500 x 200: '
+              f'{d * 1e3:.1f} ms (XLA on every core; load {load():.1f})')
+        print(f'  ratio dynamax / star_ros STAR: x{d / best[1]:.1f} at 1 thread, '
+              f'x{d / best[2]:.1f} at 2 threads   (target x18)')
+
+
+if __name__ == '__main__':
+    main()
