@@ -71,6 +71,10 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument('--workers', type=int, default=None, metavar='N',
                     help='fit on a local Dask cluster of N worker processes (bags shared out '
                          'round-robin); ignored with --scheduler')
+    ap.add_argument('--threads', type=int, default=None, metavar='N',
+                    help='threads of EM and processes reading the bags (default: the cores '
+                         'available to the process, within OMP_NUM_THREADS/NUMBA_NUM_THREADS); '
+                         'the fit is the same for every N')
     ap.add_argument('--quiet', action='store_true', help='no progress output')
     return ap
 
@@ -164,6 +168,8 @@ def _run(args) -> int:
         spec.require_complete()
     except TaskSpecError as exc:
         raise TrainerError(one_line(exc)) from None
+    if args.threads is not None and args.threads < 0:
+        raise TrainerError(f'--threads must be >= 0 (0: all available cores), not {args.threads}')
     out = Path(args.out)
     if out.parent and not out.parent.exists():
         raise TrainerError(f'{out.parent}: no such directory for --out')
@@ -198,29 +204,25 @@ def _run(args) -> int:
 
 
 def _read_bags(args, spec, bags) -> tuple[list, list[dict]]:
-    """(trajectories, per-bag summary for the model file); one progress line per bag."""
-    from star_ros import bagio
-    from star_ros.assembler import load_bag
+    """(trajectories, per-bag summary for the model file), the bags read by ``--threads``
+    processes; a progress bar on a terminal, else one line per bag."""
+    from star_ros.model.parallel import resolve_threads
+    from .trainer_bags import ProgressBar, bag_line, bag_summary, read_bags
     trajs, per_bag = [], []
-    for b in bags:
-        try:
-            res = load_bag(b, spec, min_transitions=args.min_transitions,
-                           allow_partial=args.allow_partial)
-        except bagio.BagError as exc:
-            raise TrainerError(one_line(exc)) from None
-        trajs.extend(res.episodes)
-        per_bag.append({'bag': str(Path(b).resolve()), 'episodes': len(res.episodes),
-                        'transitions': int(sum(e.T for e in res.episodes)),
-                        'dropped_steps': res.stats['dropped_steps'],
-                        'skipped_messages': res.stats['skipped_messages']})
-        if not args.quiet:
-            skipped = sum(res.stats['skipped_messages'].values()) + \
-                sum(res.stats['dropped_steps'].values())
-            print(f'{NAME}: {b}: {len(res.episodes)} episode(s), '
-                  f'{per_bag[-1]["transitions"]} transitions'
-                  + (f', {skipped} skipped ({res.stats["dropped_steps"]} '
-                     f'{res.stats["skipped_messages"]})' if skipped else ''),
-                  file=sys.stderr, flush=True)
+    bar = ProgressBar(f'{NAME}: reading bags', len(bags), args.quiet)
+    try:
+        for b, episodes, stats in read_bags(bags, args.task, args.min_transitions,
+                                            args.allow_partial, resolve_threads(args.threads)):
+            if episodes is None:
+                raise TrainerError(one_line(stats))
+            trajs.extend(episodes)
+            per_bag.append(bag_summary(b, episodes, stats))
+            line, skipped = bag_line(b, per_bag[-1])
+            if skipped or not bar.enabled:
+                bar.note(f'{NAME}: {line}')
+            bar.update()
+    finally:
+        bar.close()
     return trajs, per_bag
 
 
@@ -271,7 +273,7 @@ def _new_model(args, spec):
     model = StarModel(n_phases=K, transitions=transitions, dynamics=dynamics,
                       features=spec.feature_spec(), random_state=args.seed,
                       state_names=spec.state_names, action_names=spec.action_names,
-                      phase_names=names, **kw)
+                      phase_names=names, n_threads=args.threads, **kw)
     return model, K, names, transitions, dynamics
 
 
