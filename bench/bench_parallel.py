@@ -88,6 +88,8 @@ def bench_set(name, trajs, rounds, n_iter):
     model = StarModel(3, random_state=0, max_iter=2, n_threads=1).fit(trajs)
     batch = pack(as_trajectories(trajs))
     probs = {n: StarModel(3, random_state=0, n_threads=n).em_problem(batch) for n in (1, 2)}
+    probs['one piece'] = StarModel(3, random_state=0, n_threads=1).em_problem(batch)
+    probs['one piece'].parallel = None                  # em.py's own path: no blocks
     start = model.initial_params_
     res = {n: [] for n in probs}
     loads = []
@@ -102,9 +104,15 @@ def bench_set(name, trajs, rounds, n_iter):
         floor = em_floor(probs[1], start)
     B = len(probs[1].parallel.rows)
     print(f'\n[{name}]  N = {batch.n_samples} transitions, {B} blocks of '
-          f'{parallel.BLOCK_ROWS} rows; load {min(loads):.1f}..{max(loads):.1f} during the rounds')
+          f'~{batch.n_samples // B} rows; load {min(loads):.1f}..{max(loads):.1f} during the rounds')
     best = {}
     for n, rows in res.items():
+        if n == 'one piece':
+            wall = min(w for w, _ in rows)
+            print(f'  1 thread, one piece (em.py without blocks): iteration min '
+                  f'{wall * 1e3:7.1f} ms, CPU {np.median([c for _, c in rows]) * 1e3:7.1f} ms '
+                  f'(blocked 1 thread / one piece x{min(w for w, _ in res[1]) / wall:.2f})')
+            continue
         wall = min(w for w, _ in rows)
         cpu = float(np.median([c for _, c in rows]))
         med_wall = float(np.median([w for w, _ in rows]))

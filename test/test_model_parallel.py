@@ -20,8 +20,9 @@ def _ragged(n_seq=40, T=100, seed=1):
 
 @pytest.fixture
 def small_blocks(monkeypatch):
-    """Blocks of 256 rows: the ~2,400-row test data make ten of them."""
+    """Blocks of at most 256 rows: the ~2,400-row test data make 16 of them."""
     monkeypatch.setattr(parallel, 'BLOCK_ROWS', 256)
+    monkeypatch.setattr(parallel, 'MIN_BLOCK_ROWS', 64)
 
 
 def _fit(trajs, transitions='star', max_iter=15, **kw):
@@ -48,7 +49,7 @@ def test_thread_counts_give_bit_identical_fits(small_blocks, transitions):
 def test_blocked_fit_equals_single_block_fit_to_1e12(small_blocks, monkeypatch, transitions):
     trajs = _ragged()
     blocked = _fit(trajs, transitions, n_threads=2)
-    monkeypatch.setattr(parallel, 'BLOCK_ROWS', 10 ** 9)      # one block: em.py's own path
+    monkeypatch.setattr(parallel, 'MIN_BLOCK_ROWS', 10 ** 9)  # one block: em.py's own path
     single = _fit(trajs, transitions, n_threads=2)
     assert blocked.monitor_.n_iter == single.monitor_.n_iter
     pa, pb = blocked.params_.arrays(), single.params_.arrays()
@@ -117,7 +118,17 @@ def test_negative_thread_count_is_refused():
         StarModel(3, n_threads=-1)
 
 
-def test_one_block_batches_take_the_single_block_path():
+def test_one_block_batches_take_the_single_block_path(monkeypatch):
     batch = pack(as_trajectories(_ragged(n_seq=5, T=30)))
     assert parallel.plan_for(batch, 2) is None
-    assert parallel.plan_for(batch, 2, block_rows=16).n_threads == 2
+    monkeypatch.setattr(parallel, 'MIN_BLOCK_ROWS', 16)
+    assert parallel.plan_for(batch, 2).n_threads == 2
+
+
+def test_row_blocks_are_fixed_by_the_row_count_and_cover_the_rows():
+    assert parallel.row_blocks(100_000) == parallel.row_blocks(100_000)
+    for n_rows, count in ((100_000, 16), (1_000_000, 128), (10_000, 4), (3_000, 1)):
+        blocks = parallel.row_blocks(n_rows)
+        assert len(blocks) == count, n_rows
+        assert blocks[0][0] == 0 and blocks[-1][1] == n_rows
+        assert all(a[1] == b[0] for a, b in zip(blocks[:-1], blocks[1:]))

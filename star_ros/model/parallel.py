@@ -6,8 +6,8 @@ whole iteration, which is why it is threads and not numba's ``prange``: two thir
 iteration are the M-step's BLAS products (dynamics moments, the softmax regressions'
 gradients and Hessians), which a parallel numba loop cannot reach.
 
-Determinism.  The rows are cut into fixed blocks of :data:`BLOCK_ROWS` (a property of the
-data, not of the thread count); every per-row quantity is computed block by block and every
+Determinism.  The rows are cut into fixed blocks (:func:`row_blocks`: a function of the
+number of rows, not of the thread count); every per-row quantity is computed block by block and every
 sum over rows is the sum of the blocks' sums taken in block order.  The threads only decide
 which thread computes which blocks, so a fit with 1 and with 16 threads does the same
 arithmetic in the same order: bit-identical results.  The time recursions run per range of
@@ -32,9 +32,13 @@ import numpy as np
 __all__ = ['BLOCK_ROWS', 'available_threads', 'resolve_threads', 'ThreadTeam', 'EMPlan',
            'plan_for', 'active', 'current', 'ordered_sum']
 
-#: rows per block: small enough that 500 x 200 samples give 25 blocks (the threads' share
-#: balances to within a block), large enough that a block's products amortize their calls
-BLOCK_ROWS = 4096
+#: the row blocks: a multiple of BLOCK_MULTIPLE of them (so that 2, 4, 8 or 16 threads get
+#: equal shares), each of at most BLOCK_ROWS rows and, on small batches, at least
+#: MIN_BLOCK_ROWS (large enough that a block's products amortize their calls): 500 x 200
+#: samples make 16 blocks of 6,250 rows, 20,000 x 50 make 128 of 7,813
+BLOCK_ROWS = 8192
+MIN_BLOCK_ROWS = 2048
+BLOCK_MULTIPLE = 16
 
 #: environment variables that cap the default thread count (OpenMP / numba style limits)
 THREAD_LIMIT_VARS = ('OMP_NUM_THREADS', 'NUMBA_NUM_THREADS')
@@ -128,9 +132,14 @@ def _close_teams():
         t.close()
 
 
-def row_blocks(n_rows: int, size: int = BLOCK_ROWS) -> List[tuple]:
-    """[(start, stop)] of the fixed blocks of ``size`` rows (the last one shorter)."""
-    return [(a, min(a + size, n_rows)) for a in range(0, n_rows, size)]
+def row_blocks(n_rows: int) -> List[tuple]:
+    """[(start, stop)] of the fixed row blocks of ``n_rows`` rows (a function of n_rows
+    alone, see BLOCK_ROWS)."""
+    G = BLOCK_MULTIPLE
+    n = G * -(-n_rows // (G * BLOCK_ROWS))
+    n = max(1, min(n, n_rows // MIN_BLOCK_ROWS))
+    bounds = [n_rows * i // n for i in range(n + 1)]
+    return list(zip(bounds[:-1], bounds[1:]))
 
 
 def sequence_ranges(batch, n: int) -> List[tuple]:
@@ -165,17 +174,16 @@ class EMPlan:
     :meth:`e_step`; inside :func:`active` the dynamics moments and the softmax regressions
     of the M-step sum their row blocks through :meth:`map_rows`."""
 
-    def __init__(self, batch, n_threads: int, block_rows: int):
+    def __init__(self, batch, n_threads: int):
         self.n_threads = int(n_threads)
         self.team = team(self.n_threads)
-        self.block_rows = int(block_rows)
         self.n_rows = batch.n_samples
-        self.rows = row_blocks(batch.n_samples, self.block_rows)
+        self.rows = row_blocks(batch.n_samples)
         self.sequences = sequence_ranges(batch, self.n_threads)
         self._work = None
 
     def blocks(self, n_rows: int) -> List[tuple]:
-        return self.rows if n_rows == self.n_rows else row_blocks(n_rows, self.block_rows)
+        return self.rows if n_rows == self.n_rows else row_blocks(n_rows)
 
     def map_rows(self, fn: Callable, n_rows: int) -> list:
         """[fn(start, stop)] over the fixed row blocks of ``n_rows`` rows, in block order."""
@@ -186,11 +194,8 @@ class EMPlan:
         return blocked_e_step(self, prob, params)
 
 
-def plan_for(batch, n_threads: Optional[int],
-             block_rows: Optional[int] = None) -> Optional[EMPlan]:
-    """The EMPlan of a batch (blocks of ``block_rows``, default :data:`BLOCK_ROWS`), or None
-    when it is one block (nothing to split)."""
-    block_rows = BLOCK_ROWS if block_rows is None else int(block_rows)
-    if batch.n_samples <= block_rows:
+def plan_for(batch, n_threads: Optional[int]) -> Optional[EMPlan]:
+    """The EMPlan of a batch, or None when it is one block (nothing to split)."""
+    if len(row_blocks(batch.n_samples)) <= 1:
         return None
-    return EMPlan(batch, resolve_threads(n_threads), block_rows)
+    return EMPlan(batch, resolve_threads(n_threads))

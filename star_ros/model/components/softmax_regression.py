@@ -196,7 +196,7 @@ def fit_softmax_regression(Phi: np.ndarray, L: np.ndarray, W_init: np.ndarray, l
     (:func:`feature_products` of all rows) may be passed in to share it between calls."""
     from ..parallel import current
     plan = current()
-    if plan is not None and Phi.shape[0] > plan.block_rows:
+    if plan is not None and len(plan.blocks(Phi.shape[0])) > 1:
         from ..blocked import BlockedSoftmaxTerms   # the row blocks in threads
         terms = BlockedSoftmaxTerms(plan, Phi, L, prune, Phi2)
     else:
