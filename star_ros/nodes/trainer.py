@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ._common import default_phase_names, one_line
+from .runtime import default_phase_names, one_line
 
 NAME = 'trainer'
 

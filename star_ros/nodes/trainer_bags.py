@@ -33,12 +33,12 @@ def _spec(task):
 
 def read_one(path: str, task, min_transitions: int, allow_partial: bool):
     """(episodes, stats) of one bag, or (None, the BagError's message)."""
-    from star_ros import bagio
+    from star_ros.bags import BagError
     from star_ros.assembler import load_bag
     try:
         res = load_bag(path, _spec(task), min_transitions=min_transitions,
                        allow_partial=allow_partial)
-    except bagio.BagError as exc:
+    except BagError as exc:
         return None, str(exc)
     return res.episodes, res.stats
 
