@@ -11,8 +11,10 @@ What is compared, and how fairly:
   ARHMM vs dynamax, both from the same initial parameters (ours, converted); the STAR row is
   star_ros doing *more* work per iteration (K softmax regressions in the M-step, where
   dynamax's transition M-step is a closed-form count) against the same dynamax figure.
-- float64 on both sides (``jax_enable_x64``).  star_ros runs its EM on one BLAS thread;
-  XLA uses every core it finds (2 here): the CPU seconds are printed beside the wall time.
+- float64 on both sides (``jax_enable_x64``).  star_ros runs its EM on every core
+  (``n_threads`` default; BLAS single-threaded inside); XLA uses every core it finds (2
+  here): the CPU seconds are printed beside the wall time (bench_parallel.py has the
+  iteration at 1 and 2 threads).
 - dynamax's EM step is ``fit_em``'s own ``em_step`` (vmapped ``e_step``, ``log_prior``,
   ``m_step``) under ``jax.jit``: the first call (trace + XLA compile) is reported apart from
   the steady-state iterations, which are timed with ``block_until_ready``.
