@@ -37,6 +37,7 @@ from ros_helpers import TINY_SPEC, TINY_TYPES, Factory, tiny_episode, tiny_strea
 from star_ros.model import StarModel  # noqa: E402
 from star_ros.model.parallel import available_threads  # noqa: E402
 from star_ros.nodes import trainer  # noqa: E402
+from star_ros.nodes import trainer_bags  # noqa: E402
 from star_ros.nodes.trainer_bags import read_bags  # noqa: E402
 
 
@@ -49,16 +50,24 @@ def cpu() -> float:
     return t.user + t.system + t.children_user + t.children_system
 
 
-def build(d: Path, n_bags: int, steps: int):
-    """(bag paths, spec path) of n_bags one-episode bags."""
+def write_bags(d: str, first: int, stop: int, steps: int) -> list:
+    """Bags first..stop-1 (episode i from seed i), written by one process of the pool."""
+    fac = Factory('rosbags')
+    return [str(write_bag(Path(d) / f'bag{i:04d}', tiny_stream(
+        [tiny_episode(np.random.default_rng(i), T=steps)], fac), TINY_TYPES))
+        for i in range(first, stop)]
+
+
+def build(d: Path, n_bags: int, steps: int, jobs: int):
+    """(bag paths, spec path) of n_bags one-episode bags, written by ``jobs`` processes."""
+    from concurrent.futures import ProcessPoolExecutor
     spec = d / 'tiny.yaml'
     spec.write_text(yaml.safe_dump(TINY_SPEC))
-    rng = np.random.default_rng(0)
-    fac = Factory('rosbags')
-    bags = []
-    for i in range(n_bags):
-        ep = tiny_episode(rng, T=steps)
-        bags.append(write_bag(d / f'bag{i:04d}', tiny_stream([ep], fac), TINY_TYPES))
+    cuts = np.linspace(0, n_bags, 4 * jobs + 1).astype(int)
+    with ProcessPoolExecutor(jobs) as pool:
+        parts = pool.map(write_bags, [str(d)] * (len(cuts) - 1), cuts[:-1], cuts[1:],
+                         [steps] * (len(cuts) - 1))
+        bags = [Path(b) for part in parts for b in part]
     return bags, spec
 
 
@@ -107,9 +116,11 @@ def main(argv=None):
           f'{os.cpu_count()} CPUs, --threads {J}; {load()}')
     with tempfile.TemporaryDirectory() as d:
         d = Path(d)
-        (bags, spec), t_build, _ = timed(lambda: build(d, args.bags, args.steps))
+        (bags, spec), t_build, _ = timed(lambda: build(d, args.bags, args.steps, J))
         size = sum(f.stat().st_size for b in bags for f in Path(b).iterdir()) / 2 ** 20
         print(f'  built {len(bags)} bags ({size:.1f} MiB) in {t_build:.1f} s; {load()}')
+        pooled_read = trainer_bags.bag_bytes(bags) >= trainer_bags.POOL_MIN_BYTES
+        print(f'  the trainer reads these in {"a pool" if pooled_read else "one process (too few bytes for a pool)"}')
         serial, t1, c1 = timed(lambda: read_all(bags, spec, 1))
         pooled, tj, cj = timed(lambda: read_all(bags, spec, J))
         same = all(np.array_equal(a.states, b.states) and np.array_equal(a.actions, b.actions)
@@ -120,7 +131,7 @@ def main(argv=None):
         print(f'  profile of the serial read (cProfile, by own time):\n{profile_read(bags, spec)}')
         trajs = [(e.states, e.actions) for e in serial]
         for n in (1, J):                 # compile or load the kernels of this model first
-            fit(trajs[:20], spec, n)
+            StarModel(2, dynamics='b_only', random_state=0, max_iter=1, n_threads=n).fit(trajs)
         m1, f1, fc1 = timed(lambda: fit(trajs, spec, 1))
         mj, fj, fcj = timed(lambda: fit(trajs, spec, J))
         p1, pj = m1.params_.arrays(), mj.params_.arrays()

@@ -2,8 +2,9 @@
 there are many (reading is Python-bound: threads would wait on each other), results in the
 order of the bags; and the progress bar on stderr.
 
-The pool's processes are started with ``spawn`` (a fresh interpreter: nothing of the
-trainer's state, no forked threads) and each loads the task spec once.  Results come back
+The pool's processes fork from a ``forkserver`` (a fresh interpreter that imports the
+assembler once: nothing of the trainer's state, no forked threads; ``spawn`` where there is
+no forkserver) and each loads the task spec once.  Results come back
 in bag order whatever order the workers finish in, so a pooled read gives the same
 trajectories, per-bag summaries and first error as a serial one.  (The pool's own pipes
 carry the results between the trainer's processes; no file is ever unpickled.)
@@ -20,9 +21,14 @@ from typing import Callable, Iterator, Sequence
 
 __all__ = ['read_bags', 'ProgressBar', 'POOL_MIN_BAGS']
 
-#: fewer bags than this are read in the trainer's own process (a worker's start-up costs
-#: about as much as reading a few small bags)
+#: bags are read in the trainer's own process when they are fewer than this or hold fewer
+#: bytes than POOL_MIN_BYTES: reading costs ~2.5 ms of CPU per 10 kB of bag (measured on
+#: 40 kB one-episode bags) and the pool's start-up ~1-2 s (one interpreter importing the
+#: assembler; the workers fork from it), so the pool pays from some 10 MB of bags
 POOL_MIN_BAGS = 8
+POOL_MIN_BYTES = 10 * 2 ** 20
+#: what the pool's server process imports once before it forks the workers
+PRELOAD = ['star_ros.assembler', 'star_ros.bags', 'star_ros.taskspec']
 
 
 @functools.lru_cache(maxsize=4)
@@ -49,12 +55,12 @@ def read_bags(bags: Sequence, task, min_transitions: int, allow_partial: bool,
     by ``jobs`` processes (in this one for ``jobs`` <= 1 or fewer than POOL_MIN_BAGS bags).
     ``task`` is the spec's path or shipped name (each worker loads it)."""
     args = [(str(b), task, min_transitions, allow_partial) for b in bags]
-    if jobs <= 1 or len(bags) < POOL_MIN_BAGS:
+    if jobs <= 1 or len(bags) < POOL_MIN_BAGS or bag_bytes(bags) < POOL_MIN_BYTES:
         for b, a in zip(bags, args):
             yield (b,) + read_one(*a)
         return
     n = min(jobs, len(bags))
-    pool = ProcessPoolExecutor(n, mp_context=get_context('spawn'))
+    pool = ProcessPoolExecutor(n, mp_context=_context())
     try:
         chunk = max(1, min(16, len(bags) // (4 * n)))
         results = pool.map(read_one, *zip(*args), chunksize=chunk)
@@ -62,6 +68,27 @@ def read_bags(bags: Sequence, task, min_transitions: int, allow_partial: bool,
             yield (b,) + res
     finally:                  # a bad bag (or Ctrl-C) stops the reading of the others
         pool.shutdown(wait=True, cancel_futures=True)
+
+
+def bag_bytes(bags: Sequence) -> int:
+    """Total size of the bags' files (a bag is a directory or one file; missing: 0)."""
+    total = 0
+    for b in map(Path, bags):
+        files = b.iterdir() if b.is_dir() else [b] if b.exists() else []
+        total += sum(f.stat().st_size for f in files if f.is_file())
+    return total
+
+
+def _context():
+    """forkserver (the workers fork from a clean process that imported PRELOAD once; never
+    from the trainer, whose threads a fork would copy half-way) where there is one, else
+    spawn."""
+    from multiprocessing import get_all_start_methods
+    if 'forkserver' not in get_all_start_methods():
+        return get_context('spawn')
+    ctx = get_context('forkserver')
+    ctx.set_forkserver_preload(PRELOAD)
+    return ctx
 
 
 class ProgressBar:

@@ -30,6 +30,7 @@ def _read(bags, spec, jobs):
 @pytest.mark.slow
 def test_pooled_read_equals_serial_read_in_bag_order(tiny_data, tmp_path, monkeypatch):
     monkeypatch.setattr(trainer_bags, 'POOL_MIN_BAGS', 2)
+    monkeypatch.setattr(trainer_bags, 'POOL_MIN_BYTES', 0)
     bags = _bags(tmp_path, 4) + [tmp_path / 'missing_bag']
     serial, pooled = _read(bags, tiny_data['spec'], 1), _read(bags, tiny_data['spec'], 2)
     assert [r[0] for r in pooled] == bags
