@@ -46,8 +46,8 @@ def load() -> str:
 
 
 def cpu() -> float:
-    t = os.times()
-    return t.user + t.system + t.children_user + t.children_system
+    t = os.times()        # the pool's workers are the forkserver's children: not counted
+    return t.user + t.system
 
 
 def write_bags(d: str, first: int, stop: int, steps: int) -> list:
@@ -126,7 +126,7 @@ def main(argv=None):
         same = all(np.array_equal(a.states, b.states) and np.array_equal(a.actions, b.actions)
                    for a, b in zip(serial, pooled)) and len(serial) == len(pooled)
         print(f'\n[read + assemble]  1 process {t1:6.2f} s (CPU {c1:6.2f} s), {J} processes '
-              f'{tj:6.2f} s (CPU {cj:6.2f} s incl. start-up): x{t1 / tj:.2f}; same trajectories: '
+              f'{tj:6.2f} s (CPU of this process {cj:6.2f} s): x{t1 / tj:.2f}; same trajectories: '
               f'{same}; {load()}')
         print(f'  profile of the serial read (cProfile, by own time):\n{profile_read(bags, spec)}')
         trajs = [(e.states, e.actions) for e in serial]
@@ -144,15 +144,32 @@ def main(argv=None):
         argv = [str(d), '--task', str(spec), '--out', str(out), '--threads', str(J), '--quiet']
         buf = io.StringIO()
         stdout, sys.stdout = sys.stdout, buf
+        stages = {}
+
+        def clocked(name, fn):
+            def wrapper(*a, **kw):
+                t0 = time.perf_counter()
+                try:
+                    return fn(*a, **kw)
+                finally:
+                    stages[name] = stages.get(name, 0.0) + time.perf_counter() - t0
+            return wrapper
+        read_bags_, fit_ = trainer._read_bags, StarModel.fit
+        trainer._read_bags = clocked('read', read_bags_)
+        StarModel.fit = clocked('EM', fit_)
         try:
             rc, tt, tc = timed(lambda: trainer.main(argv))
         finally:
             sys.stdout = stdout
+            trainer._read_bags, StarModel.fit = read_bags_, fit_
         print(f'\n[trainer]  whole run (read with {J} processes, fit with {J} threads, align '
               f'to labels, model file, report): {tt:6.2f} s (CPU {tc:6.2f} s), exit {rc}; '
               f'{load()}')
-        print(f'  split: read {tj / tt:.0%}, EM {fj / tt:.0%}, the rest (alignment, report, '
-              f'model file) {max(0.0, 1 - (tj + fj) / tt):.0%} (from the stage timings above)')
+        rest = tt - stages['read'] - stages['EM']
+        print(f'  split of this run: read + assemble {stages["read"]:6.2f} s '
+              f'({stages["read"] / tt:.0%}), EM {stages["EM"]:6.2f} s ({stages["EM"] / tt:.0%}), '
+              f'the rest (label alignment, accuracy, report, model file) {rest:6.2f} s '
+              f'({rest / tt:.0%})')
 
 
 if __name__ == '__main__':
