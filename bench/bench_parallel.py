@@ -58,7 +58,7 @@ def iterations(prob, params, n_iter: int):
 def serial_fraction(prob, params, n_iter: int = 3) -> float:
     """Share of one thread's CPU time spent outside ThreadTeam.map (the serial part)."""
     inside = [0.0]
-    team = prob.parallel.team
+    team = prob.parallel.team            # the same team object for the whole measurement
     plain = team.map
 
     def timed(fn, items):

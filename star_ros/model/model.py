@@ -13,6 +13,7 @@ from .em import ConvergenceMonitor, feature_scaling
 from .features import FeatureSpec
 from .params import StarParams
 from .queries import FittedModelQueries, NotFittedError
+from .parallel import releases_threads
 from .threads import blas_limited
 
 __all__ = ['StarModel', 'NotFittedError', 'permute_phases']
@@ -95,6 +96,7 @@ class StarModel(ModelConfiguration, FittedModelQueries):
                         phase_order=phase_order, verbose=verbose, n_threads=n_threads)
 
     # ================================================================= fitting
+    @releases_threads
     @blas_limited
     def fit(self, trajectories, callback: Optional[Callable[[int, float], Any]] = None,
             init_params: Optional[StarParams] = None) -> 'StarModel':

@@ -23,14 +23,16 @@ from __future__ import annotations
 import atexit
 import contextlib
 import contextvars
+import functools
 import os
+import threading
 from concurrent.futures import ThreadPoolExecutor, wait
 from typing import Callable, List, Optional, Sequence
 
 import numpy as np
 
 __all__ = ['BLOCK_ROWS', 'available_threads', 'resolve_threads', 'ThreadTeam', 'EMPlan',
-           'plan_for', 'active', 'current', 'ordered_sum']
+           'plan_for', 'active', 'current', 'ordered_sum', 'releases_threads']
 
 #: the row blocks: a multiple of BLOCK_MULTIPLE of them (so that 2, 4, 8 or 16 threads get
 #: equal shares), each of at most BLOCK_ROWS rows and, on small batches, at least
@@ -93,11 +95,12 @@ class ThreadTeam:
 
     def map(self, fn: Callable, items: Sequence) -> list:
         n = min(self.n, len(items))
-        if n <= 1:
+        pool = self._pool
+        if n <= 1 or pool is None:            # closed: the same results, in one thread
             return [fn(x) for x in items]
         cuts = np.linspace(0, len(items), n + 1).round().astype(int)
         runs = [items[cuts[i]:cuts[i + 1]] for i in range(n)]
-        futures = [self._pool.submit(_run, fn, run) for run in runs[1:]]
+        futures = [pool.submit(_run, fn, run) for run in runs[1:]]
         try:
             out = _run(fn, runs[0])
         finally:
@@ -107,8 +110,9 @@ class ThreadTeam:
         return out
 
     def close(self):
-        if self._pool is not None:
-            self._pool.shutdown()
+        pool, self._pool = self._pool, None
+        if pool is not None:
+            pool.shutdown()
 
 
 def _run(fn, items) -> list:
@@ -116,20 +120,51 @@ def _run(fn, items) -> list:
 
 
 _TEAMS: dict = {}
+_LOCK = threading.Lock()
+_USERS = [0]
 
 
 def team(n: int) -> ThreadTeam:
-    """The process's team of ``n`` threads (made once: fits reuse their threads)."""
-    t = _TEAMS.get(n)
-    if t is None:
-        t = _TEAMS[n] = ThreadTeam(n)
-    return t
+    """The process's team of ``n`` threads (shared by the fits running at the time)."""
+    with _LOCK:
+        t = _TEAMS.get(n)
+        if t is None:
+            t = _TEAMS[n] = ThreadTeam(n)
+        return t
 
 
 @atexit.register
 def _close_teams():
-    for t in _TEAMS.values():
+    with _LOCK:
+        teams = list(_TEAMS.values())
+        _TEAMS.clear()
+    for t in teams:
         t.close()
+
+
+def releases_threads(fn):
+    """Decorate a batch method (``StarModel.fit``): when the last such call running in the
+    process returns, the teams' threads are stopped.  A process between fits then has one
+    thread again, so code that forks only a single-threaded process (the simulator's
+    dataset, the demo's seeds) still forks, and a forked child never inherits a pool
+    whose threads it does not have."""
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        with _LOCK:
+            _USERS[0] += 1
+        try:
+            return fn(*args, **kwargs)
+        finally:
+            with _LOCK:
+                _USERS[0] -= 1
+                last = _USERS[0] == 0
+            if last:
+                _close_teams()
+    return wrapper
+
+
+if hasattr(os, 'register_at_fork'):       # a child has none of its parent's threads
+    os.register_at_fork(after_in_child=_TEAMS.clear)
 
 
 def row_blocks(n_rows: int) -> List[tuple]:
@@ -176,11 +211,15 @@ class EMPlan:
 
     def __init__(self, batch, n_threads: int):
         self.n_threads = int(n_threads)
-        self.team = team(self.n_threads)
         self.n_rows = batch.n_samples
         self.rows = row_blocks(batch.n_samples)
         self.sequences = sequence_ranges(batch, self.n_threads)
         self._work = None
+
+    @property
+    def team(self) -> ThreadTeam:
+        """The process's current team of n_threads (a fit's end may have closed the last)."""
+        return team(self.n_threads)
 
     def blocks(self, n_rows: int) -> List[tuple]:
         return self.rows if n_rows == self.n_rows else row_blocks(n_rows)

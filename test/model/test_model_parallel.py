@@ -132,3 +132,14 @@ def test_row_blocks_are_fixed_by_the_row_count_and_cover_the_rows():
         assert len(blocks) == count, n_rows
         assert blocks[0][0] == 0 and blocks[-1][1] == n_rows
         assert all(a[1] == b[0] for a, b in zip(blocks[:-1], blocks[1:]))
+
+
+def test_a_process_between_fits_has_one_thread_again(small_blocks):
+    """The teams' threads stop when the fit returns (code that forks only single-threaded
+    processes, like the simulator's dataset, still forks after a fit)."""
+    before = threading.active_count()
+    seen = []
+    model = StarModel(3, random_state=0, max_iter=2, n_threads=2)
+    model.fit(_ragged(), callback=lambda it, ll: seen.append(threading.active_count()))
+    assert max(seen) > before                  # the team's thread ran during the fit
+    assert threading.active_count() == before
