@@ -162,7 +162,8 @@ def main(argv=None):
         finally:
             sys.stdout = stdout
             trainer._read_bags, StarModel.fit = read_bags_, fit_
-        print(f'\n[trainer]  whole run (read with {J} processes, fit with {J} threads, align '
+        how = f'{J} processes' if pooled_read else 'one process'
+        print(f'\n[trainer]  whole run (read with {how}, fit with {J} threads, align '
               f'to labels, model file, report): {tt:6.2f} s (CPU {tc:6.2f} s), exit {rc}; '
               f'{load()}')
         rest = tt - stages['read'] - stages['EM']
