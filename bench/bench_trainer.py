@@ -33,7 +33,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / 'test'))
 
-from ros_helpers import TINY_SPEC, TINY_TYPES, Factory, tiny_episode, tiny_stream, write_bag  # noqa: E402
+from ros_helpers import (TINY_SPEC, TINY_TYPES, Factory, tiny_episode,  # noqa: E402
+                         tiny_stream, write_bag)
 from star_ros.model import StarModel  # noqa: E402
 from star_ros.model.parallel import available_threads  # noqa: E402
 from star_ros.nodes import trainer  # noqa: E402
@@ -120,7 +121,8 @@ def main(argv=None):
         size = sum(f.stat().st_size for b in bags for f in Path(b).iterdir()) / 2 ** 20
         print(f'  built {len(bags)} bags ({size:.1f} MiB) in {t_build:.1f} s; {load()}')
         pooled_read = trainer_bags.bag_bytes(bags) >= trainer_bags.POOL_MIN_BYTES
-        print(f'  the trainer reads these in {"a pool" if pooled_read else "one process (too few bytes for a pool)"}')
+        print('  the trainer reads these in '
+              + ('a pool' if pooled_read else 'one process (too few bytes for a pool)'))
         serial, t1, c1 = timed(lambda: read_all(bags, spec, 1))
         pooled, tj, cj = timed(lambda: read_all(bags, spec, J))
         same = all(np.array_equal(a.states, b.states) and np.array_equal(a.actions, b.actions)

@@ -7,7 +7,8 @@ iteration are the M-step's BLAS products (dynamics moments, the softmax regressi
 gradients and Hessians), which a parallel numba loop cannot reach.
 
 Determinism.  The rows are cut into fixed blocks (:func:`row_blocks`: a function of the
-number of rows, not of the thread count); every per-row quantity is computed block by block and every
+number of rows, not of the thread count); every per-row quantity is computed block by block
+and every
 sum over rows is the sum of the blocks' sums taken in block order.  The threads only decide
 which thread computes which blocks, so a fit with 1 and with 16 threads does the same
 arithmetic in the same order: bit-identical results.  The time recursions run per range of
@@ -73,7 +74,8 @@ def resolve_threads(n_threads: Optional[int]) -> int:
     if n_threads is None or int(n_threads) == 0:
         return available_threads()
     if int(n_threads) < 0:
-        raise ValueError(f'n_threads must be >= 0 (0 or None: all available cores), not {n_threads}')
+        raise ValueError(f'n_threads must be >= 0 (0 or None: all available cores), '
+                         f'not {n_threads}')
     return int(n_threads)
 
 
