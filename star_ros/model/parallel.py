@@ -8,8 +8,7 @@ gradients and Hessians), which a parallel numba loop cannot reach.
 
 Determinism.  The rows are cut into fixed blocks (:func:`row_blocks`: a function of the
 number of rows, not of the thread count); every per-row quantity is computed block by block
-and every
-sum over rows is the sum of the blocks' sums taken in block order.  The threads only decide
+and every sum over rows is the sum of the blocks' sums taken in block order.  The threads only decide
 which thread computes which blocks, so a fit with 1 and with 16 threads does the same
 arithmetic in the same order: bit-identical results.  The time recursions run per range of
 sequences (one per thread), but a sequence's recursion does not depend on the others, so
