@@ -3,7 +3,6 @@ the trainer and ``evaluate`` alike; one progress line per bag on stderr."""
 from __future__ import annotations
 
 import sys
-from pathlib import Path
 
 import numpy as np
 
@@ -34,39 +33,35 @@ def attach_file_labels(episodes, table, rule: str, tolerance_ns: int) -> int:
     return missing
 
 
-def _one_bag(path, spec, args, prog):
-    from star_ros import bags as bagstore
-    from star_ros.assembler import load_bag
+def _read_bags(bags, spec, args, prog):
+    """(episodes, per-bag summaries) in bag order, read by ``args.threads`` processes when
+    there are many bags (:mod:`.bag_pool`); a progress bar on a terminal, else one line per
+    bag (nothing with ``args.quiet``)."""
+    from star_ros.model.parallel import resolve_threads
+    from .bag_pool import ProgressBar, bag_line, bag_summary, read_bags
+    trajs, per_bag = [], []
+    task = getattr(args, 'task', None) or spec      # a path the pool's workers can load
+    bar = ProgressBar(f'{prog}: reading bags', len(bags), args.quiet)
     try:
-        res = load_bag(path, spec, min_transitions=args.min_transitions,
-                       allow_partial=args.allow_partial)
-    except bagstore.BagError as exc:
-        from star_ros.nodes.runtime import one_line
-        raise InputError(one_line(exc)) from None
-    summary = {'bag': str(Path(path).resolve()), 'episodes': len(res.episodes),
-               'transitions': int(sum(e.T for e in res.episodes)),
-               'dropped_steps': res.stats['dropped_steps'],
-               'skipped_messages': res.stats['skipped_messages']}
-    if res.first_skipped:                   # where the first bad message of each kind was
-        summary['first_skipped'] = dict(res.first_skipped)
-    if not args.quiet:
-        skipped = sum(res.stats['skipped_messages'].values()) + \
-            sum(res.stats['dropped_steps'].values())
-        print(f'{prog}: {path}: {len(res.episodes)} episode(s), {summary["transitions"]} '
-              f'transitions' + (f', {skipped} skipped ({res.stats["dropped_steps"]} '
-                                f'{res.stats["skipped_messages"]})' if skipped else ''),
-              file=sys.stderr, flush=True)
-    return res.episodes, summary
+        for b, eps, stats in read_bags(bags, task, args.min_transitions, args.allow_partial,
+                                       resolve_threads(getattr(args, 'threads', None))):
+            if eps is None:
+                raise InputError(stats.splitlines()[0] if stats else f'{b}: unreadable bag')
+            trajs.extend(eps)
+            per_bag.append(bag_summary(b, eps, stats))
+            line, skipped = bag_line(b, per_bag[-1])
+            if skipped or not bar.enabled:
+                bar.note(f'{prog}: {line}')
+            bar.update()
+    finally:
+        bar.close()
+    return trajs, per_bag
 
 
 def read_episodes(bags, spec, args, prog: str):
     """(episodes, per-bag summaries, label names).  ``args``: ``min_transitions``,
     ``allow_partial``, ``quiet``, ``labels_file`` (or None) and ``labels_match``."""
-    trajs, per_bag = [], []
-    for b in bags:
-        eps, summary = _one_bag(b, spec, args, prog)
-        trajs.extend(eps)
-        per_bag.append(summary)
+    trajs, per_bag = _read_bags(bags, spec, args, prog)
     table = None
     if getattr(args, 'labels_file', None):
         from .labels_file import LabelsFileError, read_labels_file

@@ -75,6 +75,10 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument('--workers', type=int, default=None, metavar='N',
                     help='fit on a local Dask cluster of N worker processes (bags shared out '
                          'round-robin); ignored with --scheduler')
+    ap.add_argument('--threads', type=int, default=None, metavar='N',
+                    help='threads of EM and processes reading the bags (default: the cores '
+                         'available to the process, within OMP_NUM_THREADS/NUMBA_NUM_THREADS); '
+                         'the fit is the same for every N')
     ap.add_argument('--quiet', action='store_true', help='no progress output')
     trainer_checks.add_arguments(ap)
     return ap
@@ -163,6 +167,8 @@ def _run(args) -> int:
         spec.require_complete()
     except TaskSpecError as exc:
         raise TrainerError(one_line(exc)) from None
+    if args.threads is not None and args.threads < 0:
+        raise TrainerError(f'--threads must be >= 0 (0: all available cores), not {args.threads}')
     out = Path(args.out)
     if out.parent and not out.parent.exists():
         raise TrainerError(f'{out.parent}: no such directory for --out')
@@ -239,7 +245,7 @@ def _model_kw(args, spec, transitions, dynamics) -> dict:
     kw = {k: v for k, v in (('n_restarts', args.restarts), ('max_iter', args.max_iter),
                             ('tol', args.tol)) if v is not None}
     return dict(transitions=transitions, dynamics=dynamics, features=spec.feature_spec(),
-                random_state=args.seed, **kw)
+                random_state=args.seed, n_threads=args.threads, **kw)
 
 
 def _new_model(args, spec, K=None):

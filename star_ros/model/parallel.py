@@ -1,0 +1,241 @@
+"""EM on the machine's cores: the E-step and the M-step's sums over rows in threads.
+
+Every kernel of an EM iteration releases the GIL (numba ``nogil`` kernels, BLAS products,
+numpy's elementwise loops), so plain threads run them side by side.  One mechanism covers the
+whole iteration, which is why it is threads and not numba's ``prange``: two thirds of an
+iteration are the M-step's BLAS products (dynamics moments, the softmax regressions'
+gradients and Hessians), which a parallel numba loop cannot reach.
+
+Determinism.  The rows are cut into fixed blocks (:func:`row_blocks`: a function of the
+number of rows, not of the thread count); every per-row quantity is computed block by block
+and every sum over rows is the sum of the blocks' sums taken in block order.  The threads only decide
+which thread computes which blocks, so a fit with 1 and with 16 threads does the same
+arithmetic in the same order: bit-identical results.  The time recursions run per range of
+sequences (one per thread), but a sequence's recursion does not depend on the others, so
+the split does not change a bit there either.  A batch of at most one block takes the
+single-block path of ``em.py`` (the fit of before, to the bit).  Against that path a
+multi-block fit differs only by the order of the sums over rows (~1e-16 relative).
+
+BLAS stays single-threaded inside (``threads.blas_threads``, which ``StarModel.fit`` holds).
+"""
+from __future__ import annotations
+
+import atexit
+import contextlib
+import contextvars
+import functools
+import os
+import threading
+from concurrent.futures import ThreadPoolExecutor, wait
+from typing import Callable, List, Optional, Sequence
+
+import numpy as np
+
+__all__ = ['BLOCK_ROWS', 'available_threads', 'resolve_threads', 'ThreadTeam', 'EMPlan',
+           'plan_for', 'active', 'current', 'ordered_sum', 'releases_threads']
+
+#: the row blocks: a multiple of BLOCK_MULTIPLE of them (so that 2, 4, 8 or 16 threads get
+#: equal shares), each of at most BLOCK_ROWS rows and, on small batches, at least
+#: MIN_BLOCK_ROWS (large enough that a block's products amortize their calls): 500 x 200
+#: samples make 16 blocks of 6,250 rows, 20,000 x 50 make 128 of 7,813
+BLOCK_ROWS = 8192
+MIN_BLOCK_ROWS = 2048
+BLOCK_MULTIPLE = 16
+
+#: environment variables that cap the default thread count (OpenMP / numba style limits)
+THREAD_LIMIT_VARS = ('OMP_NUM_THREADS', 'NUMBA_NUM_THREADS')
+
+
+def available_threads() -> int:
+    """The default thread count: the cores this process may run on (its CPU affinity),
+    capped by ``OMP_NUM_THREADS`` / ``NUMBA_NUM_THREADS`` when set and by an OpenMP limit of
+    ``threadpoolctl.threadpool_limits`` when one is active."""
+    try:
+        n = len(os.sched_getaffinity(0))
+    except AttributeError:                    # not Linux
+        n = os.cpu_count() or 1
+    for var in THREAD_LIMIT_VARS:
+        value = os.environ.get(var, '').split(',')[0].strip()
+        if value.isdigit() and int(value) > 0:
+            n = min(n, int(value))
+    try:
+        from threadpoolctl import threadpool_info
+        omp = [i['num_threads'] for i in threadpool_info() if i.get('user_api') == 'openmp']
+        if omp:
+            n = min(n, min(omp))
+    except ImportError:                       # threadpoolctl is a dependency; be lenient
+        pass
+    return max(1, n)
+
+
+def resolve_threads(n_threads: Optional[int]) -> int:
+    """``n_threads`` as a count: None or 0 -> :func:`available_threads`, else >= 1."""
+    if n_threads is None or int(n_threads) == 0:
+        return available_threads()
+    if int(n_threads) < 0:
+        raise ValueError(f'n_threads must be >= 0 (0 or None: all available cores), '
+                         f'not {n_threads}')
+    return int(n_threads)
+
+
+def ordered_sum(items: Sequence):
+    """items[0] + items[1] + ... in this order (the fixed reduction order)."""
+    total = items[0]
+    for x in items[1:]:
+        total = total + x
+    return total
+
+
+class ThreadTeam:
+    """``n`` threads (the caller's and n - 1 pooled ones) that map a function over items:
+    the items are split into n contiguous runs, one per thread; results in item order."""
+
+    def __init__(self, n: int):
+        self.n = int(n)
+        self._pool = ThreadPoolExecutor(self.n - 1, 'star_ros_em') if self.n > 1 else None
+
+    def map(self, fn: Callable, items: Sequence) -> list:
+        n = min(self.n, len(items))
+        pool = self._pool
+        if n <= 1 or pool is None:            # closed: the same results, in one thread
+            return [fn(x) for x in items]
+        cuts = np.linspace(0, len(items), n + 1).round().astype(int)
+        runs = [items[cuts[i]:cuts[i + 1]] for i in range(n)]
+        futures = [pool.submit(_run, fn, run) for run in runs[1:]]
+        try:
+            out = _run(fn, runs[0])
+        finally:
+            wait(futures)
+        for f in futures:
+            out.extend(f.result())
+        return out
+
+    def close(self):
+        pool, self._pool = self._pool, None
+        if pool is not None:
+            pool.shutdown()
+
+
+def _run(fn, items) -> list:
+    return [fn(x) for x in items]
+
+
+_TEAMS: dict = {}
+_LOCK = threading.Lock()
+_USERS = [0]
+
+
+def team(n: int) -> ThreadTeam:
+    """The process's team of ``n`` threads (shared by the fits running at the time)."""
+    with _LOCK:
+        t = _TEAMS.get(n)
+        if t is None:
+            t = _TEAMS[n] = ThreadTeam(n)
+        return t
+
+
+@atexit.register
+def _close_teams():
+    with _LOCK:
+        teams = list(_TEAMS.values())
+        _TEAMS.clear()
+    for t in teams:
+        t.close()
+
+
+def releases_threads(fn):
+    """Decorate a batch method (``StarModel.fit``): when the last such call running in the
+    process returns, the teams' threads are stopped.  A process between fits then has one
+    thread again, so code that forks only a single-threaded process (the simulator's
+    dataset, the demo's seeds) still forks, and a forked child never inherits a pool
+    whose threads it does not have."""
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        with _LOCK:
+            _USERS[0] += 1
+        try:
+            return fn(*args, **kwargs)
+        finally:
+            with _LOCK:
+                _USERS[0] -= 1
+                last = _USERS[0] == 0
+            if last:
+                _close_teams()
+    return wrapper
+
+
+if hasattr(os, 'register_at_fork'):       # a child has none of its parent's threads
+    os.register_at_fork(after_in_child=_TEAMS.clear)
+
+
+def row_blocks(n_rows: int) -> List[tuple]:
+    """[(start, stop)] of the fixed row blocks of ``n_rows`` rows (a function of n_rows
+    alone, see BLOCK_ROWS)."""
+    G = BLOCK_MULTIPLE
+    n = G * -(-n_rows // (G * BLOCK_ROWS))
+    n = max(1, min(n, n_rows // MIN_BLOCK_ROWS))
+    bounds = [n_rows * i // n for i in range(n + 1)]
+    return list(zip(bounds[:-1], bounds[1:]))
+
+
+def sequence_ranges(batch, n: int) -> List[tuple]:
+    """[(r0, r1)] ranks of sequences cut into n ranges of about equal numbers of rows."""
+    S = batch.n_seq
+    rows = np.cumsum(batch.lengths[batch.order])
+    cuts = np.searchsorted(rows, rows[-1] * np.arange(1, n) / n, side='left') + 1
+    bounds = np.unique(np.r_[0, np.minimum(cuts, S), S])
+    return [(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:])]
+
+
+_ACTIVE: contextvars.ContextVar = contextvars.ContextVar('star_ros_em_plan', default=None)
+
+
+@contextlib.contextmanager
+def active(plan: Optional['EMPlan']):
+    """Make ``plan`` the one the M-step's sums over rows consult (:func:`current`); None
+    runs them in one piece (an initialization's sub-problem inside a fit, say)."""
+    token = _ACTIVE.set(plan)
+    try:
+        yield plan
+    finally:
+        _ACTIVE.reset(token)
+
+
+def current() -> Optional['EMPlan']:
+    return _ACTIVE.get()
+
+
+class EMPlan:
+    """The blocks and threads of one EM problem (see the module docstring).  The E-step is
+    :meth:`e_step`; inside :func:`active` the dynamics moments and the softmax regressions
+    of the M-step sum their row blocks through :meth:`map_rows`."""
+
+    def __init__(self, batch, n_threads: int):
+        self.n_threads = int(n_threads)
+        self.n_rows = batch.n_samples
+        self.rows = row_blocks(batch.n_samples)
+        self.sequences = sequence_ranges(batch, self.n_threads)
+        self._work = None
+
+    @property
+    def team(self) -> ThreadTeam:
+        """The process's current team of n_threads (a fit's end may have closed the last)."""
+        return team(self.n_threads)
+
+    def blocks(self, n_rows: int) -> List[tuple]:
+        return self.rows if n_rows == self.n_rows else row_blocks(n_rows)
+
+    def map_rows(self, fn: Callable, n_rows: int) -> list:
+        """[fn(start, stop)] over the fixed row blocks of ``n_rows`` rows, in block order."""
+        return self.team.map(lambda ab: fn(*ab), self.blocks(n_rows))
+
+    def e_step(self, prob, params):
+        from .blocked import blocked_e_step
+        return blocked_e_step(self, prob, params)
+
+
+def plan_for(batch, n_threads: Optional[int]) -> Optional[EMPlan]:
+    """The EMPlan of a batch, or None when it is one block (nothing to split)."""
+    if len(row_blocks(batch.n_samples)) <= 1:
+        return None
+    return EMPlan(batch, resolve_threads(n_threads))
