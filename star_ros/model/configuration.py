@@ -11,6 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from .components import GaussianDynamics, initial_class, transitions_class
+from .components.dynamics_groups import resolve_groups
 from .data import as_trajectories, pack
 from .em import EMProblem, feature_scaling
 from .features import FeatureSpec
@@ -27,7 +28,8 @@ class ModelConfiguration:
     _PARAM_NAMES = ('n_phases', 'transitions', 'dynamics', 'A', 'features', 'offset', 'init',
                     'init_params', 'n_restarts', 'max_iter', 'tol', 'ridge', 'cov_floor',
                     'transition_l2', 'pseudocount', 'min_phase_weight', 'random_state',
-                    'state_names', 'action_names', 'phase_names', 'phase_order', 'verbose')
+                    'state_names', 'action_names', 'phase_names', 'phase_order', 'verbose',
+                    'dynamics_groups', 'sticky')
 
     def get_params(self) -> dict:
         """Constructor arguments as given (sklearn style)."""
@@ -46,11 +48,19 @@ class ModelConfiguration:
             raise ValueError(f"init must be 'kmeans' or 'random', not {params['init']!r}")
         if 'n_phases' in params and int(params['n_phases']) < 1:
             raise ValueError('n_phases must be >= 1')
+        if float(params.get('sticky', 0.0) or 0.0) < 0:
+            raise ValueError(f"sticky must be >= 0, not {params['sticky']!r}")
+        if params.get('dynamics_groups'):
+            groups = params['dynamics_groups']
+            names = params.get('state_names', self.__dict__.get('state_names'))
+            if names is not None:       # names known: check now (else at fit time)
+                resolve_groups(groups, len(names), names,
+                               params.get('dynamics', self.__dict__.get('dynamics', 'full')))
         if params.get('phase_order', 'time') not in ('time', None):
             raise ValueError(f"phase_order must be 'time' or None, not {params['phase_order']!r}")
         casts = {'n_phases': int, 'n_restarts': int, 'max_iter': int, 'tol': float,
                  'ridge': float, 'cov_floor': float, 'transition_l2': float,
-                 'pseudocount': float, 'min_phase_weight': float}
+                 'pseudocount': float, 'min_phase_weight': float, 'sticky': float}
         for k, v in params.items():
             if k in casts:
                 v = casts[k](v)
@@ -60,6 +70,8 @@ class ModelConfiguration:
                 v = list(v)
             elif k == 'offset' and v is not None:
                 v = bool(v)
+            elif k == 'dynamics_groups':
+                v = [dict(g) if not hasattr(g, 'to_dict') else g.to_dict() for g in v] if v else None
             self.__dict__[k] = v
         return self
 
@@ -90,10 +102,24 @@ class ModelConfiguration:
     def resolved_offset(self) -> bool:
         return (self.dynamics == 'full') if self.offset is None else bool(self.offset)
 
-    def components(self):
-        dyn = GaussianDynamics(self.dynamics, self.A, self.resolved_offset(), self.ridge, self.cov_floor)
+    def dynamics_groups_for(self, n: int | None = None):
+        """The resolved :class:`DynamicsGroup` tuple (None without groups)."""
+        if not self.dynamics_groups:
+            return None
+        names = self.__dict__.get('state_names_') or self.__dict__.get('state_names')
+        if n is None:
+            if names is None:
+                raise ValueError('dynamics_groups need state_names or the data to resolve')
+            n = len(names)
+        return resolve_groups(self.dynamics_groups, n, names if names and len(names) == n else None,
+                              self.dynamics)
+
+    def components(self, n: int | None = None):
+        dyn = GaussianDynamics(self.dynamics, self.A, self.resolved_offset(), self.ridge,
+                               self.cov_floor, groups=self.dynamics_groups_for(n))
         trans = transitions_class(self.transitions)(l2=self.transition_l2,
-                                                    pseudocount=self.pseudocount)
+                                                    pseudocount=self.pseudocount,
+                                                    sticky=self.sticky)
         init = initial_class(trans.initial)(l2=self.transition_l2, pseudocount=self.pseudocount)
         return dyn, init, trans
 
@@ -108,7 +134,7 @@ class ModelConfiguration:
 
     def em_problem(self, batch) -> EMProblem:
         spec = self.feature_spec_for(batch.states.shape[1])
-        dyn, ini, tr = self.components()
+        dyn, ini, tr = self.components(batch.states.shape[1])
         return EMProblem(batch, self.n_phases, dyn, ini, tr, spec.matrix, spec.offset,
                          spec.bias_mask, self.min_phase_weight)
 

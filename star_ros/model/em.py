@@ -11,6 +11,7 @@ import numpy as np
 
 from .components import (DynamicsData, GaussianDynamics, emission_log_likelihoods,
                          emission_regressors)
+from .components.base import sticky_point
 from .components.softmax_regression import feature_products
 from .data import PackedBatch
 from .hmm import Posterior, posterior, viterbi
@@ -150,8 +151,12 @@ class EMProblem:
 
     def log_prior(self, params: StarParams) -> float:
         comp = params.component_arrays
-        return (self.dyn.log_prior(params, self.dd) + self.initial.log_prior(comp)
-                + self.trans.log_prior(comp))
+        prior = (self.dyn.log_prior(params, self.dd) + self.initial.log_prior(comp)
+                 + self.trans.log_prior(comp))
+        if self.trans.sticky:
+            point = sticky_point(self.std_phi(params)[self.batch.n_seq:])
+            prior += self.trans.sticky_log_prior(comp, point)
+        return prior
 
     # ------------------------------------------------------------------ E and M
     def e_step(self, params: StarParams):
@@ -283,7 +288,7 @@ class EMProblem:
         a_rms = np.sqrt(np.mean(self.batch.actions ** 2, 0))
         a_rms = np.where(a_rms > 0, a_rms, 1.0)
         Ds = np.repeat(D[None], self.K, 0)
-        bcol = n if self.dyn.mode == 'full' else 0
+        bcol = n if self.dyn.layout == 'full' else 0
         Ds[:, :, bcol:bcol + m] = rng.standard_normal((self.K, n, m)) * (ystd[:, None] / a_rms[None, :])
         return self.base_params(mean, scale, Ds, np.repeat(Sig[None], self.K, 0))
 
@@ -323,9 +328,11 @@ class EMProblem:
                 gamma[idx] = 0.0
                 gamma[idx, k] = 1.0
             logE = np.empty((N, K))
+            rows = self.dyn.switching_rows(dd.Y.shape[1])   # the rows that tell phases apart
             for k in range(K):
                 Dk, Sk = self.dyn.fit_phase(dd, gamma[:, k])
-                r = dd.Y - dd.X @ Dk.T
+                Dk, Sk = Dk[rows], Sk[np.ix_(rows, rows)]
+                r = dd.Y[:, rows] - dd.X @ Dk.T
                 Lc = np.linalg.cholesky(Sk)
                 z = r @ np.linalg.inv(Lc).T
                 z *= z
@@ -358,8 +365,9 @@ class EMProblem:
         dd, K = self.dd, self.K
         N = dd.X.shape[0]
         D, _ = self.dyn.fit_phase(dd, np.ones(N))
-        R = dd.Y - dd.X @ D.T
-        R = R / (R.std(0) + np.sqrt(dd.floor))
+        rows = self.dyn.switching_rows(dd.Y.shape[1])
+        R = (dd.Y - dd.X @ D.T)[:, rows]
+        R = R / (R.std(0) + np.sqrt(dd.floor[rows]))
         starts = [kmeans(R, K, rng)] + [self._random_blocks(rng) for _ in range(n_candidates - 1)]
         best, best_score = None, -np.inf
         for lab in starts:

@@ -7,11 +7,17 @@ Format version 2 (written): every component's arrays under ``<component>.<name>`
     {"format": "star_ros.model", "format_version": 2, "n_phases": K, "n_state": n,
      "n_action": m, "n_features": d,
      "components": {"transitions": "star"|"arhmm"|"recurrent", "initial": "softmax"|"vector",
-                    "dynamics": {"mode": "full"|"b_only", "offset": bool}},
+                    "dynamics": {"mode": "full"|"b_only", "offset": bool,
+                                 "groups": [{name, states, across_phases, dynamics}] | null}},
      "feature_spec": {"terms": [...], "state_names": [...]},
      "state_names": [...], "action_names": [...], "phase_names": [...],
      "hyperparameters": {...}, "training_summary": {...}, "arrays": {key: {"shape", "sha256"}},
      "metadata": {... user dict, e.g. "task_spec" ...}}
+
+``dynamics.groups`` (the model's ``dynamics_groups``, states by name) and
+``hyperparameters.sticky`` were added within version 2: files without them load as models
+without groups and without the sticky prior, and readers that ignore them still get the same
+filter, smoother and forecasts (the groups only shape the arrays' structure).
 
 Version 1 (read): flat array names (``A``, ``W``, ``P``, ...) and ``"transitions"``,
 ``"dynamics"``, ``"offset"`` at the top level.  Loading uses ``np.load(allow_pickle=False)``;
@@ -45,7 +51,7 @@ READABLE_VERSIONS = (1, 2)
 _META_KEY = '__metadata__'
 #: StarModel options stored under "hyperparameters" and passed back to it on loading
 _HYPERPARAMETERS = ('n_restarts', 'max_iter', 'tol', 'ridge', 'cov_floor', 'transition_l2',
-                    'pseudocount', 'min_phase_weight', 'init')
+                    'pseudocount', 'min_phase_weight', 'init', 'sticky')
 
 
 class ModelFileError(Exception):
@@ -121,7 +127,8 @@ def save_model(path, model, metadata: Optional[Mapping] = None) -> Path:
         'n_phases': p.n_phases, 'n_state': p.n_state, 'n_action': p.n_action,
         'n_features': p.n_features,
         'components': {'transitions': p.kind, 'initial': p.initial.name,
-                       'dynamics': {'mode': model.dynamics, 'offset': bool(model.offset_)}},
+                       'dynamics': {'mode': model.dynamics, 'offset': bool(model.offset_),
+                                    'groups': _groups_doc(model, p.n_state)}},
         'feature_spec': model.feature_spec_.to_dict(),
         'state_names': list(model.state_names), 'action_names': list(model.action_names),
         'phase_names': list(model.phase_names), 'hyperparameters': hyper,
@@ -148,6 +155,15 @@ def save_model(path, model, metadata: Optional[Mapping] = None) -> Path:
             pass
         raise ModelFileError(path, f'cannot write ({exc})') from None
     return path
+
+
+def _groups_doc(model, n: int):
+    """The model's dynamics groups as saved (states by name), or None."""
+    groups = model.dynamics_groups_for(n)
+    if groups is None:
+        return None
+    names = list(model.state_names) if model.state_names else None
+    return [g.to_dict(names) for g in groups]
 
 
 def _read(path: Path):
@@ -242,6 +258,7 @@ def load_model(path):
     doc, arrays = _read(path)
     doc, arrays, manifest = _upgrade(path, doc, arrays)
     (K, n, m, d), kind, dynamics, offset = _layout(path, doc)
+    groups = (doc.get('components') or {}).get('dynamics', {}).get('groups')
     expected = StarParams.shapes_for(kind, K, n, m, d)
     _check_arrays(path, arrays, manifest, expected, (K, n, m, d))
     spec = _feature_spec(path, doc, arrays, n, d)
@@ -255,9 +272,9 @@ def load_model(path):
             raise ModelFileError(path, f'{key} has {len(v)} entries, expected {size}')
     hyper = {k: v for k, v in (doc.get('hyperparameters') or {}).items()
              if k in _HYPERPARAMETERS}
-    A = params.A[0] if dynamics == 'b_only' else None
+    A = params.A[0] if dynamics == 'b_only' and not groups else None
     model = StarModel.from_params(params, features=spec, transitions=kind, dynamics=dynamics,
-                                  A=A, offset=offset,
+                                  A=A, offset=offset, dynamics_groups=groups,
                                   state_names=doc.get('state_names'),
                                   action_names=doc.get('action_names'),
                                   phase_names=doc.get('phase_names'), **hyper)

@@ -52,6 +52,16 @@ class StarModel(ModelConfiguration, FittedModelQueries):
     pseudocount : Dirichlet pseudo-count of the ARHMM transition matrix and initial vector.
     min_phase_weight : phases with fewer expected samples are re-seeded (reported in monitor_).
     random_state : seed / Generator.
+    dynamics_groups : per group of state dimensions, ``{name, states: [NAME | index, ...],
+        across_phases: switching | shared | observed, dynamics: full | b_only}``: which
+        dimensions switch with the phase, which share one model across phases (e.g. the
+        robot's tracking of its commands) and which are transition-only observations
+        (e.g. a force sensor: in phi(s), not predicted); see
+        ``components/dynamics_groups.py``.  Default None: every dimension switches.
+    sticky : kappa >= 0, pseudo-transitions of staying per phase (a Dirichlet-style
+        self-transition prior; 0: none).  STAR: kappa pseudo-observations of "stay" at the
+        mean feature vector in each source phase's softmax regression; ARHMM: kappa added
+        to each diagonal count.  Keeps EM from spending phases on brief controller quirks.
     state_names, action_names, phase_names : carried into model files (defaults filled in
         the fitted ``state_names_``, ``action_names_``, ``phase_names_``).
 
@@ -77,7 +87,8 @@ class StarModel(ModelConfiguration, FittedModelQueries):
                  random_state=None, state_names: Optional[Sequence[str]] = None,
                  action_names: Optional[Sequence[str]] = None,
                  phase_names: Optional[Sequence[str]] = None, phase_order: Optional[str] = 'time',
-                 verbose: bool = False):
+                 verbose: bool = False, dynamics_groups: Optional[Sequence[dict]] = None,
+                 sticky: float = 0.0):
         self.metadata_: dict = {}
         self.set_params(n_phases=n_phases, transitions=transitions, dynamics=dynamics, A=A,
                         features=features, offset=offset, init=init, init_params=init_params,
@@ -86,7 +97,8 @@ class StarModel(ModelConfiguration, FittedModelQueries):
                         pseudocount=pseudocount, min_phase_weight=min_phase_weight,
                         random_state=random_state, state_names=state_names,
                         action_names=action_names, phase_names=phase_names,
-                        phase_order=phase_order, verbose=verbose)
+                        phase_order=phase_order, verbose=verbose,
+                        dynamics_groups=dynamics_groups, sticky=sticky)
 
     # ================================================================= fitting
     @blas_limited
@@ -213,7 +225,7 @@ class StarModel(ModelConfiguration, FittedModelQueries):
                 and np.array_equal(features.offset, params.feature_offset)):
             raise ValueError('features do not match params.feature_matrix/feature_offset')
         A = kwargs.pop('A', None)
-        if dynamics == 'b_only' and A is None:
+        if dynamics == 'b_only' and A is None and not kwargs.get('dynamics_groups'):
             A = params.A[0]
             if not np.allclose(params.A, A):
                 raise ValueError("b_only needs one A shared by all phases")
@@ -238,7 +250,7 @@ class StarModel(ModelConfiguration, FittedModelQueries):
         """Free parameters (for BIC): dynamics coefficients, covariances, transitions."""
         p = self.check_fitted()
         K, n, m, d = p.n_phases, p.n_state, p.n_action, p.n_features
-        dyn, init, trans = self.components()
+        dyn, init, trans = self.components(n)
         return dyn.n_free(K, n, m) + trans.n_free(K, d) + init.n_free(K, d)
 
     # ================================================================= merging

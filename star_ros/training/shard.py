@@ -58,7 +58,7 @@ class EMShard:
         self.batch = pack(self.trajs)
         self.model = StarModel(**options)
         self.spec = self.model.feature_spec_for(self.batch.states.shape[1])
-        dyn, init, trans = self.model.components()
+        dyn, init, trans = self.model.components(self.batch.states.shape[1])
         self.dyn, self.init, self.trans = dyn, init, trans
         self.prob = None
         self.post = None

@@ -48,7 +48,7 @@ def _scalings(model: StarModel, shards, n_state: int):
     centred = _sum(call_all(shards, 'feature_sums', total / n))
     spec = model.feature_spec_for(n_state)
     mean, scale = feature_scaling_from_sums(n, total, centred, spec.bias_mask)
-    dyn = model.components()[0]
+    dyn = model.components(n_state)[0]
     d1 = call_all(shards, 'dynamics_sums')
     first_sums = {k: _sum([d[k] for d in d1]) for k in d1[0]}
     x_mean = dyn.scaling(first_sums)[0]
@@ -60,11 +60,13 @@ def _scalings(model: StarModel, shards, n_state: int):
 class _Driver:
     def __init__(self, model: StarModel, shards, dynamics_scaling, sizes):
         self.model, self.shards = model, shards
-        self.dyn, self.init, self.trans = model.components()
-        self.K = model.n_phases
         n, m = sizes['n_state'], sizes['n_action']
+        self.dyn, self.init, self.trans = model.components(n)
+        if self.trans.sticky:
+            raise ValueError('sticky > 0 is not supported by sharded training (fit in one process)')
+        self.K = model.n_phases
         self.n, self.m = n, m
-        p = (n if model.dynamics == 'full' else 0) + m + (1 if model.resolved_offset() else 0)
+        p = (n if self.dyn.layout == 'full' else 0) + m + (1 if model.resolved_offset() else 0)
         self.dd = self.dyn.build(np.zeros((0, p)), np.zeros((0, n)), dynamics_scaling)
 
     def log_prior(self, params) -> float:

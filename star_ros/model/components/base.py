@@ -14,6 +14,7 @@ own named arrays (a dict); each provides
 ``m_step``             the exact (or never worse) maximizer of the expected complete-data
                        log-likelihood plus ``log_prior``: EM is monotone by construction
 ``log_prior(arrays)``  the penalty its M-step maximizes with the data term
+``sticky_log_prior``   the self-transition prior (``sticky`` pseudo-stays per phase; 0 if off)
 ``permute``            arrays with phase ``perm[k]`` renamed k
 ``n_free(K, d)``       free parameters (for BIC)
 =====================  ==========================================================================
@@ -27,8 +28,20 @@ from __future__ import annotations
 
 from typing import Dict, Type
 
-__all__ = ['InitialModel', 'Transitions', 'INITIAL_MODELS', 'TRANSITIONS',
+__all__ = ['sticky_point', 'InitialModel', 'Transitions', 'INITIAL_MODELS', 'TRANSITIONS',
            'register_initial', 'register_transitions', 'transitions_class', 'initial_class']
+
+
+def sticky_point(phi):
+    """(d,) where the sticky prior's pseudo-stays sit: the standardized feature vector of the
+    mean state -- 0 on the standardized features (their mean over the data), the constant on
+    the constant (bias) columns of ``phi`` (N, d)."""
+    import numpy as np
+    phi = np.asarray(phi)
+    if phi.shape[0] == 0:
+        return np.zeros(phi.shape[1])
+    const = np.all(phi == phi[0], axis=0)
+    return np.where(const, phi[0], 0.0)
 
 
 class InitialModel:
@@ -46,6 +59,15 @@ class Transitions:
     initial = ''                 # name of the InitialModel this transition model pairs with
     state_dependent = True
 
+    def sticky_log_prior(self, arrays, point) -> float:
+        """``sticky`` times the sum over phases i of log p(stay in i | features ``point``)."""
+        if self.sticky == 0:
+            return 0.0
+        import numpy as np
+        lp = self.log_probs(arrays, np.asarray(point)[None])
+        lp = lp[0] if lp.ndim == 3 else lp
+        return self.sticky * float(np.trace(lp))
+
     #: Newton steps of a softmax M-step per EM iteration.  One guarded step (never worse,
     #: see softmax_regression.newton_minimize) is a generalized EM step: EM stays monotone
     #: and reaches the same fixed point.  On bench_model.py's data it needs 13 EM iterations
@@ -55,9 +77,12 @@ class Transitions:
     NEWTON_STEPS = 1
 
     def __init__(self, l2: float = 0.1, pseudocount: float = 1e-2,
-                 maxiter: int = NEWTON_STEPS):
+                 maxiter: int = NEWTON_STEPS, sticky: float = 0.0):
         self.l2 = float(l2)
         self.pseudocount = float(pseudocount)
+        self.sticky = float(sticky)
+        if self.sticky < 0:
+            raise ValueError(f'sticky must be >= 0, not {sticky!r}')
         self.maxiter = int(maxiter)
 
     def logit_weights(self, arrays):

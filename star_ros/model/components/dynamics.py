@@ -4,6 +4,8 @@ The dynamics component owns the arrays ``A`` (K, n, n), ``B`` (K, n, m), ``c`` (
 ``Sigma`` (K, n, n): their log-likelihoods (:func:`emission_log_likelihoods`), M-step (from
 weighted second moments, so shards can be summed), prior (matrix-normal ridge), permutation
 and parameter count.  ``mode='full'`` learns [A B (c)]; ``'b_only'`` keeps A fixed.
+``groups`` (``dynamics_groups.py``) give groups of state rows their own mode and say whether
+they switch with the phase, are shared by all phases, or are only observed (transition-only).
 """
 from __future__ import annotations
 
@@ -13,6 +15,7 @@ import numpy as np
 
 from ..data import PackedBatch
 from ..numerics import cholesky_whitening, design
+from .dynamics_groups import DynamicsGroup
 
 __all__ = ['GaussianDynamics', 'DynamicsData', 'DYNAMICS_ARRAYS', 'emission_log_likelihoods',
            'emission_regressors', 'whitening', 'dynamics_matrix']
@@ -93,19 +96,36 @@ class GaussianDynamics:
     """
 
     def __init__(self, mode: str = 'full', A: Optional[np.ndarray] = None,
-                 offset: bool = True, ridge: float = 1e-3, cov_floor: float = 1e-4):
+                 offset: bool = True, ridge: float = 1e-3, cov_floor: float = 1e-4,
+                 groups: Optional[tuple] = None):
         if mode not in ('full', 'b_only'):
             raise ValueError(f"dynamics must be 'full' or 'b_only', not {mode!r}")
         self.mode = mode
+        self.groups = tuple(groups) if groups else None
+        if self.groups and A is not None and not np.allclose(A, np.eye(np.shape(A)[-1])):
+            raise ValueError('dynamics_groups need A = identity on the b_only rows; give no A')
         self.A = None if A is None else np.array(A, dtype=float)
         self.offset = bool(offset)
         self.ridge = float(ridge)
         self.cov_floor = float(cov_floor)
 
     # ---------------------------------------------------------------- data
+    @property
+    def layout(self) -> str:
+        """The regressors' layout: 'full' ([s, a, (1)]; also with groups, whose b_only rows
+        use only the [a, (1)] columns) or 'b_only' ([a, (1)])."""
+        return 'full' if self.groups else self.mode
+
+    def switching_rows(self, n: int) -> np.ndarray:
+        """State rows whose model depends on the phase (all rows without groups)."""
+        if not self.groups:
+            return np.arange(n)
+        return np.array(sorted(r for g in self.groups if g.across == 'switching' for r in g.rows),
+                        dtype=np.int64)
+
     def base_A(self, n: int, K: int) -> np.ndarray:
         """(K, n, n) the fixed part of A: identity for 'full', the given A for 'b_only'."""
-        if self.mode == 'full' or self.A is None:
+        if self.layout == 'full' or self.A is None:
             return np.broadcast_to(np.eye(n), (K, n, n))
         A = self.A
         if A.ndim == 2:
@@ -122,7 +142,7 @@ class GaussianDynamics:
             raise ValueError('b_only with phase-specific A is not supported; give one (n, n) A')
         S, Sa, Sn = batch.states, batch.actions, batch.next_states
         Y = Sn - S @ A0[0].T
-        cols = ([S] if self.mode == 'full' else []) + [Sa]
+        cols = ([S] if self.layout == 'full' else []) + [Sa]
         if self.offset:
             cols.append(np.ones((S.shape[0], 1)))
         return np.concatenate(cols, axis=1), Y
@@ -221,6 +241,11 @@ class GaussianDynamics:
 
     def m_step_from_moments(self, M, wsum, n: int, m: int, dd: DynamicsData) -> dict:
         """The dynamics M-step from summed :meth:`moments`."""
+        if self.groups:
+            D, Sig = self.solve_grouped(M, wsum, n, m, dd)
+            out = self.to_params(D, n, m, dd)
+            out['Sigma'] = Sig
+            return out
         Ds, Sig = [], []
         for k in range(M.shape[0]):
             D, S = self.solve_moments(M[k], float(wsum[k]), dd)
@@ -235,7 +260,7 @@ class GaussianDynamics:
         """(K, n, p) internal regression coefficients D of params (centred regressors)."""
         n = params.n_state
         blocks = []
-        if self.mode == 'full':
+        if self.layout == 'full':
             blocks.append(params.A - np.eye(n))
         blocks.append(params.B)
         if self.offset:
@@ -250,7 +275,7 @@ class GaussianDynamics:
         if self.offset:
             D = D.copy()
             D[:, :, -1] -= D[:, :, :-1] @ dd.x_mean[:-1]
-        if self.mode == 'full':
+        if self.layout == 'full':
             A = np.eye(n) + D[:, :, :n]
             B = D[:, :, n:n + m]
             rest = D[:, :, n + m:]
@@ -271,6 +296,49 @@ class GaussianDynamics:
         M, wsum = self.moments(dd, w[:, None])
         return self.solve_moments(M[0], float(wsum[0]), dd)
 
+    def solve_grouped(self, M: np.ndarray, wsum: np.ndarray, n: int, m: int, dd: DynamicsData):
+        """(D (K, n, p), Sigma (K, n, n)) group by group: a switching group's rows from each
+        phase's moments, a shared or observed group's from the moments pooled over phases."""
+        K, p = M.shape[0], dd.X.shape[1]
+        D = np.zeros((K, n, p))
+        Sig = np.zeros((K, n, n))
+        pooled = None
+        for g in self.groups:
+            rows = np.asarray(g.rows)
+            cols = g.columns(n, m, self.offset)
+            if g.across == 'switching':
+                fits = [self.solve_rows(M[k], float(wsum[k]), dd, rows, cols) for k in range(K)]
+            else:
+                if pooled is None:
+                    pooled = (M.sum(0), float(wsum.sum()))
+                fits = [self.solve_rows(pooled[0], pooled[1], dd, rows, cols)] * K
+            for k, (Dg, Sg) in enumerate(fits):
+                D[k][np.ix_(rows, cols)] = Dg
+                Sig[k][np.ix_(rows, rows)] = Sg
+        return D, Sig
+
+    def solve_rows(self, M: np.ndarray, wsum: float, dd: DynamicsData, rows, cols):
+        """(D (r, c), Sigma (r, r)): the ridge regression of target rows ``rows`` on regressor
+        columns ``cols`` (none: no regression, the covariance of the targets about 0)."""
+        p = dd.X.shape[1]
+        y = p + np.asarray(rows)
+        Syy = M[np.ix_(y, y)]
+        if len(cols) == 0:
+            D = np.zeros((len(rows), 0))
+            C = Syy / max(wsum, 1e-300)
+        else:
+            sc = dd.x_scale[cols]
+            Sxx = M[np.ix_(cols, cols)] / np.outer(sc, sc)
+            Sxx[np.diag_indices(len(cols))] += dd.ridge[cols] / (sc * sc)
+            Syx = M[np.ix_(y, cols)]
+            try:
+                from scipy.linalg import cho_factor, cho_solve
+                D = cho_solve(cho_factor(Sxx), (Syx / sc).T).T / sc
+            except np.linalg.LinAlgError:
+                D = np.linalg.lstsq(Sxx, (Syx / sc).T, rcond=None)[0].T / sc
+            C = (Syy - D @ Syx.T) / max(wsum, 1e-300)
+        return D, self.floor_cov(0.5 * (C + C.T), dd.floor[np.asarray(rows)])
+
     def solve_moments(self, M: np.ndarray, wsum: float, dd: DynamicsData):
         """(D, Sigma) from the weighted second moments M = [X Y]^T diag(w) [X Y].
 
@@ -280,6 +348,11 @@ class GaussianDynamics:
         of the columns' units (1e-9 m of a nearly fixed set-point beside a unit offset).
         """
         p = dd.X.shape[1]
+        if self.groups:                 # one phase: every group from these moments
+            n = M.shape[0] - p
+            m = p - n - (1 if self.offset else 0)
+            D, S = self.solve_grouped(M[None], np.array([wsum]), n, m, dd)
+            return D[0], S[0]
         sc = dd.x_scale
         Sxx = M[:p, :p] / np.outer(sc, sc)
         Sxx[np.diag_indices(p)] += dd.ridge / (sc * sc)
@@ -311,10 +384,26 @@ class GaussianDynamics:
 
     def log_prior(self, params, dd: DynamicsData) -> float:
         D = self.coefficients(params, dd)
+        if self.groups:
+            return self.grouped_log_prior(D, params.Sigma, dd)
         tot = 0.0
         for k in range(params.n_phases):
             M = (D[k] * dd.ridge) @ D[k].T
             tot += -0.5 * float(np.trace(np.linalg.solve(params.Sigma[k], M)))
+        return tot
+
+    def grouped_log_prior(self, D, Sigma, dd: DynamicsData) -> float:
+        """The matrix-normal ridge prior group by group: per phase for a switching group,
+        once for a shared one (its coefficients are one set), none for an observed one."""
+        tot = 0.0
+        for g in self.groups:
+            if g.across == 'observed':
+                continue
+            rows = np.asarray(g.rows)
+            for k in range(D.shape[0] if g.across == 'switching' else 1):
+                Dg = D[k][rows]
+                S = Sigma[k][np.ix_(rows, rows)]
+                tot += -0.5 * float(np.trace(np.linalg.solve(S, (Dg * dd.ridge) @ Dg.T)))
         return tot
 
     # ---------------------------------------------------------------- structure
@@ -325,6 +414,13 @@ class GaussianDynamics:
 
     def n_free(self, K: int, n: int, m: int) -> int:
         """Free parameters: the learned coefficient blocks and the covariances."""
+        if self.groups:
+            total = 0
+            for g in self.groups:
+                r = len(g.rows)
+                per = r * len(g.columns(n, m, self.offset)) + r * (r + 1) // 2
+                total += K * per if g.across == 'switching' else per
+            return total
         ncoef = (n if self.mode == 'full' else 0) + m + (1 if self.offset else 0)
         return K * (n * ncoef + n * (n + 1) // 2)
 

@@ -12,7 +12,7 @@ import math
 import numpy as np
 
 from ..numerics import log_softmax, softmax
-from .base import Transitions, register_transitions
+from .base import Transitions, register_transitions, sticky_point
 from .softmax_regression import feature_products, fit_softmax_regression
 
 __all__ = ['StarTransitions', 'StationaryTransitions', 'RecurrentTransitions']
@@ -67,9 +67,19 @@ class StarTransitions(Transitions):
         """``phi`` (N-S, d) features of s_t for t >= 1, ``xi`` (N-S, K, K) pair marginals;
         ``phi2`` optionally their :func:`feature_products` (constant over EM iterations)."""
         W = np.empty_like(arrays['W'])
+        targets = self.regression_targets(xi)
+        if self.sticky > 0:
+            # the sticky prior: `sticky` pseudo-observations of staying at the mean state's
+            # features, one extra row in each source phase's regression (exactly the prior's
+            # term of the objective, see sticky_log_prior)
+            K = xi.shape[1]
+            phi = np.vstack([phi, sticky_point(phi)[None]])
+            phi2 = None
+            targets = [(name, i, np.vstack([L, self.sticky * np.eye(K)[i][None]]))
+                       for name, i, L in targets]
         if phi2 is None:
             phi2 = feature_products(phi)       # shared by the K regressions' Hessians
-        for name, i, L in self.regression_targets(xi):
+        for name, i, L in targets:
             W[i] = fit_softmax_regression(phi, L, arrays[name][i], self.l2, self.maxiter,
                                           Phi2=phi2)
         return {'W': W}
@@ -123,7 +133,7 @@ class StationaryTransitions(Transitions):
         return xi.sum(0)
 
     def m_step_from_counts(self, arrays, counts):
-        cnt = counts + self.pseudocount
+        cnt = counts + self.pseudocount + self.sticky * np.eye(counts.shape[0])
         return {'P': cnt / cnt.sum(1, keepdims=True)}
 
     def m_step(self, arrays, phi, xi, phi2=None):
@@ -187,6 +197,8 @@ class RecurrentTransitions(Transitions):
         return [('R', None, np.ascontiguousarray(xi.sum(1)))]
 
     def m_step(self, arrays, phi, xi, phi2=None):
+        if self.sticky > 0:
+            raise ValueError('sticky is not defined for recurrent transitions (no source phase)')
         (name, _, dest), = self.regression_targets(xi)
         return {'R': fit_softmax_regression(phi, dest, arrays[name], self.l2, self.maxiter,
                                             Phi2=phi2)}
