@@ -26,7 +26,7 @@ $(STAMP): setup.py package.xml
 	@$(PYTHON) -c 'import sys; assert sys.version_info[:2] <= (3, 11), "pybullet has wheels only up to Python 3.11; set PYTHON=python3.11"'
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q -e '.[ros,report,test]'
+	$(PY) -m pip install -q -e '.[ros,report,test,robots]'
 	touch $@
 
 # Rebuilt when a message, the package files or the venv's wheels change.  The wheels' exports

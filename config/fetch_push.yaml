@@ -46,7 +46,16 @@ features:
 
 labels: {topic: true_phase, type: std_msgs/msg/Int32}
 
+# Model defaults.  The arm is position-controlled: its own dimensions (where the gripper goes
+# under a velocity command, and how fast) follow one tracking model whatever the block does,
+# so they are `shared` by all phases; the block's dimensions switch with the phase; the contact
+# force is a transition-only observation (`observed`: in the features, not predicted).
 model:
   n_phases: 2
   dynamics: b_only
   phase_names: [free, push]
+  dynamics_groups:
+    - {name: arm,   states: [gripper_x, gripper_y, gripper_z, gripper_vx, gripper_vy, gripper_vz],
+       across_phases: shared, dynamics: full}
+    - {name: block, states: [block_x, block_y], across_phases: switching, dynamics: b_only}
+    - {name: force, states: [force_x, force_y], across_phases: observed}

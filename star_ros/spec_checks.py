@@ -155,6 +155,19 @@ def read_labels(src: str, data: dict, topics: dict) -> LabelSpec | None:
     return labels
 
 
+def _check_dynamics_groups(src: str, groups, state_names) -> None:
+    """model.dynamics_groups: a list of {name, states, across_phases, dynamics} over the
+    spec's state names (star_ros/model/components/dynamics_groups.py)."""
+    from .model.components.dynamics_groups import resolve_groups
+    if not isinstance(groups, list):
+        raise spec_error(src, 'model.dynamics_groups', f'must be a list of groups, not {groups!r}')
+    try:
+        resolve_groups(groups, len(state_names), state_names, 'b_only')
+    except ValueError as exc:
+        where, _, why = str(exc).partition(': ')
+        raise spec_error(src, 'model.' + where, why) from None
+
+
 def read_model(src: str, data: dict) -> dict:
     model = dict(check_mapping(src, 'model', data.get('model') or {}))
     if 'n_phases' in model:
@@ -176,4 +189,11 @@ def read_model(src: str, data: dict) -> dict:
         if 'n_phases' in model and len(pn) != model['n_phases']:
             raise spec_error(src, 'model.phase_names', f'{len(pn)} names for n_phases = '
                                                        f'{model["n_phases"]}')
+    if 'sticky' in model:
+        kappa = model['sticky']
+        if isinstance(kappa, bool) or not isinstance(kappa, (int, float)) or kappa < 0:
+            raise spec_error(src, 'model.sticky', f'must be a number >= 0, not {kappa!r}')
+    if 'dynamics_groups' in model:
+        _check_dynamics_groups(src, model['dynamics_groups'],
+                               [c.get('name') for c in data.get('state') or []])
     return model

@@ -35,6 +35,8 @@ def main(argv=None) -> int:
                         help='skip the live estimator part (needs rclpy; runs for the first seed)')
     parser.add_argument('--no-control', dest='control', action='store_false', default=None,
                         help='skip the closed-loop control study (STAR-MPC vs ARHMM-MPC vs scripted)')
+    parser.add_argument('--no-robots', dest='robots', action='store_false', default=None,
+                        help='skip the Fetch study (a robot written by others, MuJoCo)')
     args = parser.parse_args(argv)
     if args.seeds is not None:
         if len(set(args.seeds)) != len(args.seeds) or min(args.seeds) < 0:

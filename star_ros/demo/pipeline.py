@@ -45,6 +45,11 @@ class DemoConfig:
     control: bool = True        # phase-aware MPC in closed loop (issue 10), first seed's models
     live_timeout: float = 60.0
     storage: str = 'sqlite3'
+    # the Fetch study (a robot written by others, star_ros/demo/fetch_study.py), 3 seeds
+    robots: bool = True
+    fetch_train: int = 16
+    fetch_test: int = 8
+    fetch_restarts: int = 3
 
     @property
     def seed(self) -> int:

@@ -232,6 +232,9 @@ def write_report(out: Path, results: dict) -> Path:
             f'`{d}/control.md`, `{d}/control_summary.json`.', '',
             f'![push episode]({d}/control_push_episode.png)', '',
             f'![mill episode]({d}/control_mill_episode.png)', '']
+    if 'fetch' in results:
+        from .report_fetch import fetch_section
+        L += fetch_section(results['fetch'])
     L += ['## Files', '', '- `summary.json`: the headline figures (median, range, per seed); '
           '`seeds/seed_<s>/figures.json`: every figure of seed s',
           '- `seeds/seed_<s>/models/`, `bags/`: the learned models and simulated bags of seed s', '']

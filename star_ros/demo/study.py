@@ -144,6 +144,9 @@ def run_study(out: Path, cfg: DemoConfig, progress: Progress) -> dict:
     if cfg.control:
         from .control_study import run_from_demo   # issue 10: phase-aware MPC in closed loop
         results['control'] = run_from_demo(first, cfg, {'push': results['objects']}, progress)
+    if cfg.robots:
+        from .fetch_study import run_fetch_study      # a robot written by others (MuJoCo)
+        results['fetch'] = run_fetch_study(out, cfg, progress)
     if cfg.live:
         from . import live
         progress.stage(f'live: the estimator node against the simulator over ROS 2 (DDS), '

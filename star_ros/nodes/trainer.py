@@ -271,7 +271,8 @@ def _new_model(args, spec):
     model = StarModel(n_phases=K, transitions=transitions, dynamics=dynamics,
                       features=spec.feature_spec(), random_state=args.seed,
                       state_names=spec.state_names, action_names=spec.action_names,
-                      phase_names=names, **kw)
+                      phase_names=names, dynamics_groups=spec.model.get('dynamics_groups'),
+                      sticky=float(spec.model.get('sticky', 0.0)), **kw)
     return model, K, names, transitions, dynamics
 
 

@@ -93,7 +93,9 @@ def run_episode(sim: FetchSim, seed: int, episode: int) -> EpisodeRecord:
     plan = plan_push(rng, sim.block_pos(), sim.gripper_pos())
     rec = EpisodeRecord(plan.direction)
     marker_phase = int(rng.integers(MARKER_EVERY))       # the mocap clock's offset, substeps
-    rec.marker.append((0, sim.block_pos(), sim.block_quat()))
+    # the marker's clock runs before the episode: its last sample before t_0 (the block is
+    # at rest after the reset, so that sample is its pose now)
+    rec.marker.append((-marker_phase * SUBSTEP_NS, sim.block_pos(), sim.block_quat()))
     wrench = np.zeros(3)
     leg, held = 0, 0
     for k in range(MAX_STEPS):

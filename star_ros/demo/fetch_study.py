@@ -1,0 +1,200 @@
+"""A robot this project did not write: gymnasium-robotics' Fetch arm pushing a block (MuJoCo).
+
+Per seed: record pushes in random directions into rosbag2 bags (``star_ros.robots.fetch``),
+read them back through the assembler with ``config/fetch_push.yaml``, choose K by the
+one-standard-error rule over cross-validation folds (BIC beside it), fit STAR and the ARHMM
+(same options, the spec's dynamics groups: the arm's own tracking shared by all phases, the
+block switching, the contact force transition-only) and score them on held-out bags against
+the physics ground truth (strict and ±1-step segmentation; block-position forecast error by
+horizon from the filtered posterior at points inside each episode).  Skipped, with the
+reason, when the ``robots`` extra (mujoco, gymnasium-robotics) is not installed.
+"""
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from star_ros.model import StarModel, save_model
+from star_ros.model.describe import implausible_phases
+from star_ros.model.selection import bic, cross_validate_n_phases
+
+from . import evaluation
+from .pipeline import DemoConfig, Progress, jsonable, trajs_of
+
+SPEC = 'config/fetch_push.yaml'
+CANDIDATES = (1, 2, 3, 4)
+HORIZON = 10                # steps (0.4 s at 25 Hz)
+FORECAST_EVERY = 5          # a forecast starts every 5 steps of a held-out episode
+FORECAST_SAMPLES = 20
+BLOCK = ('block_x', 'block_y')
+
+
+def spec_path() -> Path:
+    return Path(__file__).resolve().parents[2] / SPEC
+
+
+def available() -> str | None:
+    """None if the Fetch simulation can run, else why not."""
+    try:
+        import gymnasium_robotics  # noqa: F401
+        import mujoco  # noqa: F401
+    except ImportError as exc:
+        return f'the robots extra is not installed ({exc}); pip install -e .[robots]'
+    return None
+
+
+def model_options(spec, seed: int, restarts: int) -> dict:
+    """StarModel options from the spec's ``model:`` section (the trainer's defaults)."""
+    m = spec.model
+    return dict(dynamics=m.get('dynamics', 'b_only'), features=spec.feature_spec(),
+                dynamics_groups=m.get('dynamics_groups'), sticky=float(m.get('sticky', 0.0)),
+                state_names=spec.state_names, action_names=spec.action_names,
+                n_restarts=restarts, random_state=seed)
+
+
+# ---------------------------------------------------------------------------- forecasts
+def forecast_errors(model: StarModel, episodes, dims, rng, horizon: int = HORIZON,
+                    every: int = FORECAST_EVERY, n_samples: int = FORECAST_SAMPLES) -> np.ndarray:
+    """(horizon + 1,) mean Euclidean error of the position ``dims`` over sampled forecasts.
+
+    A forecast starts at step t of an episode from the filtered posterior of the phase at
+    t - 1 (given s_0..s_t), samples the phase of each further step from the transitions
+    at the sampled state and the state from that phase's dynamics under the recorded actions.
+    Transition-only (observed) dimensions are sampled as their model says: a random walk
+    about their last value."""
+    p = model.check_fitted()
+    comp = p.component_arrays
+    L = np.linalg.cholesky(p.Sigma)
+    K, dims = p.n_phases, np.asarray(dims)
+    errs = []
+    for ep, alpha in zip(episodes, model.filter(trajs_of(episodes))):
+        S, A = np.asarray(ep.states), np.asarray(ep.actions)
+        for t0 in range(1, A.shape[0] - horizon + 1, every):
+            w = alpha[t0 - 1] / alpha[t0 - 1].sum()
+            prev = rng.choice(K, size=n_samples, p=w)
+            s = np.repeat(S[t0][None], n_samples, 0)
+            e = np.zeros(horizon + 1)
+            for h in range(horizon):
+                P = p.transitions.probs(comp, p.std_features(s))
+                rows = P[np.arange(n_samples), prev] if P.ndim == 3 else P[prev]
+                u = rng.random((n_samples, 1))
+                rho = np.minimum((np.cumsum(rows, 1) < u).sum(1), K - 1)
+                mean = (np.einsum('sij,sj->si', p.A[rho], s)
+                        + np.einsum('sij,j->si', p.B[rho], A[t0 + h]) + p.c[rho])
+                s = mean + np.einsum('sij,sj->si', L[rho], rng.standard_normal(s.shape))
+                prev = rho
+                e[h + 1] = np.linalg.norm(s[:, dims] - S[t0 + h + 1, dims], axis=1).mean()
+            errs.append(e)
+    return np.mean(errs, axis=0)
+
+
+# ---------------------------------------------------------------------------- one seed
+def record(out: Path, seed: int, n_train: int, n_test: int):
+    from star_ros.robots.fetch.bag import record_dataset
+    train = record_dataset(out / 'train', n_train, seed=seed)
+    test = record_dataset(out / 'test', n_test, seed=seed, first_index=n_train)
+    return train, test
+
+
+def fit(spec, K: int, transitions: str, train, seed: int, restarts: int) -> StarModel:
+    model = StarModel(n_phases=K, transitions=transitions, **model_options(spec, seed, restarts))
+    return model.fit(trajs_of(train))
+
+
+def choose_K(spec, train, seed: int, folds: int) -> dict:
+    cv = cross_validate_n_phases(trajs_of(train), CANDIDATES, n_folds=folds, transitions='star',
+                                 **model_options(spec, seed, 1))
+    rule = evaluation.one_standard_error_choice(cv.fold_loglik)
+    return {'chosen': rule['chosen'], 'best_mean_cv': rule['best_mean'],
+            'bic_choice': int(cv.best_bic_n_phases), 'bic': {int(k): float(v) for k, v in cv.bic.items()},
+            'cv_loglik': {int(k): float(v) for k, v in rule['means'].items()},
+            'shortfall': rule['shortfall'], 'standard_errors': rule['standard_errors']}
+
+
+def scores(model, test, rng) -> dict:
+    seg = evaluation.segmentation_report(model, test)
+    dims = [model.state_names.index(n) for n in BLOCK]
+    return {'strict': seg['strict'], 'tolerant': seg['tolerant'],
+            'forecast_mm': (1e3 * forecast_errors(model, test, dims, rng)).tolist()}
+
+
+def run_seed(out: Path, seed: int, cfg: DemoConfig, progress: Progress) -> dict:
+    from star_ros.assembler import trajectories_from_bags
+    from star_ros.taskspec import load_task_spec
+    t0 = time.monotonic()
+    spec = load_task_spec(spec_path())
+    train_bags, test_bags = record(out / 'bags', seed, cfg.fetch_train, cfg.fetch_test)
+    train = trajectories_from_bags(train_bags, spec)
+    test = trajectories_from_bags(test_bags, spec)
+    t_rec = time.monotonic() - t0
+    n_true = len(np.unique(np.concatenate([e.labels for e in train])))
+    choice = choose_K(spec, train, seed, cfg.cv_folds)
+    res = {'seed': seed, 'n_train': len(train), 'n_test': len(test), 'true_phases': n_true,
+           'record_seconds': t_rec, 'k_selection': choice, 'models': {}}
+    rng = np.random.default_rng(seed)
+    for K in sorted({choice['chosen'], n_true}):
+        for kind in ('star', 'arhmm'):
+            model = fit(spec, K, kind, train, seed, cfg.fetch_restarts)
+            row = scores(model, test, rng)
+            paths = [np.asarray(model.predict((e.states, e.actions))) for e in train]
+            row['implausible'] = implausible_phases(model.params_, paths, model.state_names,
+                                                    model.action_names)
+            res['models'][f'{kind}_K{K}'] = row
+            save_model(out / 'models' / f'fetch_{kind}_K{K}.npz', model, {'task_spec': spec.to_dict()})
+    res['seconds'] = time.monotonic() - t0
+    progress.info(f'fetch seed {seed}: K chosen {choice["chosen"]} (true {n_true}), '
+                  f'{res["seconds"]:.0f} s')
+    return res
+
+
+def _job(job):
+    out, seed, cfg, verbose = job
+    return run_seed(Path(out), seed, cfg, Progress(enabled=verbose, prefix=f'fetch {seed}: '))
+
+
+def run_fetch_study(out: Path, cfg: DemoConfig, progress: Progress) -> dict:
+    """Every seed of the Fetch study (one process per core); ``{'skipped': reason}`` when the
+    simulator is not installed."""
+    why = available()
+    if why:
+        progress.info(f'fetch study skipped: {why}')
+        return {'skipped': why}
+    import multiprocessing as mp
+    import threading
+    progress.stage(f'a robot written by others: Fetch pushing (MuJoCo), seeds {list(cfg.seeds[:3])}')
+    t0 = time.monotonic()
+    jobs = [(str(out / 'fetch' / f'seed_{s}'), int(s), cfg, progress.enabled) for s in cfg.seeds[:3]]
+    workers = min(cfg.workers, len(jobs))
+    if workers > 1 and 'fork' in mp.get_all_start_methods() and threading.active_count() == 1:
+        with mp.get_context('fork').Pool(workers, maxtasksperchild=1) as pool:
+            seeds = pool.map(_job, jobs, chunksize=1)
+    else:
+        seeds = [_job(j) for j in jobs]
+    res = jsonable({'seeds': seeds, 'seconds': time.monotonic() - t0})
+    (out / 'fetch').mkdir(parents=True, exist_ok=True)
+    (out / 'fetch' / 'fetch.json').write_text(json.dumps(res, indent=1))
+    return res
+
+
+def main(argv=None) -> int:
+    """``python -m star_ros.demo.fetch_study --out DIR``: the study alone, figures printed."""
+    import argparse
+    from .report_fetch import fetch_section
+    ap = argparse.ArgumentParser(prog='python -m star_ros.demo.fetch_study', description=main.__doc__)
+    ap.add_argument('--out', type=Path, required=True, help='output directory (bags, models, fetch.json)')
+    ap.add_argument('--seeds', type=int, nargs='+', default=[0, 1, 2])
+    ap.add_argument('--workers', type=int, default=None, help='processes (default: one per core)')
+    args = ap.parse_args(argv)
+    if args.out.exists() and any(args.out.iterdir()):
+        ap.error(f'{args.out} is not empty: a bag is never overwritten; choose another --out')
+    cfg = DemoConfig(seeds=tuple(args.seeds), **({'workers': args.workers} if args.workers else {}))
+    res = run_fetch_study(args.out, cfg, Progress())
+    print('\n'.join(fetch_section(res)))
+    return 0 if 'skipped' not in res else 1
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
