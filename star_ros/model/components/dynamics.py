@@ -15,7 +15,7 @@ import numpy as np
 
 from ..data import PackedBatch
 from ..numerics import cholesky_whitening, design
-from .dynamics_groups import DynamicsGroup
+from .dynamics_groups import grouped_log_prior, solve_grouped
 
 __all__ = ['GaussianDynamics', 'DynamicsData', 'DYNAMICS_ARRAYS', 'emission_log_likelihoods',
            'emission_regressors', 'whitening', 'dynamics_matrix']
@@ -297,47 +297,8 @@ class GaussianDynamics:
         return self.solve_moments(M[0], float(wsum[0]), dd)
 
     def solve_grouped(self, M: np.ndarray, wsum: np.ndarray, n: int, m: int, dd: DynamicsData):
-        """(D (K, n, p), Sigma (K, n, n)) group by group: a switching group's rows from each
-        phase's moments, a shared or observed group's from the moments pooled over phases."""
-        K, p = M.shape[0], dd.X.shape[1]
-        D = np.zeros((K, n, p))
-        Sig = np.zeros((K, n, n))
-        pooled = None
-        for g in self.groups:
-            rows = np.asarray(g.rows)
-            cols = g.columns(n, m, self.offset)
-            if g.across == 'switching':
-                fits = [self.solve_rows(M[k], float(wsum[k]), dd, rows, cols) for k in range(K)]
-            else:
-                if pooled is None:
-                    pooled = (M.sum(0), float(wsum.sum()))
-                fits = [self.solve_rows(pooled[0], pooled[1], dd, rows, cols)] * K
-            for k, (Dg, Sg) in enumerate(fits):
-                D[k][np.ix_(rows, cols)] = Dg
-                Sig[k][np.ix_(rows, rows)] = Sg
-        return D, Sig
-
-    def solve_rows(self, M: np.ndarray, wsum: float, dd: DynamicsData, rows, cols):
-        """(D (r, c), Sigma (r, r)): the ridge regression of target rows ``rows`` on regressor
-        columns ``cols`` (none: no regression, the covariance of the targets about 0)."""
-        p = dd.X.shape[1]
-        y = p + np.asarray(rows)
-        Syy = M[np.ix_(y, y)]
-        if len(cols) == 0:
-            D = np.zeros((len(rows), 0))
-            C = Syy / max(wsum, 1e-300)
-        else:
-            sc = dd.x_scale[cols]
-            Sxx = M[np.ix_(cols, cols)] / np.outer(sc, sc)
-            Sxx[np.diag_indices(len(cols))] += dd.ridge[cols] / (sc * sc)
-            Syx = M[np.ix_(y, cols)]
-            try:
-                from scipy.linalg import cho_factor, cho_solve
-                D = cho_solve(cho_factor(Sxx), (Syx / sc).T).T / sc
-            except np.linalg.LinAlgError:
-                D = np.linalg.lstsq(Sxx, (Syx / sc).T, rcond=None)[0].T / sc
-            C = (Syy - D @ Syx.T) / max(wsum, 1e-300)
-        return D, self.floor_cov(0.5 * (C + C.T), dd.floor[np.asarray(rows)])
+        """(D (K, n, p), Sigma (K, n, n)) group by group (``dynamics_groups.solve_grouped``)."""
+        return solve_grouped(self.groups, M, wsum, n, m, dd, self.offset, self.floor_cov)
 
     def solve_moments(self, M: np.ndarray, wsum: float, dd: DynamicsData):
         """(D, Sigma) from the weighted second moments M = [X Y]^T diag(w) [X Y].
@@ -385,25 +346,11 @@ class GaussianDynamics:
     def log_prior(self, params, dd: DynamicsData) -> float:
         D = self.coefficients(params, dd)
         if self.groups:
-            return self.grouped_log_prior(D, params.Sigma, dd)
+            return grouped_log_prior(self.groups, D, params.Sigma, dd.ridge)
         tot = 0.0
         for k in range(params.n_phases):
             M = (D[k] * dd.ridge) @ D[k].T
             tot += -0.5 * float(np.trace(np.linalg.solve(params.Sigma[k], M)))
-        return tot
-
-    def grouped_log_prior(self, D, Sigma, dd: DynamicsData) -> float:
-        """The matrix-normal ridge prior group by group: per phase for a switching group,
-        once for a shared one (its coefficients are one set), none for an observed one."""
-        tot = 0.0
-        for g in self.groups:
-            if g.across == 'observed':
-                continue
-            rows = np.asarray(g.rows)
-            for k in range(D.shape[0] if g.across == 'switching' else 1):
-                Dg = D[k][rows]
-                S = Sigma[k][np.ix_(rows, rows)]
-                tot += -0.5 * float(np.trace(np.linalg.solve(S, (Dg * dd.ridge) @ Dg.T)))
         return tot
 
     # ---------------------------------------------------------------- structure

@@ -32,7 +32,8 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-__all__ = ['DynamicsGroup', 'resolve_groups', 'ACROSS_PHASES']
+__all__ = ['DynamicsGroup', 'resolve_groups', 'solve_grouped', 'solve_rows', 'grouped_log_prior',
+           'ACROSS_PHASES']
 
 ACROSS_PHASES = ('switching', 'shared', 'observed')
 
@@ -106,3 +107,69 @@ def resolve_groups(groups: Sequence[Mapping[str, Any]] | None, n: int,
     if rest:
         out.append(DynamicsGroup(rest, 'switching', default_mode, 'rest'))
     return tuple(out)
+
+
+# ---------------------------------------------------------------------------- M-step
+def solve_grouped(groups, M: np.ndarray, wsum: np.ndarray, n: int, m: int, dd, offset: bool,
+                  floor_cov):
+    """(D (K, n, p), Sigma (K, n, n)) group by group from the per-phase moments ``M`` (K,
+    p+n, p+n) of [X, Y]: a switching group's rows from each phase's moments, a shared or
+    observed group's from the moments pooled over the phases (the same result in every
+    phase).  ``floor_cov(C, floor)`` floors a covariance block."""
+    K, p = M.shape[0], dd.X.shape[1]
+    D = np.zeros((K, n, p))
+    Sig = np.zeros((K, n, n))
+    pooled = None
+    for g in groups:
+        rows = np.asarray(g.rows)
+        cols = g.columns(n, m, offset)
+        if g.across == 'switching':
+            fits = [solve_rows(M[k], float(wsum[k]), dd, rows, cols, floor_cov) for k in range(K)]
+        else:
+            if pooled is None:
+                pooled = (M.sum(0), float(wsum.sum()))
+            fits = [solve_rows(pooled[0], pooled[1], dd, rows, cols, floor_cov)] * K
+        for k, (Dg, Sg) in enumerate(fits):
+            D[k][np.ix_(rows, cols)] = Dg
+            Sig[k][np.ix_(rows, rows)] = Sg
+    return D, Sig
+
+
+def solve_rows(M: np.ndarray, wsum: float, dd, rows, cols, floor_cov):
+    """(D (r, c), Sigma (r, r)): the ridge regression of target rows ``rows`` on regressor
+    columns ``cols`` from the weighted moments M (no columns: no regression, the covariance
+    of the targets about 0), with the columns scaled to unit root mean square as in
+    ``GaussianDynamics.solve_moments``."""
+    p = dd.X.shape[1]
+    y = p + np.asarray(rows)
+    Syy = M[np.ix_(y, y)]
+    if len(cols) == 0:
+        D = np.zeros((len(rows), 0))
+        C = Syy / max(wsum, 1e-300)
+    else:
+        sc = dd.x_scale[cols]
+        Sxx = M[np.ix_(cols, cols)] / np.outer(sc, sc)
+        Sxx[np.diag_indices(len(cols))] += dd.ridge[cols] / (sc * sc)
+        Syx = M[np.ix_(y, cols)]
+        try:
+            from scipy.linalg import cho_factor, cho_solve
+            D = cho_solve(cho_factor(Sxx), (Syx / sc).T).T / sc
+        except np.linalg.LinAlgError:
+            D = np.linalg.lstsq(Sxx, (Syx / sc).T, rcond=None)[0].T / sc
+        C = (Syy - D @ Syx.T) / max(wsum, 1e-300)
+    return D, floor_cov(0.5 * (C + C.T), dd.floor[np.asarray(rows)])
+
+
+def grouped_log_prior(groups, D: np.ndarray, Sigma: np.ndarray, ridge: np.ndarray) -> float:
+    """The matrix-normal ridge prior group by group: per phase for a switching group, once
+    for a shared one (its coefficients are one set), none for an observed one."""
+    tot = 0.0
+    for g in groups:
+        if g.across == 'observed':
+            continue
+        rows = np.asarray(g.rows)
+        for k in range(D.shape[0] if g.across == 'switching' else 1):
+            Dg = D[k][rows]
+            S = Sigma[k][np.ix_(rows, rows)]
+            tot += -0.5 * float(np.trace(np.linalg.solve(S, (Dg * ridge) @ Dg.T)))
+    return tot
