@@ -37,11 +37,17 @@ action:
   - {name: vy, topic: cmd_vel, field: linear.y}
   - {name: vz, topic: cmd_vel, field: linear.z}
 
+# Transition features phi(s): the block relative to the gripper and the gripper's velocity
+# (where it is heading).  The contact force is in the state as a transition-only observation
+# but not in phi: with it, held-out segmentation is the same (0.989 vs 0.988, seed 0) and the
+# 10-step block forecast is twice as far off (8.6 vs 4.1 mm), since a forecast cannot know a
+# future contact force (it holds the last one) -- `python -m star_ros.demo.fetch_study`
+# prints this ablation (star_K2_force) on every seed.
 features:
   - {diff: [block_x, gripper_x]}
   - {diff: [block_y, gripper_y]}
-  - force_x
-  - force_y
+  - gripper_vx
+  - gripper_vy
   - bias
 
 labels: {topic: true_phase, type: std_msgs/msg/Int32}

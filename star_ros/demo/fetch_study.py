@@ -30,6 +30,7 @@ HORIZON = 10                # steps (0.4 s at 25 Hz)
 FORECAST_EVERY = 5          # a forecast starts every 5 steps of a held-out episode
 FORECAST_SAMPLES = 20
 BLOCK = ('block_x', 'block_y')
+FORCE_FEATURES = ['force_x', 'force_y']     # the ablation's extra transition features
 
 
 def spec_path() -> Path:
@@ -114,11 +115,15 @@ def choose_K(spec, train, seed: int, folds: int) -> dict:
             'shortfall': rule['shortfall'], 'standard_errors': rule['standard_errors']}
 
 
-def scores(model, test, rng) -> dict:
+def scores(model, train, test, rng) -> dict:
+    """Held-out segmentation and forecast errors; the phases flagged on the training data."""
     seg = evaluation.segmentation_report(model, test)
     dims = [model.state_names.index(n) for n in BLOCK]
+    paths = [np.asarray(model.predict((e.states, e.actions))) for e in train]
     return {'strict': seg['strict'], 'tolerant': seg['tolerant'],
-            'forecast_mm': (1e3 * forecast_errors(model, test, dims, rng)).tolist()}
+            'forecast_mm': (1e3 * forecast_errors(model, test, dims, rng)).tolist(),
+            'implausible': implausible_phases(model.params_, paths, model.state_names,
+                                              model.action_names)}
 
 
 def run_seed(out: Path, seed: int, cfg: DemoConfig, progress: Progress) -> dict:
@@ -138,12 +143,13 @@ def run_seed(out: Path, seed: int, cfg: DemoConfig, progress: Progress) -> dict:
     for K in sorted({choice['chosen'], n_true}):
         for kind in ('star', 'arhmm'):
             model = fit(spec, K, kind, train, seed, cfg.fetch_restarts)
-            row = scores(model, test, rng)
-            paths = [np.asarray(model.predict((e.states, e.actions))) for e in train]
-            row['implausible'] = implausible_phases(model.params_, paths, model.state_names,
-                                                    model.action_names)
-            res['models'][f'{kind}_K{K}'] = row
+            res['models'][f'{kind}_K{K}'] = scores(model, train, test, rng)
             save_model(out / 'models' / f'fetch_{kind}_K{K}.npz', model, {'task_spec': spec.to_dict()})
+    # ablation: the contact force as a transition feature too (transition-only channel)
+    force = load_task_spec({**spec.raw, 'features': list(spec.raw['features']) + FORCE_FEATURES},
+                           source=f'{SPEC} + force features')
+    model = fit(force, n_true, 'star', train, seed, cfg.fetch_restarts)
+    res['models'][f'star_K{n_true}_force'] = scores(model, train, test, rng)
     res['seconds'] = time.monotonic() - t0
     progress.info(f'fetch seed {seed}: K chosen {choice["chosen"]} (true {n_true}), '
                   f'{res["seconds"]:.0f} s')
