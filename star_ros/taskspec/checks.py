@@ -158,7 +158,7 @@ def read_labels(src: str, data: dict, topics: dict) -> LabelSpec | None:
 def _check_dynamics_groups(src: str, groups, state_names) -> None:
     """model.dynamics_groups: a list of {name, states, across_phases, dynamics} over the
     spec's state names (star_ros/model/components/dynamics_groups.py)."""
-    from .model.components.dynamics_groups import resolve_groups
+    from ..model.components.dynamics_groups import resolve_groups
     if not isinstance(groups, list):
         raise spec_error(src, 'model.dynamics_groups', f'must be a list of groups, not {groups!r}')
     try:

@@ -1,4 +1,4 @@
-"""Episode records -> rosbag2 bags (through ``star_ros.bagio.BagWriter``) and labels.csv."""
+"""Episode records -> rosbag2 bags (through ``star_ros.bags.BagWriter``) and labels.csv."""
 from __future__ import annotations
 
 import csv
@@ -20,7 +20,7 @@ class _Messages:
     """rosbags message constructors for the recorded types."""
 
     def __init__(self):
-        from ...bagio import typestore
+        from ...bags import typestore
         self.t = typestore().types
 
     def time(self, ns: int):
@@ -70,7 +70,7 @@ class _Messages:
 
 def write_episode_bag(path: Path, rec: EpisodeRecord, t0_ns: int, storage: str = 'sqlite3'):
     """Write one episode; returns ``[(stamp_ns, phase name, contact)]`` per transition."""
-    from ...bagio import BagWriter
+    from ...bags import BagWriter
     msg = _Messages()
     labels = []
     with BagWriter(path, storage=storage) as bag:

@@ -9,9 +9,9 @@ import pytest
 pytest.importorskip('mujoco', reason='the robots extra (mujoco, gymnasium-robotics) is not installed')
 pytest.importorskip('gymnasium_robotics', reason='the robots extra is not installed')
 
-from star_ros.bagio import bag_topics, read_messages  # noqa: E402
+from star_ros.bags import bag_topics, read_messages  # noqa: E402
 
-SPEC = pathlib.Path(__file__).resolve().parents[1] / 'config' / 'fetch_push.yaml'
+SPEC = pathlib.Path(__file__).resolve().parents[2] / 'config' / 'fetch_push.yaml'
 
 
 @pytest.fixture(scope='module')

@@ -17,7 +17,7 @@ GROUPS = [{'name': 'robot', 'states': ['rx', 'ry'], 'across_phases': 'shared'},
           {'name': 'object', 'states': ['obj'], 'across_phases': 'switching', 'dynamics': 'full'},
           {'name': 'sensor', 'states': ['force'], 'across_phases': 'observed'}]
 FEATURES = FeatureSpec.from_terms([{'diff': ['obj', 'rx']}, 'force', 'bias'], NAMES)
-FIXTURES = pathlib.Path(__file__).resolve().parent / 'fixtures'
+FIXTURES = pathlib.Path(__file__).resolve().parents[1] / 'fixtures'
 
 
 @pytest.fixture(scope='module')
