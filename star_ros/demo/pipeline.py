@@ -60,7 +60,8 @@ class DemoConfig:
     def quick(cls, **kw) -> 'DemoConfig':
         """A reduced run for tests: fewer trials, samples and seeds, same protocol."""
         base = dict(push_train=6, push_test=4, mill_test=5, samples_per_trial=20, cv_folds=3,
-                    phase_counts=(2, 3, 4), seeds=(0, 1), restarts=4)
+                    phase_counts=(2, 3, 4), seeds=(0, 1), restarts=4,
+                    fetch_train=10, fetch_test=4, fetch_restarts=2)
         base.update(kw)
         return cls(**base)
 

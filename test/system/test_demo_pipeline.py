@@ -176,3 +176,22 @@ def test_report_directory_is_complete(demo):
     star = summary['headline']['push_box_end_rms_star_cm']['median']
     assert f'**{star:.2f}**' in (out / 'report.md').read_text()
     assert any((out / 'seeds' / 'seed_1' / 'bags').rglob('metadata.yaml'))
+
+
+def test_the_fetch_study_is_in_the_report(demo):
+    """The robot written by others (MuJoCo): every seed scored against its physics labels,
+    or the section says why it was skipped."""
+    out, results = demo
+    text = (out / 'report.md').read_text()
+    assert '## A robot written by others: Fetch pushing' in text
+    fetch = results['fetch']
+    if 'skipped' in fetch:
+        assert 'Skipped:' in text
+        return
+    assert [s['seed'] for s in fetch['seeds']] == [0, 1]
+    for s in fetch['seeds']:
+        assert s['true_phases'] == 2 and s['k_selection']['chosen'] in (1, 2, 3, 4)
+        star = s['models'][f"star_K{s['k_selection']['chosen']}"]
+        assert 0.5 < star['strict'] <= star['tolerant'] <= 1.0
+        assert len(star['forecast_mm']) == 11 and star['forecast_mm'][10] > star['forecast_mm'][1]
+    assert (out / 'fetch' / 'fetch.json').exists()
