@@ -46,6 +46,11 @@ class DemoConfig:
     control: bool = True        # phase-aware MPC in closed loop, first seed's models
     live_timeout: float = 60.0
     storage: str = 'sqlite3'
+    # the Fetch study (a robot written by others, star_ros/demo/fetch_study.py), 3 seeds
+    robots: bool = True
+    fetch_train: int = 16
+    fetch_test: int = 8
+    fetch_restarts: int = 3
 
     @property
     def seed(self) -> int:
@@ -56,7 +61,8 @@ class DemoConfig:
     def quick(cls, **kw) -> 'DemoConfig':
         """A reduced run for tests: fewer trials, samples and seeds, same protocol."""
         base = dict(push_train=6, push_test=4, mill_test=5, samples_per_trial=20, cv_folds=3,
-                    phase_counts=(2, 3, 4), seeds=(0, 1), restarts=4)
+                    phase_counts=(2, 3, 4), seeds=(0, 1), restarts=4,
+                    fetch_train=10, fetch_test=4, fetch_restarts=2)
         base.update(kw)
         return cls(**base)
 

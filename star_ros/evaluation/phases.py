@@ -116,12 +116,14 @@ def print_confusion(C, phase_names: Sequence[str], label_names: Sequence[str], f
               file=file)
 
 
-def warn_implausible(model, occupancy, phase_names: Sequence[str], prog: str,
+def warn_implausible(model, episodes, phase_names: Sequence[str], prog: str,
                      file=None) -> list[dict]:
-    """Print a warning for each implausible phase (``star_ros.model.describe``)."""
+    """Print a warning for each implausible phase (``star_ros.model.describe``) of the
+    episodes' Viterbi paths."""
     from star_ros.model.describe import implausible_phases
     file = file or sys.stderr
-    flagged = implausible_phases(model.params_, occupancy)
+    paths = [np.asarray(model.predict((ep.states, ep.actions))) for ep in episodes]
+    flagged = implausible_phases(model.params_, paths, model.state_names, model.action_names)
     for f in flagged:
         print(f'{prog}: warning: phase {phase_names[f["phase"]]!r} looks implausible: '
               f'{"; ".join(f["reasons"])} (fewer phases, more data or more restarts may help)',

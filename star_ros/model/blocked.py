@@ -8,11 +8,10 @@ from __future__ import annotations
 import numpy as np
 
 from .components.dynamics import emission_whitening, whitened_emissions
-from .components.softmax_regression import SoftmaxRegressionTerms, assemble_hessian
 from .hmm import Posterior, posterior
-from .parallel import EMPlan, ordered_sum
+from .parallel import EMPlan
 
-__all__ = ['blocked_e_step', 'blocked_moments', 'BlockedSoftmaxTerms']
+__all__ = ['blocked_e_step']
 
 
 class _Scratch:
@@ -83,53 +82,3 @@ def blocked_e_step(plan: EMPlan, prob, params):
     if not all(ok):      # a normalizer underflowed: the whole batch as hmm.posterior does it
         return posterior(b, log_pi, trans, log_E), log_E
     return Posterior(gamma, xs.transpose(1, 0, 2), ll, alpha), log_E
-
-
-def blocked_moments(plan: EMPlan, dd, gamma: np.ndarray):
-    """``GaussianDynamics.moments`` by row blocks: (M (K, q, q), wsum (K,))."""
-    from .components.dynamics import GaussianDynamics
-    K = gamma.shape[1]
-    q = dd.XY.shape[1]
-    wsum = ordered_sum(plan.map_rows(lambda a, z: gamma[a:z].sum(0), gamma.shape[0]))
-    rest = int(np.argmax(wsum)) if K > 1 else -1
-    phases = [k for k in range(K) if k != rest]
-
-    def block(a, z):
-        return np.array([GaussianDynamics.weighted_moment(dd.XY[a:z], gamma[a:z, k])
-                         for k in phases]).reshape(len(phases), q, q)
-    parts = ordered_sum(plan.map_rows(block, gamma.shape[0]))
-    M = np.empty((K, q, q))
-    M[phases] = parts
-    if rest >= 0:
-        M[rest] = dd.XY_moment - parts.sum(0)
-    return M, wsum
-
-
-class BlockedSoftmaxTerms:
-    """:class:`SoftmaxRegressionTerms` of all rows as the ordered sum of one per row block
-    (each pruned on its own): the same ``value``/``hessian`` interface for
-    ``newton_minimize``, the blocks evaluated by the plan's threads."""
-
-    def __init__(self, plan: EMPlan, Phi, L, prune: float = 1e-12, Phi2=None):
-        self.plan = plan
-        self.K, self.d = L.shape[1], Phi.shape[1]
-
-        def block(a, z):
-            return SoftmaxRegressionTerms(Phi[a:z], L[a:z], prune,
-                                          None if Phi2 is None else Phi2[a:z])
-        self.parts = plan.map_rows(block, Phi.shape[0])
-        self.n_rows = sum(t.n_rows for t in self.parts)
-        self.weight = float(ordered_sum([t.weight for t in self.parts]))
-
-    def _map(self, fn):
-        return self.plan.team.map(fn, self.parts)
-
-    def value(self, w):
-        parts = self._map(lambda t: t.value(w))
-        return ordered_sum([f for f, _ in parts]), ordered_sum([g for _, g in parts])
-
-    def hessian(self, w):
-        T = [m for m in self._map(lambda t: t.hessian_moments(w)) if m is not None]
-        if not T:
-            return np.zeros((w.size, w.size))
-        return assemble_hessian(ordered_sum(T), self.K, self.d, 0.0)

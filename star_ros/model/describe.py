@@ -9,7 +9,12 @@ import numpy as np
 
 from .params import StarParams
 
-__all__ = ['action_effects', 'implausible_phases', 'transition_drivers']
+__all__ = ['action_effects', 'transition_drivers', 'phase_occupancy', 'implausible_phases',
+           'IMPLAUSIBLE_DEFAULTS']
+
+#: thresholds of :func:`implausible_phases` (each can be overridden by keyword)
+IMPLAUSIBLE_DEFAULTS = {'min_occupancy': 0.02, 'min_duration': 2.0, 'max_gain_ratio': 10.0,
+                        'max_spectral_radius': 1.1}
 
 
 def action_effects(params: StarParams, state_names: Sequence[str], action_names: Sequence[str],
@@ -57,34 +62,70 @@ def transition_drivers(params: StarParams, feature_names: Sequence[str], top: in
     return rows
 
 
-def implausible_phases(params: StarParams, occupancy: Sequence[float],
-                       min_occupancy: float = 0.02, gain_ratio: float = 10.0,
-                       max_spectral_radius: float = 1.1) -> list[dict]:
-    """Phases that look like an artefact of the fit rather than a mode of the task.
+def phase_occupancy(paths: Sequence[np.ndarray], n_phases: int) -> tuple[np.ndarray, np.ndarray]:
+    """(occupancy (K,), mean run length in steps (K,)) of decoded phase paths (one per
+    episode): the fraction of steps in each phase and the mean length of its runs (0 for a
+    phase that never occurs)."""
+    counts = np.zeros(n_phases)
+    runs = [[] for _ in range(n_phases)]
+    for path in paths:
+        path = np.asarray(path, dtype=np.int64)
+        counts += np.bincount(path, minlength=n_phases)[:n_phases]
+        if path.size:
+            cuts = np.flatnonzero(np.diff(path)) + 1
+            for seg in np.split(path, cuts):
+                runs[int(seg[0])].append(seg.size)
+    total = max(counts.sum(), 1.0)
+    duration = np.array([np.mean(r) if r else 0.0 for r in runs])
+    return counts / total, duration
 
-    A phase is flagged when it holds less than ``min_occupancy`` of the data; when one of
-    its action gains |B[k, :, j]| exceeds ``gain_ratio`` times the median over the phases of
-    that action's largest gain (a phase that explains a few steps with an extreme gain);
-    or when its A (full dynamics) has a spectral radius above ``max_spectral_radius``
-    (a phase that diverges on its own).  Returns ``[{'phase', 'reasons': [str, ...]}]``.
+
+def implausible_phases(params: StarParams, paths: Sequence[np.ndarray],
+                       state_names: Sequence[str] | None = None,
+                       action_names: Sequence[str] | None = None, **thresholds) -> list[dict]:
+    """Phases a person should look at before trusting the model: ``[{phase, reasons}]``.
+
+    ``paths`` are decoded phase paths (e.g. the Viterbi paths of the training episodes).
+    A phase is flagged when
+
+    - its occupancy is below ``min_occupancy`` (default 2 % of the steps): a phase spent on
+      a few samples (outliers, a controller quirk) rather than a regime of the task;
+    - its runs last less than ``min_duration`` steps on average (default 2): it flickers
+      instead of describing a stretch of the motion;
+    - an action's effect ``|B[k, state, action]|`` exceeds ``max_gain_ratio`` (default 10)
+      times the occupancy-weighted mean of that entry over all phases: a gain no other
+      phase comes near, fitted to little data (a gain of 47 where the others are ~1);
+    - its A (full dynamics) has a spectral radius above ``max_spectral_radius`` (default
+      1.1): a phase whose dynamics diverge on their own.
+
+    Returns ``[]`` when nothing is flagged.  The thresholds are in IMPLAUSIBLE_DEFAULTS.
     """
-    B, A = np.asarray(params.B), np.asarray(params.A)
-    occ = np.asarray(occupancy, dtype=float)
-    occ = occ / occ.sum() if occ.sum() > 0 else occ
-    gains = np.max(np.abs(B), axis=1)                    # (K, m) largest gain per action
-    typical = np.median(gains, axis=0)
+    unknown = set(thresholds) - set(IMPLAUSIBLE_DEFAULTS)
+    if unknown:
+        raise ValueError(f'implausible_phases: unknown threshold(s) {sorted(unknown)}')
+    th = {**IMPLAUSIBLE_DEFAULTS, **thresholds}
+    K = params.n_phases
+    occ, dur = phase_occupancy(paths, K)
+    B = np.abs(np.asarray(params.B))
+    ref = np.tensordot(occ, B, axes=(0, 0))                        # (n, m)
+    sn = list(state_names) if state_names else [f's{i}' for i in range(B.shape[1])]
+    an = list(action_names) if action_names else [f'a{j}' for j in range(B.shape[2])]
     out = []
-    for k in range(B.shape[0]):
+    for k in range(K):
         reasons = []
-        if occ[k] < min_occupancy:
-            reasons.append(f'occupancy {occ[k]:.1%} < {min_occupancy:.0%}')
-        for j in range(B.shape[2]):
-            if typical[j] > 0 and gains[k, j] > gain_ratio * typical[j]:
-                reasons.append(f'gain {gains[k, j]:.3g} on action {j}, {gains[k, j] / typical[j]:.0f}x '
-                               f'the median phase')
-        radius = float(np.max(np.abs(np.linalg.eigvals(A[k]))))
-        if radius > max_spectral_radius:
-            reasons.append(f'A has spectral radius {radius:.3g} > {max_spectral_radius}')
+        if occ[k] < th['min_occupancy']:
+            reasons.append(f'occupancy {100 * occ[k]:.1f} % < {100 * th["min_occupancy"]:.0f} %')
+        if occ[k] > 0 and dur[k] < th['min_duration']:
+            reasons.append(f'mean duration {dur[k]:.1f} steps < {th["min_duration"]:g}')
+        ratio = np.where(ref > 0, B[k] / np.where(ref > 0, ref, 1.0), 0.0)
+        i, j = np.unravel_index(int(np.argmax(ratio)), ratio.shape)
+        if ratio[i, j] > th['max_gain_ratio']:
+            reasons.append(f'gain {sn[i]}/{an[j]} = {params.B[k, i, j]:.3g}, '
+                           f'{ratio[i, j]:.0f}x the phases\' mean {ref[i, j]:.3g}')
+        radius = float(np.max(np.abs(np.linalg.eigvals(np.asarray(params.A[k])))))
+        if radius > th['max_spectral_radius']:
+            reasons.append(f'A has spectral radius {radius:.3g} > {th["max_spectral_radius"]:g}')
         if reasons:
-            out.append({'phase': k, 'reasons': reasons})
+            out.append({'phase': k, 'occupancy': float(occ[k]), 'mean_duration': float(dur[k]),
+                        'reasons': reasons})
     return out

@@ -11,8 +11,10 @@ import numpy as np
 from scipy.cluster.vq import ClusterError
 
 from . import parallel
+from .blocked import blocked_e_step
 from .components import (DynamicsData, GaussianDynamics, emission_log_likelihoods,
                          emission_regressors)
+from .components.base import sticky_point
 from .components.softmax_regression import feature_products
 from .data import PackedBatch
 from .hmm import Posterior, posterior, viterbi
@@ -232,13 +234,17 @@ class EMProblem:
 
     def log_prior(self, params: StarParams) -> float:
         comp = params.component_arrays
-        return (self.dyn.log_prior(params, self.dd) + self.initial.log_prior(comp)
-                + self.trans.log_prior(comp))
+        prior = (self.dyn.log_prior(params, self.dd) + self.initial.log_prior(comp)
+                 + self.trans.log_prior(comp))
+        if self.trans.sticky:
+            point = sticky_point(self.std_phi(params)[self.batch.n_seq:])
+            prior += self.trans.sticky_log_prior(comp, point)
+        return prior
 
     # ------------------------------------------------------------------ E and M
     def e_step(self, params: StarParams):
         if self.parallel is not None:
-            return self.parallel.e_step(self, params)
+            return blocked_e_step(self.parallel, self, params)
         log_E = self.log_emissions(params)
         post = posterior(self.batch, self.initial_log(params), self.transition(params), log_E)
         return post, log_E
@@ -341,7 +347,7 @@ class EMProblem:
         a_rms = np.sqrt(np.mean(self.batch.actions ** 2, 0))
         a_rms = np.where(a_rms > 0, a_rms, 1.0)
         Ds = np.repeat(D[None], self.K, 0)
-        bcol = n if self.dyn.mode == 'full' else 0
+        bcol = n if self.dyn.layout == 'full' else 0
         Ds[:, :, bcol:bcol + m] = rng.standard_normal((self.K, n, m)) * (ystd[:, None] / a_rms[None, :])
         return self.base_params(mean, scale, Ds, np.repeat(Sig[None], self.K, 0))
 
@@ -381,9 +387,11 @@ class EMProblem:
                 gamma[idx] = 0.0
                 gamma[idx, k] = 1.0
             logE = np.empty((N, K))
+            rows = self.dyn.switching_rows(dd.Y.shape[1])   # the rows that tell phases apart
             for k in range(K):
                 Dk, Sk = self.dyn.fit_phase(dd, gamma[:, k])
-                r = dd.Y - dd.X @ Dk.T
+                Dk, Sk = Dk[rows], Sk[np.ix_(rows, rows)]
+                r = dd.Y[:, rows] - dd.X @ Dk.T
                 Lc = np.linalg.cholesky(Sk)
                 z = r @ np.linalg.inv(Lc).T
                 z *= z
@@ -416,8 +424,9 @@ class EMProblem:
         dd, K = self.dd, self.K
         N = dd.X.shape[0]
         D, _ = self.dyn.fit_phase(dd, np.ones(N))
-        R = dd.Y - dd.X @ D.T
-        R = R / (R.std(0) + np.sqrt(dd.floor))
+        rows = self.dyn.switching_rows(dd.Y.shape[1])
+        R = (dd.Y - dd.X @ D.T)[:, rows]
+        R = R / (R.std(0) + np.sqrt(dd.floor[rows]))
         try:
             first = kmeans(R, K, rng)
         except ClusterError:        # fewer distinct residuals than phases (data standing still)

@@ -229,10 +229,6 @@ class EMPlan:
         """[fn(start, stop)] over the fixed row blocks of ``n_rows`` rows, in block order."""
         return self.team.map(lambda ab: fn(*ab), self.blocks(n_rows))
 
-    def e_step(self, prob, params):
-        from .blocked import blocked_e_step
-        return blocked_e_step(self, prob, params)
-
 
 def plan_for(batch, n_threads: Optional[int]) -> Optional[EMPlan]:
     """The EMPlan of a batch, or None when it is one block (nothing to split)."""

@@ -245,7 +245,9 @@ def _model_kw(args, spec, transitions, dynamics) -> dict:
     kw = {k: v for k, v in (('n_restarts', args.restarts), ('max_iter', args.max_iter),
                             ('tol', args.tol)) if v is not None}
     return dict(transitions=transitions, dynamics=dynamics, features=spec.feature_spec(),
-                random_state=args.seed, n_threads=args.threads, **kw)
+                random_state=args.seed, n_threads=args.threads,
+                dynamics_groups=spec.model.get('dynamics_groups'),
+                sticky=float(spec.model.get('sticky', 0.0)), **kw)
 
 
 def _new_model(args, spec, K=None):

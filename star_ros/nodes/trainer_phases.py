@@ -90,7 +90,7 @@ def name_phases(model, trajs, spec, args, label_names, prog: str, file=None) -> 
     model.phase_names = names
     rows = describe_phases(model, trajs, spec.state_names)
     print_descriptions(rows, names, file=file)
-    flagged = warn_implausible(model, [r['occupancy'] for r in rows], names, prog)
+    flagged = warn_implausible(model, trajs, names, prog)
     return {'names': names, 'aligned': aligned, 'rule': rule, 'descriptions': rows,
             'implausible': flagged}
 

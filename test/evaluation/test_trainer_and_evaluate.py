@@ -142,8 +142,11 @@ def test_implausible_phases():
     p = make_params(n=2, m=1, K=3, dynamics='b_only', rng=0)
     B = p.B.copy()
     B[2] *= 50.0
-    flagged = implausible_phases(p.replace(B=B), [0.6, 0.395, 0.005])
+    import numpy as np
+    rare = [np.r_[np.zeros(120, int), np.ones(79, int), [2]]]        # phase 2: 0.5 %, 1 step
+    flagged = implausible_phases(p.replace(B=B), rare)
     assert [f['phase'] for f in flagged] == [2]
     assert any('occupancy' in r for r in flagged[0]['reasons'])
     assert any('gain' in r for r in flagged[0]['reasons'])
-    assert implausible_phases(p, [0.3, 0.3, 0.4]) == []
+    even = [np.repeat([0, 1, 2], [60, 60, 80])]
+    assert implausible_phases(p, even) == []

@@ -4,6 +4,8 @@ The dynamics component owns the arrays ``A`` (K, n, n), ``B`` (K, n, m), ``c`` (
 ``Sigma`` (K, n, n): their log-likelihoods (:func:`emission_log_likelihoods`), M-step (from
 weighted second moments, so shards can be summed), prior (matrix-normal ridge), permutation
 and parameter count.  ``mode='full'`` learns [A B (c)]; ``'b_only'`` keeps A fixed.
+``groups`` (``dynamics_groups.py``) give groups of state rows their own mode and say whether
+they switch with the phase, are shared by all phases, or are only observed (transition-only).
 """
 from __future__ import annotations
 
@@ -13,6 +15,8 @@ import numpy as np
 
 from ..data import PackedBatch
 from ..numerics import cholesky_whitening, design
+from .dynamics_groups import grouped_log_prior, solve_grouped
+from ..parallel import current, ordered_sum
 
 __all__ = ['GaussianDynamics', 'DynamicsData', 'DYNAMICS_ARRAYS', 'emission_log_likelihoods',
            'emission_regressors', 'emission_whitening', 'whitened_emissions', 'whitening',
@@ -103,19 +107,36 @@ class GaussianDynamics:
     """
 
     def __init__(self, mode: str = 'full', A: Optional[np.ndarray] = None,
-                 offset: bool = True, ridge: float = 1e-3, cov_floor: float = 1e-4):
+                 offset: bool = True, ridge: float = 1e-3, cov_floor: float = 1e-4,
+                 groups: Optional[tuple] = None):
         if mode not in ('full', 'b_only'):
             raise ValueError(f"dynamics must be 'full' or 'b_only', not {mode!r}")
         self.mode = mode
+        self.groups = tuple(groups) if groups else None
+        if self.groups and A is not None and not np.allclose(A, np.eye(np.shape(A)[-1])):
+            raise ValueError('dynamics_groups need A = identity on the b_only rows; give no A')
         self.A = None if A is None else np.array(A, dtype=float)
         self.offset = bool(offset)
         self.ridge = float(ridge)
         self.cov_floor = float(cov_floor)
 
     # ---------------------------------------------------------------- data
+    @property
+    def layout(self) -> str:
+        """The regressors' layout: 'full' ([s, a, (1)]; also with groups, whose b_only rows
+        use only the [a, (1)] columns) or 'b_only' ([a, (1)])."""
+        return 'full' if self.groups else self.mode
+
+    def switching_rows(self, n: int) -> np.ndarray:
+        """State rows whose model depends on the phase (all rows without groups)."""
+        if not self.groups:
+            return np.arange(n)
+        return np.array(sorted(r for g in self.groups if g.across == 'switching' for r in g.rows),
+                        dtype=np.int64)
+
     def base_A(self, n: int, K: int) -> np.ndarray:
         """(K, n, n) the fixed part of A: identity for 'full', the given A for 'b_only'."""
-        if self.mode == 'full' or self.A is None:
+        if self.layout == 'full' or self.A is None:
             return np.broadcast_to(np.eye(n), (K, n, n))
         A = self.A
         if A.ndim == 2:
@@ -132,7 +153,7 @@ class GaussianDynamics:
             raise ValueError('b_only with phase-specific A is not supported; give one (n, n) A')
         S, Sa, Sn = batch.states, batch.actions, batch.next_states
         Y = Sn - S @ A0[0].T
-        cols = ([S] if self.mode == 'full' else []) + [Sa]
+        cols = ([S] if self.layout == 'full' else []) + [Sa]
         if self.offset:
             cols.append(np.ones((S.shape[0], 1)))
         return np.concatenate(cols, axis=1), Y
@@ -210,11 +231,9 @@ class GaussianDynamics:
         moment of its largest phase is then the constant unweighted moment minus the others'
         (one product fewer; that phase has the most weight, so the least cancellation).  A
         single column (K = 1) is any weighting."""
-        from ..parallel import current
         plan = current()
         if plan is not None and gamma.shape[0] == plan.n_rows:
-            from ..blocked import blocked_moments     # the row blocks in threads
-            return blocked_moments(plan, dd, gamma)
+            return blocked_moments(plan, dd, gamma)  # the row blocks in threads
         K = gamma.shape[1]
         q = dd.XY.shape[1]
         M = np.empty((K, q, q))
@@ -238,6 +257,11 @@ class GaussianDynamics:
 
     def m_step_from_moments(self, M, wsum, n: int, m: int, dd: DynamicsData) -> dict:
         """The dynamics M-step from summed :meth:`moments`."""
+        if self.groups:
+            D, Sig = self.solve_grouped(M, wsum, n, m, dd)
+            out = self.to_params(D, n, m, dd)
+            out['Sigma'] = Sig
+            return out
         Ds, Sig = [], []
         for k in range(M.shape[0]):
             D, S = self.solve_moments(M[k], float(wsum[k]), dd)
@@ -252,7 +276,7 @@ class GaussianDynamics:
         """(K, n, p) internal regression coefficients D of params (centred regressors)."""
         n = params.n_state
         blocks = []
-        if self.mode == 'full':
+        if self.layout == 'full':
             blocks.append(params.A - np.eye(n))
         blocks.append(params.B)
         if self.offset:
@@ -267,7 +291,7 @@ class GaussianDynamics:
         if self.offset:
             D = D.copy()
             D[:, :, -1] -= D[:, :, :-1] @ dd.x_mean[:-1]
-        if self.mode == 'full':
+        if self.layout == 'full':
             A = np.eye(n) + D[:, :, :n]
             B = D[:, :, n:n + m]
             rest = D[:, :, n + m:]
@@ -288,6 +312,10 @@ class GaussianDynamics:
         M, wsum = self.moments(dd, w[:, None])
         return self.solve_moments(M[0], float(wsum[0]), dd)
 
+    def solve_grouped(self, M: np.ndarray, wsum: np.ndarray, n: int, m: int, dd: DynamicsData):
+        """(D (K, n, p), Sigma (K, n, n)) group by group (``dynamics_groups.solve_grouped``)."""
+        return solve_grouped(self.groups, M, wsum, n, m, dd, self.offset, self.floor_cov)
+
     def solve_moments(self, M: np.ndarray, wsum: float, dd: DynamicsData):
         """(D, Sigma) from the weighted second moments M = [X Y]^T diag(w) [X Y].
 
@@ -297,6 +325,11 @@ class GaussianDynamics:
         of the columns' units (1e-9 m of a nearly fixed set-point beside a unit offset).
         """
         p = dd.X.shape[1]
+        if self.groups:                 # one phase: every group from these moments
+            n = M.shape[0] - p
+            m = p - n - (1 if self.offset else 0)
+            D, S = self.solve_grouped(M[None], np.array([wsum]), n, m, dd)
+            return D[0], S[0]
         sc = dd.x_scale
         Sxx = M[:p, :p] / np.outer(sc, sc)
         Sxx[np.diag_indices(p)] += dd.ridge / (sc * sc)
@@ -328,6 +361,8 @@ class GaussianDynamics:
 
     def log_prior(self, params, dd: DynamicsData) -> float:
         D = self.coefficients(params, dd)
+        if self.groups:
+            return grouped_log_prior(self.groups, D, params.Sigma, dd.ridge)
         tot = 0.0
         for k in range(params.n_phases):
             M = (D[k] * dd.ridge) @ D[k].T
@@ -342,6 +377,13 @@ class GaussianDynamics:
 
     def n_free(self, K: int, n: int, m: int) -> int:
         """Free parameters: the learned coefficient blocks and the covariances."""
+        if self.groups:
+            total = 0
+            for g in self.groups:
+                r = len(g.rows)
+                per = r * len(g.columns(n, m, self.offset)) + r * (r + 1) // 2
+                total += K * per if g.across == 'switching' else per
+            return total
         ncoef = (n if self.mode == 'full' else 0) + m + (1 if self.offset else 0)
         return K * (n * ncoef + n * (n + 1) // 2)
 
@@ -356,3 +398,22 @@ class GaussianDynamics:
             np.linalg.cholesky(Sigma)
         except np.linalg.LinAlgError:
             raise ValueError('Sigma must be positive definite') from None
+
+
+def blocked_moments(plan, dd, gamma: np.ndarray):
+    """``GaussianDynamics.moments`` by row blocks: (M (K, q, q), wsum (K,))."""
+    K = gamma.shape[1]
+    q = dd.XY.shape[1]
+    wsum = ordered_sum(plan.map_rows(lambda a, z: gamma[a:z].sum(0), gamma.shape[0]))
+    rest = int(np.argmax(wsum)) if K > 1 else -1
+    phases = [k for k in range(K) if k != rest]
+
+    def block(a, z):
+        return np.array([GaussianDynamics.weighted_moment(dd.XY[a:z], gamma[a:z, k])
+                         for k in phases]).reshape(len(phases), q, q)
+    parts = ordered_sum(plan.map_rows(block, gamma.shape[0]))
+    M = np.empty((K, q, q))
+    M[phases] = parts
+    if rest >= 0:
+        M[rest] = dd.XY_moment - parts.sum(0)
+    return M, wsum

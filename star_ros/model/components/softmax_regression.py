@@ -6,6 +6,7 @@ from typing import Optional
 import numpy as np
 
 from scipy.linalg import cho_factor, cho_solve
+from ..parallel import current, ordered_sum
 
 __all__ = ['softmax_regression_objective', 'softmax_regression_hessian',
            'fit_softmax_regression', 'feature_products', 'newton_minimize',
@@ -194,11 +195,9 @@ def fit_softmax_regression(Phi: np.ndarray, L: np.ndarray, W_init: np.ndarray, l
     """Maximize the weighted softmax log-likelihood (minus the L2 penalty) -> W (K, d), by
     :func:`newton_minimize` on :class:`SoftmaxRegressionTerms` of the rows.  ``Phi2``
     (:func:`feature_products` of all rows) may be passed in to share it between calls."""
-    from ..parallel import current
     plan = current()
     if plan is not None and len(plan.blocks(Phi.shape[0])) > 1:
-        from ..blocked import BlockedSoftmaxTerms   # the row blocks in threads
-        terms = BlockedSoftmaxTerms(plan, Phi, L, prune, Phi2)
+        terms = BlockedSoftmaxTerms(plan, Phi, L, prune, Phi2)   # the row blocks in threads
     else:
         terms = SoftmaxRegressionTerms(Phi, L, prune, Phi2)
     if terms.n_rows == 0:
@@ -227,3 +226,33 @@ def _objective_and_probs(w, Phi, L, l2, r):
     g = C.T @ Phi
     g += l2 * w.reshape(K, d)
     return f + 0.5 * l2 * float(np.dot(w, w)), g.ravel(), E
+
+
+class BlockedSoftmaxTerms:
+    """:class:`SoftmaxRegressionTerms` of all rows as the ordered sum of one per row block
+    (each pruned on its own): the same ``value``/``hessian`` interface for
+    ``newton_minimize``, the blocks evaluated by the plan's threads."""
+
+    def __init__(self, plan, Phi, L, prune: float = 1e-12, Phi2=None):
+        self.plan = plan
+        self.K, self.d = L.shape[1], Phi.shape[1]
+
+        def block(a, z):
+            return SoftmaxRegressionTerms(Phi[a:z], L[a:z], prune,
+                                          None if Phi2 is None else Phi2[a:z])
+        self.parts = plan.map_rows(block, Phi.shape[0])
+        self.n_rows = sum(t.n_rows for t in self.parts)
+        self.weight = float(ordered_sum([t.weight for t in self.parts]))
+
+    def _map(self, fn):
+        return self.plan.team.map(fn, self.parts)
+
+    def value(self, w):
+        parts = self._map(lambda t: t.value(w))
+        return ordered_sum([f for f, _ in parts]), ordered_sum([g for _, g in parts])
+
+    def hessian(self, w):
+        T = [m for m in self._map(lambda t: t.hessian_moments(w)) if m is not None]
+        if not T:
+            return np.zeros((w.size, w.size))
+        return assemble_hessian(ordered_sum(T), self.K, self.d, 0.0)
