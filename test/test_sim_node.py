@@ -84,8 +84,7 @@ def ros_env(tmp_path):
     home = tmp_path / 'roshome'
     (home / 'log').mkdir(parents=True, exist_ok=True)
     env.update(ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', ROS_HOME=str(home),
-               ROS_LOG_DIR=str(home / 'log'), PYTHONUNBUFFERED='1',
-               ROS_DOMAIN_ID=str(80 + os.getpid() % 20))
+               ROS_LOG_DIR=str(home / 'log'), PYTHONUNBUFFERED='1')
     env['PYTHONPATH'] = str(REPO) + os.pathsep + env.get('PYTHONPATH', '')
     return env
 

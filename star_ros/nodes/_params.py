@@ -10,7 +10,7 @@ from typing import Any, Sequence
 from ._errors import StartupError
 
 __all__ = ['Param', 'check_value', 'declare_parameters', 'render_help', 'render_markdown',
-           'render_yaml']
+           'render_yaml', 'retype_empty_arrays']
 
 
 @dataclass(frozen=True)
@@ -82,42 +82,94 @@ def render_help(prog: str, summary: str, table: Sequence[Param], topics: str) ->
 
 
 def declare_parameters(node, table: Sequence[Param]) -> dict:
-    """Declare the table's parameters; returns {name: value} (validated against the table)."""
-    from rcl_interfaces.msg import ParameterDescriptor
+    """Declare the table's parameters; returns {name: value} (validated against the table).
+
+    Every parameter gets a value, so that the parameter services answer for all of them
+    (rclpy answers nothing to a ``get_parameters`` request naming one parameter declared
+    by type without a value).  Empty lists are typed as the table says: in rclpy an empty
+    Python list, an empty ``-p NAME:=[]`` override and ``ros2 param set NODE NAME []``
+    are a byte array, no value or a bool array; :func:`retype_empty_arrays` maps them back.
+    """
     from rclpy.exceptions import ParameterUninitializedException
-    from rclpy.parameter import Parameter
     values = {}
     for p in table:
-        # dynamic typing lets a double take an integer (`-p real_time_factor:=2`)
-        desc = ParameterDescriptor(name=p.name, type=_PTYPE[p.type], description=p.description,
-                                   read_only=p.read_only, dynamic_typing=p.type == 'double',
-                                   additional_constraints=(f'one of {", ".join(p.choices)}'
-                                                           if p.choices else ''))
         try:
             if p.type.endswith('_array') and not p.default:
-                # rclpy types an empty list as a byte array: declare by type instead
-                kind = {'string_array': Parameter.Type.STRING_ARRAY,
-                        'double_array': Parameter.Type.DOUBLE_ARRAY,
-                        'int_array': Parameter.Type.INTEGER_ARRAY}[p.type]
-                node.declare_parameter(p.name, kind, desc)
+                _declare_empty_array(node, p)
             else:
-                node.declare_parameter(p.name, p.default, desc)
+                node.declare_parameter(p.name, p.default, _descriptor(p))
             v = node.get_parameter(p.name).value
         except ParameterUninitializedException:
             v = list(p.default)
         except Exception as exc:  # e.g. -p name:=value of the wrong type
             raise StartupError(f'parameter {p.name} ({p.type}): {exc}') from exc
-        if p.type.endswith('_array'):
-            v = list(v) if v is not None else []
-        if p.type == 'double':
-            if isinstance(v, bool) or not isinstance(v, (int, float)):
-                raise StartupError(f'parameter {p.name} (double): {v!r} is not a number')
-            v = float(v)
-        values[p.name] = v
-        err = check_value(p, v)
-        if err:
-            raise StartupError(err)
+        values[p.name] = _checked(p, v)
+    node.get_logger().debug('parameters: ' + ', '.join(f'{k}={v!r}' for k, v in values.items()))
+    arrays = {p.name: _PTYPE[p.type] for p in table if p.type.endswith('_array')}
+    if arrays:
+        node.add_pre_set_parameters_callback(lambda params: retype_empty_arrays(params, arrays))
     return values
+
+
+def _descriptor(p: Param, read_only: bool | None = None):
+    from rcl_interfaces.msg import ParameterDescriptor
+    # dynamic typing lets a double take an integer (`-p real_time_factor:=2`)
+    return ParameterDescriptor(name=p.name, type=_PTYPE[p.type], description=p.description,
+                               read_only=p.read_only if read_only is None else read_only,
+                               dynamic_typing=p.type == 'double',
+                               additional_constraints=(f'one of {", ".join(p.choices)}'
+                                                       if p.choices else ''))
+
+
+def _declare_empty_array(node, p: Param) -> None:
+    """Declare an array parameter whose default is empty with a typed empty value.
+
+    rclpy types a declared ``[]`` as a byte array, so it is declared by type (an override
+    ``-p NAME:=[a, b]`` then applies), not read-only yet; when that leaves it without a
+    value (no override, or an empty one) it is set to the typed empty list, and then made
+    read-only if the table says so.
+    """
+    from rclpy.parameter import Parameter
+    kind = Parameter.Type(_PTYPE[p.type])
+    node.declare_parameter(p.name, kind, _descriptor(p, False))
+    if node.get_parameter_or(p.name).type_ == Parameter.Type.NOT_SET:
+        node.set_parameters([Parameter(p.name, kind, [])])
+    if p.read_only:
+        node.set_descriptor(p.name, _descriptor(p))
+
+
+def retype_empty_arrays(params: list, arrays: dict) -> list:
+    """Pre-set callback: an empty list set on an array parameter (``ros2 param set NODE
+    NAME []`` sends a bool array, a params file's ``[]`` a byte array) takes the declared
+    array type, and an integer list set on a double array becomes doubles."""
+    from rclpy.parameter import Parameter
+    out = []
+    for param in params:
+        want = arrays.get(param.name)
+        value = param.value
+        if want is not None and param.type_.value != want:
+            if isinstance(value, (list, tuple)) or hasattr(value, 'typecode'):
+                if len(value) == 0:
+                    param = Parameter(param.name, Parameter.Type(want), [])
+                elif want == _PTYPE['double_array'] and \
+                        param.type_ == Parameter.Type.INTEGER_ARRAY:
+                    param = Parameter(param.name, Parameter.Type(want), [float(v) for v in value])
+        out.append(param)
+    return out
+
+
+def _checked(p: Param, v):
+    """The declared value as the table's type (lists for arrays, float for doubles), checked."""
+    if p.type.endswith('_array'):
+        v = list(v) if v is not None else []
+    if p.type == 'double':
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise StartupError(f'parameter {p.name} (double): {v!r} is not a number')
+        v = float(v)
+    err = check_value(p, v)
+    if err:
+        raise StartupError(err)
+    return v
 
 
 def check_value(p: Param, v) -> str | None:

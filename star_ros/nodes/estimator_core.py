@@ -90,6 +90,10 @@ class EstimatorCore:
         from .estimator_outputs import EstimateOutputs
         from rclpy.serialization import deserialize_message
         self.lm = lm
+        self.get_logger().debug(
+            f'model {lm.path} loaded: K={lm.K}, {lm.n} state / {lm.m} action dimensions, '
+            f'task spec {lm.spec_source}, inputs '
+            + ', '.join(f'{t} ({mt})' for t, mt in lm.spec.topics.items()))
         types = {t: import_msg(mt) for t, mt in lm.spec.topics.items()}
         # JointState topics are subscribed raw: the assembler reads the few values it needs
         # from the CDR bytes (rclpy's full deserialization cost more than the assembler);
@@ -144,6 +148,11 @@ class EstimatorCore:
             fs = online.initial_state()
             self.counters['episodes'] += 1
             self.k, self.last_ml = 0, -1
+            # once per episode, never per step (the logger's level check is not free)
+            self.get_logger().debug(
+                f'episode {self.counters["episodes"]} starts at stamp {step.stamp_ns} ns'
+                f'{" (first step)" if self.steps == 0 else ""}'
+                f'{"" if step.new_episode else " (filter restarted)"}')
         try:
             res = online.update(fs, step.state, step.action)
         except Exception as exc:
@@ -214,7 +223,8 @@ class EstimatorCore:
         try:
             lm = load_for_estimation(new['model_file'], new['task_spec'], new['phase_names'])
         except StartupError as exc:
-            self.get_logger().error(f'parameter change refused: {exc}')
+            # the node goes on with the old model: a refused request, not a node failure
+            self.get_logger().warning(f'parameter change refused: {exc}')
             return SetParametersResult(successful=False, reason=str(exc))
         self.p.update(new)
         self.lm = lm
