@@ -11,14 +11,19 @@
   <maintainer email="star_ros@example.org">star_ros maintainers</maintainer>
   <license>Apache-2.0</license>
 
-  <!-- the messages on phase, phase/change, predicted_state (interfaces/star_ros_interfaces) -->
-  <depend>star_ros_interfaces</depend>
+  <!-- the messages of msg/ (PhaseEstimate, PhaseChange, StatePrediction, PhasePlan), generated
+       by rosidl in CMakeLists.txt into star_ros.msg; the Python code installed by CMake too -->
+  <buildtool_depend>ament_cmake</buildtool_depend>
+  <buildtool_depend>ament_cmake_python</buildtool_depend>
+  <buildtool_depend>rosidl_default_generators</buildtool_depend>
+  <depend>std_msgs</depend>
+  <depend>builtin_interfaces</depend>
+  <exec_depend>rosidl_default_runtime</exec_depend>
 
   <exec_depend>rclpy</exec_depend>
   <!-- rclpy.lifecycle (the managed estimator) -->
   <exec_depend>rcl_lifecycle</exec_depend>
   <exec_depend>lifecycle_msgs</exec_depend>
-  <exec_depend>std_msgs</exec_depend>
   <exec_depend>std_srvs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
@@ -33,13 +38,17 @@
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-numba</exec_depend>
-  <exec_depend>python3-threadpoolctl</exec_depend>
-  <!-- Not in rosdep's default keys: installed from PyPI (see README). -->
-  <!-- rosbags, pybullet -->
+  <!-- from PyPI through rosdep's pip keys (no Debian package) -->
+  <exec_depend>python3-rosbags-pip</exec_depend>
+  <exec_depend>python3-pybullet-pip</exec_depend>
+  <!-- threadpoolctl (setup.py) has no rosdep key: optional, it only limits BLAS threads in EM -->
 
+  <test_depend>ament_cmake_pytest</test_depend>
   <test_depend>python3-pytest</test_depend>
 
+  <member_of_group>rosidl_interface_packages</member_of_group>
+
   <export>
-    <build_type>ament_python</build_type>
+    <build_type>ament_cmake</build_type>
   </export>
 </package>
