@@ -4,7 +4,7 @@ Three processes on loopback: this driver publishes ``joint_states`` (sensor_msgs
 header stamp = send time) at --rate Hz and subscribes to the node's outputs; the node under test
 is (a) ``star_ros estimator`` with a small STAR model whose task spec steps on every
 ``joint_states`` message, or (b) a bare echo node (same executor, same QoS) that answers every
-input with one ``phase`` message of the same type (star_ros_interfaces/PhaseEstimate, K = 3,
+input with one ``phase`` message of the same type (star_ros/msg/PhaseEstimate, K = 3,
 pre-built, the input's stamp copied) without assembling or filtering.  Latency = receive time
 of ``phase`` minus its header stamp (= the input's stamp).  Loss = inputs without output.
 For the estimator the driver also reads ``latency_us_p50`` of its last ``diagnostics`` message
@@ -155,7 +155,7 @@ def echo_main(executor: str, trace_file: str = '') -> int:
     from rclpy.node import Node
     from rclpy.signals import SignalHandlerOptions
     from sensor_msgs.msg import JointState
-    from star_ros_interfaces.msg import PhaseEstimate
+    from star_ros.msg import PhaseEstimate
     from star_ros.nodes._common import input_qos, output_qos
     stop = []
     signal.signal(signal.SIGINT, lambda *a: stop.append(1))
@@ -196,7 +196,7 @@ def drive(label: str, rate: float, seconds: float, warmup: int = 300, pid: int =
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from diagnostic_msgs.msg import DiagnosticArray
     from sensor_msgs.msg import JointState
-    from star_ros_interfaces.msg import PhaseEstimate
+    from star_ros.msg import PhaseEstimate
     from rclpy.experimental import EventsExecutor
     node = Node(f'bench_driver_{label}')
     ex = EventsExecutor()
@@ -306,7 +306,7 @@ def breakdown(model: Path, rate: float, n: int = 2000) -> None:
     from rclpy.qos import QoSProfile
     from rclpy.serialization import serialize_message
     from sensor_msgs.msg import JointState
-    from star_ros_interfaces.msg import PhaseEstimate
+    from star_ros.msg import PhaseEstimate
     from star_ros.nodes.estimator import EstimatorNode
     node = EstimatorNode(parameter_overrides=[Parameter('model_file', value=str(model))])
     spent = {'assembler': [], 'filter update': [], 'publish phase': []}

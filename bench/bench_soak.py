@@ -47,7 +47,7 @@ def rss_mb(pid: int) -> float:
 
 def _phase_subscription(node, on_stamp):
     """Subscribe to the estimator's stamped output, whatever this branch publishes: ``phase``
-    with a header (star_ros_interfaces/PhaseEstimate), else ``phase/stamped`` (JointState)."""
+    with a header (star_ros/msg/PhaseEstimate), else ``phase/stamped`` (JointState)."""
     from rclpy.qos import QoSProfile
     from star_ros.nodes._common import import_msg
     types = dict(node.get_topic_names_and_types())

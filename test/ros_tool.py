@@ -60,9 +60,9 @@ def to_dict(msg):
 
 
 OUT_TYPES = {
-    'phase': 'star_ros_interfaces/msg/PhaseEstimate',
-    'phase/change': 'star_ros_interfaces/msg/PhaseChange',
-    'predicted_state': 'star_ros_interfaces/msg/StatePrediction',
+    'phase': 'star_ros/msg/PhaseEstimate',
+    'phase/change': 'star_ros/msg/PhaseChange',
+    'predicted_state': 'star_ros/msg/StatePrediction',
     'diagnostics': 'diagnostic_msgs/msg/DiagnosticArray',
 }
 TOPIC = {'diagnostics': '/diagnostics'}     # absolute; the others relative to the namespace

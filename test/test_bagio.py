@@ -56,7 +56,7 @@ def test_installed_msg_files_come_from_the_ament_index():
 def test_star_ros_interfaces_types_are_registered_with_rosidl_hashes():
     files = bagio.installed_msg_files()
     for name in ('PhaseEstimate', 'PhaseChange', 'StatePrediction'):
-        mt = f'star_ros_interfaces/msg/{name}'
+        mt = f'star_ros/msg/{name}'
         assert mt in bagio.typestore().fielddefs
         # the hash rosidl computed at build time (share/<pkg>/msg/<Name>.json)
         info = json.loads(files[mt].with_suffix('.json').read_text())
@@ -118,15 +118,15 @@ def test_installed_types_register_on_first_use_with_what_they_refer_to(tmp_path,
 def test_custom_types_round_trip(tmp_path, storage):
     T = bagio.typestore().types
     stamp = T['builtin_interfaces/msg/Time'](sec=3, nanosec=5)
-    msg = T['star_ros_interfaces/msg/PhaseEstimate'](
+    msg = T['star_ros/msg/PhaseEstimate'](
         header=T['std_msgs/msg/Header'](stamp=stamp, frame_id='w'), phase_names=['a', 'b'],
         posterior=np.array([0.25, 0.75]), prior=np.array([0.5, 0.5]), most_likely=1,
         switch_probability=0.1, log_likelihood=-2.5, episode=2, step=7)
     with bagio.BagWriter(tmp_path / 'b', storage=storage) as bag:
-        bag.add_topic('/phase', 'star_ros_interfaces/msg/PhaseEstimate')
+        bag.add_topic('/phase', 'star_ros/msg/PhaseEstimate')
         bag.write('/phase', 10, msg)
     (got,) = list(bagio.read_messages(tmp_path / 'b'))
-    assert got.msgtype == 'star_ros_interfaces/msg/PhaseEstimate'
+    assert got.msgtype == 'star_ros/msg/PhaseEstimate'
     assert list(got.msg.phase_names) == ['a', 'b'] and got.msg.posterior.tolist() == [0.25, 0.75]
     assert (got.msg.most_likely, got.msg.episode, got.msg.step) == (1, 2, 7)
     # rosbags reads it too (the definition travels in the bag)

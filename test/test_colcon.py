@@ -118,7 +118,7 @@ def test_layout_and_help(install_base, tmp_path):
 _FROM_PREFIX = '''
 import json
 import sys
-import star_ros_interfaces.msg as m
+import star_ros.msg as m
 from rclpy.serialization import deserialize_message, serialize_message
 for name in sys.argv[1:]:
     getattr(m, name)()

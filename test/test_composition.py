@@ -17,7 +17,7 @@ def test_two_estimators_in_one_process(tiny_model):
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from geometry_msgs.msg import PoseStamped
     from sensor_msgs.msg import JointState
-    from star_ros_interfaces.msg import PhaseEstimate
+    from star_ros.msg import PhaseEstimate
     from star_ros.model import load_model
     from star_ros.nodes.estimator import EstimatorNode
 

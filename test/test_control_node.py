@@ -43,7 +43,7 @@ def test_controller_drives_the_sim_over_dds(push_model, tmp_path):
     from geometry_msgs.msg import PoseStamped
     from sensor_msgs.msg import JointState
     from diagnostic_msgs.msg import DiagnosticArray
-    from star_ros_interfaces.msg import PhasePlan
+    from star_ros.msg import PhasePlan
     from star_ros.nodes._common import input_qos, output_qos
     from star_ros.sim.dataset import episode_rng, get_task
 

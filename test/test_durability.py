@@ -36,7 +36,7 @@ wait = float(sys.argv[6]) if len(sys.argv) > 6 else 30.0
 rclpy.init()
 node = rclpy.create_node('numbered_publisher_' + topic.strip('/'))
 if kind == 'phase':
-    from star_ros_interfaces.msg import PhaseEstimate as Msg
+    from star_ros.msg import PhaseEstimate as Msg
 else:
     from std_msgs.msg import Int32 as Msg
 qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=50,
@@ -212,7 +212,7 @@ def test_auto_qos_follows_publishers_that_appear_later_and_custom_types_record(t
     assert offered == {'/reliable': 'reliable', '/lossy': 'best_effort', '/latched': 'reliable'}
     assert reader.topics['/latched'].offered_qos_profiles[0]['durability'] == 'transient_local'
     mt = reader.topics['/reliable'].msgtype
-    assert mt == ('star_ros_interfaces/msg/PhaseEstimate' if HAVE_INTERFACES
+    assert mt == ('star_ros/msg/PhaseEstimate' if HAVE_INTERFACES
                   else 'std_msgs/msg/Int32')
     msgs = list(reader.messages(['reliable']))
     assert len(msgs) == 200

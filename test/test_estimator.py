@@ -321,14 +321,14 @@ def test_help_without_ros(tmp_path):
                        text=True, timeout=30, env=dict(os.environ, ROS_LOG_DIR=str(log)))
     assert not log.exists()
     assert p.returncode == 0 and 'model_file' in p.stdout and 'phase/change' in p.stdout
-    assert 'star_ros_interfaces/PhaseEstimate' in p.stdout
+    assert 'star_ros/msg/PhaseEstimate' in p.stdout
 
 
 @pytest.mark.filterwarnings('ignore::DeprecationWarning')   # lark, imported by rclpy
 def test_packed_outputs_are_what_rclpy_serializes(tiny_model):
     """The per-step writes into pre-serialized CDR give rclpy's own messages back."""
     from rclpy.serialization import deserialize_message
-    from star_ros_interfaces.msg import PhaseEstimate, StatePrediction
+    from star_ros.msg import PhaseEstimate, StatePrediction
     from star_ros.model import filter_init, filter_step, load_model
     from star_ros.nodes.estimator_outputs import EstimateOutputs
 
@@ -368,14 +368,14 @@ def test_packed_outputs_are_what_rclpy_serializes(tiny_model):
     ts = get_typestore(Stores.ROS2_JAZZY)
     for name in ('PhaseEstimate', 'StatePrediction'):
         text = (REPO / 'interfaces' / 'star_ros_interfaces' / 'msg' / f'{name}.msg').read_text()
-        ts.register(get_types_from_msg(text, f'star_ros_interfaces/msg/{name}'))
-    first = ts.deserialize_cdr(pubs[0].sent[0], 'star_ros_interfaces/msg/PhaseEstimate')
+        ts.register(get_types_from_msg(text, f'star_ros/msg/{name}'))
+    first = ts.deserialize_cdr(pubs[0].sent[0], 'star_ros/msg/PhaseEstimate')
     assert first.posterior.size == 0 and first.most_likely == -1
     assert first.header.frame_id == 'tiny'
     for raw in pubs[0].sent[1:]:
-        ts.deserialize_cdr(raw, 'star_ros_interfaces/msg/PhaseEstimate')
+        ts.deserialize_cdr(raw, 'star_ros/msg/PhaseEstimate')
     for raw in pubs[1].sent:
-        ts.deserialize_cdr(raw, 'star_ros_interfaces/msg/StatePrediction')
+        ts.deserialize_cdr(raw, 'star_ros/msg/StatePrediction')
     no_cov = EstimateOutputs(*pubs, ['slow', 'fast'], ['x', 'y'], 'tiny', covariance=False)
     no_cov.publish_prediction(5, res.predicted_mean, None, 1, 1)
     assert list(deserialize_message(pubs[1].sent[-1], StatePrediction).covariance) == []

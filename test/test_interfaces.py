@@ -14,7 +14,7 @@ import pytest
 from ros_helpers import REPO
 
 try:
-    import star_ros_interfaces.msg as srm
+    import star_ros.msg as srm
 except ImportError as exc:  # a clear reason instead of a bare collection error
     raise ImportError(f'{exc}: star_ros_interfaces is not built into this environment '
                       '(make venv, or colcon build and source install/setup.bash)') from exc
@@ -143,7 +143,7 @@ def test_rosbags_and_rclpy_agree_on_bytes_and_type_hash(name):
     assert _as_rclpy(store.deserialize_cdr(from_rclpy, typename), type(msg)) == msg
     # the hash rosbags writes into a bag is the one rosidl generated (what ros2 bag records)
     # share/ of the prefix the imported package is installed in
-    # (<prefix>/lib/python3.X/site-packages/star_ros_interfaces/msg/__init__.py)
+    # (<prefix>/lib/python3.X/site-packages/star_ros/msg/__init__.py)
     share = Path(srm.__file__).resolve().parents[5] / 'share' / PACKAGE
     generated = json.loads((share / 'msg' / f'{name}.json').read_text())
     hashes = {h['type_name']: h['hash_string'] for h in generated['type_hashes']}

@@ -155,7 +155,7 @@ def test_two_arms_launch(prefix, tiny_model, push_model, tmp_path, graph):
 
 
 def test_sim_demo_launch_runs_an_episode(prefix, push_model, tmp_path, graph):
-    from star_ros_interfaces.msg import PhaseEstimate
+    from star_ros.msg import PhaseEstimate
     got = []
     graph.node.create_subscription(PhaseEstimate, '/phase', got.append, 100)
     proc = launch(prefix, ros_env(tmp_path), 'sim_demo.launch.py', model_file=push_model,

@@ -21,7 +21,7 @@ def test_two_namespaced_arms_with_sim_time(push_model, tmp_path):
     from geometry_msgs.msg import PoseStamped
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import JointState
-    from star_ros_interfaces.msg import PhaseEstimate
+    from star_ros.msg import PhaseEstimate
     from star_ros.sim.dataset import FIRST_STAMP_NS
 
     env = ros_env(tmp_path)

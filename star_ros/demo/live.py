@@ -2,7 +2,7 @@
 
 ``sim`` plays a held-out pushing episode, ``estimator`` runs the trained STAR model on the
 sim's topics, and ``recorder`` records the inputs, the ground truth and the estimator's
-``phase`` output (star_ros_interfaces/PhaseEstimate) to a bag.  Afterwards the bag is
+``phase`` output (star_ros/msg/PhaseEstimate) to a bag.  Afterwards the bag is
 assembled exactly as the trainer does and the offline filter is run on that trajectory: the
 node's posteriors must be the same.  The nodes are those of ``launch/sim_demo.launch.py``
 (both take them from ``star_ros.nodes.graphs.sim_demo``); they are started with Popen here

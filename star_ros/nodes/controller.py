@@ -6,7 +6,7 @@ action is what this node chooses), filters the phase with the model, plans with 
 cross-entropy MPC of star_ros.control toward the goal (``goal``: geometry_msgs/PoseStamped
 for the box target, std_msgs/Float64 for the mill angle offset, as the control spec says) and
 publishes ``command`` (sensor_msgs/JointState stamped with the state's stamp: what the sim's
-``controller:=external`` mode consumes), ``plan`` (star_ros_interfaces/PhasePlan) and
+``controller:=external`` mode consumes), ``plan`` (star_ros/msg/PhasePlan) and
 ``diagnostics``.  Without a goal it commands the hold action.  Malformed input is counted and
 skipped; no NaN is published; a missing or invalid model or control spec stops start-up with
 one line (exit status 2).
@@ -62,7 +62,7 @@ TOPICS = """topics (relative names):
   inputs    the task spec's state topics (e.g. hand_pose, desired_hand_pose, marker_pose)
   goal      geometry_msgs/PoseStamped (push) or std_msgs/Float64 (mill): the control spec's
   command   sensor_msgs/JointState      name = action names, position = the action
-  plan      star_ros_interfaces/PhasePlan  planned actions, phases and states
+  plan      star_ros/msg/PhasePlan  planned actions, phases and states
   diagnostics  diagnostic_msgs/DiagnosticArray"""
 
 
@@ -108,7 +108,7 @@ class ControllerNode(Node):
         self.p = declare_parameters(self, PARAMS)
         self.activity = 0
         self.lm, self.cs, self.ctl = load_controller(self.p)
-        self.PhasePlan = import_msg('star_ros_interfaces/msg/PhasePlan')
+        self.PhasePlan = import_msg('star_ros/msg/PhasePlan')
         oq = output_qos(self.p['output_qos_depth'])
         self.pub_cmd = self.create_publisher(JointState, 'command', oq)
         self.pub_plan = self.create_publisher(self.PhasePlan, 'plan', oq)

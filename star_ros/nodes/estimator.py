@@ -2,7 +2,7 @@
 
 Subscribes to the task spec's input topics (relative names, sensor-data QoS), assembles model
 steps with the same code as the trainer (star_ros.assembler), runs one ``filter_step`` per step
-and publishes, per step, ``phase`` (star_ros_interfaces/PhaseEstimate, stamped with the step),
+and publishes, per step, ``phase`` (star_ros/msg/PhaseEstimate, stamped with the step),
 ``predicted_state`` (StatePrediction, while someone subscribes) and, when the most likely phase
 changes, ``phase/change`` (PhaseChange); ``/diagnostics`` once per ``diagnostics_period``.
 Stamps come from the message headers (sim time under ``use_sim_time``), never from the wall
@@ -66,10 +66,10 @@ PARAMS = (
 SUMMARY = __doc__.split('\n\n')[1]
 TOPICS = """topics (relative names, except /diagnostics):
   inputs          the task spec's topics (e.g. hand_pose, desired_hand_pose, marker_pose, command)
-  phase           star_ros_interfaces/PhaseEstimate    every step: posterior, prior, most likely,
+  phase           star_ros/msg/PhaseEstimate    every step: posterior, prior, most likely,
                                                        switch probability, log-likelihood
-  phase/change    star_ros_interfaces/PhaseChange      the most likely phase changed
-  predicted_state star_ros_interfaces/StatePrediction  E[s_k+1] (+ covariance), while subscribed
+  phase/change    star_ros/msg/PhaseChange      the most likely phase changed
+  predicted_state star_ros/msg/StatePrediction  E[s_k+1] (+ covariance), while subscribed
   /diagnostics    diagnostic_msgs/DiagnosticArray      status '<node>: phase estimation'
 services: ~/reset (std_srvs/Trigger)"""
 INTRO = 'Parameters of `ros2 run star_ros estimator` (README.md).'

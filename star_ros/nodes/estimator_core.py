@@ -14,8 +14,8 @@ from ._common import StartupError, declare_parameters, import_msg, one_line
 from .estimator_diag import DiagnosticsState, assembler_counts, latency_values
 from .estimator_model import LoadedModel, load_for_estimation
 
-INTERFACES = ('star_ros_interfaces/msg/PhaseEstimate', 'star_ros_interfaces/msg/PhaseChange',
-              'star_ros_interfaces/msg/StatePrediction')
+INTERFACES = ('star_ros/msg/PhaseEstimate', 'star_ros/msg/PhaseChange',
+              'star_ros/msg/StatePrediction')
 
 
 class EstimatorCore:
@@ -53,7 +53,7 @@ class EstimatorCore:
     def _open_outputs(self):
         from rclpy.event_handler import PublisherEventCallbacks
         from diagnostic_msgs.msg import DiagnosticArray
-        from star_ros_interfaces.msg import PhaseChange, PhaseEstimate, StatePrediction
+        from star_ros.msg import PhaseChange, PhaseEstimate, StatePrediction
         from ._common import output_qos
         oq = output_qos(self.p['output_qos_depth'])
 

@@ -1,4 +1,4 @@
-"""The estimator's typed outputs, pre-serialized: ``phase`` (star_ros_interfaces/PhaseEstimate),
+"""The estimator's typed outputs, pre-serialized: ``phase`` (star_ros/msg/PhaseEstimate),
 ``predicted_state`` (StatePrediction) and ``phase/change`` (PhaseChange).
 
 At 1 kHz, converting a Python message to C and serializing it costs more than the filter step.
@@ -158,7 +158,7 @@ class EstimateOutputs:
 
     def __init__(self, pub_phase, pub_pred, pub_change, phase_names, state_names, frame_id,
                  covariance: bool):
-        from star_ros_interfaces.msg import PhaseChange, PhaseEstimate, StatePrediction
+        from star_ros.msg import PhaseChange, PhaseEstimate, StatePrediction
         K, n = len(phase_names), len(state_names)
         self.pub_phase, self.pub_pred, self.pub_change = pub_phase, pub_pred, pub_change
         self.names = list(phase_names)

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-PHASE_TYPE = 'star_ros_interfaces/msg/PhaseEstimate'
+PHASE_TYPE = 'star_ros/msg/PhaseEstimate'
 MODULES = {'estimator': 'estimator', 'lifecycle_estimator': 'estimator_lifecycle',
            'sim': 'sim', 'recorder': 'recorder', 'trainer': 'trainer'}
 
