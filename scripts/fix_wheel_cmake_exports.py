@@ -3,7 +3,7 @@
 The wheels are built on a manylinux host, and each message package's
 ``share/<pkg>/cmake/*__rosidl_generator_pyExport.cmake`` records that host's include
 directories (``/opt/python/cp311-cp311/include/python3.11`` and its NumPy's
-``numpy/_core/include``).  A package that depends on those messages (star_ros_interfaces
+``numpy/_core/include``).  A package that depends on those messages (star_ros
 depends on std_msgs) links against the imported target, and CMake refuses a target whose
 include directory does not exist.  This rewrites each such entry that does not exist here to
 the running interpreter's include directory or NumPy's, and leaves every other entry alone, so

@@ -4,7 +4,7 @@ One process-wide typestore (:func:`typestore`) serves the recorder, the simulato
 writer and the trainer.  Installed definitions are found through the ament index
 (``share/ament_index/resource_index/packages`` under each ``AMENT_PREFIX_PATH`` entry and this
 interpreter's prefix, i.e. the venv: ``share/<pkg>/msg/*.msg``); this project's own
-``star_ros_interfaces`` is registered when the store is made, any other type on first use
+``star_ros`` messages are registered when the store is made, any other type on first use
 (:func:`ensure_types`), with the types it refers to.
 """
 from __future__ import annotations
@@ -103,7 +103,7 @@ def register_msg_files(files: dict[str, Path], store=None, names: Iterable[str] 
     return problems
 
 
-OWN_PACKAGES = ('star_ros_interfaces',)   # registered when the typestore is made
+OWN_PACKAGES = ('star_ros',)   # registered when the typestore is made
 
 
 @functools.lru_cache(maxsize=1)

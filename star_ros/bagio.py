@@ -7,7 +7,7 @@ then rebuilds ``metadata.yaml`` (and an MCAP file's summary).  Reading (:class:`
 opens a bag once: ``metadata.yaml`` parsed with PyYAML's C loader, sqlite3 through the
 standard library, MCAP through ``star_ros.bag_mcap`` (which also reads files a kill left
 unterminated); messages decode with one process-wide typestore (``star_ros.bag_types``:
-the Jazzy types of ``rosbags``, ``star_ros_interfaces``, and any ``.msg`` installed under
+the Jazzy types of ``rosbags``, the messages of ``star_ros``, and any ``.msg`` installed under
 the ament index once :func:`ensure_types` asked for it).  Per topic, the messages the
 storage holds are checked against the count ``metadata.yaml`` lists: a bag that lost
 messages is refused with the numbers, or read with ``allow_partial=True`` and a warning.

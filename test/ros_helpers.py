@@ -176,6 +176,14 @@ def ros_env(tmp_path, domain=None, **extra):
     return env
 
 
+def hide_modules(env, *modules):
+    """``env`` in which the Python ``modules`` (and their submodules) cannot be imported, as if
+    not installed (test/fixtures/hide_modules/sitecustomize.py, first on PYTHONPATH)."""
+    shim = REPO / 'test' / 'fixtures' / 'hide_modules'
+    return dict(env, STAR_ROS_TEST_HIDE=','.join(modules),
+                PYTHONPATH=f'{shim}{os.pathsep}{env.get("PYTHONPATH", "")}')
+
+
 def start(args, env, **kw):
     return subprocess.Popen(args, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True, start_new_session=True, **kw)

@@ -13,9 +13,9 @@ from ros_helpers import PY, TINY_TYPES, Factory, tiny_episode, tiny_stream
 from star_ros import bag_types, bagio
 from star_ros.bag_repair import RepairError, repair_bag
 
-HAVE_INTERFACES = importlib.util.find_spec('star_ros_interfaces') is not None
+HAVE_INTERFACES = importlib.util.find_spec('star_ros.msg') is not None
 needs_interfaces = pytest.mark.skipif(not HAVE_INTERFACES,
-                                      reason='star_ros_interfaces is not installed in this env')
+                                      reason='the messages star_ros.msg are not built in this env')
 
 
 def _tiny(tmp_path, name='bag', storage='sqlite3', n_eps=4, **kw):
@@ -53,7 +53,7 @@ def test_installed_msg_files_come_from_the_ament_index():
 
 
 @needs_interfaces
-def test_star_ros_interfaces_types_are_registered_with_rosidl_hashes():
+def test_star_ros_message_types_are_registered_with_rosidl_hashes():
     files = bagio.installed_msg_files()
     for name in ('PhaseEstimate', 'PhaseChange', 'StatePrediction'):
         mt = f'star_ros/msg/{name}'

@@ -1,7 +1,8 @@
-"""colcon build of both packages (star_ros and the nested star_ros_interfaces) into a temp dir,
-then use the result exactly as a sourced workspace would: the ament index finds the prefix, the
-executables run as `ros2 run` finds them (`<prefix>/lib/star_ros/<exe>`), and the messages are
-imported, with their type support libraries, from that prefix.
+"""Plain `colcon build` in a fresh workspace holding the checkout under src/, then the result
+used exactly as a sourced workspace would: the ament index finds the prefix, the executables run
+as `ros2 run` finds them (`<prefix>/lib/star_ros/<exe>`), and the messages (star_ros.msg) are
+imported, with their type support libraries, from that prefix.  colcon and catkin_pkg find every
+package of the checkout with no flag and no colcon_defaults.yaml.
 
 The underlay is the test's own environment (the venv with the ros-jazzy wheels), given to colcon
 as AMENT_PREFIX_PATH/CMAKE_PREFIX_PATH, as /opt/ros/jazzy would be after `source setup.bash`.
@@ -45,28 +46,33 @@ def workspace(tmp_path_factory):
     return tmp
 
 
+def _packages_in_checkout():
+    """Every directory of the checkout holding a package.xml (what a release must find)."""
+    skip = {'.venv', '.git', 'build', 'install', 'log', '__pycache__', 'report', 'out'}
+    found = []
+    for path in REPO.rglob('package.xml'):
+        if not skip & set(path.relative_to(REPO).parts):
+            found.append(path.parent)
+    return found
+
+
 @pytest.fixture(scope='module')
 def install_base(workspace):
-    # run in the package root with no --base-paths: colcon_defaults.yaml must add interfaces/
-    # (what `make colcon` relies on); an explicit --base-paths would hide a broken defaults file
-    root = workspace / 'src' / 'star_ros'
-    cmd = [str(COLCON), 'build', '--build-base', str(workspace / 'build'),
-           '--install-base', str(workspace / 'install'), '--merge-install',
-           '--event-handlers', 'console_direct-',
+    # what a ROS user types in the workspace: no --base-paths, no --packages-select
+    cmd = [str(COLCON), 'build', '--event-handlers', 'console_direct-',
            '--cmake-args', f'-DPython3_EXECUTABLE={sys.executable}', '-DBUILD_TESTING=OFF']
-    proc = subprocess.run(cmd, env=_underlay_env(workspace), cwd=root, capture_output=True,
-                          text=True, timeout=600)
+    proc = subprocess.run(cmd, env=_underlay_env(workspace), cwd=workspace, capture_output=True,
+                          text=True, timeout=900)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
-    assert 'Finished <<< star_ros_interfaces' in proc.stdout, proc.stdout[-3000:]
-    # the dependency order: messages first
-    assert proc.stdout.index('Finished <<< star_ros_interfaces') < \
-        proc.stdout.index('Starting >>> star_ros\n'), proc.stdout[-3000:]
-    return workspace / 'install'
+    finished = sorted(line.split()[2] for line in proc.stdout.splitlines()
+                      if line.startswith('Finished <<< '))
+    assert finished == ['star_ros'], proc.stdout[-3000:]
+    return workspace / 'install' / 'star_ros'
 
 
 def _sourced_env(install_base, tmp_path):
     """What `source install/setup.bash` gives a process (for a merged install)."""
-    site = next(install_base.glob('lib/python3*/site-packages'))
+    site = next(install_base.glob('lib/python3*/site-packages'))   # isolated install
     env = dict(os.environ, AMENT_PREFIX_PATH=f'{install_base}{os.pathsep}{sys.prefix}',
                PYTHONPATH=str(site), ROS_HOME=str(tmp_path), ROS_LOG_DIR=str(tmp_path / 'log'),
                LD_LIBRARY_PATH=f'{install_base / "lib"}{os.pathsep}'
@@ -127,12 +133,12 @@ back = deserialize_message(serialize_message(msg), m.PhaseEstimate)
 assert back == msg, back
 print(m.__file__)
 with open('/proc/self/maps') as maps:
-    print(json.dumps(sorted({line.split()[-1] for line in maps if 'libstar_ros_interfaces__' in line})))
+    print(json.dumps(sorted({line.split()[-1] for line in maps if 'libstar_ros__' in line})))
 '''
 
 
 def test_messages_from_prefix(install_base, tmp_path):
-    prefix, share = _prefix(install_base, 'star_ros_interfaces')
+    prefix, share = _prefix(install_base, 'star_ros')
     assert prefix == install_base
     assert sorted(p.stem for p in (share / 'msg').glob('*.msg')) == sorted(MESSAGES)
     assert (share / 'msg' / 'PhaseEstimate.idl').exists()
@@ -147,16 +153,21 @@ def test_messages_from_prefix(install_base, tmp_path):
         libraries
 
 
-def _listed(workspace, *base_paths):
-    cmd = [str(COLCON), 'list', '--names-only', '--base-paths', *base_paths]
-    proc = subprocess.run(cmd, env=_underlay_env(workspace), cwd=workspace, capture_output=True,
-                          text=True, timeout=60, check=True)
-    return sorted(proc.stdout.split())
+def test_colcon_and_catkin_pkg_find_every_package(workspace):
+    """A workspace (`colcon build` in ~/ws, sources in src/): colcon's crawl and catkin_pkg
+    (bloom, rosdep --from-paths) stop at a package, so every package of the checkout must
+    be one they reach with no flag."""
+    from catkin_pkg.packages import find_packages
+    in_checkout = sorted(parse_name(p / 'package.xml') for p in _packages_in_checkout())
+    assert in_checkout == ['star_ros']
+    proc = subprocess.run([str(COLCON), 'list', '--names-only'], env=_underlay_env(workspace),
+                          cwd=workspace, capture_output=True, text=True, timeout=60, check=True)
+    assert sorted(proc.stdout.split()) == in_checkout
+    found = find_packages(str(workspace / 'src'))
+    assert sorted(pkg.name for pkg in found.values()) == in_checkout
+    assert list(found) == ['star_ros'] and found['star_ros'].get_build_type() == 'ament_cmake'
 
 
-def test_workspace_needs_the_nested_base_path(workspace):
-    """An apt workspace (`colcon build` in ~/ws, sources in src/): colcon's crawl stops at the
-    root package, so the README's command names interfaces/ as a second base path."""
-    assert _listed(workspace, 'src') == ['star_ros']
-    assert _listed(workspace, 'src', 'src/star_ros/interfaces') == ['star_ros',
-                                                                    'star_ros_interfaces']
+def parse_name(manifest: Path) -> str:
+    from catkin_pkg.package import parse_package
+    return parse_package(str(manifest)).name

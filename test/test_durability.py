@@ -19,7 +19,7 @@ from star_ros import bagio
 
 pytestmark = [pytest.mark.dds, pytest.mark.slow]
 
-HAVE_INTERFACES = importlib.util.find_spec('star_ros_interfaces') is not None
+HAVE_INTERFACES = importlib.util.find_spec('star_ros.msg') is not None
 FLUSH = 0.1          # s, the recorder's flush_period in these tests
 TICK = 0.05          # s, the spin loop's longest wait between ticks (run_node)
 SLACK = 0.25         # s, DDS delivery and scheduling on a loaded 2-core machine

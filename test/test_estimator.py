@@ -8,8 +8,8 @@ import textwrap
 import numpy as np
 import pytest
 
-from ros_helpers import (PY, REPO, TINY_SPEC, TINY_TYPES, Factory, ros_env, start, stop,
-                         wait_for, write_bag)
+from ros_helpers import (PY, REPO, TINY_SPEC, TINY_TYPES, Factory, hide_modules, ros_env,
+                         start, stop, wait_for, write_bag)
 from star_ros.assembler import assemble_messages, trajectories_from_bag
 
 pytestmark = [pytest.mark.dds, pytest.mark.slow]
@@ -210,13 +210,10 @@ def test_startup_errors_are_one_line(tmp_path, trained_model):
                   'parameter phase_names: 3 names (a, b, c) for a model of 2 phases'),
     }
     procs = {k: start_estimator(env, *v[0]) for k, v in cases.items()}
-    # a message package missing at start-up: a star_ros_interfaces without messages shadows it
-    shadow = tmp_path / 'shadow' / 'star_ros_interfaces'
-    shadow.mkdir(parents=True)
-    (shadow / '__init__.py').write_text('')
-    env_missing = dict(env, PYTHONPATH=f'{shadow.parent}:{env["PYTHONPATH"]}')
+    # the messages not built (star_ros.msg cannot be imported): one line naming them
+    env_missing = hide_modules(env, 'star_ros.msg')
     procs['nopkg'] = start_estimator(env_missing, f'model_file:={trained_model["path"]}')
-    cases['nopkg'] = (None, 'message package star_ros_interfaces is not installed')
+    cases['nopkg'] = (None, 'the messages of star_ros (star_ros.msg) are not built')
     for k, p in procs.items():
         try:
             out, err = p.communicate(timeout=15)
@@ -367,7 +364,7 @@ def test_packed_outputs_are_what_rclpy_serializes(tiny_model):
     from rosbags.typesys import Stores, get_typestore, get_types_from_msg
     ts = get_typestore(Stores.ROS2_JAZZY)
     for name in ('PhaseEstimate', 'StatePrediction'):
-        text = (REPO / 'interfaces' / 'star_ros_interfaces' / 'msg' / f'{name}.msg').read_text()
+        text = (REPO / 'msg' / f'{name}.msg').read_text()
         ts.register(get_types_from_msg(text, f'star_ros/msg/{name}'))
     first = ts.deserialize_cdr(pubs[0].sent[0], 'star_ros/msg/PhaseEstimate')
     assert first.posterior.size == 0 and first.most_likely == -1
