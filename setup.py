@@ -82,13 +82,13 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
-            'estimator = star_ros.nodes.estimator:main',
-            'lifecycle_estimator = star_ros.nodes.estimator_lifecycle:main',
-            'trainer = star_ros.nodes.trainer:main',
-            'recorder = star_ros.nodes.recorder:main',
-            'sim = star_ros.nodes.sim:main',
-            'controller = star_ros.nodes.controller:main',
-            'bag_repair = star_ros.bag_repair:main',
+            'estimator = star_ros.entry_points:estimator',
+            'lifecycle_estimator = star_ros.entry_points:lifecycle_estimator',
+            'trainer = star_ros.entry_points:trainer',
+            'recorder = star_ros.entry_points:recorder',
+            'sim = star_ros.entry_points:sim',
+            'controller = star_ros.entry_points:controller',
+            'bag_repair = star_ros.entry_points:bag_repair',
         ],
     },
 )

@@ -239,6 +239,8 @@ def main(argv=None) -> int:
     ap.add_argument('--no-backup', action='store_true',
                     help='do not keep the unrepaired MCAP file beside the repaired one')
     args = ap.parse_args(sys.argv[1:] if argv is None else argv)
+    from star_ros.entry_points import require_packages
+    require_packages('rosbags', 'yaml')    # said before any bag is touched
     status = 0
     for b in args.bags:
         try:

@@ -89,6 +89,10 @@ def import_msg(msgtype: str):
     try:
         module = importlib.import_module(f'{pkg}.{kind}')
     except ImportError as exc:
+        if pkg == 'star_ros':   # our own: the code is there, rosidl's generated part is not
+            raise StartupError(f'the messages of star_ros (star_ros.{kind}) are not built '
+                               f'(needed for {msgtype}; colcon build, or make venv: '
+                               f'{one_line(exc)})') from None
         raise StartupError(f'message package {pkg} is not installed (needed for {msgtype}; '
                            f'{one_line(exc)})') from None
     try:
@@ -258,6 +262,8 @@ def run_node(name: str, make_node: Callable[[], Any], argv: Sequence[str] | None
         return 0
     except KeyboardInterrupt:
         return 0
+    except ModuleNotFoundError:     # a missing package: one line from entry_points
+        raise
     except Exception as exc:  # a bug: report it in one line too, with the traceback in the log
         import traceback
         traceback.print_exc()

@@ -42,6 +42,8 @@ def load_for_estimation(model_file: str, task_spec: str = '', phase_names=()) ->
         model = load_model(model_file)
     except ModelFileError as exc:  # its message is '<path>: <reason>'
         raise StartupError(f'model file {one_line(exc)}') from None
+    except ModuleNotFoundError:     # a missing package is said as such (entry_points)
+        raise
     except Exception as exc:
         raise StartupError(f'model file {model_file}: not a star_ros model '
                            f'({type(exc).__name__}: {one_line(exc)})') from None
@@ -67,6 +69,8 @@ def load_for_estimation(model_file: str, task_spec: str = '', phase_names=()) ->
     try:
         online = OnlineFilter(params)
         online.update(online.initial_state(), np.zeros(n), np.zeros(m))
+    except ModuleNotFoundError:     # a missing package is said as such (entry_points)
+        raise
     except Exception as exc:
         raise StartupError(f'model file {model_file}: the filter fails on a test step '
                            f'({one_line(exc)})') from None

@@ -113,6 +113,8 @@ def dataset_main(argv) -> int:
     try:
         paths = write_dataset(args.dataset, args.task, args.episodes, args.seed,
                               storage=args.storage, first_index=args.first_episode)
+    except ModuleNotFoundError:     # a missing package is said as such (entry_points)
+        raise
     except Exception as exc:
         print(f'sim: error: {exc}', file=sys.stderr)
         return 1
