@@ -1,6 +1,8 @@
 """The managed estimator (`lifecycle_estimator`) driven through its lifecycle services from
-another process: configure loads (a bad model fails the transition), activate opens the topics,
-deactivate closes them, cleanup unloads."""
+another process: configure loads (a bad model fails the transition) and creates the
+publishers (lifecycle publishers, inactive: in the graph, silent), activate subscribes to the
+inputs and activates the publishers, deactivate unsubscribes and deactivates them (the topics
+stay in the graph), cleanup destroys the publishers and unloads."""
 import json
 import subprocess
 
@@ -32,13 +34,14 @@ def test_lifecycle_transitions(tiny_model, tiny_data, tmp_path):
         first = drive(env, [['get'], ['configure'], ['get'],
                             ['set', 'model_file', str(tiny_model)],
                             ['configure'], ['get'],
-                            ['count', 'pub', '/phase', 0], ['count', 'sub', '/hand_pose', 0],
+                            ['count', 'pub', '/phase', 1], ['count', 'sub', '/hand_pose', 0],
                             ['activate'], ['get'],
                             ['count', 'pub', '/phase', 1], ['count', 'pub', '/diagnostics', 1],
                             ['count', 'sub', '/hand_pose', 1], ['count', 'sub', '/command', 1]])
         outs = feed(tmp_path, env, [tiny_data['bag']], outputs='phase,diagnostics')
-        second = drive(env, [['deactivate'], ['get'], ['count', 'pub', '/phase', 0],
+        second = drive(env, [['deactivate'], ['get'], ['count', 'pub', '/phase', 1],
                              ['count', 'sub', '/hand_pose', 0], ['cleanup'], ['get'],
+                             ['count', 'pub', '/phase', 0],
                              ['configure'], ['activate'], ['get']])
         alive = node.poll() is None
     finally:
@@ -48,7 +51,7 @@ def test_lifecycle_transitions(tiny_model, tiny_data, tmp_path):
     assert 'configure failed: model file' in err and 'missing.npz: no such file' in err
     assert first[3] == ['set', True, '']
     assert first[4:6] == [['configure', True], ['get', 'inactive']]
-    assert [c[3] for c in first[6:8]] == [0, 0]            # nothing open while inactive
+    assert [c[3] for c in first[6:8]] == [1, 0]     # inactive: publishers, no subscriptions
     assert first[8:10] == [['activate', True], ['get', 'active']]
     assert [c[3] for c in first[10:]] == [1, 1, 1, 1]
     episodes = trajectories_from_bag(tiny_data['bag'], str(tiny_data['spec']))
@@ -59,9 +62,10 @@ def test_lifecycle_transitions(tiny_model, tiny_data, tmp_path):
     # the feed ends 1.5 s before the last status: > 3 periods without a step is a WARN
     assert levels[-1][0] == 1 and levels[-1][1].startswith('no model step for'), levels
     assert second[:2] == [['deactivate', True], ['get', 'inactive']]
-    assert [c[3] for c in second[2:4]] == [0, 0]            # closed again
-    assert second[4:] == [['cleanup', True], ['get', 'unconfigured'], ['configure', True],
-                          ['activate', True], ['get', 'active']]
+    assert [c[3] for c in second[2:4]] == [1, 0]    # /phase stays in the graph, inputs closed
+    assert second[4:7] == [['cleanup', True], ['get', 'unconfigured'],
+                           ['count', 'pub', '/phase', 0]]
+    assert second[7:] == [['configure', True], ['activate', True], ['get', 'active']]
 
 
 PROBE = """

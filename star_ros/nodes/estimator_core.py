@@ -59,22 +59,26 @@ class EstimatorCore:
 
         def matched(info):          # predicted_state is computed only while someone listens
             self.want_pred = info.current_count > 0
-        pred = self.create_publisher(StatePrediction, 'predicted_state', oq,
-                                     event_callbacks=PublisherEventCallbacks(matched=matched))
+        # a managed node's publishers are lifecycle publishers: they stay in the graph while
+        # the node is inactive and publish only while it is active
+        create = getattr(self, 'create_lifecycle_publisher', self.create_publisher)
+        pred = create(StatePrediction, 'predicted_state', oq,
+                      event_callbacks=PublisherEventCallbacks(matched=matched))
         self.want_pred = pred.get_subscription_count() > 0
-        self.pubs = {'phase': self.create_publisher(PhaseEstimate, 'phase', oq),
+        self.pubs = {'phase': create(PhaseEstimate, 'phase', oq),
                      'predicted_state': pred,
-                     'phase/change': self.create_publisher(PhaseChange, 'phase/change', oq),
+                     'phase/change': create(PhaseChange, 'phase/change', oq),
                      # absolute: aggregators listen on /diagnostics whatever the namespace
-                     'diagnostics': self.create_publisher(DiagnosticArray, '/diagnostics', oq)}
+                     'diagnostics': create(DiagnosticArray, '/diagnostics', oq)}
         period = float(self.p['diagnostics_period'])
         now = time.monotonic()
         self.dstate = DiagnosticsState(now)
         self._next_diag = now + period
 
     def _close_outputs(self):
+        destroy = getattr(self, 'destroy_lifecycle_publisher', self.destroy_publisher)
         for pub in (self.pubs or {}).values():
-            self.destroy_publisher(pub)
+            destroy(pub)
         self.pubs = None
         self.out = None
         self.want_pred = False

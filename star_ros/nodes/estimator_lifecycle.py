@@ -3,12 +3,18 @@
 Same parameters, topics and behaviour as ``estimator``, driven by the lifecycle services
 (``~/change_state``, ``~/get_state``; ``ros2 lifecycle set /estimator configure``):
 
-* configure   loads and checks the model file and the task spec; a model that does not load
-              fails the transition (the reason is logged; the node stays unconfigured);
-* activate    creates the publishers (phase, phase/change, predicted_state, /diagnostics) and
-              the input subscriptions: steps flow;
-* deactivate  destroys them (nothing is received or published while inactive);
-* cleanup     unloads the model;  shutdown  destroys whatever is open.
+* configure   loads and checks the model file and the task spec (a model that does not load
+              fails the transition: the reason is logged, the node stays unconfigured) and
+              creates the publishers (phase, phase/change, predicted_state, /diagnostics) as
+              lifecycle publishers, inactive;
+* activate    activates them and creates the input subscriptions: steps flow;
+* deactivate  destroys the subscriptions and deactivates the publishers: nothing is received
+              or published while inactive, and the topics stay in the graph;
+* cleanup     destroys the publishers and unloads the model;  shutdown  destroys whatever is
+              open.
+
+With launch: ``estimator.launch.py managed:=true [autostart:=true]`` starts it with
+launch_ros' ``LifecycleNode`` (transition events in launch).
 
 A separate executable rather than a parameter: the node's class (and so its services) must be
 chosen before any parameter is read, and a launch file starts it with ``LifecycleNode``.
@@ -31,6 +37,8 @@ class LifecycleEstimatorNode(EstimatorCore, LifecycleNode):
     """The managed estimator; starts unconfigured (``EstimatorNode`` is the plain one)."""
 
     def __init__(self, node_name: str = NAME, **kwargs):
+        from star_ros.entry_points import require_packages
+        require_packages('numpy', 'scipy', 'numba')   # said at start, not at configure
         super().__init__(node_name, **kwargs)
         self._setup(PARAMS)
 
@@ -41,29 +49,31 @@ class LifecycleEstimatorNode(EstimatorCore, LifecycleNode):
         except StartupError as exc:
             self.get_logger().error(f'configure failed: {exc}')
             return TransitionCallbackReturn.FAILURE
+        self._open_outputs()
         self.get_logger().info(f'configured: model {self.lm.path}, K={self.lm.K}')
-        return TransitionCallbackReturn.SUCCESS
+        return super().on_configure(state)
 
     def on_activate(self, state):
-        self._open_outputs()
+        result = super().on_activate(state)          # the lifecycle publishers publish
         self._install(self.lm)
         self.get_logger().info(f'active: inputs {", ".join(self.lm.spec.topics)}')
-        return TransitionCallbackReturn.SUCCESS
+        return result
 
     def on_deactivate(self, state):
         self._close_inputs()
-        self._close_outputs()
-        return TransitionCallbackReturn.SUCCESS
+        self.out = None                              # no step, no diagnostics while inactive
+        return super().on_deactivate(state)
 
     def on_cleanup(self, state):
+        self._close_outputs()
         self.lm = self.asm = self.fs = None
-        return TransitionCallbackReturn.SUCCESS
+        return super().on_cleanup(state)
 
     def on_shutdown(self, state):
         self._close_inputs()
         self._close_outputs()
         self.lm = self.asm = self.fs = None
-        return TransitionCallbackReturn.SUCCESS
+        return super().on_shutdown(state)
 
 
 def main(argv=None) -> int:
