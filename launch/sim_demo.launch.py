@@ -3,6 +3,11 @@ star_ros/demo/live.py starts (both build them with star_ros.nodes.graphs.sim_dem
 
     ros2 launch star_ros sim_demo.launch.py model_file:=push.npz [bag:=bags/live]
         [task:=push] [seed:=5000] [episodes:=1] [real_time_factor:=2.0] [namespace:=left]
+
+The launch ends when the simulator has played its episodes: the estimator and the recorder are
+stopped with SIGINT, so the bag is closed complete.  Every node is required: one that exits
+(a model file the estimator refuses) ends the launch with its reason.  The graph runs on the
+simulator's /clock: ``use_sim_time`` is accepted (true) for uniformity; false is refused.
 """
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, OpaqueFunction
@@ -11,7 +16,8 @@ from launch.substitutions import LaunchConfiguration as L
 ARGS = {'model_file': (None, 'model file written by the trainer for this task'),
         'task': ('push', 'simulated task: push or mill'),
         'seed': ('0', 'simulator seed (the demo plays seed + 5000, held out)'),
-        'episodes': ('1', 'episodes before the simulator exits (0: forever)'),
+        'episodes': ('1', 'episodes before the simulator exits and the launch ends '
+                          '(0: forever)'),
         'real_time_factor': ('2.0', 'sim time per wall time'),
         'bag': ('', 'record inputs, ground truth and phase to this bag (empty: no recorder)'),
         'namespace': ('', 'namespace of all three nodes')}
@@ -19,7 +25,11 @@ ARGS = {'model_file': (None, 'model file written by the trainer for this task'),
 
 def _nodes(context):
     from star_ros.nodes.graphs import launch_actions, sim_demo
+    from star_ros.nodes.launching import as_bool
     get = {k: context.perform_substitution(L(k)) for k in ARGS}
+    if not as_bool(context.perform_substitution(L('use_sim_time')), 'use_sim_time'):
+        raise ValueError('launch argument use_sim_time: the simulator demo runs on the '
+                         "simulator's /clock (use_sim_time:=true)")
     return launch_actions(sim_demo(get['model_file'], task=get['task'], seed=int(get['seed']),
                                    episodes=int(get['episodes']),
                                    real_time_factor=float(get['real_time_factor']),
@@ -27,6 +37,8 @@ def _nodes(context):
 
 
 def generate_launch_description():
+    from star_ros.nodes.launching import use_sim_time_argument
     args = [DeclareLaunchArgument(k, description=d) if v is None else
             DeclareLaunchArgument(k, default_value=v, description=d) for k, (v, d) in ARGS.items()]
-    return LaunchDescription([*args, OpaqueFunction(function=_nodes)])
+    return LaunchDescription([*args, use_sim_time_argument('true'),
+                              OpaqueFunction(function=_nodes)])

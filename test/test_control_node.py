@@ -135,20 +135,24 @@ def test_launch_file_starts_the_controller_with_its_parameters(tmp_path):
     spec.loader.exec_module(mod)
     ld = mod.generate_launch_description()
     args = {a.name: a for a in ld.entities if isinstance(a, DeclareLaunchArgument)}
-    assert set(args) == {'model_file', 'params_file', 'goal', 'namespace', 'use_sim_time'}
+    assert set(args) == {'model_file', 'params_file', 'goal', 'namespace', 'use_sim_time',
+                         'respawn', 'respawn_delay'}
+    assert all(a.description for a in args.values())
+    assert args['use_sim_time'].default_value[0].text == 'false'
     assert args['params_file'].default_value[0].text.endswith('config/controller.yaml')
     ctx = LaunchContext()
     ctx.launch_configurations.update(model_file='m.npz', goal='[0.72]')
     for a in args.values():
         a.visit(ctx)
     opaque = next(a for a in ld.entities if isinstance(a, OpaqueFunction))
-    (node,) = opaque.execute(ctx)
+    node, _stderr_watch = opaque.execute(ctx)
     assert isinstance(node, launch_ros.actions.Node)
     assert node.node_executable == 'controller' and node.node_package == 'star_ros'
     assert mod.controller_overrides('m.npz', 'true', '[0.72]') == {
         'model_file': 'm.npz', 'use_sim_time': True, 'goal': [0.72]}
-    assert mod.controller_overrides('m.npz', 'false', '') == {'model_file': 'm.npz',
+    assert mod.controller_overrides('m.npz', 'False', '') == {'model_file': 'm.npz',
                                                                'use_sim_time': False}
+    assert mod.controller_overrides('m.npz', 'True', '')['use_sim_time'] is True
 
 
 def test_parameter_table_matches_the_config_file():

@@ -107,7 +107,7 @@ def finish(proc):
 
 def test_estimator_launch_namespace_and_sim_time(prefix, tiny_model, tmp_path, graph):
     proc = launch(prefix, ros_env(tmp_path), 'estimator.launch.py', model_file=tiny_model,
-                  namespace='left', use_sim_time='true')
+                  namespace='left', use_sim_time='True')      # nav2-style spelling
     try:
         name = '/left/estimator: phase estimation'
         ok = graph.spin(40, lambda: name in graph.status)
@@ -136,6 +136,87 @@ def test_estimator_launch_managed(prefix, tiny_model, tmp_path, graph):
     assert ok, log
     assert phase_publishers == 0          # unconfigured until someone drives the lifecycle
     assert rc == 0, log
+
+
+def test_estimator_launch_managed_autostart(prefix, tiny_model, tmp_path, graph):
+    """managed:=true autostart:=true: launch_ros' LifecycleNode, configured then activated
+    through launch's lifecycle events: the status appears on /diagnostics."""
+    proc = launch(prefix, ros_env(tmp_path), 'estimator.launch.py', model_file=tiny_model,
+                  managed='true', autostart='true')
+    try:
+        ok = graph.spin(60, lambda: 'estimator: phase estimation' in graph.status)
+        phase_publishers = graph.node.count_publishers('/phase')
+    finally:
+        rc, log = finish(proc)
+    assert ok, log
+    assert phase_publishers == 1
+    assert rc == 0, log
+
+
+def test_required_node_ends_the_launch_with_its_reason(prefix, tmp_path):
+    """A model file the estimator refuses (exit status 2): the launch ends by itself, saying
+    why, with or without respawn (a refused start is not retried)."""
+    for respawn in ('false', 'true'):
+        proc = launch(prefix, ros_env(tmp_path), 'estimator.launch.py',
+                      model_file=tmp_path / 'missing.npz', respawn=respawn,
+                      respawn_delay='0.5')
+        try:
+            proc.communicate(timeout=60)
+        finally:
+            rc, log = finish(proc)
+        assert ('ending the launch: estimator exited with status 2: estimator: error: model '
+                f'file {tmp_path / "missing.npz"}: no such file') in log, log
+        assert log.count('process started') == 1, log
+
+
+def test_respawn_brings_a_crashed_estimator_back(prefix, tiny_model, tmp_path, graph):
+    psutil = pytest.importorskip('psutil')
+    proc = launch(prefix, ros_env(tmp_path), 'estimator.launch.py', model_file=tiny_model,
+                  respawn='true', respawn_delay='0.5')
+    name = 'estimator: phase estimation'
+
+    def estimators():
+        return [c for c in psutil.Process(proc.pid).children(recursive=True)
+                if any('estimator' in part for part in c.cmdline()[:3])]
+    try:
+        assert graph.spin(40, lambda: name in graph.status)
+        (first,) = estimators()
+        first.kill()                                 # a crash: SIGKILL, no clean exit
+        first.wait(10)
+        graph.status.clear()
+        back = graph.spin(40, lambda: name in graph.status)
+        again = estimators()
+    finally:
+        rc, log = finish(proc)
+    assert back, log
+    assert len(again) == 1 and again[0].pid != first.pid
+    assert log.count('process started') == 2, log
+    assert rc == 0, log
+
+
+def test_launch_arguments_are_described_and_take_ros_booleans(prefix):
+    """Every argument of every launch file has a description; use_sim_time defaults to
+    false except where the launch file runs the simulator; True/False/true/0 are read."""
+    import importlib.util
+    from launch.actions import DeclareLaunchArgument
+    from star_ros.nodes.launching import as_bool
+    defaults = {}
+    for path in sorted((REPO / 'launch').glob('*.launch.py')):
+        spec = importlib.util.spec_from_file_location(path.stem.replace('.', '_'), path)
+        mod = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(mod)
+        args = [a for a in mod.generate_launch_description().entities
+                if isinstance(a, DeclareLaunchArgument)]
+        assert all(a.description and a.description != 'no description given' for a in args), \
+            (path.name, [a.name for a in args if not a.description])
+        (sim_time,) = [a for a in args if a.name == 'use_sim_time']
+        defaults[path.name] = sim_time.default_value[0].text
+    assert defaults == {'controller.launch.py': 'false', 'estimator.launch.py': 'false',
+                        'sim_demo.launch.py': 'true', 'two_arms.launch.py': 'false'}
+    assert [as_bool(v, 'x') for v in ('True', 'true', 'False', 'false', '1', '0')] == \
+        [True, True, False, False, True, False]
+    with pytest.raises(ValueError, match='launch argument use_sim_time'):
+        as_bool('maybe', 'use_sim_time')
 
 
 def test_two_arms_launch(prefix, tiny_model, push_model, tmp_path, graph):
@@ -182,23 +263,18 @@ def test_sim_demo_launch_runs_an_episode(prefix, push_model, tmp_path, graph):
 
 def test_sim_demo_launch_records_every_step(prefix, push_model, tmp_path, graph):
     """With `bag` set, the recorder holds every step of the episode on `phase` (it subscribes at
-    start, so none is published before it reads), the inputs, and closes the bag on SIGINT."""
+    start, so none is published before it reads), the inputs; the launch ends by itself when
+    the sim has played its episode, and the recorder closes the bag on the way out."""
     from star_ros import bagio
     bag = tmp_path / 'live'
     proc = launch(prefix, ros_env(tmp_path), 'sim_demo.launch.py', model_file=push_model,
                   real_time_factor='4.0', seed='5001', episodes='1', bag=str(bag))
-    seen = set()
-
-    def sim_gone():             # the sim exits after its episode; the others run on
-        names = graph.names()
-        seen.update(names)
-        return '/sim' in seen and '/sim' not in names
     try:
-        ok = graph.spin(90, sim_gone)
-        graph.spin(1.5)         # the last outputs reach the recorder
+        out, err = proc.communicate(timeout=120)     # no signal from here: it ends itself
     finally:
         rc, log = finish(proc)
-    assert ok and rc == 0, log
+    assert rc == 0, log
+    assert 'ending the launch: sim finished' in log, log
     commands = list(bagio.read_messages(bag, topics=['command']))
     phase = list(bagio.read_messages(bag, topics=['phase']))
     assert len(commands) == 31, log

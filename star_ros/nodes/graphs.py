@@ -75,17 +75,27 @@ def two_arms(left_model: str, right_model: str, use_sim_time: bool = False,
             for arm, model in (('left', left_model), ('right', right_model))]
 
 
-def launch_actions(specs, params_files=()) -> list:
-    """launch_ros ``Node`` actions of ``specs`` (imported here: only launch files need it);
-    ``params_files`` come first, the spec's own parameters override them."""
-    from launch_ros.actions import Node
+def launch_actions(specs, params_files=(), respawn: bool = False, respawn_delay: float = 2.0,
+                   autostart: bool = False) -> list:
+    """launch_ros actions of ``specs`` (imported here: only launch files need it);
+    ``params_files`` come first, the spec's own parameters override them.  Every node is
+    required: when one exits the launch ends with its reason, unless ``respawn`` restarts a
+    crashed one (launching.node_action).  A ``lifecycle_estimator`` is a ``LifecycleNode``,
+    configured and activated by launch when ``autostart``."""
     from launch_ros.parameter_descriptions import ParameterValue
+    from .launching import autostart as autostart_actions
+    from .launching import node_action
     actions = []
     for s in specs:
         # strings stay strings (a model file named 1.npz is not a number)
         params = {k: ParameterValue(v, value_type=str) if isinstance(v, str) else v
                   for k, v in s.parameters.items()}
-        actions.append(Node(package='star_ros', executable=s.executable, name=s.name,
-                            namespace=s.namespace or None, output='screen',
-                            parameters=[*params_files, params]))
+        managed = s.executable == 'lifecycle_estimator'
+        node, watch = node_action(executable=s.executable, name=s.name,
+                                  namespace=s.namespace or '', managed=managed,
+                                  parameters=[*params_files, params],
+                                  respawn=respawn, respawn_delay=respawn_delay)
+        actions += [node, watch]
+        if managed and autostart:
+            actions += autostart_actions(node)
     return actions
