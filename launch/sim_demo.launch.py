@@ -4,8 +4,9 @@ star_ros/demo/live.py starts (both build them with star_ros.nodes.graphs.sim_dem
     ros2 launch star_ros sim_demo.launch.py model_file:=push.npz [bag:=bags/live]
         [task:=push] [seed:=5000] [episodes:=1] [real_time_factor:=2.0] [namespace:=left]
 
-The launch ends when the simulator has played its episodes: the estimator and the recorder are
-stopped with SIGINT, so the bag is closed complete.  Every node is required: one that exits
+The launch ends when the simulator has played its episodes: then the estimator is stopped
+(SIGINT: it drains what it has received), then the recorder (it drains and closes the bag), so
+the bag holds every estimate.  Every node is required: one that exits
 (a model file the estimator refuses) ends the launch with its reason.  The graph runs on the
 simulator's /clock: ``use_sim_time`` is accepted (true) for uniformity; false is refused.
 """
@@ -24,7 +25,7 @@ ARGS = {'model_file': (None, 'model file written by the trainer for this task'),
 
 
 def _nodes(context):
-    from star_ros.nodes.graphs import launch_actions, sim_demo
+    from star_ros.nodes.graphs import SIM_DEMO_STOP_ORDER, launch_actions, sim_demo
     from star_ros.nodes.launching import as_bool
     get = {k: context.perform_substitution(L(k)) for k in ARGS}
     if not as_bool(context.perform_substitution(L('use_sim_time')), 'use_sim_time'):
@@ -33,7 +34,8 @@ def _nodes(context):
     return launch_actions(sim_demo(get['model_file'], task=get['task'], seed=int(get['seed']),
                                    episodes=int(get['episodes']),
                                    real_time_factor=float(get['real_time_factor']),
-                                   bag=get['bag'], namespace=get['namespace']))
+                                   bag=get['bag'], namespace=get['namespace']),
+                          stop_order=SIM_DEMO_STOP_ORDER)
 
 
 def generate_launch_description():

@@ -144,7 +144,7 @@ def test_estimator_launch_managed_autostart(prefix, tiny_model, tmp_path, graph)
     proc = launch(prefix, ros_env(tmp_path), 'estimator.launch.py', model_file=tiny_model,
                   managed='true', autostart='true')
     try:
-        ok = graph.spin(60, lambda: 'estimator: phase estimation' in graph.status)
+        ok = graph.spin(60, lambda: '/estimator: phase estimation' in graph.status)
         phase_publishers = graph.node.count_publishers('/phase')
     finally:
         rc, log = finish(proc)
@@ -173,7 +173,7 @@ def test_respawn_brings_a_crashed_estimator_back(prefix, tiny_model, tmp_path, g
     psutil = pytest.importorskip('psutil')
     proc = launch(prefix, ros_env(tmp_path), 'estimator.launch.py', model_file=tiny_model,
                   respawn='true', respawn_delay='0.5')
-    name = 'estimator: phase estimation'
+    name = '/estimator: phase estimation'
 
     def estimators():
         return [c for c in psutil.Process(proc.pid).children(recursive=True)
@@ -274,7 +274,10 @@ def test_sim_demo_launch_records_every_step(prefix, push_model, tmp_path, graph)
     finally:
         rc, log = finish(proc)
     assert rc == 0, log
-    assert 'ending the launch: sim finished' in log, log
+    # stopped in data-flow order, each draining what it has: sim, estimator, then the recorder
+    assert log.index('sim finished: stopping estimator') < \
+        log.index('estimator finished: stopping recorder') < \
+        log.index('ending the launch: recorder finished'), log
     commands = list(bagio.read_messages(bag, topics=['command']))
     phase = list(bagio.read_messages(bag, topics=['phase']))
     assert len(commands) == 31, log

@@ -76,26 +76,37 @@ def two_arms(left_model: str, right_model: str, use_sim_time: bool = False,
 
 
 def launch_actions(specs, params_files=(), respawn: bool = False, respawn_delay: float = 2.0,
-                   autostart: bool = False) -> list:
+                   autostart: bool = False, stop_order: tuple = ()) -> list:
     """launch_ros actions of ``specs`` (imported here: only launch files need it);
     ``params_files`` come first, the spec's own parameters override them.  Every node is
     required: when one exits the launch ends with its reason, unless ``respawn`` restarts a
-    crashed one (launching.node_action).  A ``lifecycle_estimator`` is a ``LifecycleNode``,
-    configured and activated by launch when ``autostart``."""
+    crashed one (launching.node_action).  ``stop_order`` (node names): when one of them
+    finishes, the next is stopped, and the last one's end ends the launch.  A
+    ``lifecycle_estimator`` is a ``LifecycleNode``, configured and activated by launch when
+    ``autostart``."""
     from launch_ros.parameter_descriptions import ParameterValue
     from .launching import autostart as autostart_actions
     from .launching import node_action
-    actions = []
+    actions, nodes, then = [], {}, {}
     for s in specs:
         # strings stay strings (a model file named 1.npz is not a number)
         params = {k: ParameterValue(v, value_type=str) if isinstance(v, str) else v
                   for k, v in s.parameters.items()}
         managed = s.executable == 'lifecycle_estimator'
+        then[s.name] = {}
         node, watch = node_action(executable=s.executable, name=s.name,
                                   namespace=s.namespace or '', managed=managed,
                                   parameters=[*params_files, params],
-                                  respawn=respawn, respawn_delay=respawn_delay)
+                                  respawn=respawn, respawn_delay=respawn_delay,
+                                  then=then[s.name])
+        nodes[s.name] = node
         actions += [node, watch]
         if managed and autostart:
             actions += autostart_actions(node)
+    order = [n for n in stop_order if n in nodes]
+    for first, second in zip(order, order[1:]):
+        then[first].update(action=nodes[second], label=second)
     return actions
+
+
+SIM_DEMO_STOP_ORDER = ('sim', 'estimator', 'recorder')   # data flow: nothing left in between

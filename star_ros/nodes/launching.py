@@ -8,6 +8,9 @@ launch files read them, and the actions that make a launch behave.
   error: model file push.npz: no such file``) logged; with ``respawn`` a crash restarts it
   after ``respawn_delay`` s instead, except a refusal to start (exit status 2: a bad model
   file or parameter will be refused again).
+  A node may instead hand over to the next of a pipeline: when it finishes (status 0) that
+  one is stopped with SIGINT (sim_demo: sim, then estimator, then recorder, so the bag holds
+  every estimate).
 * :func:`autostart`: configure, then activate, a ``LifecycleNode`` through launch's lifecycle
   events once it runs.
 
@@ -49,13 +52,22 @@ def respawn_arguments():
                                   description='seconds before a crashed node is restarted')]
 
 
-def _exit_policy(label: str, respawn: bool, last_error: dict):
-    """on_exit of a required node: end the launch with the reason, unless launch respawns it."""
+def _exit_policy(label: str, respawn: bool, last_error: dict, then: dict):
+    """on_exit of a required node: end the launch with the reason, unless launch respawns it;
+    a node that finished (status 0) with ``then['action']`` set stops that node instead (a
+    pipeline stopped in data-flow order, each stage draining what it has)."""
     def on_exit(event, context):
-        from launch.actions import LogInfo, Shutdown
+        from launch.actions import EmitEvent, LogInfo, Shutdown
         rc = event.returncode
         if context.is_shutdown or (respawn and rc not in (0, STARTUP_REFUSED)):
             return None     # stopping anyway, or launch restarts it (respawn)
+        if rc == 0 and then.get('action') is not None:
+            import signal
+            from launch.events import matches_action
+            from launch.events.process import SignalProcess
+            return [LogInfo(msg=f'{label} finished: stopping {then["label"]}'),
+                    EmitEvent(event=SignalProcess(signal_number=signal.SIGINT,
+                                                  process_matcher=matches_action(then['action'])))]
         if rc == 0:
             reason = f'{label} finished'
         else:
@@ -67,8 +79,10 @@ def _exit_policy(label: str, respawn: bool, last_error: dict):
 
 def node_action(*, executable: str, name: str, namespace: str, parameters: list,
                 respawn: bool = False, respawn_delay: float = 2.0, managed: bool = False,
-                label: str | None = None) -> list:
-    """[the Node or LifecycleNode action, the handler that keeps its last stderr line]."""
+                label: str | None = None, then: dict | None = None) -> list:
+    """[the Node or LifecycleNode action, the handler that keeps its last stderr line].
+    ``then``: ``{'action': node action, 'label': its name}`` to stop when this one finishes
+    (filled in by the caller, possibly after this call)."""
     from launch.actions import RegisterEventHandler
     from launch.event_handlers import OnProcessIO
     from launch_ros.actions import LifecycleNode, Node
@@ -78,7 +92,8 @@ def node_action(*, executable: str, name: str, namespace: str, parameters: list,
     action = kind(package='star_ros', executable=executable, name=name,
                   namespace=namespace, output='screen', parameters=parameters,
                   respawn=respawn, respawn_delay=respawn_delay,
-                  on_exit=_exit_policy(label, respawn, last_error))
+                  on_exit=_exit_policy(label, respawn, last_error,
+                                       then if then is not None else {}))
 
     def keep_last_line(event):
         lines = [ln for ln in event.text.decode(errors='replace').splitlines() if ln.strip()]
