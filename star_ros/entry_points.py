@@ -67,11 +67,11 @@ def _run(prog: str, module: str) -> int:
 
 
 def estimator() -> int:
-    return _run('estimator', 'star_ros.nodes.estimator')
+    return _run('estimator', 'star_ros.nodes.estimator.node')
 
 
 def lifecycle_estimator() -> int:
-    return _run('lifecycle_estimator', 'star_ros.nodes.estimator_lifecycle')
+    return _run('lifecycle_estimator', 'star_ros.nodes.estimator.lifecycle')
 
 
 def trainer() -> int:
@@ -83,7 +83,7 @@ def recorder() -> int:
 
 
 def sim() -> int:
-    return _run('sim', 'star_ros.nodes.sim')
+    return _run('sim', 'star_ros.nodes.sim.command')
 
 
 def controller() -> int:
@@ -91,4 +91,4 @@ def controller() -> int:
 
 
 def bag_repair() -> int:
-    return _run('bag_repair', 'star_ros.bag_repair')
+    return _run('bag_repair', 'star_ros.bags.repair')
