@@ -62,7 +62,7 @@ def main() -> int:
     from rclpy.qos import QoSProfile
     from rclpy.serialization import serialize_message
     from sensor_msgs.msg import JointState
-    from star_ros_interfaces.msg import PhaseEstimate
+    from star_ros.msg import PhaseEstimate
     tmp = Path(tempfile.mkdtemp(prefix='star_ros_ab_'))
     sys.path.insert(0, str(tmp))
     base = baseline_package(args.baseline.resolve(), tmp)

@@ -3,7 +3,7 @@
 A :class:`BagReader` opens a bag once: ``metadata.yaml`` parsed with PyYAML's C loader, sqlite3
 through the standard library, MCAP through ``star_ros.bags.mcap`` (which also reads files a kill
 left unterminated); messages decode with one process-wide typestore (``star_ros.bags.types``:
-the Jazzy types of ``rosbags``, ``star_ros_interfaces``, and any ``.msg`` installed under the
+the Jazzy types of ``rosbags``, the messages of ``star_ros``, and any ``.msg`` installed under the
 ament index once :func:`ensure_types` asked for it).  Per topic, the messages the storage holds
 are checked against the count ``metadata.yaml`` lists: a bag that lost messages is refused with
 the numbers, or read with ``allow_partial=True`` and a warning.

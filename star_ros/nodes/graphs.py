@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-PHASE_TYPE = 'star_ros_interfaces/msg/PhaseEstimate'
+PHASE_TYPE = 'star_ros/msg/PhaseEstimate'
 MODULES = {'estimator': 'estimator', 'lifecycle_estimator': 'estimator.lifecycle',
            'sim': 'sim', 'recorder': 'recorder', 'trainer': 'trainer'}
 
@@ -75,17 +75,38 @@ def two_arms(left_model: str, right_model: str, use_sim_time: bool = False,
             for arm, model in (('left', left_model), ('right', right_model))]
 
 
-def launch_actions(specs, params_files=()) -> list:
-    """launch_ros ``Node`` actions of ``specs`` (imported here: only launch files need it);
-    ``params_files`` come first, the spec's own parameters override them."""
-    from launch_ros.actions import Node
+def launch_actions(specs, params_files=(), respawn: bool = False, respawn_delay: float = 2.0,
+                   autostart: bool = False, stop_order: tuple = ()) -> list:
+    """launch_ros actions of ``specs`` (imported here: only launch files need it);
+    ``params_files`` come first, the spec's own parameters override them.  Every node is
+    required: when one exits the launch ends with its reason, unless ``respawn`` restarts a
+    crashed one (launching.node_action).  ``stop_order`` (node names): when one of them
+    finishes, the next is stopped, and the last one's end ends the launch.  A
+    ``lifecycle_estimator`` is a ``LifecycleNode``, configured and activated by launch when
+    ``autostart``."""
     from launch_ros.parameter_descriptions import ParameterValue
-    actions = []
+    from .launching import autostart as autostart_actions
+    from .launching import node_action
+    actions, nodes, then = [], {}, {}
     for s in specs:
         # strings stay strings (a model file named 1.npz is not a number)
         params = {k: ParameterValue(v, value_type=str) if isinstance(v, str) else v
                   for k, v in s.parameters.items()}
-        actions.append(Node(package='star_ros', executable=s.executable, name=s.name,
-                            namespace=s.namespace or None, output='screen',
-                            parameters=[*params_files, params]))
+        managed = s.executable == 'lifecycle_estimator'
+        then[s.name] = {}
+        node, watch = node_action(executable=s.executable, name=s.name,
+                                  namespace=s.namespace or '', managed=managed,
+                                  parameters=[*params_files, params],
+                                  respawn=respawn, respawn_delay=respawn_delay,
+                                  then=then[s.name])
+        nodes[s.name] = node
+        actions += [node, watch]
+        if managed and autostart:
+            actions += autostart_actions(node)
+    order = [n for n in stop_order if n in nodes]
+    for first, second in zip(order, order[1:]):
+        then[first].update(action=nodes[second], label=second)
     return actions
+
+
+SIM_DEMO_STOP_ORDER = ('sim', 'estimator', 'recorder')   # data flow: nothing left in between

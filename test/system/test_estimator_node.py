@@ -8,8 +8,8 @@ import textwrap
 import numpy as np
 import pytest
 
-from ros_helpers import (PY, REPO, TINY_SPEC, TINY_TYPES, Factory, ros_env, start, stop,
-                         wait_for, write_bag)
+from ros_helpers import (PY, REPO, TINY_SPEC, TINY_TYPES, Factory, hide_modules, ros_env,
+                         start, stop, wait_for, write_bag)
 from star_ros.assembler import assemble_messages, trajectories_from_bag
 
 pytestmark = [pytest.mark.dds, pytest.mark.slow]
@@ -213,13 +213,10 @@ def test_startup_errors_are_one_line(tmp_path, trained_model):
                   'parameter phase_names: 3 names (a, b, c) for a model of 2 phases'),
     }
     procs = {k: start_estimator(env, *v[0]) for k, v in cases.items()}
-    # a message package missing at start-up: a star_ros_interfaces without messages shadows it
-    shadow = tmp_path / 'shadow' / 'star_ros_interfaces'
-    shadow.mkdir(parents=True)
-    (shadow / '__init__.py').write_text('')
-    env_missing = dict(env, PYTHONPATH=f'{shadow.parent}:{env["PYTHONPATH"]}')
+    # the messages not built (star_ros.msg cannot be imported): one line naming them
+    env_missing = hide_modules(env, 'star_ros.msg')
     procs['nopkg'] = start_estimator(env_missing, f'model_file:={trained_model["path"]}')
-    cases['nopkg'] = (None, 'message package star_ros_interfaces is not installed')
+    cases['nopkg'] = (None, 'the messages of star_ros (star_ros.msg) are not built')
     for k, p in procs.items():
         try:
             out, err = p.communicate(timeout=15)
@@ -324,14 +321,14 @@ def test_help_without_ros(tmp_path):
                        text=True, timeout=30, env=dict(os.environ, ROS_LOG_DIR=str(log)))
     assert not log.exists()
     assert p.returncode == 0 and 'model_file' in p.stdout and 'phase/change' in p.stdout
-    assert 'star_ros_interfaces/PhaseEstimate' in p.stdout
+    assert 'star_ros/msg/PhaseEstimate' in p.stdout
 
 
 @pytest.mark.filterwarnings('ignore::DeprecationWarning')   # lark, imported by rclpy
 def test_packed_outputs_are_what_rclpy_serializes(tiny_model):
     """The per-step writes into pre-serialized CDR give rclpy's own messages back."""
     from rclpy.serialization import deserialize_message
-    from star_ros_interfaces.msg import PhaseEstimate, StatePrediction
+    from star_ros.msg import PhaseEstimate, StatePrediction
     from star_ros.model import filter_init, filter_step, load_model
     from star_ros.nodes.estimator.outputs import EstimateOutputs
 
@@ -370,15 +367,15 @@ def test_packed_outputs_are_what_rclpy_serializes(tiny_model):
     from rosbags.typesys import Stores, get_typestore, get_types_from_msg
     ts = get_typestore(Stores.ROS2_JAZZY)
     for name in ('PhaseEstimate', 'StatePrediction'):
-        text = (REPO / 'interfaces' / 'star_ros_interfaces' / 'msg' / f'{name}.msg').read_text()
-        ts.register(get_types_from_msg(text, f'star_ros_interfaces/msg/{name}'))
-    first = ts.deserialize_cdr(pubs[0].sent[0], 'star_ros_interfaces/msg/PhaseEstimate')
+        text = (REPO / 'msg' / f'{name}.msg').read_text()
+        ts.register(get_types_from_msg(text, f'star_ros/msg/{name}'))
+    first = ts.deserialize_cdr(pubs[0].sent[0], 'star_ros/msg/PhaseEstimate')
     assert first.posterior.size == 0 and first.most_likely == -1
     assert first.header.frame_id == 'tiny'
     for raw in pubs[0].sent[1:]:
-        ts.deserialize_cdr(raw, 'star_ros_interfaces/msg/PhaseEstimate')
+        ts.deserialize_cdr(raw, 'star_ros/msg/PhaseEstimate')
     for raw in pubs[1].sent:
-        ts.deserialize_cdr(raw, 'star_ros_interfaces/msg/StatePrediction')
+        ts.deserialize_cdr(raw, 'star_ros/msg/StatePrediction')
     no_cov = EstimateOutputs(*pubs, ['slow', 'fast'], ['x', 'y'], 'tiny', covariance=False)
     no_cov.publish_prediction(5, res.predicted_mean, None, 1, 1)
     assert list(deserialize_message(pubs[1].sent[-1], StatePrediction).covariance) == []

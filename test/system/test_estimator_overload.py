@@ -68,7 +68,7 @@ def test_fifty_thousand_messages_back_to_back_every_missing_step_accounted(tiny_
         qos = QoSProfile(depth=20, reliability=ReliabilityPolicy.BEST_EFFORT)
         pose_pub = g.node.create_publisher(PoseStamped, 'hand_pose', qos)
         cmd_pub = g.node.create_publisher(JointState, 'command', qos)
-        from star_ros_interfaces.msg import PhaseEstimate
+        from star_ros.msg import PhaseEstimate
         phase = []
         phase_sub = g.node.create_subscription(
             PhaseEstimate, 'phase', phase.append,

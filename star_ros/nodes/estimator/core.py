@@ -17,8 +17,8 @@ from .model import LoadedModel, load_for_estimation
 GRAPH_CHECKS = (0.5, 1.5, 3.0, 6.0)
 GRAPH_EVERY = 10.0
 
-INTERFACES = ('star_ros_interfaces/msg/PhaseEstimate', 'star_ros_interfaces/msg/PhaseChange',
-              'star_ros_interfaces/msg/StatePrediction')
+INTERFACES = ('star_ros/msg/PhaseEstimate', 'star_ros/msg/PhaseChange',
+              'star_ros/msg/StatePrediction')
 
 
 class EstimatorCore:
@@ -54,7 +54,7 @@ class EstimatorCore:
     def _open_outputs(self):
         from rclpy.event_handler import PublisherEventCallbacks
         from diagnostic_msgs.msg import DiagnosticArray
-        from star_ros_interfaces.msg import PhaseChange, PhaseEstimate, StatePrediction
+        from star_ros.msg import PhaseChange, PhaseEstimate, StatePrediction
         from ..runtime import output_qos
         oq = output_qos(self.p['output_qos_depth'])
 
@@ -62,22 +62,26 @@ class EstimatorCore:
             self.want_pred = info.current_count > 0
             if self.estimator is not None:
                 self.estimator.want_prediction = self.want_pred
-        pred = self.create_publisher(StatePrediction, 'predicted_state', oq,
-                                     event_callbacks=PublisherEventCallbacks(matched=matched))
+        # a managed node's publishers are lifecycle publishers: they stay in the graph while
+        # the node is inactive and publish only while it is active
+        create = getattr(self, 'create_lifecycle_publisher', self.create_publisher)
+        pred = create(StatePrediction, 'predicted_state', oq,
+                      event_callbacks=PublisherEventCallbacks(matched=matched))
         self.want_pred = pred.get_subscription_count() > 0
-        self.pubs = {'phase': self.create_publisher(PhaseEstimate, 'phase', oq),
+        self.pubs = {'phase': create(PhaseEstimate, 'phase', oq),
                      'predicted_state': pred,
-                     'phase/change': self.create_publisher(PhaseChange, 'phase/change', oq),
+                     'phase/change': create(PhaseChange, 'phase/change', oq),
                      # absolute: aggregators listen on /diagnostics whatever the namespace
-                     'diagnostics': self.create_publisher(DiagnosticArray, '/diagnostics', oq)}
+                     'diagnostics': create(DiagnosticArray, '/diagnostics', oq)}
         period = float(self.p['diagnostics_period'])
         now = time.monotonic()
         self.dstate = DiagnosticsState(now)
         self._next_diag = now + period
 
     def _close_outputs(self):
+        destroy = getattr(self, 'destroy_lifecycle_publisher', self.destroy_publisher)
         for pub in (self.pubs or {}).values():
-            self.destroy_publisher(pub)
+            destroy(pub)
         self.pubs = None
         self.out = None
         self.want_pred = False
@@ -94,6 +98,10 @@ class EstimatorCore:
         from ..runtime import input_qos
         from rclpy.serialization import deserialize_message
         self.lm = lm
+        self.get_logger().debug(
+            f'model {lm.path} loaded: K={lm.K}, {lm.n} state / {lm.m} action dimensions, '
+            f'task spec {lm.spec_source}, inputs '
+            + ', '.join(f'{t} ({mt})' for t, mt in lm.spec.topics.items()))
         wanted = dict(lm.spec.topics)
         if lm.spec.episode_marker is not None:      # a message on it ends the episode
             wanted[lm.spec.episode_marker[0]] = lm.spec.episode_marker[1]
@@ -204,6 +212,9 @@ class EstimatorCore:
         """One assembled step through the filter to the outputs (a hook subclasses extend)."""
         if step.new_episode:
             self._follow_trigger_frame()
+            # once per episode, never per step (the logger's level check is not free)
+            self.get_logger().debug(f'episode starts at stamp {step.stamp_ns} ns'
+                                    f'{" (first step)" if self.steps == 0 else ""}')
         if self.estimator.step(step):
             self.lat_us.append((time.perf_counter_ns() - t0) / 1e3)
 
@@ -233,7 +244,8 @@ class EstimatorCore:
         try:
             lm = load_for_estimation(new['model_file'], new['task_spec'], new['phase_names'])
         except StartupError as exc:
-            self.get_logger().error(f'parameter change refused: {exc}')
+            # the node goes on with the old model: a refused request, not a node failure
+            self.get_logger().warning(f'parameter change refused: {exc}')
             return SetParametersResult(successful=False, reason=str(exc))
         self.p.update(new)
         self.lm = lm

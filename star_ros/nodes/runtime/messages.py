@@ -18,6 +18,10 @@ def import_msg(msgtype: str):
     try:
         module = importlib.import_module(f'{pkg}.{kind}')
     except ImportError as exc:
+        if pkg == 'star_ros':   # our own: the code is there, rosidl's generated part is not
+            raise StartupError(f'the messages of star_ros (star_ros.{kind}) are not built '
+                               f'(needed for {msgtype}; colcon build, or make venv: '
+                               f'{one_line(exc)})') from None
         raise StartupError(f'message package {pkg} is not installed (needed for {msgtype}; '
                            f'{one_line(exc)})') from None
     try:

@@ -177,6 +177,8 @@ def run_node(name: str, make_node: Callable[[], Any], argv: Sequence[str] | None
         return getattr(node, 'exit_status', None) or 0
     except KeyboardInterrupt:
         return 0
+    except ModuleNotFoundError:     # a missing package: one line from star_ros.entry_points
+        raise
     except Exception as exc:  # a bug: report it in one line too, with the traceback in the log
         import traceback
         traceback.print_exc()
