@@ -40,6 +40,8 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from star_ros.nodes.runtime.sandbox import enter_sandbox  # noqa: E402
+
 EXTRA = [a for a in os.environ.get('BENCH_EXTRA', '').split() if a]
 JOINTS = [f'right_iiwa_joint_{i}' for i in range(1, 8)]
 SPEC = {
@@ -370,14 +372,7 @@ def main() -> int:
     if args.traced_estimator:
         return estimator_traced_main(args.traced_estimator, args.executor, args.trace_file)
     tmp = Path(tempfile.mkdtemp(prefix='star_ros_bench_'))
-    env = dict(os.environ)
-    env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-    env.setdefault('ROS_DOMAIN_ID', str(60 + os.getpid() % 20))
-    env.setdefault('ROS_HOME', str(tmp / 'ros'))
-    env.setdefault('ROS_LOG_DIR', str(tmp / 'ros' / 'log'))
-    env['PYTHONPATH'] = str(REPO) + os.pathsep + env.get('PYTHONPATH', '')
-    os.environ.update({k: env[k] for k in ('ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_DOMAIN_ID',
-                                           'ROS_HOME', 'ROS_LOG_DIR')})
+    env = enter_sandbox(tmp / 'ros', pythonpath=[REPO])
     model = tmp / 'bench.npz'
     make_model(model)
     import rclpy

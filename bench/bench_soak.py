@@ -33,6 +33,7 @@ sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(REPO / 'bench'))
 
 from bench_latency import JOINTS, _cpu, make_model  # noqa: E402
+from star_ros.nodes.runtime.sandbox import enter_sandbox  # noqa: E402
 
 
 def rss_mb(pid: int) -> float:
@@ -180,14 +181,7 @@ def main() -> int:
                          "estimator's missed_steps must count)")
     args = ap.parse_args()
     tmp = Path(tempfile.mkdtemp(prefix='star_ros_soak_'))
-    env = dict(os.environ)
-    env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-    env.setdefault('ROS_DOMAIN_ID', str(60 + os.getpid() % 20))
-    env.setdefault('ROS_HOME', str(tmp / 'ros'))
-    env.setdefault('ROS_LOG_DIR', str(tmp / 'ros' / 'log'))
-    env['PYTHONPATH'] = str(REPO) + os.pathsep + env.get('PYTHONPATH', '')
-    os.environ.update({k: env[k] for k in ('ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_DOMAIN_ID',
-                                           'ROS_HOME', 'ROS_LOG_DIR')})
+    env = enter_sandbox(tmp / 'ros', pythonpath=[REPO])
     model, bag = tmp / 'soak.npz', tmp / 'soak_bag'
     make_model(model)
     cmds = {

@@ -17,6 +17,8 @@ from types import SimpleNamespace
 
 import numpy as np
 
+from star_ros.nodes.runtime.sandbox import sandbox_env
+
 REPO = Path(__file__).resolve().parents[1]
 PUSH = REPO / 'config' / 'push.yaml'
 PY = sys.executable
@@ -164,14 +166,9 @@ TINY_TYPES = {'hand_pose': 'geometry_msgs/msg/PoseStamped', 'command': 'sensor_m
 # -- processes ---------------------------------------------------------------------------
 
 def ros_env(tmp_path, domain=None, **extra):
-    env = dict(os.environ)
-    home = Path(tmp_path) / 'roshome'
-    home.mkdir(parents=True, exist_ok=True)
-    env.update(ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', ROS_HOME=str(home),
-               ROS_LOG_DIR=str(home / 'log'), PYTHONUNBUFFERED='1')
-    if domain is not None:
-        env['ROS_DOMAIN_ID'] = str(domain)
-    env['PYTHONPATH'] = str(REPO) + os.pathsep + env.get('PYTHONPATH', '')
+    """The ROS sandbox for the processes of one test: its own ROS_HOME under ``tmp_path``,
+    this checkout on PYTHONPATH, the test session's domain (or ``domain``)."""
+    env = sandbox_env(Path(tmp_path) / 'roshome', domain_id=domain, pythonpath=[REPO])
     env.update({k: str(v) for k, v in extra.items()})
     return env
 

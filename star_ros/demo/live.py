@@ -14,7 +14,6 @@ import os
 import signal
 import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -22,26 +21,11 @@ import numpy as np
 
 from star_ros import bags as bagstore
 from star_ros.assembler import trajectories_from_bag
+from star_ros.nodes.runtime.sandbox import sandbox_env
 
 from . import plots
 
 LIVE_SEED_OFFSET = 5000      # held-out: the training/test bags use other seeds
-
-
-def ros_environment(domain_id: int | None = None) -> dict:
-    """Environment for the nodes: loopback discovery, a private domain, a writable ROS_HOME.
-
-    Without ROS_DOMAIN_ID set, the domain is 50..99 (Linux allows 0..101 before the DDS
-    ports collide with the ephemeral range)."""
-    env = dict(os.environ)
-    home = tempfile.mkdtemp(prefix='star_ros_demo_roshome_')
-    env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-    env['ROS_DOMAIN_ID'] = str(domain_id if domain_id is not None
-                               else int(env.get('ROS_DOMAIN_ID', 50 + os.getpid() % 50)))
-    env.setdefault('ROS_HOME', home)
-    env.setdefault('ROS_LOG_DIR', os.path.join(home, 'log'))
-    env['PYTHONUNBUFFERED'] = '1'
-    return env
 
 
 def _node(spec, env: dict, log: Path) -> subprocess.Popen:
@@ -81,7 +65,7 @@ def run_live(out: Path, push: dict, cfg, progress) -> dict:
     bag = out / 'bags' / 'live'
     logs = out / 'logs'
     logs.mkdir(parents=True, exist_ok=True)
-    env = ros_environment()
+    env = sandbox_env()
     from star_ros.nodes.graphs import sim_demo
     nodes = {n.executable: n for n in sim_demo(
         str(model_file), task='push', seed=cfg.seed + LIVE_SEED_OFFSET, episodes=1,

@@ -10,6 +10,8 @@ from pathlib import Path
 
 import pytest
 
+from star_ros.nodes.runtime.sandbox import sandbox_env
+
 REPO = Path(__file__).resolve().parents[2]
 pytestmark = pytest.mark.dds
 
@@ -80,14 +82,7 @@ rclpy.try_shutdown()
 
 
 def ros_env(tmp_path):
-    env = dict(os.environ)
-    home = tmp_path / 'roshome'
-    (home / 'log').mkdir(parents=True, exist_ok=True)
-    env.update(ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', ROS_HOME=str(home),
-               ROS_LOG_DIR=str(home / 'log'), PYTHONUNBUFFERED='1',
-               ROS_DOMAIN_ID=str(80 + os.getpid() % 20))
-    env['PYTHONPATH'] = str(REPO) + os.pathsep + env.get('PYTHONPATH', '')
-    return env
+    return sandbox_env(tmp_path / 'roshome', pythonpath=[REPO])
 
 
 def stop(proc, wait=0.0, timeout=10.0):

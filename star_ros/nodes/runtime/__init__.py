@@ -6,16 +6,18 @@ writes ``config/<node>.yaml`` (``--write-config``) and the parameter reference t
 (``--markdown``), and a test checks that the committed files match it.  ``spin`` runs a node
 (:func:`run_node`), ``command`` is a node's ``main`` (:func:`node_main`), ``messages`` imports
 message classes by type name and makes the input and output QoS, ``phases`` names the phases,
-``errors`` is the one-line :class:`StartupError`.
+``errors`` is the one-line :class:`StartupError`, ``sandbox`` the environment the tests,
+benches and the live demo run their nodes under.
 """
 from .command import node_main, split_ros_args, wants_help
 from .errors import StartupError, one_line
 from .messages import import_msg, input_qos, output_qos
 from .params import Param, declare_parameters, render_help, render_markdown, render_yaml
 from .phases import checked_phase_names, default_phase_names
+from .sandbox import enter_sandbox, sandbox_env
 from .spin import run_node
 
 __all__ = ['Param', 'StartupError', 'checked_phase_names', 'declare_parameters',
-           'default_phase_names', 'import_msg', 'input_qos', 'node_main', 'one_line',
+           'default_phase_names', 'enter_sandbox', 'import_msg', 'input_qos', 'node_main', 'one_line',
            'output_qos', 'render_help', 'render_markdown', 'render_yaml', 'run_node',
-           'split_ros_args', 'wants_help']
+           'sandbox_env', 'split_ros_args', 'wants_help']
