@@ -41,6 +41,9 @@ from typing import Mapping
 import numpy as np
 import yaml
 
+from star_ros.taskspec.validators import (check_integer, check_known_keys, check_name, check_number,
+                                          check_relative, spec_error)
+
 __all__ = ['Constraint', 'ControlSpec', 'ControlSpecError',
            'load_control_spec', 'GOAL_FIELDS']
 
@@ -106,30 +109,23 @@ class ControlSpec:
         return bool(np.all(err <= self.tolerance))
 
 
+# the task spec's validators, with ControlSpecError and the keys under control.
 def _err(src, key, msg):
-    return ControlSpecError(f'{src}: control.{key}: {msg}')
+    return spec_error(src, f'control.{key}', msg, ControlSpecError)
 
 
 def _num(src, key, v, *, positive=False):
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
-        raise _err(src, key, f'must be a finite number, not {v!r}')
-    if positive and v <= 0:
-        raise _err(src, key, f'must be > 0, not {v!r}')
-    if v < 0:
-        raise _err(src, key, f'must be >= 0, not {v!r}')
-    return float(v)
+    """A weight, tolerance or bound magnitude: finite and >= 0 (> 0 if ``positive``)."""
+    return check_number(src, f'control.{key}', v, positive=positive, nonneg=True,
+                        error=ControlSpecError)
 
 
 def _signed(src, key, v):
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
-        raise _err(src, key, f'must be a finite number, not {v!r}')
-    return float(v)
+    return check_number(src, f'control.{key}', v, error=ControlSpecError)
 
 
 def _index(src, key, name, names, what):
-    if name not in names:
-        raise _err(src, key, f'{name!r} is not a {what} name ({", ".join(names)})')
-    return names.index(name)
+    return check_name(src, f'control.{key}', name, names, what, error=ControlSpecError)
 
 
 def _shipped_section(task: str, src: str) -> tuple[dict, str]:
@@ -180,9 +176,7 @@ KNOWN = ('goal', 'weights', 'terminal_weight', 'action_bounds', 'action_weight',
 
 
 def _parse(d, src, ts, phases) -> ControlSpec:
-    unknown = [k for k in d if k not in KNOWN]
-    if unknown:
-        raise _err(src, unknown[0], f'unknown key (known: {", ".join(KNOWN)})')
+    check_known_keys(src, 'control.', d, KNOWN, error=ControlSpecError)
     states, actions = ts.state_names, ts.action_names
     goal = _goal(src, d, states)
     lo, hi = _action_bounds(src, d.get('action_bounds') or {}, actions)
@@ -209,9 +203,8 @@ def _goal(src, d, states) -> dict:
     gtype = goal.get('type', POSE)
     if gtype not in GOAL_FIELDS:
         raise _err(src, 'goal.type', f'{gtype!r} is not one of {", ".join(GOAL_FIELDS)}')
-    topic = goal.get('topic', 'goal')
-    if not isinstance(topic, str) or not topic or topic.startswith('/'):
-        raise _err(src, 'goal.topic', f'must be a relative topic name, not {topic!r}')
+    topic = check_relative(src, 'control.goal.topic', goal.get('topic', 'goal'),
+                           error=ControlSpecError)
     dims = goal.get('dims')
     if not isinstance(dims, Mapping) or not dims:
         raise _err(src, 'goal.dims', 'must map goal state names to message fields')
@@ -280,10 +273,7 @@ def _planner_defaults(src, d) -> dict:
     planner = {}
     for key in ('horizon', 'samples', 'iterations'):
         if key in d:
-            v = d[key]
-            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-                raise _err(src, key, f'must be an integer >= 1, not {v!r}')
-            planner[key] = v
+            planner[key] = check_integer(src, f'control.{key}', d[key], error=ControlSpecError)
     return planner
 
 
@@ -293,9 +283,7 @@ def _constraint(src, i, c, states, actions, phases) -> Constraint:
         raise _err(src, key, 'must be a mapping')
     allowed = ('name', 'in_phases', 'unless_phases', 'diff', 'state', 'action', 'min', 'max',
                'max_abs', 'weight')
-    extra = [k for k in c if k not in allowed]
-    if extra:
-        raise _err(src, f'{key}.{extra[0]}', f'unknown key (known: {", ".join(allowed)})')
+    check_known_keys(src, f'control.{key}.', c, allowed, error=ControlSpecError)
     name = c.get('name') or f'constraint_{i}'
     if ('in_phases' in c) == ('unless_phases' in c):
         raise _err(src, key, 'set exactly one of in_phases: or unless_phases:')

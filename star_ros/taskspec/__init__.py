@@ -4,10 +4,11 @@
 :class:`TaskSpecError` naming the file and the key.  ``spec`` (the TaskSpec and its loading),
 ``checks`` (the sections ``topics``, ``step``, ``projections``, ``labels``, ``model``),
 ``channels`` (``state``, ``action``, ``features``), ``fields`` (the message types and their
-fields).  No rclpy here.
+fields), ``validators`` (the checks every section shares, the control section's too).  No rclpy here.
 """
 from .channels import Channel
-from .checks import LabelSpec, TaskSpecError
+from .checks import LabelSpec
+from .validators import TaskSpecError
 from .fields import (ANGLE_FIELDS, FLOAT64, FLOAT64_MULTI_ARRAY, JOINT_FIELDS, JOINT_STATE,
                      MESSAGE_FIELDS, ODOMETRY, POINT_STAMPED, POSE_FIELDS, POSE_STAMPED,
                      TWIST_STAMPED, UNSTAMPED_TYPES, VECTOR3_STAMPED, WRENCH_STAMPED, FieldDef,

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from .checks import check_mapping, spec_error
+from .validators import check_known_keys, check_mapping, spec_error
 from .fields import ANGLE_FIELDS, FLOAT64_MULTI_ARRAY, JOINT_STATE, MESSAGE_FIELDS, field_list
 
 __all__ = ['Channel', 'feature_spec_of', 'read_channels', 'read_features']
@@ -45,9 +45,7 @@ def _channel(src: str, key: str, item, section: str, topics: dict, projections: 
     item = check_mapping(src, key, item)
     allowed = ('name', 'topic', 'field', 'joint', 'projection', 'unwrap', 'index',
                'setpoint')
-    extra = [k for k in item if k not in allowed]
-    if extra:
-        raise spec_error(src, f'{key}.{extra[0]}', f'unknown key (known: {", ".join(allowed)})')
+    check_known_keys(src, f'{key}.', item, allowed)
     for req in ('name', 'topic', 'field'):
         if req not in item:
             raise spec_error(src, f'{key}.{req}', 'missing (required)')

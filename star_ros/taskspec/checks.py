@@ -1,18 +1,18 @@
 """Task spec validation, one section at a time (``topics``, ``step``, ``projections``,
-``labels``, ``model``), and the checks they share.  Every error is a :class:`TaskSpecError`
-naming the file and the key.  The channels (``state``, ``action``) and ``features`` are
+``labels``, ``model``), with the checks of ``validators``.  Every error is a
+:class:`TaskSpecError` naming the file and the key.  The channels (``state``, ``action``) and ``features`` are
 checked in ``channels``; ``spec.load_task_spec`` puts the sections together.
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 from .fields import CHANNEL_TYPES, UNSTAMPED_TYPES
+from .validators import (check_integer, check_known_keys, check_mapping, check_number,
+                         check_relative, spec_error)
 
-__all__ = ['DYNAMICS', 'LABEL_TYPES', 'LabelSpec', 'TRANSITIONS', 'TaskSpecError', 'check_mapping',
-           'check_number', 'check_relative', 'read_labels', 'read_model', 'read_projections',
-           'read_step', 'read_topics', 'spec_error']
+__all__ = ['DYNAMICS', 'LABEL_TYPES', 'LabelSpec', 'TRANSITIONS', 'read_labels', 'read_model',
+           'read_projections', 'read_step', 'read_topics']
 
 # Label messages: any type with an integer ``data`` field.
 LABEL_TYPES = ('std_msgs/msg/Int32', 'std_msgs/msg/Int64', 'std_msgs/msg/UInt8',
@@ -21,43 +21,10 @@ DYNAMICS = ('b_only', 'full')
 TRANSITIONS = ('star', 'arhmm')
 
 
-class TaskSpecError(ValueError):
-    """An invalid task spec; the message names the file and the key."""
-
-
 @dataclass(frozen=True)
 class LabelSpec:
     topic: str
     type: str
-
-
-def spec_error(source: str, key: str, msg: str) -> TaskSpecError:
-    return TaskSpecError(f'{source}: {key}: {msg}' if key else f'{source}: {msg}')
-
-
-def check_number(source, key, value, *, positive=False, nonneg=False) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise spec_error(source, key, f'must be a number, not {value!r}')
-    if positive and value <= 0:
-        raise spec_error(source, key, f'must be > 0, not {value!r}')
-    if nonneg and value < 0:
-        raise spec_error(source, key, f'must be >= 0, not {value!r}')
-    return float(value)
-
-
-def check_mapping(source, key, value) -> dict:
-    if not isinstance(value, dict):
-        raise spec_error(source, key, f'must be a mapping, not {type(value).__name__} {value!r}')
-    return value
-
-
-def check_relative(source, key, name) -> str:
-    if not isinstance(name, str) or not name:
-        raise spec_error(source, key, f'must be a topic name, not {name!r}')
-    if name.startswith('/') or name.startswith('~'):
-        raise spec_error(source, key, f'topic names are relative (write {name.lstrip("/~")!r}, not '
-                                      f'{name!r}) so that remapping and namespaces work')
-    return name
 
 
 def read_topics(src: str, data: dict) -> tuple[dict[str, str], set[str]]:
@@ -74,9 +41,7 @@ def read_topics(src: str, data: dict) -> tuple[dict[str, str], set[str]]:
             msgtype = entry
         else:
             entry = check_mapping(src, key, entry)
-            extra = [k for k in entry if k not in ('type', 'stamp')]
-            if extra:
-                raise spec_error(src, f'{key}.{extra[0]}', 'unknown key (known: type, stamp)')
+            check_known_keys(src, f'{key}.', entry, ('type', 'stamp'))
             if 'type' not in entry:
                 raise spec_error(src, f'{key}.type', 'missing (required)')
             msgtype = entry['type']
@@ -100,10 +65,7 @@ def read_topics(src: str, data: dict) -> tuple[dict[str, str], set[str]]:
 
 def read_step(src: str, data: dict, topics: dict) -> tuple:
     step = check_mapping(src, 'step', data['step'])
-    unknown = [k for k in step if k not in ('trigger', 'period', 'tolerance', 'episode_gap')]
-    if unknown:
-        raise spec_error(src, f'step.{unknown[0]}',
-                         'unknown key (known: trigger, period, tolerance, episode_gap)')
+    check_known_keys(src, 'step.', step, ('trigger', 'period', 'tolerance', 'episode_gap'))
     trigger = step.get('trigger')
     period = step.get('period')
     if (trigger is None) == (period is None):
@@ -138,9 +100,7 @@ def read_labels(src: str, data: dict, topics: dict) -> LabelSpec | None:
     labels = None
     if data.get('labels') is not None:
         lab = check_mapping(src, 'labels', data['labels'])
-        extra = [k for k in lab if k not in ('topic', 'type')]
-        if extra:
-            raise spec_error(src, f'labels.{extra[0]}', 'unknown key (known: topic, type)')
+        check_known_keys(src, 'labels.', lab, ('topic', 'type'))
         if 'topic' not in lab:
             raise spec_error(src, 'labels.topic', 'missing (required)')
         check_relative(src, 'labels.topic', lab['topic'])
@@ -158,9 +118,7 @@ def read_labels(src: str, data: dict, topics: dict) -> LabelSpec | None:
 def read_model(src: str, data: dict) -> dict:
     model = dict(check_mapping(src, 'model', data.get('model') or {}))
     if 'n_phases' in model:
-        k = model['n_phases']
-        if isinstance(k, bool) or not isinstance(k, int) or k < 1:
-            raise spec_error(src, 'model.n_phases', f'must be an integer >= 1, not {k!r}')
+        check_integer(src, 'model.n_phases', model['n_phases'])
     if 'dynamics' in model and model['dynamics'] not in DYNAMICS:
         raise spec_error(src, 'model.dynamics', f'must be one of {", ".join(DYNAMICS)}, '
                                                 f'not {model["dynamics"]!r}')

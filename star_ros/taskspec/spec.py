@@ -5,7 +5,7 @@ and returns a frozen :class:`TaskSpec`.  Errors are :class:`TaskSpecError` namin
 the key (``config/push.yaml: state[2].topic: ...``).  No rclpy here: the trainer, the demo and
 the tests use it on machines without ROS.
 
-The format is documented in the comments of ``config/push.yaml`` and in ``README.md``.
+The format is documented in the comments of ``config/push.yaml`` and in ``docs/ros.md``.
 """
 from __future__ import annotations
 
@@ -17,8 +17,8 @@ from typing import Any, Mapping
 __all__ = ['TaskSpec', 'load_task_spec', 'resolve_spec_path']
 
 from .channels import Channel, feature_spec_of, read_channels, read_features
-from .checks import (LabelSpec, TaskSpecError, read_labels, read_model, read_projections,
-                     read_step, read_topics, spec_error)
+from .checks import LabelSpec, read_labels, read_model, read_projections, read_step, read_topics
+from .validators import TaskSpecError, check_known_keys, spec_error
 
 TOP_KEYS = ('task', 'version', 'step', 'topics', 'projections', 'state', 'action',
             'features', 'labels', 'model', 'control')   # control: read by star_ros.control
@@ -158,9 +158,7 @@ def load_task_spec(spec: 'str | Path | Mapping | TaskSpec', *, source: str | Non
 
 
 def _validate(data: dict, src: str) -> TaskSpec:
-    unknown = [k for k in data if k not in TOP_KEYS]
-    if unknown:
-        raise spec_error(src, str(unknown[0]), f'unknown key (known: {", ".join(TOP_KEYS)})')
+    check_known_keys(src, '', data, TOP_KEYS)
     for key in ('task', 'step', 'topics', 'state', 'action', 'features'):
         if key not in data:
             raise spec_error(src, key, 'missing (required)')

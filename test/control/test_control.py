@@ -1,5 +1,7 @@
 """star_ros.control without ROS: control spec parsing, rollouts, the CEM planner, the state
 assembler and a closed-loop episode against the headless simulator."""
+import copy
+
 import numpy as np
 import pytest
 
@@ -90,6 +92,29 @@ def test_bad_control_sections_name_the_key(change, key):
     with pytest.raises(ControlSpecError) as err:
         load_control_spec(push_spec(), section)
     assert key in str(err.value)
+
+
+@pytest.mark.parametrize('change, key, message', [
+    ({'terminal_weight': float('nan')}, 'terminal_weight', 'must be a finite number, not nan'),
+    ({'action_weight': -1.0}, 'action_weight', 'must be >= 0, not -1.0'),
+    ({'goal': {'topic': '/goal', 'dims': {'box_x': 'position.x'}}}, 'goal.topic',
+     "topic names are relative (write 'goal', not '/goal')"),
+    ({'samples': True}, 'samples', 'must be an integer >= 1, not True'),
+    ({'bogus': 1}, 'bogus', 'unknown key (known: goal, weights'),
+])
+def test_control_and_task_spec_share_one_set_of_checks(change, key, message):
+    """The control: section is checked by the task spec's validators (the same messages),
+    with ControlSpecError and its keys under control."""
+    from star_ros.taskspec import TaskSpecError
+    section = dict(load_task_spec('push').raw['control'], **change)
+    with pytest.raises(ControlSpecError) as err:
+        load_control_spec(push_spec(), section)
+    assert not isinstance(err.value, TaskSpecError)
+    assert f'control.{key}: {message}' in str(err.value)
+    raw = copy.deepcopy(load_task_spec('push').raw)
+    raw['step']['tolerance'] = -1.0                       # the task spec's own check, same text
+    with pytest.raises(TaskSpecError, match='step.tolerance: must be >= 0, not -1.0'):
+        load_task_spec(raw)
 
 
 def test_control_section_from_the_task_spec_raw_dict_and_from_a_file(tmp_path):

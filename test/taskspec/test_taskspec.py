@@ -56,7 +56,7 @@ def _bad(mutate):
     (lambda d: d['step'].update(period=0.1), 'step: set exactly one'),
     (lambda d: d['step'].update(trigger='nope'), 'step.trigger'),
     (lambda d: d['step'].update(tolerance=-1), 'step.tolerance: must be >= 0'),
-    (lambda d: d['step'].update(episode_gap='x'), 'step.episode_gap: must be a number'),
+    (lambda d: d['step'].update(episode_gap='x'), 'step.episode_gap: must be a finite number'),
     (lambda d: d['topics'].update({'/abs': {'type': 'sensor_msgs/msg/JointState'}}), 'relative'),
     (lambda d: d['topics']['command'].update(type='std_msgs/msg/String'), 'topics.command.type'),
     (lambda d: d['state'][0].update(topic='nope'), r'state\[0\].topic'),
