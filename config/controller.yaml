@@ -1,4 +1,4 @@
-# Parameters of `ros2 run star_ros controller` (README.md).
+# Parameters of `ros2 run star_ros controller` (docs/control.md).
 #
 # Generated from the parameter table of star_ros.nodes.controller:
 #   python -m star_ros.nodes.controller --write-config config/controller.yaml

@@ -1,4 +1,4 @@
-# Parameters of `ros2 run star_ros estimator` (README.md).
+# Parameters of `ros2 run star_ros estimator` (docs/ros.md).
 #
 # Generated from the parameter table of star_ros.nodes.estimator:
 #   python -m star_ros.nodes.estimator --write-config config/estimator.yaml

@@ -1,4 +1,4 @@
-# Parameters of `ros2 run star_ros recorder` (README.md).
+# Parameters of `ros2 run star_ros recorder` (docs/ros.md).
 #
 # Generated from the parameter table of star_ros.nodes.recorder:
 #   python -m star_ros.nodes.recorder --write-config config/recorder.yaml

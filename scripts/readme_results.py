@@ -2,12 +2,13 @@
 """Write the README's results table from a demo run's summary.json (never by hand).
 
     python scripts/readme_results.py                      # report/summary.json -> README.md
-    python scripts/readme_results.py --summary S --readme R
-    python scripts/readme_results.py --check              # exit 1 if README.md is out of date
+    python scripts/readme_results.py --summary S --readme R [--control-doc D]
+    python scripts/readme_results.py --check              # exit 1 if a table is out of date
 
-The table goes between the lines ``<!-- results:begin -->`` and ``<!-- results:end -->``; the
-closed-loop control table (when the run had the control stage) between ``<!-- control:begin -->``
-and ``<!-- control:end -->``.
+The table goes between the lines ``<!-- results:begin -->`` and ``<!-- results:end -->`` of the
+README; the closed-loop control table (when the run had the control stage) between
+``<!-- control:begin -->`` and ``<!-- control:end -->`` of ``docs/control.md`` beside the README
+(or of the README itself when there is no such page).
 """
 from __future__ import annotations
 
@@ -82,25 +83,32 @@ def control_table(summary: dict) -> str:
     return '\n'.join([f'Seed {control["seed"]} of the demo run (`make demo`):', ''] + rows)
 
 
-def _replace(readme: str, begin: str, end: str, body: str) -> str:
+def _replace(readme: str, begin: str, end: str, body: str, name: str = 'the README') -> str:
     if begin not in readme or end not in readme:
-        raise SystemExit(f'readme_results: no {begin} ... {end} block in the README')
+        raise SystemExit(f'readme_results: no {begin} ... {end} block in {name}')
     head, rest = readme.split(begin, 1)
     _, tail = rest.split(end, 1)
     return f'{head}{begin}\n{body}\n{end}{tail}'
 
 
-def updated(readme: str, summary: dict) -> str:
-    readme = _replace(readme, BEGIN, END, table(summary))
+def updated(texts: dict[Path, str], readme: Path, control_doc: Path, summary: dict) -> dict:
+    """The files' texts with the results table in ``readme`` and the control table (if the run
+    had one) in ``control_doc`` (which may be the README)."""
+    new = dict(texts)
+    new[readme] = _replace(new[readme], BEGIN, END, table(summary), str(readme))
     if 'control' in summary:
-        readme = _replace(readme, CONTROL_BEGIN, CONTROL_END, control_table(summary))
-    return readme
+        new[control_doc] = _replace(new[control_doc], CONTROL_BEGIN, CONTROL_END,
+                                    control_table(summary), str(control_doc))
+    return new
 
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--summary', type=Path, default=Path('report/summary.json'))
     parser.add_argument('--readme', type=Path, default=Path('README.md'))
+    parser.add_argument('--control-doc', type=Path, default=None,
+                        help='page of the control table (default: docs/control.md beside the '
+                             'README, else the README)')
     parser.add_argument('--check', action='store_true', help='only check that the README is current')
     args = parser.parse_args(argv)
     try:
@@ -109,14 +117,21 @@ def main(argv=None) -> int:
         raise SystemExit(f'readme_results: {args.summary}: cannot read the summary ({exc})')
     if 'headline' not in summary:
         raise SystemExit(f'readme_results: {args.summary}: no "headline" figures (an older demo?)')
-    old = args.readme.read_text()
-    new = updated(old, summary)
+    control_doc = args.control_doc or args.readme.parent / 'docs' / 'control.md'
+    if not control_doc.exists() and args.control_doc is None:
+        control_doc = args.readme
+    old = {path: path.read_text() for path in {args.readme, control_doc}}
+    new = updated(old, args.readme, control_doc, summary)
+    stale = [str(path) for path in old if new[path] != old[path]]
     if args.check:
-        if new != old:
-            print(f'readme_results: {args.readme} is not up to date with {args.summary}', file=sys.stderr)
+        if stale:
+            print(f'readme_results: {", ".join(sorted(stale))} not up to date with {args.summary}',
+                  file=sys.stderr)
             return 1
         return 0
-    args.readme.write_text(new)
+    for path in old:
+        if new[path] != old[path]:
+            path.write_text(new[path])
     print(table(summary))
     if 'control' in summary:
         print(control_table(summary))

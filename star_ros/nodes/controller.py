@@ -241,7 +241,7 @@ class ControllerNode(Node):
 
 def main(argv=None) -> int:
     return node_main(NAME, SUMMARY, PARAMS, TOPICS, ControllerNode, argv,
-                     'Parameters of `ros2 run star_ros controller` (README.md).')
+                     'Parameters of `ros2 run star_ros controller` (docs/control.md).')
 
 
 if __name__ == '__main__':

@@ -57,7 +57,7 @@ PARAMS = (
 
 SUMMARY = __doc__.split('\n\n')[1]
 TOPICS = 'Topics: subscribes to the configured ones (raw); publishes nothing.'
-INTRO = 'Parameters of `ros2 run star_ros recorder` (README.md).'
+INTRO = 'Parameters of `ros2 run star_ros recorder` (docs/ros.md).'
 
 
 def subscription_qos(offered, depth: int, reliability: str):

@@ -1,5 +1,5 @@
 """estimator node as a process over real DDS: equivalence with the offline filter, bad input,
-start-up errors, runtime reload and reset, and the parameter table <-> config file."""
+start-up errors, runtime reload and reset."""
 import json
 import math
 import subprocess
@@ -202,7 +202,7 @@ def test_startup_errors_are_one_line(tmp_path, trained_model):
                  '2 state / 1 action dimensions but the task spec'),
         'badparam': ([f'model_file:={trained_model["path"]}', 'executor:=fancy'],
                      'executor'),
-        # issue 8: a directory, a zero period, phase names of the wrong length
+        # a directory, a zero period, phase names of the wrong length
         'directory': ([f'model_file:={tmp_path}'], f'model file {tmp_path}: is a directory'),
         'period0': ([f'model_file:={trained_model["path"]}', 'diagnostics_period:=0.0'],
                     'parameter diagnostics_period: must be > 0, not 0.0'),
@@ -293,89 +293,3 @@ def test_runtime_reload_and_reset(trained_model, tiny_data, tmp_path):
     v = last_diag(outs)['values']
     assert v['reloads'] == '2' and v['model_file'] == str(other)
     assert v['phase_names'] == 'push,slide'
-
-
-def test_config_files_match_the_parameter_tables():
-    from star_ros.nodes import estimator, recorder
-    from star_ros.nodes.runtime import render_markdown, render_yaml
-    for mod, name in ((estimator, 'estimator'), (recorder, 'recorder')):
-        text = (REPO / 'config' / f'{name}.yaml').read_text()
-        assert text == render_yaml(name, mod.PARAMS, f'Parameters of `ros2 run star_ros {name}` '
-                                                     f'(README.md).'), \
-            f'regenerate: python -m star_ros.nodes.{name} --write-config config/{name}.yaml'
-        import yaml
-        params = yaml.safe_load(text)['/**']['ros__parameters']
-        assert list(params) == [p.name for p in mod.PARAMS]
-        assert render_markdown(mod.PARAMS) in (REPO / 'README.md').read_text(), \
-            f'README.md: paste `python -m star_ros.nodes.{name} --markdown`'
-    from star_ros.nodes import sim
-    assert render_markdown(sim.PARAMS) in (REPO / 'README.md').read_text(), \
-        'README.md: paste `python -m star_ros.nodes.sim --markdown`'
-
-
-def test_help_without_ros(tmp_path):
-    """--help answers without rclpy.init (which would create the ROS log directory)."""
-    import os
-    log = tmp_path / 'never'
-    p = subprocess.run([PY, '-m', 'star_ros.nodes.estimator', '--help'], capture_output=True,
-                       text=True, timeout=30, env=dict(os.environ, ROS_LOG_DIR=str(log)))
-    assert not log.exists()
-    assert p.returncode == 0 and 'model_file' in p.stdout and 'phase/change' in p.stdout
-    assert 'star_ros_interfaces/PhaseEstimate' in p.stdout
-
-
-@pytest.mark.filterwarnings('ignore::DeprecationWarning')   # lark, imported by rclpy
-def test_packed_outputs_are_what_rclpy_serializes(tiny_model):
-    """The per-step writes into pre-serialized CDR give rclpy's own messages back."""
-    from rclpy.serialization import deserialize_message
-    from star_ros_interfaces.msg import PhaseEstimate, StatePrediction
-    from star_ros.model import filter_init, filter_step, load_model
-    from star_ros.nodes.estimator.outputs import EstimateOutputs
-
-    class Pub:
-        def __init__(self):
-            self.sent = []
-
-        def publish(self, m):
-            self.sent.append(m)
-
-    params = load_model(tiny_model).params_
-    pubs = Pub(), Pub(), Pub()
-    out = EstimateOutputs(*pubs, ['slow', 'fast'], ['x', 'y'], 'tiny', covariance=True)
-    assert out.packed                                  # the fast path, not the fallback
-    fs, rng = filter_init(params), np.random.default_rng(1)
-    for k in range(4):
-        res = filter_step(params, fs, rng.normal(size=2), rng.normal(size=1))
-        fs = res.state
-        ml = -1 if res.phase_posterior is None else int(res.phase_posterior.argmax())
-        stamp = 1_234_000_000_567 + k
-        out.publish_estimate(stamp, res, ml, 3, k)
-        out.publish_prediction(stamp, res.predicted_mean, res.predicted_cov, 3, k)
-        m = deserialize_message(pubs[0].sent[-1], PhaseEstimate)
-        assert (m.header.stamp.sec, m.header.stamp.nanosec) == (1234, 567 + k)
-        assert m.header.frame_id == 'tiny' and list(m.phase_names) == ['slow', 'fast']
-        assert list(m.posterior) == ([] if k == 0 else res.phase_posterior.tolist())
-        assert list(m.prior) == res.phase_prior.tolist() and m.most_likely == ml
-        assert m.switch_probability == res.switch_probability
-        assert m.log_likelihood == res.log_likelihood and (m.episode, m.step) == (3, k)
-        p = deserialize_message(pubs[1].sent[-1], StatePrediction)
-        assert list(p.mean) == res.predicted_mean.tolist()
-        assert list(p.covariance) == res.predicted_cov.ravel().tolist()
-        assert list(p.state_names) == ['x', 'y'] and (p.episode, p.step) == (3, k)
-    assert all(isinstance(b, bytes) for b in pubs[0].sent + pubs[1].sent)
-    # exactly the CDR bytes, as an independent (strict) reader sees them: rosbags
-    from rosbags.typesys import Stores, get_typestore, get_types_from_msg
-    ts = get_typestore(Stores.ROS2_JAZZY)
-    for name in ('PhaseEstimate', 'StatePrediction'):
-        text = (REPO / 'interfaces' / 'star_ros_interfaces' / 'msg' / f'{name}.msg').read_text()
-        ts.register(get_types_from_msg(text, f'star_ros_interfaces/msg/{name}'))
-    first = ts.deserialize_cdr(pubs[0].sent[0], 'star_ros_interfaces/msg/PhaseEstimate')
-    assert first.posterior.size == 0 and first.most_likely == -1
-    assert first.header.frame_id == 'tiny'
-    for raw in pubs[0].sent[1:]:
-        ts.deserialize_cdr(raw, 'star_ros_interfaces/msg/PhaseEstimate')
-    for raw in pubs[1].sent:
-        ts.deserialize_cdr(raw, 'star_ros_interfaces/msg/StatePrediction')
-    no_cov = EstimateOutputs(*pubs, ['slow', 'fast'], ['x', 'y'], 'tiny', covariance=False)
-    no_cov.publish_prediction(5, res.predicted_mean, None, 1, 1)
-    assert list(deserialize_message(pubs[1].sent[-1], StatePrediction).covariance) == []

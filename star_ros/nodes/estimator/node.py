@@ -72,7 +72,7 @@ TOPICS = """topics (relative names, except /diagnostics):
   predicted_state star_ros_interfaces/StatePrediction  E[s_k+1] (+ covariance), while subscribed
   /diagnostics    diagnostic_msgs/DiagnosticArray      status '<node>: phase estimation'
 services: ~/reset (std_srvs/Trigger)"""
-INTRO = 'Parameters of `ros2 run star_ros estimator` (README.md).'
+INTRO = 'Parameters of `ros2 run star_ros estimator` (docs/ros.md).'
 
 
 class EstimatorNode(EstimatorCore, Node):

@@ -1,6 +1,6 @@
 """The parameter table of a node: :class:`Param` rows declare the parameters in rclpy (type,
 default, description, read-only, checked values) and write ``--help``, ``config/<node>.yaml``
-and the README reference tables from the same rows.  rclpy is imported only to declare.
+and the reference tables of docs/ros.md from the same rows.  rclpy is imported only to declare.
 """
 from __future__ import annotations
 
