@@ -1,6 +1,6 @@
 """star_ros.model against dynamax in one process (prints figures, asserts nothing).
 
-The data of issue 11's table: n=6 states, m=2 actions, K=3 phases, full dynamics, 500
+The data of the EM benchmark rows (bench_model.py): n=6 states, m=2 actions, K=3 phases, full dynamics, 500
 sequences of 200 steps (star_ros.model.synthetic, noise 1e-2, as in bench_model.py).
 
 What is compared, and how fairly:

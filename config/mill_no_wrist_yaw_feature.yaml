@@ -1,4 +1,4 @@
-# Task spec of the mill feature ablation (issue 9): config/mill.yaml without the absolute
+# Task spec of the mill feature ablation: config/mill.yaml without the absolute
 # desired wrist yaw among the transition features.  The paper uses "all of the recorded data,
 # except for the angle of the pepper mill"; the wrist yaw's absolute value says nothing about
 # the grasp, and the transitions learned on it do not carry over to held-out episodes that

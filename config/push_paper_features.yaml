@@ -1,4 +1,4 @@
-# Task spec of the feature ablation (issue 9): config/push.yaml with the paper's transition
+# Task spec of the feature ablation: config/push.yaml with the paper's transition
 # features only (the hand relative to its desired position, and the bias; Section IV-A).
 # States, actions, topics and labels are those of push.yaml, so both specs assemble the very
 # same trajectories from a bag; only phi(s) differs.

@@ -1,4 +1,4 @@
-"""Beyond the paper: phase-aware MPC in closed loop with the simulator (issue 10).
+"""Beyond the paper: phase-aware MPC in closed loop with the simulator.
 
 Held-out episodes with goals the training data never had (the exploration data has no goals:
 push the box 5-15 cm to a target; turn the mill by 0.3-0.8 rad either way), each run three

@@ -134,7 +134,7 @@ def strongest_transition_weights(model, feature_names, phase_names, top: int = 2
              'features': r['features']} for r in rows]
 
 
-# ---------------------------------------------------------------------------- issue 9 metrics
+# ---------------------------------------------------------------------------- study metrics
 
 def tolerant_accuracy(true_paths, pred_paths, permutation, tolerance: int = 1) -> float:
     """Share of steps whose relabelled predicted phase equals the true phase at that step or

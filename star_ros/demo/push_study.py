@@ -1,4 +1,4 @@
-"""The pushing experiment (paper IV-A) for one seed, with everything issue 9 asks of it.
+"""The pushing experiment (paper IV-A) for one seed, with the checks the study makes of it.
 
 Fits STAR and the ARHMM from the same starts with the shipped features (config/push.yaml)
 and with the paper's features alone (config/push_paper_features.yaml); Fig. 4's prediction

@@ -1,4 +1,4 @@
-"""Issue 8 rows of the assembler: stray stamps (far past, far future, negative) among good
+"""The assembler with stray stamps (far past, far future, negative) among good
 messages, a second publisher with a stale clock, restarts only when the trigger jumps, and
 missed steps detected from stamp gaps."""
 import copy
@@ -82,7 +82,7 @@ def test_stray_stamps_are_counted_and_do_not_restart(eps, topic, kind):
 
 def test_second_publisher_with_a_stale_clock(eps):
     """Every marker_pose comes twice: from the tracker and from a node whose clock is 40 s
-    behind; every step is still built (issue 8: 49/50 posteriors, not 1/50)."""
+    behind; every step is still built (49/50 posteriors, not 1/50)."""
     f = Factory('ns')
     msgs = clean_stream(eps, f)
     ref, _ = run(msgs)

@@ -1,4 +1,4 @@
-"""Issue 8 over real DDS: a second publisher on an input topic stamping with another clock
+"""Over real DDS: a second publisher on an input topic stamping with another clock
 (wall time, while the bag is on sim time) costs no posterior; its messages are counted as
 ``skipped_stamp_jump:hand_pose`` and hinted in the estimator's diagnostics."""
 import json
