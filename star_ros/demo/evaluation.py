@@ -136,7 +136,7 @@ def strongest_transition_weights(model, feature_names, phase_names, top: int = 2
              'features': r['features']} for r in rows]
 
 
-# ---------------------------------------------------------------------------- issue 9 metrics
+# ---------------------------------------------------------------------------- study metrics
 
 def segmentation_report(model, episodes, labels=None) -> dict:
     """Strict and ±1-step tolerant Viterbi segmentation accuracy (``labels`` override the

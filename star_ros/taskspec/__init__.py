@@ -5,10 +5,12 @@
 ``checks`` (the sections ``topics``, ``step``, ``projections``, ``labels``, ``model``),
 ``channels`` (``state``, ``action``, ``features``), ``fields`` (the message types and their
 fields), ``paths`` (any field of any installed type by its ``ros2 topic echo --field``
-path).  No rclpy here.
+path), ``validators`` (the checks every section shares, the control section's too).  No rclpy
+here.
 """
 from .channels import Channel
-from .checks import FrameCheck, LabelSpec, TaskSpecError
+from .checks import FrameCheck, LabelSpec
+from .validators import TaskSpecError
 from .fields import (ANGLE_FIELDS, FLOAT64, FLOAT64_MULTI_ARRAY, JOINT_FIELDS, JOINT_STATE,
                      MESSAGE_FIELDS, ODOMETRY, POINT_STAMPED, POSE_FIELDS, POSE_STAMPED,
                      TWIST_STAMPED, UNSTAMPED_TYPES, VECTOR3_STAMPED, WRENCH_STAMPED, FieldDef,

@@ -1,20 +1,19 @@
 """Task spec validation, one section at a time (``topics``, ``step``, ``projections``,
-``labels``, ``model``), and the checks they share.  Every error is a :class:`TaskSpecError`
-naming the file and the key.  The channels (``state``, ``action``) and ``features`` are
+``labels``, ``model``), with the checks of ``validators``.  Every error is a
+:class:`TaskSpecError` naming the file and the key.  The channels (``state``, ``action``) and ``features`` are
 checked in ``channels``; ``spec.load_task_spec`` puts the sections together.
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 from .fields import CHANNEL_TYPES, UNSTAMPED_TYPES
-from .ros_names import relative_topic_problem
+from .validators import (check_integer, check_known_keys, check_mapping, check_number,
+                         check_relative, short, spec_error)
 
-__all__ = ['DYNAMICS', 'FRAME_MISMATCH', 'FrameCheck', 'LABEL_TYPES', 'LabelSpec', 'TRANSITIONS',
-           'TaskSpecError', 'check_mapping', 'check_number', 'check_relative', 'short',
-           'read_labels', 'read_model', 'read_projections',
-           'read_step', 'read_topics', 'spec_error']
+__all__ = ['DYNAMICS', 'FRAME_MISMATCH', 'FrameCheck', 'LABEL_TYPES', 'LabelSpec', 'MAX_PHASES',
+           'TRANSITIONS', 'read_episode_marker', 'read_labels', 'read_model', 'read_projections',
+           'read_step', 'read_topics']
 
 # Label messages: any type with an integer ``data`` field.
 LABEL_TYPES = ('std_msgs/msg/Int32', 'std_msgs/msg/Int64', 'std_msgs/msg/UInt8',
@@ -26,59 +25,10 @@ TRANSITIONS = ('star', 'arhmm')
 MIN_PERIOD, MAX_PERIOD, MAX_GAP, MAX_PHASES = 1e-3, 3600.0, 86400.0, 64
 
 
-class TaskSpecError(ValueError):
-    """An invalid task spec; the message names the file and the key."""
-
-
 @dataclass(frozen=True)
 class LabelSpec:
     topic: str
     type: str
-
-
-def spec_error(source: str, key: str, msg: str) -> TaskSpecError:
-    return TaskSpecError(f'{source}: {key}: {msg}' if key else f'{source}: {msg}')
-
-
-def check_number(source, key, value, *, positive=False, nonneg=False,
-                 low: float | None = None, high: float | None = None) -> float:
-    """A finite number (not a bool), optionally > 0, >= 0 and within ``[low, high]``."""
-    try:
-        ok = not isinstance(value, bool) and isinstance(value, (int, float)) \
-            and math.isfinite(value)
-    except OverflowError:          # an integer too large for a float (hundreds of digits)
-        ok = False
-    if not ok:
-        raise spec_error(source, key, f'must be a number, not {short(value)} (finite, not a bool)')
-    if positive and value <= 0:
-        raise spec_error(source, key, f'must be > 0, not {value!r}')
-    if nonneg and value < 0:
-        raise spec_error(source, key, f'must be >= 0, not {value!r}')
-    if low is not None and value < low:
-        raise spec_error(source, key, f'must be >= {low:g}, not {value!r}')
-    if high is not None and value > high:
-        raise spec_error(source, key, f'must be <= {high:g}, not {value!r}')
-    return float(value)
-
-
-def short(value) -> str:
-    """``repr(value)``, cut to 40 characters (an error message stays one readable line)."""
-    text = repr(value)
-    return text if len(text) <= 40 else f'{text[:37]}... ({type(value).__name__})'
-
-
-def check_mapping(source, key, value) -> dict:
-    if not isinstance(value, dict):
-        raise spec_error(source, key, f'must be a mapping, not {type(value).__name__} {value!r}')
-    return value
-
-
-def check_relative(source, key, name) -> str:
-    """A valid relative ROS topic name (rules in ``star_ros.ros_names``)."""
-    problem = relative_topic_problem(name)
-    if problem:
-        raise spec_error(source, key, problem)
-    return name
 
 
 FRAME_MISMATCH = ('warn', 'skip')
@@ -163,10 +113,8 @@ def read_topics(src: str, data: dict) -> tuple[dict[str, str], set[str], dict]:
 
 def read_step(src: str, data: dict, topics: dict) -> tuple:
     step = check_mapping(src, 'step', data['step'])
-    known = ('trigger', 'period', 'tolerance', 'episode_gap', 'episode_marker')
-    unknown = [k for k in step if k not in known]
-    if unknown:
-        raise spec_error(src, f'step.{unknown[0]}', f'unknown key (known: {", ".join(known)})')
+    check_known_keys(src, 'step.', step, ('trigger', 'period', 'tolerance', 'episode_gap',
+                                          'episode_marker'))
     trigger = step.get('trigger')
     period = step.get('period')
     if (trigger is None) == (period is None):
@@ -230,9 +178,7 @@ def read_labels(src: str, data: dict, topics: dict) -> LabelSpec | None:
     labels = None
     if data.get('labels') is not None:
         lab = check_mapping(src, 'labels', data['labels'])
-        extra = [k for k in lab if k not in ('topic', 'type')]
-        if extra:
-            raise spec_error(src, f'labels.{extra[0]}', 'unknown key (known: topic, type)')
+        check_known_keys(src, 'labels.', lab, ('topic', 'type'))
         if 'topic' not in lab:
             raise spec_error(src, 'labels.topic', 'missing (required)')
         check_relative(src, 'labels.topic', lab['topic'])
@@ -263,10 +209,7 @@ def _check_dynamics_groups(src: str, groups, state_names) -> None:
 def read_model(src: str, data: dict) -> dict:
     model = dict(check_mapping(src, 'model', data.get('model') or {}))
     if 'n_phases' in model:
-        k = model['n_phases']
-        if isinstance(k, bool) or not isinstance(k, int) or not 1 <= k <= MAX_PHASES:
-            raise spec_error(src, 'model.n_phases',
-                             f'must be an integer in [1, {MAX_PHASES}], not {short(k)}')
+        check_integer(src, 'model.n_phases', model['n_phases'], maximum=MAX_PHASES)
     if 'dynamics' in model and model['dynamics'] not in DYNAMICS:
         raise spec_error(src, 'model.dynamics', f'must be one of {", ".join(DYNAMICS)}, '
                                                 f'not {model["dynamics"]!r}')
