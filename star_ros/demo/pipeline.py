@@ -38,11 +38,11 @@ class DemoConfig:
     cv_folds: int = 5
     restarts: int = 10          # EM finds local optima (paper IV-B): keep the best of 10
     max_iter: int = 100
-    seeds: tuple = (0, 1, 2, 3, 4)
+    seeds: tuple = tuple(range(10))
     # processes over seeds: one per core, at most one per seed
-    workers: int = field(default_factory=lambda: max(1, min(5, os.cpu_count() or 1)))
+    workers: int = field(default_factory=lambda: max(1, min(10, os.cpu_count() or 1)))
     live: bool = True           # the live DDS part, for the first seed only
-    control: bool = True        # phase-aware MPC in closed loop (issue 10), first seed's models
+    control: bool = True        # phase-aware MPC in closed loop, every seed, the study's models
     live_timeout: float = 60.0
     storage: str = 'sqlite3'
 
@@ -123,9 +123,10 @@ def fit_star_and_arhmm(spec, train, n_phases: int, cfg: DemoConfig, seed: int,
     (STAR, ARHMM, per-restart objectives and training segmentation of both).
     """
     trajs = trajs_of(train)
-    best = {'star': None, 'arhmm': None}
+    fitted = {'star': [], 'arhmm': []}
     restarts = {'STAR': [], 'ARHMM': []}
     from .evaluation import segmentation_scores
+    from .restart_choice import best_start
     for r in range(max(1, cfg.restarts)):
         star = make_model(spec, n_phases, 'star', cfg, seed * 1000 + r, phase_names, n_restarts=1)
         start = star.initial_parameters(trajs)
@@ -137,8 +138,11 @@ def fit_star_and_arhmm(spec, train, n_phases: int, cfg: DemoConfig, seed: int,
             restarts[kind.upper()].append({
                 'objective': summary['objective'], 'n_iter': summary['n_iter'],
                 'train_segmentation': segmentation_scores(model, train)['accuracy']})
-            if best[kind] is None or summary['objective'] > best[kind].training_summary_['objective']:
-                best[kind] = model
+            fitted[kind].append(model)
+    # the best objective, near-ties (within EM's stopping tolerance) to the lowest restart
+    best = {kind: models[best_start(models)] for kind, models in fitted.items()}
+    for kind, models in fitted.items():
+        restarts[kind.upper()][best_start(models)]['kept'] = True
     progress.info(f'{label} K={n_phases}: {cfg.restarts} EM starts each for STAR and the ARHMM; '
                   f'STAR best objective {best["star"].training_summary_["objective"]:.1f}')
     return (name_phases_by_labels(best['star'], train), name_phases_by_labels(best['arhmm'], train),
