@@ -13,6 +13,7 @@ it; the model kept is the best training objective over the direct and the remedi
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -23,6 +24,7 @@ from star_ros.model.selection import find_redundant_phases
 from star_ros.taskspec import load_task_spec
 
 from . import evaluation, plots
+from .restart_choice import best_start, tie_tolerance
 from .pipeline import (DemoConfig, Progress, jsonable, make_model, model_metadata,
                        name_phases_by_labels, simulate, trajs_of)
 
@@ -136,13 +138,21 @@ def margin_sensitivity(model, held_out, seed: int, n_episodes: int) -> dict:
     return {'rows': rows, 'resimulated_labels_match_bags': bool(match)}
 
 
-def fit_restarts(spec, train, cfg: DemoConfig, seed: int, n_phases: int = 3) -> list:
-    models = []
+def fit_restarts(spec, train, cfg: DemoConfig, seed: int, n_phases: int = 3,
+                 with_arhmm: bool = False) -> tuple[list, list]:
+    """STAR from each of ``cfg.restarts`` starts and, with ``with_arhmm``, the ARHMM from the
+    same start (its transition matrix the start's transitions averaged over the data)."""
+    stars, arhmms = [], []
+    names = spec.model.get('phase_names') if n_phases == 3 else None
     for r in range(max(1, cfg.restarts)):
-        model = make_model(spec, n_phases, 'star', cfg, seed * 1000 + r,
-                           spec.model.get('phase_names') if n_phases == 3 else None, n_restarts=1)
-        models.append(model.fit(trajs_of(train)))
-    return models
+        star = make_model(spec, n_phases, 'star', cfg, seed * 1000 + r, names, n_restarts=1)
+        start = star.initial_parameters(trajs_of(train))
+        stars.append(star.fit(trajs_of(train), init_params=start))
+        if with_arhmm:
+            arhmm = make_model(spec, n_phases, 'arhmm', cfg, seed * 1000 + r, names, n_restarts=1)
+            arhmms.append(arhmm.fit(trajs_of(train),
+                                    init_params=star.arhmm_init_params(start, trajs_of(train))))
+    return stars, arhmms
 
 
 def merged_from_larger(larger, train, spec):
@@ -154,15 +164,38 @@ def merged_from_larger(larger, train, spec):
     return merged
 
 
-def fit_kept(spec, train, cfg: DemoConfig, seed: int):
-    """The direct K=3 starts and the remedied ones (K=4, merge); the model kept is the best
-    training objective over both (no labels)."""
-    starts = fit_restarts(spec, train, cfg, seed)
-    remedied = [merged_from_larger(m, train, spec) for m in fit_restarts(spec, train, cfg, seed, 4)]
-    objective = (lambda m: m.training_summary_['objective'])    # noqa: E731
-    direct_best, remedy_best = max(starts, key=objective), max(remedied, key=objective)
-    model = max((direct_best, remedy_best), key=objective)
-    return model, starts, remedied, direct_best, remedy_best
+@dataclass
+class KeptFit:
+    """The starts of one model kind and the one kept (the best training objective over the
+    direct and the remedied starts, near-ties to the first: ``restart_choice``)."""
+
+    direct: list
+    remedied: list
+    model: object
+    direct_best: object
+    remedy_best: object
+    selected: str          # 'direct' | 'remedy'
+    kept_index: int        # in direct + remedied
+
+
+def _keep(direct: list, remedied: list) -> KeptFit:
+    candidates = direct + remedied
+    i = best_start(candidates)
+    return KeptFit(direct, remedied, candidates[i], direct[best_start(direct)],
+                   remedied[best_start(remedied)], 'direct' if i < len(direct) else 'remedy', i)
+
+
+def fit_kept(spec, train, cfg: DemoConfig, seed: int, with_arhmm: bool = False) -> dict:
+    """The direct K=3 starts and the remedied ones (K=4, merge) of STAR and, with
+    ``with_arhmm``, of the ARHMM from the same starts; ``{'STAR': KeptFit, 'ARHMM': ...}``.
+    No labels enter the choice."""
+    direct, direct_arhmm = fit_restarts(spec, train, cfg, seed, 3, with_arhmm)
+    larger, larger_arhmm = fit_restarts(spec, train, cfg, seed, 4, with_arhmm)
+    kept = {'STAR': _keep(direct, [merged_from_larger(m, train, spec) for m in larger])}
+    if with_arhmm:
+        kept['ARHMM'] = _keep(direct_arhmm,
+                              [merged_from_larger(m, train, spec) for m in larger_arhmm])
+    return kept
 
 
 def feature_ablation(train_bags, held_out_bags, cfg, seed) -> dict:
@@ -171,20 +204,20 @@ def feature_ablation(train_bags, held_out_bags, cfg, seed) -> dict:
     spec = load_task_spec('mill_no_wrist_yaw_feature')
     train = trajectories_from_bags(train_bags, spec)
     held_out = trajectories_from_bags(held_out_bags, spec)
-    model, starts, _, _, remedy_best = fit_kept(spec, train, cfg, seed)
-    seg = evaluation.segmentation_report(model, held_out)
-    return {'features': list(model.feature_spec_.names),
-            'held_out': firm_shares(model, spec, held_out),
+    kept = fit_kept(spec, train, cfg, seed)['STAR']
+    seg = evaluation.segmentation_report(kept.model, held_out)
+    return {'features': list(kept.model.feature_spec_.names),
+            'held_out': firm_shares(kept.model, spec, held_out),
             'segmentation': {'strict': seg['strict'], 'tolerant': seg['tolerant']},
-            'split_starts': sum(is_split(wrist_coupling(m, spec)) for m in starts),
-            'selected': 'remedy' if model is remedy_best else 'direct'}
+            'split_starts': sum(is_split(wrist_coupling(m, spec)) for m in kept.direct),
+            'selected': kept.selected}
 
 
-def restart_rows(models, spec, held_out) -> list[dict]:
+def restart_rows(models, spec, held_out, kept=None) -> list[dict]:
     rows = []
     for model in models:
         shares = firm_shares(model, spec, held_out)
-        rows.append({'objective': model.training_summary_['objective'],
+        rows.append({'objective': model.training_summary_['objective'], 'kept': model is kept,
                      'viterbi_share': shares['viterbi_share'],
                      'predicted_share': shares['predicted_share'],
                      'split_grasp': shares['split_grasp']})
@@ -197,24 +230,34 @@ def mill_experiment(out: Path, cfg: DemoConfig, seed: int, progress: Progress) -
     test_bags = simulate(out / 'bags' / 'mill_test', 'mill', cfg.mill_test, seed + 3000, cfg,
                          progress)
     train, held_out = trajectories_from_bags(bags, spec), trajectories_from_bags(test_bags, spec)
-    model, starts, remedied, direct_best, remedy_best = fit_kept(spec, train, cfg, seed)
+    kept = fit_kept(spec, train, cfg, seed, with_arhmm=True)
+    k = kept['STAR']
+    model, starts, remedied = k.model, k.direct, k.remedied
     name_phases_by_labels(model, train)
+    arhmm = name_phases_by_labels(kept['ARHMM'].model, train)
     (out / 'models').mkdir(parents=True, exist_ok=True)
-    save_model(out / 'models' / 'mill_star.npz', model, metadata=model_metadata(spec, bags, train))
+    meta = model_metadata(spec, bags, train)
+    save_model(out / 'models' / 'mill_star.npz', model, metadata=meta)
+    save_model(out / 'models' / 'mill_arhmm.npz', arhmm, metadata=meta)
     shares = {'held_out': firm_shares(model, spec, held_out),
               'train': firm_shares(model, spec, train)}
     figures = {
         'shares': shares,
         'segmentation': {'held_out': segmentation_errors(model, spec, held_out),
                          'train': segmentation_errors(model, spec, train)},
-        'restarts': restart_rows(starts, spec, held_out),
+        'restarts': restart_rows(starts, spec, held_out, model),
         'remedy': {'method': 'K=4 start, merge the two most similar phases, continue EM',
-                   'restarts': restart_rows(remedied, spec, held_out),
-                   'best': firm_shares(remedy_best, spec, held_out)},
-        'direct_best': firm_shares(direct_best, spec, held_out),
+                   'restarts': restart_rows(remedied, spec, held_out, model),
+                   'best': firm_shares(k.remedy_best, spec, held_out)},
+        'direct_best': firm_shares(k.direct_best, spec, held_out),
+        'tie_tolerance': tie_tolerance(model),
+        'arhmm': {'selected': kept['ARHMM'].selected,
+                  'objective': arhmm.training_summary_['objective'],
+                  'split_grasp': is_split(wrist_coupling(arhmm, spec)),
+                  'segmentation': segmentation_errors(arhmm, spec, held_out)},
         'margin_sensitivity': margin_sensitivity(model, held_out, seed + 3000, cfg.mill_test),
         'ablation': feature_ablation(bags, test_bags, cfg, seed),
-        'selected': 'remedy' if model is remedy_best else 'direct',
+        'selected': k.selected,
         'convergence': [float(v) for v in model.monitor_.history],
         'dynamics_words': evaluation.describe_dynamics(model, spec.state_names, spec.action_names,
                                                        model.phase_names),
@@ -232,6 +275,7 @@ def mill_experiment(out: Path, cfg: DemoConfig, seed: int, progress: Progress) -
     example = held_out[0]
     plots.posterior_figure(model.predict_proba((example.states, example.actions)), example.labels,
                            model.phase_names, out / 'mill_posterior.png',
-                           'Pepper mill: STAR smoothed phase posterior, held-out episode 0',
+                           f'Pepper mill, seed {seed}: STAR smoothed phase posterior, held-out episode 0',
                            states=np.asarray(example.states)[:-1], state_names=spec.state_names)
-    return jsonable(figures), {'spec': spec, 'model': model, 'train': train, 'held_out': held_out}
+    return jsonable(figures), {'spec': spec, 'model': model, 'star': model, 'arhmm': arhmm,
+                               'train': train, 'held_out': held_out}
