@@ -68,8 +68,9 @@ def _observe_state(task, asm, factory, stamp_ns):
 def run_episode(task_name: str, spec, control: ControlSpec, seed: int, index: int,
                 goal_value, controller: PhaseController | None = None,
                 max_steps: int = 30, name: str = '') -> EpisodeOutcome:
-    """One held-out episode: ``controller`` (a PhaseController) or, when None, the
-    simulator's scripted exploration policy.  ``goal_value``: the goal message's values
+    """One held-out episode of ``max_steps`` transitions: ``controller`` (a PhaseController)
+    or, when None, the simulator's scripted exploration policy (holding still, the zero
+    action, once its script has ended).  ``goal_value``: the goal message's values
     (offsets from the episode's first state when the control spec's goal is relative)."""
     from star_ros.sim.dataset import FIRST_STAMP_NS, STEP_NS, episode_rng, get_task, policy_view
     from star_ros.sim.messages import MessageFactory
@@ -86,7 +87,7 @@ def run_episode(task_name: str, spec, control: ControlSpec, seed: int, index: in
     if controller is not None:
         controller.set_goal(goal_value)
     states, actions, phases, plan_phase, plan_ms = [], [], [], [], []
-    goal = None
+    goal, script_done = None, False
     for k in range(max_steps + 1):
         obs, step = _observe_state(task, asm, factory, FIRST_STAMP_NS + k * STEP_NS)
         states.append(step.state)
@@ -95,10 +96,11 @@ def run_episode(task_name: str, spec, control: ControlSpec, seed: int, index: in
         if k == max_steps:
             break
         if controller is None:
-            action = policy(k, policy_view(task, obs))
-            if action is None:
-                break
-            action = np.asarray(action, dtype=float)
+            # after its script the policy holds still, so every controller's episode has
+            # max_steps transitions (one denominator for the violations, one time for the error)
+            action = None if script_done else policy(k, policy_view(task, obs))
+            script_done = action is None
+            action = np.zeros(spec.n_action) if action is None else np.asarray(action, dtype=float)
         else:
             t0 = time.perf_counter()
             dec = controller.step(step.state, new_episode=(k == 0))

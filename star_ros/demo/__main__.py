@@ -35,6 +35,9 @@ def main(argv=None) -> int:
                         help='skip the live estimator part (needs rclpy; runs for the first seed)')
     parser.add_argument('--no-control', dest='control', action='store_false', default=None,
                         help='skip the closed-loop control study (STAR-MPC vs ARHMM-MPC vs scripted)')
+    parser.add_argument('--report-only', action='store_true',
+                        help='rewrite report.md, the plots and summary.json of the finished run '
+                             'in --out from its seeds/*/figures.json (no experiment rerun)')
     args = parser.parse_args(argv)
     if args.seeds is not None:
         if len(set(args.seeds)) != len(args.seeds) or min(args.seeds) < 0:
@@ -43,8 +46,12 @@ def main(argv=None) -> int:
     if args.workers is not None and args.workers < 1:
         parser.error(f'--workers: at least 1, not {args.workers}')
     overrides = {k: v for k, v in vars(args).items()
-                 if k not in ('out', 'quick', 'force') and v is not None}
+                 if k not in ('out', 'quick', 'force', 'report_only') and v is not None}
     cfg = DemoConfig.quick(**overrides) if args.quick else DemoConfig(**overrides)
+    if args.report_only:
+        from .study import rewrite_report
+        rewrite_report(args.out, Progress(), cfg)
+        return 0
     if args.out.exists() and any(args.out.iterdir()):
         if not args.force:
             parser.error(f'{args.out} is not empty: choose another --out, or pass --force')

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import plots
+from . import plots, plots_seeds
 from .report_mill import mill_sections
 
 PAPER = {'star_end_rms_cm': 3.85, 'arhmm_end_rms_cm': 11.19, 'mill_firm_fraction': 0.91}
@@ -24,7 +24,7 @@ def summary(results: dict) -> dict:
                        **{k: live[k] for k in ('online_accuracy', 'n_steps',
                                                'max_abs_diff_to_offline')}}
     if 'control' in results:
-        out['control'] = {'seed': results['config'].seed, 'tables': results['control']['tables']}
+        out['control'] = results['control']
     return out
 
 
@@ -61,8 +61,8 @@ def write_figures(out: Path, results: dict) -> None:
     plots.horizon_figure(seeds, first, out / 'push_prediction_errors.png')
     plots.breakaway_figure(seeds, out / 'push_breakaway.png')
     plots.convergence_figure(seeds, out / 'em_convergence.png')
-    plots.restart_figure(seeds, out / 'em_restarts.png')
-    plots.phase_count_figure(first['push']['phase_count']['rows'], out / 'push_phase_count.png')
+    plots_seeds.restart_figure(seeds, out / 'em_restarts.png')
+    plots_seeds.phase_count_figure(seeds, out / 'push_phase_count.png')
     try:
         from . import scenes
         scenes.render_all(out)
@@ -98,7 +98,8 @@ def push_sections(results: dict) -> list[str]:
          'bias); `config/push.yaml` adds the box relative to the hand (`box_x - hand_x`). Both '
          'models, same trajectories, same starts, every seed:', '',
          '| seed | shipped: box RMS STAR / ARHMM (ratio) | paper features: box RMS STAR / ARHMM (ratio) |'
-         ' shipped: STAR seg. test | paper features: STAR seg. test |', '|---|---|---|---|---|']
+         ' shipped: STAR seg. test | paper features: STAR seg. test | same Viterbi phase |',
+         '|---|---|---|---|---|---|']
     for s in seeds:
         p = results['seeds'][s]['push']
         a = p['ablation']
@@ -106,8 +107,9 @@ def push_sections(results: dict) -> list[str]:
                  f'{p["prediction"]["ARHMM"]["box"]["end_rms_cm"]:.2f} ({p["ratio"]["box"]:.2f}) | '
                  f'{a["end_rms_cm"]["STAR"]["box"]:.2f} / {a["end_rms_cm"]["ARHMM"]["box"]:.2f} '
                  f'({a["ratio"]["box"]:.2f}) | {p["segmentation"]["STAR"]["test"]:.3f} | '
-                 f'{a["segmentation"]["STAR"]["test"]:.3f} |')
-    L += ['', '### Segmentation against the simulator\'s ground truth', '',
+                 f'{a["segmentation"]["STAR"]["test"]:.3f} | '
+                 f'{100 * a.get("viterbi_agreement_with_shipped", float("nan")):.1f} % |')
+    L += [''] + what_metrics_show(results) + ['', '### Segmentation against the simulator\'s ground truth', '',
           'Viterbi paths, best one-to-one matching of learned to true phases; "±1" counts a step '
           'as right when the true phase one step before or after matches (a boundary one step '
           'off), the matching unchanged.', '',
@@ -137,6 +139,27 @@ def push_sections(results: dict) -> list[str]:
     return L
 
 
+def what_metrics_show(results: dict) -> list[str]:
+    """What each pushing metric can and cannot tell about STAR against the ARHMM."""
+    agree = _per_seed(results, lambda f: f['push']['ablation'].get('viterbi_agreement_with_shipped',
+                                                                   float('nan')))
+    return [
+        '**What the metrics can show.** STAR and the ARHMM differ only in the transitions. '
+        '*Viterbi segmentation* hardly depends on them: with the whole episode in view the '
+        'emission (the dynamics\' fit to s_t+1) decides the phase, and a transition model only '
+        'moves a boundary by a step where two phases explain a step equally well. The last '
+        'column says it on this data: STAR with the paper\'s features and STAR with the '
+        f'shipped ones assign the same Viterbi phase to {100 * min(agree):.1f}–'
+        f'{100 * max(agree):.1f} % of the test steps, although their prediction ratios differ '
+        'by a factor of about three. So equal segmentation does not validate the '
+        'transitions, and it cannot separate STAR from the ARHMM. *Open-loop prediction* (Fig. 4) '
+        'is where the transitions matter: sampled forward under the recorded actions with no '
+        'future states, the model must predict *when* the phase switches; this is the figure '
+        'in which STAR and the ARHMM differ. The *one-step-ahead phase* (mill, "predicted") is '
+        'the filter\'s prior before the step is seen, so it depends on the transitions too. '
+        '*Closed-loop control* tests whether the planner can use them.']
+
+
 def phase_count_section(results: dict) -> list[str]:
     cfg, seeds = results['config'], sorted(results['seeds'])
     L = ['### Number of phases', '',
@@ -150,6 +173,7 @@ def phase_count_section(results: dict) -> list[str]:
         pc = results['seeds'][s]['push']['phase_count']
         acc = ' / '.join(f'{r["accuracy"]:.2f}' for r in pc['rows'])
         L.append(f'| {s} | {pc["chosen"]} | {pc["chosen_by_max_cv"]} | {pc["chosen_by_bic"]} | {acc} |')
+    L += ['', k_distribution(results), '']
     pc = results['seeds'][cfg.seed]['push']['phase_count']
     L += ['', f'Seed {cfg.seed} in detail:', '',
           '| K | CV log-lik per transition | shortfall to best ± SE | BIC | test seg. | ±1 |',
@@ -168,6 +192,20 @@ def phase_count_section(results: dict) -> list[str]:
     return L
 
 
+def k_distribution(results: dict) -> str:
+    """How often each rule chose each K over the seeds, in words."""
+    parts = []
+    for key, label in (('chosen', 'one-SE rule'), ('chosen_by_bic', 'BIC'),
+                       ('chosen_by_max_cv', 'largest CV mean')):
+        ks = _per_seed(results, lambda f: f['push']['phase_count'][key])
+        counts = {k: ks.count(k) for k in sorted(set(ks))}
+        parts.append(f'{label}: ' + ', '.join(f'K = {k} on {c}' for k, c in counts.items()))
+    return (f'K chosen over the {len(results["seeds"])} seeds — ' + '; '.join(parts) +
+            '. "many-to-one" (figure) reads every learned phase as the true phase it overlaps '
+            'most, so a K = 4 model that splits a true phase is not penalized as one-to-one '
+            'matching penalizes it by construction.')
+
+
 def push_interpretation(results: dict) -> list[str]:
     cfg = results['config']
     p = results['seeds'][cfg.seed]['push']
@@ -182,8 +220,30 @@ def push_interpretation(results: dict) -> list[str]:
           'is Kp times it): the curve with the other state dimensions at their median over the '
           'stiction steps, one per seed; dots: the test steps that left a Viterbi stiction step. '
           'Coulomb\'s law puts the breakaway at a lag of mu_s m g / Kp = 4.4–7.8 cm for the '
-          'simulated boxes (3–4 kg, mu_s 0.45–0.6, Kp 300 N/m).', '']
+          'simulated boxes (3–4 kg, mu_s 0.45–0.6, Kp 300 N/m).', '', flat_breakaway(results), '']
     return L
+
+
+def flat_breakaway(results: dict) -> str:
+    """The seeds whose breakaway curve does not rise with the hand lag, and where their
+    Viterbi paths leave stiction instead."""
+    from .evaluation import FLAT_BREAKAWAY_RISE, is_flat_breakaway
+    flat = [s for s in sorted(results['seeds'])
+            if is_flat_breakaway(results['seeds'][s]['push']['breakaway'])]
+    if not flat:
+        return (f'Every seed\'s curve rises by at least {FLAT_BREAKAWAY_RISE} over 0–10 cm of lag.')
+    words = []
+    for s in flat:
+        b = results['seeds'][s]['push']['breakaway']
+        p = b['probability'] or [float('nan')]
+        exits = ', '.join(f'{n} {c}×' for n, c in b.get('exits_from_stiction', {}).items())
+        words.append(f'seed {s} (p between {min(p):.2f} and {max(p):.2f}; its Viterbi paths on '
+                     f'the test trials leave stiction to: {exits or "nowhere"})')
+    return ('Flat curves (dashed; rising by less than '
+            f'{FLAT_BREAKAWAY_RISE} over 0–10 cm of lag): ' + '; '.join(words) + '. On these seeds '
+            'the kept model does not tie the breakaway to the spring force: it routes the '
+            'stiction → sliding switch through another phase (e.g. stiction → free → sliding) '
+            'or triggers it by other features, so its curve through this slice is flat.')
 
 
 def write_report(out: Path, results: dict) -> Path:
@@ -206,9 +266,11 @@ def write_report(out: Path, results: dict) -> Path:
     L += ['## EM convergence and restarts', '', '![convergence](em_convergence.png)', '',
           '![restarts](em_restarts.png)', '',
           'Top: log-likelihood per EM iteration of the kept fit, every seed (for a mill model '
-          'from the remedy: the EM after the merge). Bottom: the final training objective of '
-          'every start relative to the best start of its seed (mill: the direct K = 3 starts, a '
-          'cross where the start ended in a split grasp).', '']
+          'from the remedy: the EM after the merge). Bottom: how far every start\'s final '
+          'training objective lies below the best of its seed (log axis, nats; the best start '
+          'and starts tied with it within 1e-3 nats sit on the dotted floor line). Pushing: STAR '
+          'and ARHMM starts. Mill: the direct K = 3 starts (circles; crosses: split grasp) and '
+          'the remedied ones (squares; plus: split grasp), the kept model ringed.', '']
     if (out / 'scene_push_free.png').exists():
         L += ['## Scenes (pybullet TinyRenderer, headless)', '',
               '![push start](scene_push_free.png) ![push contact](scene_push_contact.png)', '',
@@ -223,15 +285,8 @@ def write_report(out: Path, results: dict) -> Path:
               f'{live["max_abs_diff_to_offline"]:.2e}.', '',
               f'![live](seeds/seed_{cfg.seed}/live_posterior.png)', '']
     if 'control' in results:
-        from .control_study import markdown as control_markdown
-        d = f'seeds/seed_{cfg.seed}'
-        L += control_markdown(results['control']['tables']).splitlines() + [
-            '', f'Seed {cfg.seed}: held-out goals the exploration data never had; the pushing models '
-            f'are the ones above, the mill models are fitted to the study\'s own exploration '
-            f'episodes. Violations are counted under the simulator\'s true phases. Details: '
-            f'`{d}/control.md`, `{d}/control_summary.json`.', '',
-            f'![push episode]({d}/control_push_episode.png)', '',
-            f'![mill episode]({d}/control_mill_episode.png)', '']
+        from .report_control import control_sections
+        L += control_sections(results)
     L += ['## Files', '', '- `summary.json`: the headline figures (median, range, per seed); '
           '`seeds/seed_<s>/figures.json`: every figure of seed s',
           '- `seeds/seed_<s>/models/`, `bags/`: the learned models and simulated bags of seed s', '']

@@ -3,7 +3,8 @@ and range of every headline figure (``summary.json``), the report and its plots.
 
 A seed s fixes everything random of its run: the simulated pushing trials (training seed s,
 test s + 1000), the mill episodes (training s + 2000, held-out s + 3000), the EM starts
-(s * 1000 + r) and the sampled trajectories.  Seeds are independent, so they run in
+(s * 1000 + r), the sampled trajectories and the closed-loop control episodes (push
+s + 5000, mill s + 6000), which use the models the seed's study kept.  Seeds are independent, so they run in
 parallel (``cfg.workers`` forked processes); the figures do not depend on the number of
 workers.
 """
@@ -13,6 +14,7 @@ import json
 import multiprocessing as mp
 import threading
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -40,6 +42,9 @@ HEADLINES = {
                                      'pushing: ARHMM test segmentation, ±1 step'),
     'push_seg_star_test_paper_features': (('push', 'ablation', 'segmentation', 'STAR', 'test'),
                                           'pushing, paper features only: STAR test segmentation'),
+    'push_viterbi_same_paper_features': (('push', 'ablation', 'viterbi_agreement_with_shipped'),
+                                         'pushing: test steps with the same STAR Viterbi phase, '
+                                         'paper vs shipped features'),
     'push_k_one_se': (('push', 'phase_count', 'chosen'), 'pushing: K by the one-SE rule'),
     'push_k_max_cv': (('push', 'phase_count', 'chosen_by_max_cv'), 'pushing: K of the largest CV log-lik'),
     'push_k_bic': (('push', 'phase_count', 'chosen_by_bic'), 'pushing: K by BIC'),
@@ -80,12 +85,18 @@ def run_seed(job) -> dict:
     seed_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.monotonic()
     progress.stage('pushing (paper IV-A)')
-    push, _ = push_study.push_experiment(seed_dir, cfg, seed, progress)
+    push, push_objects = push_study.push_experiment(seed_dir, cfg, seed, progress)
     progress.stage('pepper mill (paper IV-B)')
-    mill, _ = mill_study.mill_experiment(seed_dir, cfg, seed, progress)
+    mill, mill_objects = mill_study.mill_experiment(seed_dir, cfg, seed, progress)
     mill['split_starts'] = sum(r['split_grasp'] for r in mill['restarts'])
     mill['split_starts_remedy'] = sum(r['split_grasp'] for r in mill['remedy']['restarts'])
-    figures = {'seed': seed, 'push': push, 'mill': mill, 'seconds': time.monotonic() - t0}
+    figures = {'seed': seed, 'push': push, 'mill': mill}
+    if cfg.control:
+        from . import control_study
+        trained = {task: (objects['star'], objects['arhmm'])
+                   for task, objects in (('push', push_objects), ('mill', mill_objects))}
+        figures['control'] = control_study.run_from_demo(seed_dir, cfg, seed, trained, progress)
+    figures['seconds'] = time.monotonic() - t0
     (seed_dir / 'figures.json').write_text(json.dumps(figures, indent=1))
     progress.info(f'done in {figures["seconds"]:.1f} s')
     return figures
@@ -117,6 +128,14 @@ def aggregate(per_seed: list[dict]) -> dict:
     return out
 
 
+def pool_control(per_seed: list[dict]) -> dict:
+    """The control study of every seed pooled per task (``control_stats.pool_task``)."""
+    from .control_stats import pool_task
+    tasks = per_seed[0]['control'].keys()
+    return {task: pool_task({f['seed']: f['control'][task]['records'] for f in per_seed})
+            for task in tasks}
+
+
 def load_objects(seed_dir: Path) -> dict:
     """The first seed's fitted models and data, read back from its report directory (the
     model files and bags it wrote), for the live part and the tests."""
@@ -142,8 +161,7 @@ def run_study(out: Path, cfg: DemoConfig, progress: Progress) -> dict:
     first = out / 'seeds' / f'seed_{cfg.seed}'
     results['objects'] = load_objects(first)
     if cfg.control:
-        from .control_study import run_from_demo   # issue 10: phase-aware MPC in closed loop
-        results['control'] = run_from_demo(first, cfg, {'push': results['objects']}, progress)
+        results['control'] = pool_control(per_seed)
     if cfg.live:
         from . import live
         progress.stage(f'live: the estimator node against the simulator over ROS 2 (DDS), '
@@ -158,4 +176,40 @@ def run_study(out: Path, cfg: DemoConfig, progress: Progress) -> dict:
     return results
 
 
-__all__ = ["HEADLINES", "run_study", "run_seed", "aggregate"]
+def rewrite_report(out: Path, progress: Progress, cfg: DemoConfig | None = None) -> dict:
+    """The report, plots and summary again from a run's ``seeds/seed_<s>/figures.json`` (no
+    experiment is rerun).  The configuration, live figures and timings come from its
+    summary.json; without one (a run stopped early) from ``cfg``, over the seeds of ``cfg``
+    that have their figures."""
+    from . import report
+    old = {}
+    if (out / 'summary.json').exists():
+        old = json.loads((out / 'summary.json').read_text())
+        cfg = DemoConfig(**{k: tuple(v) if isinstance(v, list) else v
+                            for k, v in old['config'].items()})
+    elif cfg is None:
+        raise SystemExit(f'{out}: no summary.json (give the run\'s configuration)')
+    done = [s for s in cfg.seeds if (out / 'seeds' / f'seed_{s}' / 'figures.json').exists()]
+    if not done:
+        raise SystemExit(f'{out}: no seeds/seed_<s>/figures.json of seeds {cfg.seeds}')
+    if not old:
+        cfg = replace(cfg, seeds=tuple(done), live=False)
+        progress.info(f'no summary.json: the report of seeds {done}')
+    per_seed = [json.loads((out / 'seeds' / f'seed_{s}' / 'figures.json').read_text())
+                for s in cfg.seeds]
+    results = {'config': cfg, 'seeds': {f['seed']: f for f in per_seed},
+               'headline': aggregate(per_seed),
+               'seconds_seeds': old.get('seconds', {}).get('seeds', float('nan')),
+               'seconds_total': old.get('seconds', {}).get('total')}
+    if cfg.control and all('control' in f for f in per_seed):
+        results['control'] = pool_control(per_seed)
+    if 'live' in old:
+        results['live'] = old['live']
+    report.write_figures(out, results)
+    path = report.write_report(out, results)
+    (out / 'summary.json').write_text(json.dumps(report.summary(results), indent=2))
+    progress.info(f'report rewritten: {path}')
+    return results
+
+
+__all__ = ["HEADLINES", "run_study", "run_seed", "aggregate", "pool_control", "rewrite_report"]
