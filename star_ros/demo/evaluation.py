@@ -209,3 +209,25 @@ def one_standard_error_choice(fold_loglik: dict) -> dict:
     chosen = min(k for k in means if shortfall[k] <= se[k])
     return {'chosen': int(chosen), 'best_mean': int(best), 'means': means,
             'shortfall': shortfall, 'standard_errors': se}
+
+
+def many_to_one_accuracy(true_paths, pred_paths) -> float:
+    """Share of steps right when every model phase is read as the true phase it overlaps most
+    (several model phases may map to one true phase): a K > 3 model that splits a true phase
+    in two is not penalized for it, as one-to-one matching penalizes it by construction."""
+    true, pred = np.concatenate(true_paths), np.concatenate(pred_paths)
+    hits = 0
+    for k in np.unique(pred):
+        hits += int(np.bincount(true[pred == k]).max())
+    return hits / len(true) if len(true) else float('nan')
+
+
+# a breakaway curve rising by less than this over 0-10 cm of hand lag does not make the
+# breakaway depend on the spring force (the seed's model routes it through another phase)
+FLAT_BREAKAWAY_RISE = 0.2
+
+
+def is_flat_breakaway(curve: dict) -> bool:
+    """Whether a ``breakaway_curve`` hardly rises with the hand lag."""
+    p = np.asarray(curve.get('probability', []), dtype=float)
+    return bool(p.size == 0 or p.max() - p.min() < FLAT_BREAKAWAY_RISE)

@@ -8,6 +8,16 @@ import numpy as np
 COLORS = {'STAR': 'tab:blue', 'ARHMM': 'tab:red'}
 
 
+def unit_of(state_name: str) -> str:
+    """The unit of a shipped task's state dimension (push: positions; mill: the spec's
+    angles, synergy and synergy torque, config/mill.yaml)."""
+    if 'torque' in state_name:
+        return 'N m'
+    if state_name.endswith(('_x', '_y')):
+        return 'm'
+    return 'rad'
+
+
 def pyplot():
     """matplotlib.pyplot on the Agg backend (no display needed)."""
     import matplotlib
@@ -70,34 +80,15 @@ def posterior_figure(posteriors: np.ndarray, labels: np.ndarray | None, phase_na
     ax.stackplot(steps, posteriors.T, labels=list(phase_names), colors=colors, alpha=0.8,
                  step='mid')
     ax.set_ylim(0, 1)
-    ax.set_ylabel('p(phase)')
+    ax.set_ylabel('p(phase | whole episode)')
     ax.legend(loc='center left', bbox_to_anchor=(1.0, 0.5), fontsize=8)
     if states is not None:
         for i, name in enumerate(state_names):
-            axes[2].plot(np.arange(len(states)), states[:, i], label=name)
-        axes[2].set_ylabel('state')
+            axes[2].plot(np.arange(len(states)), states[:, i], label=f'{name} [{unit_of(name)}]')
+        axes[2].set_ylabel('state [units in the legend]')
         axes[2].legend(loc='center left', bbox_to_anchor=(1.0, 0.5), fontsize=8)
-    axes[-1].set_xlabel('model step')
+    axes[-1].set_xlabel('model step [0.1 s]')
     axes[-1].set_xlim(-0.5, len(steps) - 0.5)
-    return save_figure(plt, fig, path)
-
-
-def phase_count_figure(study: list[dict], path: Path) -> Path:
-    """The K study: held-out log-likelihood (cross-validated), BIC and segmentation accuracy."""
-    plt = pyplot()
-    ks = [row['n_phases'] for row in study]
-    fig, axes = plt.subplots(1, 3, figsize=(12, 3.4))
-    axes[0].plot(ks, [row['cv_loglik'] for row in study], 'o-')
-    axes[0].set_title('cross-validated held-out log-lik')
-    axes[1].plot(ks, [row['bic'] for row in study], 'o-', color='tab:orange')
-    axes[1].set_title('BIC (lower is better)')
-    axes[2].bar(ks, [row['accuracy'] for row in study], color='tab:green')
-    axes[2].set_ylim(0, 1)
-    axes[2].set_title('segmentation accuracy (test)')
-    for ax in axes:
-        ax.set_xlabel('number of phases K')
-        ax.set_xticks(ks)
-        ax.grid(alpha=0.3)
     return save_figure(plt, fig, path)
 
 
@@ -132,19 +123,28 @@ def horizon_figure(seeds: list[dict], first: dict, path: Path) -> Path:
 
 
 def breakaway_figure(seeds: list[dict], path: Path) -> Path:
-    """p(stiction -> sliding | s) against the hand lag, one curve per seed, test steps as dots."""
+    """p(stiction -> sliding | s) against the hand lag, one curve per seed, test steps as
+    dots; seeds whose curve is flat (``evaluation.is_flat_breakaway``) drawn dashed and named."""
+    from .evaluation import is_flat_breakaway
     plt = pyplot()
-    fig, ax = plt.subplots(figsize=(6, 3.8))
+    fig, ax = plt.subplots(figsize=(8, 4.2))
     for k, f in enumerate(seeds):
         b = f['push']['breakaway']
-        color = plt.cm.tab10(k)
-        ax.plot(b['lag_cm'], b['probability'], color=color, label=f'seed {f["seed"]}')
+        color = plt.cm.tab10(k % 10)
+        flat = is_flat_breakaway(b)
+        exits = b.get('exits_from_stiction', {})
+        note = (' flat: leaves stiction to ' + ', '.join(f'{n} {c}×' for n, c in exits.items())
+                if flat else '')
+        ax.plot(b['lag_cm'], b['probability'], '--' if flat else '-', color=color,
+                label=f'seed {f["seed"]}{note}')
         ax.plot(b['points_lag_cm'], b['points_probability'], '.', color=color, alpha=0.6)
     ax.set_xlabel('hand lag behind the set-point, desired_x − hand_x [cm]')
     ax.set_ylabel('p(stiction → sliding | s)')
+    ax.set_title('STAR breakaway probability (lines: other state dims at their median over the '
+                 'stiction steps;\ndots: test steps leaving a Viterbi stiction step)', fontsize=8)
     ax.set_ylim(-0.02, 1.02)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=7)
+    ax.legend(fontsize=6, loc='upper left', bbox_to_anchor=(1.0, 1.0))
     return save_figure(plt, fig, path)
 
 
@@ -164,36 +164,7 @@ def convergence_figure(seeds: list[dict], path: Path) -> Path:
     axes[1].set_title('pepper mill: EM log-likelihood (winning start)')
     for ax in axes:
         ax.set_xlabel('EM iteration')
-        ax.set_ylabel('training log-likelihood')
+        ax.set_ylabel('training log-likelihood [nats]')
         ax.grid(alpha=0.3)
         ax.legend(fontsize=6)
-    return save_figure(plt, fig, path)
-
-
-def restart_figure(seeds: list[dict], path: Path) -> Path:
-    """Final objective of every EM start relative to the seed's best start; mill starts that
-    end in a split grasp are marked."""
-    plt = pyplot()
-    fig, axes = plt.subplots(1, 2, figsize=(11, 3.6))
-    for k, f in enumerate(seeds):
-        for model, dx in (('STAR', -0.15), ('ARHMM', 0.15)):
-            obj = np.array([r['objective'] for r in f['push']['restarts'][model]])
-            axes[0].plot(np.full(len(obj), k + dx), obj - obj.max(), 'o',
-                         color=COLORS[model], alpha=0.6, label=model if k == 0 else None)
-        rows = f['mill']['restarts']
-        obj = np.array([r['objective'] for r in rows])
-        split = np.array([r['split_grasp'] for r in rows], dtype=bool)
-        axes[1].plot(np.full((~split).sum(), k), (obj - obj.max())[~split], 'o', color='tab:blue',
-                     alpha=0.6, label='one turning phase' if k == 0 else None)
-        axes[1].plot(np.full(split.sum(), k), (obj - obj.max())[split], 'x', color='tab:red',
-                     label='split grasp' if k == 0 else None)
-    axes[0].set_title('pushing: objective of each EM start − best')
-    axes[1].set_title('pepper mill: objective of each EM start − best')
-    for ax in axes:
-        ax.set_xticks(range(len(seeds)))
-        ax.set_xticklabels([f'seed {f["seed"]}' for f in seeds])
-        ax.set_ylabel('training objective − best')
-        ax.set_yscale('symlog', linthresh=1.0)
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=7)
     return save_figure(plt, fig, path)

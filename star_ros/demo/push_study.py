@@ -136,6 +136,8 @@ def phase_count_study(spec, train, test, cfg: DemoConfig, seed: int, progress: P
                      'cv_shortfall': rule['shortfall'][k], 'cv_shortfall_se': rule['standard_errors'][k],
                      'bic': float(bic(model, trajs_of(train))),
                      'accuracy': seg['strict'], 'accuracy_tolerant': seg['tolerant'],
+                     'accuracy_many_to_one': evaluation.many_to_one_accuracy(
+                         [ep.labels for ep in test], seg['paths']),
                      'redundant': [jsonable(r) for r in find_redundant_phases(model, trajs_of(train))]})
     chosen = rule['chosen']
     bic_choice = min(rows, key=lambda r: r['bic'])['n_phases']
@@ -154,25 +156,32 @@ def breakaway_curve(star, spec, episodes, stiction: int = 1, sliding: int = 2) -
     names = spec.state_names
     ix, idx = names.index('hand_x'), names.index('desired_x')
     states, lags, probs = [], [], []
+    exits = np.zeros(star.n_phases, dtype=int)      # Viterbi moves out of stiction, by target
     for ep in episodes:
         s = np.asarray(ep.states)[:-1]
         path = np.asarray(star.predict((ep.states, ep.actions)))
         prev = np.r_[-1, path[:-1]]
+        leaving = (prev == stiction) & (path != stiction)
+        exits += np.bincount(path[leaving], minlength=star.n_phases)
         at = np.where(prev == stiction)[0]       # transitions out of a stiction step
         if len(at):
             p = evaluation.transition_probabilities(star.params_, s[at], stiction)[:, sliding]
             states.append(s[at])
             lags += list(s[at, idx] - s[at, ix])
             probs += list(p)
+    names_of = list(star.phase_names)
+    exits_by_name = {names_of[k]: int(c) for k, c in enumerate(exits) if k != stiction}
     if not states:
-        return {'lag_cm': [], 'probability': [], 'points_lag_cm': [], 'points_probability': []}
+        return {'lag_cm': [], 'probability': [], 'points_lag_cm': [], 'points_probability': [],
+                'exits_from_stiction': exits_by_name}
     base = np.median(np.concatenate(states), axis=0)
     grid = np.linspace(0.0, 0.10, 101)
     sweep = np.tile(base, (len(grid), 1))
     sweep[:, ix] = sweep[:, idx] - grid
     curve = evaluation.transition_probabilities(star.params_, sweep, stiction)[:, sliding]
     return {'lag_cm': (100 * grid).tolist(), 'probability': curve.tolist(),
-            'points_lag_cm': (100 * np.asarray(lags)).tolist(), 'points_probability': probs}
+            'points_lag_cm': (100 * np.asarray(lags)).tolist(), 'points_probability': probs,
+            'exits_from_stiction': exits_by_name}
 
 
 def fit_pair(spec, train, cfg, seed, progress, label):
@@ -201,7 +210,7 @@ def push_experiment(out: Path, cfg: DemoConfig, seed: int, progress: Progress) -
                   f'STAR test segmentation {segmentation["STAR"]["test"]:.3f} '
                   f'(±1 step {segmentation["STAR"]["test_tolerant"]:.3f})')
     sensitivity = label_sensitivity(models, test, test_step_info(seed + 1000, cfg.push_test))
-    ablation = feature_ablation(train, test, cfg, seed, progress)
+    ablation = feature_ablation(train, test, cfg, seed, progress, star)
     study = phase_count_study(spec, train, test, cfg, seed, progress)
     breakaway = breakaway_curve(star, spec, test)
     plots.prediction_error_figure(errors, ['box', 'hand'], out / 'push_prediction_errors.png')
@@ -210,7 +219,7 @@ def push_experiment(out: Path, cfg: DemoConfig, seed: int, progress: Progress) -
         plots.posterior_figure(model.predict_proba((example.states, example.actions)),
                                example.labels, model.phase_names,
                                out / f'push_posterior_{m.lower()}.png',
-                               f'{m} smoothed phase posterior, test trial 0')
+                               f'Pushing, seed {seed}: {m} smoothed phase posterior, test trial 0')
     figures = {
         'prediction': prediction, 'ratio': ratio, 'segmentation': segmentation,
         'label_sensitivity': sensitivity, 'ablation': ablation, 'phase_count': study,
@@ -227,19 +236,26 @@ def push_experiment(out: Path, cfg: DemoConfig, seed: int, progress: Progress) -
     return jsonable(figures), objects
 
 
-def feature_ablation(train_shipped, test_shipped, cfg, seed, progress) -> dict:
+def feature_ablation(train_shipped, test_shipped, cfg, seed, progress, shipped_star=None) -> dict:
     """Both models with the paper's features alone, on the very same trajectories (the two
-    specs differ only in ``features``, so the states and actions are identical)."""
+    specs differ only in ``features``, so the states and actions are identical); with
+    ``shipped_star``, the share of test steps whose Viterbi phase is the same under both
+    STAR models (what segmentation can tell about the transitions)."""
     spec = paper_feature_spec()
     star, arhmm, _ = fit_pair(spec, train_shipped, cfg, seed, progress, 'push, paper features')
     _, prediction, ratio = prediction_figures(star, arhmm, test_shipped, spec, cfg, seed)
     segmentation = segmentation_figures({'STAR': star, 'ARHMM': arhmm}, train_shipped, test_shipped)
     progress.info(f'paper features: box end RMS ratio {ratio["box"]:.2f}, STAR test segmentation '
                   f'{segmentation["STAR"]["test"]:.3f}')
-    return {'features': list(star.feature_spec_.names),
-            'end_rms_cm': {m: {p: prediction[m][p]['end_rms_cm'] for p in ('box', 'hand')}
-                           for m in prediction},
-            'ratio': ratio, 'segmentation': segmentation}
+    out = {'features': list(star.feature_spec_.names),
+           'end_rms_cm': {m: {p: prediction[m][p]['end_rms_cm'] for p in ('box', 'hand')}
+                          for m in prediction},
+           'ratio': ratio, 'segmentation': segmentation}
+    if shipped_star is not None:
+        same = [np.asarray(shipped_star.predict((ep.states, ep.actions)))
+                == np.asarray(star.predict((ep.states, ep.actions))) for ep in test_shipped]
+        out['viterbi_agreement_with_shipped'] = float(np.mean(np.concatenate(same)))
+    return out
 
 
 __all__ = ['push_experiment', 'paper_feature_spec', 'relabel', 'LABEL_THRESHOLDS']

@@ -13,8 +13,10 @@ def _median(results: dict, fn) -> float:
 def mill_sections(results: dict) -> list[str]:
     cfg, seeds = results['config'], sorted(results['seeds'])
     L = ['## Pepper mill (Section IV-B)', '',
-         f'3-phase STAR on {cfg.mill_episodes} training episodes per seed (best of {cfg.restarts} '
-         f'EM starts), scored on {cfg.mill_test} held-out episodes of other simulator seeds. The '
+         f'3-phase STAR on {cfg.mill_episodes} training episodes per seed, the best training '
+         f'objective of {2 * cfg.restarts} fits ({cfg.restarts} direct K = 3 EM starts and '
+         f'{cfg.restarts} remedied ones, below), scored on {cfg.mill_test} held-out episodes of '
+         'other simulator seeds. The '
          'turning phase is the one whose B couples the wrist rotation to the mill angle most '
          '(from the parameters, not the labels). "Viterbi" decodes with the whole episode, so it '
          'sees the cap turn; "predicted" is argmax p(ρ_t | s_0..s_t), the phase the filter '
@@ -42,10 +44,35 @@ def mill_sections(results: dict) -> list[str]:
           '(`StarModel.merge_phases`) and EM continued. The split grasp often has the better '
           'training objective among the direct K = 3 starts, so keeping the best of them does not '
           'avoid it; the model kept ("kept") is the best training objective over the direct and '
-          'the remedied starts (no labels). "direct best only": the held-out predicted share had '
-          'only the direct starts been used.', '']
+          'the remedied starts (no labels; objectives within EM\'s stopping gain, tol × N '
+          f'≈ {_median(results, lambda f: f["mill"].get("tie_tolerance", float("nan"))):.3f} '
+          'nats, are ties that go to the first start, direct before remedied). "direct best '
+          'only": the held-out predicted share had only the direct starts been used.', '',
+          split_statistics(results), '']
     return L + segmentation_errors(results) + predicted_misses(results) + \
         feature_ablation(results) + margin_sensitivity(results) + model_in_words(results)
+
+
+def split_statistics(results: dict) -> str:
+    """The split-grasp counts over every seed, and which kind of start the kept model is."""
+    seeds = sorted(results['seeds'])
+    direct = [results['seeds'][s]['mill']['split_starts'] for s in seeds]
+    remedy = [results['seeds'][s]['mill']['split_starts_remedy'] for s in seeds]
+    n = len(results['seeds'][seeds[0]]['mill']['restarts'])
+    kept = [results['seeds'][s]['mill']['selected'] for s in seeds]
+    split_kept = [s for s in seeds if results['seeds'][s]['mill']['shares']['held_out']['split_grasp']]
+    arhmm = [s for s in seeds if results['seeds'][s]['mill'].get('arhmm', {}).get('split_grasp')]
+    return (f'Split grasps over the {len(seeds)} seeds: {sum(direct)} of {n * len(seeds)} direct '
+            f'starts ({min(direct)}–{max(direct)} of {n} per seed, median {np.median(direct):g}), '
+            f'{sum(remedy)} of {n * len(seeds)} remedied ones ({min(remedy)}–{max(remedy)} per '
+            f'seed, median {np.median(remedy):g}); the kept model is a remedied start on '
+            f'{kept.count("remedy")} seeds and a direct one on {kept.count("direct")}; it splits '
+            f'the grasp on {len(split_kept)} seeds{_listed(split_kept)}. The ARHMM kept by the '
+            f'same procedure (for the control study) splits it on {len(arhmm)}{_listed(arhmm)}.')
+
+
+def _listed(seeds: list) -> str:
+    return f' ({", ".join(map(str, seeds))})' if seeds else ''
 
 
 def segmentation_errors(results: dict) -> list[str]:
