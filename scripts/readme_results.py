@@ -6,13 +6,19 @@
     python scripts/readme_results.py --check              # exit 1 if README.md is out of date
 
 The table goes between the lines ``<!-- results:begin -->`` and ``<!-- results:end -->``; the
-closed-loop control table (when the run had the control stage) between ``<!-- control:begin -->``
-and ``<!-- control:end -->``.
+closed-loop control table (when the run had the control stage, pooled over its seeds) between
+``<!-- control:begin -->`` and ``<!-- control:end -->``.
+
+``--check`` accepts a run from another machine: the text must be the same and every number
+the same within its row's tolerance (``TOLERANCE``: the largest difference measured between
+BLAS kernels, CPU instruction sets and thread counts, README "Reproducibility"); rows without
+a tolerance must match to the digit.  ``--exact`` drops the tolerances.
 """
 from __future__ import annotations
 
 import argparse
 import json
+import re
 import sys
 from pathlib import Path
 
@@ -42,6 +48,8 @@ def table(summary: dict) -> str:
         ('pushing: the same with the paper\'s features only (no box − hand distance)',
          _range(h['push_box_ratio_paper_features'], 2), '', '0.34'),
         ('pushing: hand RMS ratio STAR / ARHMM', _range(h['push_hand_ratio'], 2), '', ''),
+        ('pushing: test steps given the same Viterbi phase by STAR with the paper\'s and with the '
+         'shipped features', _range(h['push_viterbi_same_paper_features'], 1, 100, ' %'), '', ''),
         ('pushing: test segmentation vs simulator ground truth, strict',
          _range(h['push_seg_star_test'], 3), _range(h['push_seg_arhmm_test'], 3), '"equally well"'),
         ('pushing: the same with a ±1-step boundary tolerance',
@@ -75,11 +83,55 @@ def table(summary: dict) -> str:
 
 
 def control_table(summary: dict) -> str:
-    """The closed-loop control table of the first seed (the control study's own format)."""
-    from star_ros.demo.control_study import markdown
+    """The closed-loop control study pooled over the run's seeds, with the paired tests."""
+    from star_ros.demo.report_control import paired_lines, pooled_table
     control = summary['control']
-    rows = [line for line in markdown(control['tables']).splitlines() if line.startswith('|')]
-    return '\n'.join([f'Seed {control["seed"]} of the demo run (`make demo`):', ''] + rows)
+    first = next(iter(control.values()))
+    sizes = ', '.join(f'{p["episodes_per_seed"]} {task}' for task, p in control.items())
+    head = (f'Pooled over {len(first["seeds"])} seeds ({", ".join(map(str, first["seeds"]))}) '
+            f'of the demo run (`make demo`), {sizes} episodes per seed:')
+    return '\n'.join([head, ''] + pooled_table(control) + [''] + paired_lines(control))
+
+
+# row (its first cell, up to the first '(' or ','), -> largest difference allowed per number
+TOLERANCE: dict[str, float] = {}
+
+NUMBER = re.compile(r'-?\d+(?:\.\d+)?(?:e[-+]?\d+)?')
+
+
+def _row_tolerance(line: str) -> float:
+    cell = line.strip('|').split('|')[0].strip()
+    return max([t for key, t in TOLERANCE.items() if cell.startswith(key)], default=0.0)
+
+
+def same_within_tolerance(old: str, new: str, exact: bool = False) -> list[str]:
+    """The lines of two tables that differ in text, or in a number beyond the row's tolerance."""
+    a, b = old.splitlines(), new.splitlines()
+    if len(a) != len(b):
+        return [f'{len(a)} lines in the README, {len(b)} from the summary']
+    bad = []
+    for x, y in zip(a, b):
+        if NUMBER.sub('#', x) != NUMBER.sub('#', y):
+            bad.append(f'text differs: {x!r} vs {y!r}')
+            continue
+        tol = 0.0 if exact else _row_tolerance(x)
+        if any(abs(float(u) - float(v)) > tol + 1e-12
+               for u, v in zip(NUMBER.findall(x), NUMBER.findall(y))):
+            bad.append(f'beyond the tolerance {tol:g}: {x!r} vs {y!r}')
+    return bad
+
+
+def _block(readme: str, begin: str, end: str) -> str:
+    return readme.split(begin, 1)[1].split(end, 1)[0].strip('\n') if begin in readme else ''
+
+
+def check(readme: str, summary: dict, exact: bool = False) -> list[str]:
+    """What in the README's tables the summary does not support."""
+    bad = same_within_tolerance(_block(readme, BEGIN, END), table(summary), exact)
+    if 'control' in summary:
+        bad += same_within_tolerance(_block(readme, CONTROL_BEGIN, CONTROL_END),
+                                     control_table(summary), exact)
+    return bad
 
 
 def _replace(readme: str, begin: str, end: str, body: str) -> str:
@@ -102,6 +154,7 @@ def main(argv=None) -> int:
     parser.add_argument('--summary', type=Path, default=Path('report/summary.json'))
     parser.add_argument('--readme', type=Path, default=Path('README.md'))
     parser.add_argument('--check', action='store_true', help='only check that the README is current')
+    parser.add_argument('--exact', action='store_true', help='--check without the tolerances')
     args = parser.parse_args(argv)
     try:
         summary = json.loads(args.summary.read_text())
@@ -112,8 +165,10 @@ def main(argv=None) -> int:
     old = args.readme.read_text()
     new = updated(old, summary)
     if args.check:
-        if new != old:
-            print(f'readme_results: {args.readme} is not up to date with {args.summary}', file=sys.stderr)
+        bad = check(old, summary, args.exact)
+        if bad:
+            print(f'readme_results: {args.readme} is not up to date with {args.summary}:',
+                  *bad, sep='\n  ', file=sys.stderr)
             return 1
         return 0
     args.readme.write_text(new)

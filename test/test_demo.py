@@ -155,11 +155,41 @@ def test_readme_results_table_is_written_from_the_summary(demo, tmp_path):
     assert 'old table' not in text and text.startswith('intro\n') and text.endswith('rest\n')
     assert 'old control' not in text and '\nmid\n' in text
     summary = json.loads((out / 'summary.json').read_text())
-    star_push = summary['control']['tables']['push']['STAR-MPC']
-    assert f'| push | STAR-MPC | {star_push["success_rate"]:.2f} ({star_push["episodes"]} ep.) |' in text
+    star_push = summary['control']['push']['controllers']['STAR-MPC']
+    assert (f'| push | STAR-MPC | {star_push["successes"]}/{star_push["episodes"]} = '
+            f'{star_push["success_rate"]:.2f} (') in text
     ratio = summary['headline']['push_box_ratio']
     assert f'{ratio["median"]:.2f} [{ratio["min"]:.2f}–{ratio["max"]:.2f}]' in text
     assert script.main(args + ['--check']) == 0
+    # another machine's run: a number beyond its row's tolerance fails the check
+    summary['headline']['push_box_ratio']['median'] += 0.5
+    other = tmp_path / 'other.json'
+    other.write_text(json.dumps(summary))
+    assert script.main(['--summary', str(other), '--readme', str(readme), '--check']) == 1
+
+
+def test_control_runs_on_every_seed_with_the_models_the_study_kept(demo):
+    out, results = demo
+    from star_ros.model import load_model
+    for f in seeds(results):
+        seed_dir = out / 'seeds' / f'seed_{f["seed"]}'
+        for task in ('push', 'mill'):
+            records = f['control'][task]['records']
+            n = len(records['STAR-MPC'])
+            assert n > 0 and all(len(records[c]) == n for c in records)
+            # one denominator: every controller ran the full episode
+            assert len({r['transitions'] for c in records for r in records[c]}) == 1
+            assert (seed_dir / f'control_{task}_episode.png').stat().st_size > 10_000
+        # the mill STAR the study saved (and scored) is the kept one
+        mill = load_model(seed_dir / 'models' / 'mill_star.npz')
+        kept = [r for r in f['mill']['restarts'] + f['mill']['remedy']['restarts'] if r['kept']]
+        assert len(kept) == 1
+        assert mill.training_summary_['objective'] == pytest.approx(kept[0]['objective'])
+    pooled = results['control']['mill']
+    assert pooled['seeds'] == sorted(results['seeds'])
+    star = pooled['controllers']['STAR-MPC']
+    assert star['episodes'] == len(results['seeds']) * pooled['episodes_per_seed']
+    assert star['success_ci95'][0] <= star['success_rate'] <= star['success_ci95'][1]
 
 
 def test_report_directory_is_complete(demo):
@@ -170,6 +200,7 @@ def test_report_directory_is_complete(demo):
                  'seeds/seed_0/push_posterior_star.png', 'seeds/seed_0/mill_posterior.png',
                  'seeds/seed_0/live_posterior.png', 'seeds/seed_0/models/push_star.npz',
                  'seeds/seed_1/models/push_arhmm.npz', 'seeds/seed_1/models/mill_star.npz',
+                 'seeds/seed_1/models/mill_arhmm.npz', 'seeds/seed_1/control_mill_episode.png',
                  'seeds/seed_1/figures.json'):
         assert (out / name).is_file(), name
     summary = json.loads((out / 'summary.json').read_text())
