@@ -93,8 +93,14 @@ def control_table(summary: dict) -> str:
     return '\n'.join([head, ''] + pooled_table(control) + [''] + paired_lines(control))
 
 
-# row (its first cell, up to the first '(' or ','), -> largest difference allowed per number
-TOLERANCE: dict[str, float] = {}
+# row (the start of its first cell) -> largest difference allowed per number: what changed
+# between OpenBLAS's Haswell and Sandybridge kernels on seeds 0, 1, 3 (scripts/mill_figures.py;
+# README "Reproducibility"); every other row must match to the digit
+TOLERANCE: dict[str, float] = {
+    'pepper mill, held-out episodes: turned samples in the firm-grasp phase, Viterbi': 2.0,
+    'pepper mill, held-out: the same with the phase predicted one step ahead': 2.0,
+    'pepper mill: EM starts': 1.0,
+}
 
 NUMBER = re.compile(r'-?\d+(?:\.\d+)?(?:e[-+]?\d+)?')
 
