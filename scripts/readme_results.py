@@ -90,7 +90,8 @@ def control_table(summary: dict) -> str:
     sizes = ', '.join(f'{p["episodes_per_seed"]} {task}' for task, p in control.items())
     head = (f'Pooled over {len(first["seeds"])} seeds ({", ".join(map(str, first["seeds"]))}) '
             f'of the demo run (`make demo`), {sizes} episodes per seed:')
-    return '\n'.join([head, ''] + pooled_table(control) + [''] + paired_lines(control))
+    return '\n'.join([head, ''] + pooled_table(control, timing=False) + [''] +
+                     paired_lines(control))
 
 
 # row (the start of its first cell) -> largest difference allowed per number: what changed

@@ -8,13 +8,14 @@ def _p(p: float) -> str:
     return f'{p:.2g}' if p >= 0.001 else f'{p:.1e}'
 
 
-def pooled_table(control: dict) -> list[str]:
+def pooled_table(control: dict, timing: bool = True) -> list[str]:
     """One row per task and controller: success with Wilson 95 %, median final error with a
     bootstrap 95 % interval, mean steps (a failure = the episode length), violations per
-    transition, plan time."""
+    transition and (``timing``) the median plan time, which depends on the machine's load."""
     lines = ['| task | controller | success (95 % CI) | final error, median (95 % CI) | '
-             'steps to goal, mean (failure = episode length) | violations per transition | '
-             'plan ms/step |', '|---|---|---|---|---|---|---|']
+             'steps to goal, mean (failure = episode length) | violations per transition |' +
+             (' plan ms/step |' if timing else ''), '|---|---|---|---|---|---|' +
+             ('---|' if timing else '')]
     for task, pooled in control.items():
         unit = UNITS.get(task, '')
         for name, r in pooled['controllers'].items():
@@ -26,7 +27,7 @@ def pooled_table(control: dict) -> list[str]:
                 f'| {task} | {name} | {r["successes"]}/{r["episodes"]} = {r["success_rate"]:.2f} '
                 f'({lo:.2f}–{hi:.2f}) | {r["final_error_median"]:.3f} ({elo:.3f}–{ehi:.3f}) {unit} | '
                 f'{r["steps_mean"]:.1f} ({slo:.1f}–{shi:.1f}) | {r["violations"]}/{r["transitions"]} '
-                f'= {r["violations_per_transition"]:.3f} | {ms} |')
+                f'= {r["violations_per_transition"]:.3f} |' + (f' {ms} |' if timing else ''))
     return lines
 
 
