@@ -75,6 +75,8 @@ def _choice_panel(ax, seeds, ks) -> None:
     for j, (key, label) in enumerate(rules):
         counts = [sum(f['push']['phase_count'][key] == k for f in seeds) for k in ks]
         ax.bar(np.array(ks) + (j - 1) * width, counts, width, label=label)
+    from matplotlib.ticker import MaxNLocator
+    ax.yaxis.set_major_locator(MaxNLocator(integer=True))
     ax.set_ylabel('seeds choosing K')
     ax.set_title(f'K chosen, {len(seeds)} seeds', fontsize=9)
     ax.legend(fontsize=7)
