@@ -19,7 +19,7 @@ import numpy as np
 
 from star_ros.model import StarModel, save_model
 from star_ros.model.describe import implausible_phases
-from star_ros.model.selection import bic, cross_validate_n_phases
+from star_ros.model.selection import cross_validate_n_phases
 
 from . import evaluation
 from .pipeline import DemoConfig, Progress, jsonable, trajs_of
