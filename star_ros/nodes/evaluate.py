@@ -58,6 +58,8 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     args = build_parser().parse_args(argv)
+    from star_ros.entry_points import require_packages
+    require_packages('numpy', 'scipy', 'numba', 'rosbags', 'yaml')   # before reading any bag
     try:
         return _run(args)
     except EvaluateError as exc:

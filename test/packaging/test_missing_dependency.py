@@ -32,6 +32,8 @@ def _cases(tiny_model, push_model, tiny_data, tmp_path):
         'trainer': ('numba', 'numba', 'python3-numba',
                     [str(tiny_data['bag']), '--task', str(tiny_data['spec']), '--phases', '2',
                      '--out', str(tmp_path / 'm.npz')]),
+        'evaluate': ('numba', 'numba', 'python3-numba',
+                     ['--model', str(tiny_model), '--bags', str(tiny_data['bag'])]),
         'recorder': ('rosbags', 'rosbags', 'python3-rosbags-pip',
                      ['--ros-args', '-p', 'task_spec:=push', '-p', f'output:={tmp_path / "rec"}']),
         'sim': ('pybullet', 'pybullet', 'python3-pybullet-pip', ['--ros-args']),
@@ -43,12 +45,12 @@ def _cases(tiny_model, push_model, tiny_data, tmp_path):
 
 def test_every_executable_is_covered():
     assert sorted(_console_scripts()) == sorted(
-        ['estimator', 'lifecycle_estimator', 'trainer', 'recorder', 'sim', 'controller',
-         'bag_repair'])
+        ['estimator', 'lifecycle_estimator', 'trainer', 'evaluate', 'recorder', 'sim',
+         'controller', 'bag_repair'])
 
 
-@pytest.mark.parametrize('exe', ['estimator', 'lifecycle_estimator', 'trainer', 'recorder',
-                                 'sim', 'controller', 'bag_repair'])
+@pytest.mark.parametrize('exe', ['estimator', 'lifecycle_estimator', 'trainer', 'evaluate',
+                                 'recorder', 'sim', 'controller', 'bag_repair'])
 def test_missing_package_is_one_line(exe, tiny_model, push_model, tiny_data, tmp_path):
     module, pip, key, args = _cases(tiny_model, push_model, tiny_data, tmp_path)[exe]
     target, func = _console_scripts()[exe].split(':')
