@@ -10,8 +10,8 @@ Pure numpy/scipy; never imports rclpy.  See ``docs/architecture.md``::
 Layers (each imports only the ones above it): ``numerics``, ``data``, ``features`` ->
 ``components`` (initial models, transitions, dynamics; a registry) -> ``params`` -> ``hmm``
 (inference on arrays), ``online`` (OnlineFilter) -> ``inference`` (model terms, sampling),
-``em`` -> ``configuration`` (constructor arguments, EM set-up), ``queries`` (inference on a
-fitted model), ``criteria`` (BIC) -> ``merge`` -> ``model`` (StarModel) -> ``selection``, ``io``,
+``em`` -> ``configuration`` (constructor arguments, EM set-up), ``queries`` (inference
+functions of fitted parameters), ``criteria`` (BIC) -> ``merge`` -> ``model`` (StarModel) -> ``selection``, ``io``,
 ``describe``.
 """
 from .features import FeatureSpec, FeatureSpecError

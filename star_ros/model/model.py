@@ -1,4 +1,13 @@
-"""StarModel: the sklearn/hmmlearn-style estimator around the components, inference and EM."""
+"""StarModel: the sklearn/hmmlearn-style estimator around the components, inference and EM.
+
+StarModel is composed, not mixed in: it owns its configuration, a
+:class:`~star_ros.model.configuration.ModelConfiguration` built from the constructor
+arguments (``self._config``), and answers its queries with the plain functions of
+``queries.py`` applied to its fitted parameters.  Its own state is the fitted attributes
+(ending in ``_``).  So one call reads top to bottom: ``model.predict(x)`` is
+``queries.predict(model.check_fitted(), x)``; ``model.em_problem(batch)`` is
+``model._config.em_problem(batch, fitted state names)``.
+"""
 from __future__ import annotations
 
 import time
@@ -6,13 +15,15 @@ from typing import Any, Callable, Optional, Sequence
 
 import numpy as np
 
-from . import hmm
-from .configuration import ModelConfiguration
+from . import hmm, queries
+from . import inference as inf
+from .configuration import PARAM_NAMES, ModelConfiguration, checked_names
 from .data import as_trajectories, pack
-from .em import ConvergenceMonitor, feature_scaling
+from .em import ConvergenceMonitor, EMProblem, feature_scaling
 from .features import FeatureSpec
+from .online import OnlineFilter
 from .params import StarParams
-from .queries import FittedModelQueries, NotFittedError
+from .queries import NotFittedError
 from .parallel import releases_threads
 from .threads import blas_limited
 
@@ -27,7 +38,7 @@ def permute_phases(p: StarParams, perm) -> StarParams:
     return p.permuted(perm)
 
 
-class StarModel(ModelConfiguration, FittedModelQueries):
+class StarModel:
     """Phase model of manipulation trajectories: STAR (state-dependent transitions), the
     ARHMM, or any registered transitions component.
 
@@ -79,11 +90,25 @@ class StarModel(ModelConfiguration, FittedModelQueries):
 
     Building blocks shared with other fitting loops (``star_ros.training``, ``merge.py``):
     ``components()``, ``feature_spec_for(n)``, ``em_problem(batch)``, ``initialize(...)``,
-    ``check_init_params(...)``, ``resolved_offset()`` (from :class:`ModelConfiguration`,
-    ``configuration.py``), ``check_fitted()`` (from :class:`FittedModelQueries`,
-    ``queries.py``, with the inference methods), ``set_fitted(...)`` (the fitted attributes),
-    ``set_fitted_names(n, m)``, ``time_order(batch, gamma)``.
+    ``init_pieces(...)``, ``initialize_on(...)``, ``check_init_params(...)``,
+    ``resolved_offset()`` (one-line calls of the owned :class:`ModelConfiguration`,
+    ``configuration.py``, passing the fitted state names where they matter),
+    ``check_fitted()`` (the parameters every query of ``queries.py`` takes),
+    ``set_fitted(...)`` (the fitted attributes), ``set_fitted_names(n, m)``,
+    ``time_order(batch, gamma)``.  The constructor arguments read as attributes
+    (``model.n_phases``, ...) from the configuration; assigning one goes through
+    :meth:`set_params`.
     """
+
+    #: the initialization runs on a random subset of at most this many transitions
+    #: (whole trajectories); EM then uses all data
+    init_max_samples = 20000
+
+    #: the initialization cuts trajectories longer than twice this into pieces of this many
+    #: transitions: its segmentation loops over time steps, so one 20,000-step sequence would
+    #: cost 100x a 200-step one where 100 pieces cost the same as 100 sequences (a cut only
+    #: drops one sticky transition of the segmentation)
+    init_piece_length = 200
 
     def __init__(self, n_phases: int = 3, transitions: str = 'star', dynamics: str = 'full',
                  A=None, features: Optional[FeatureSpec] = None, offset: Optional[bool] = None,
@@ -97,7 +122,7 @@ class StarModel(ModelConfiguration, FittedModelQueries):
                  verbose: bool = False, n_threads: Optional[int] = None,
                  dynamics_groups: Optional[Sequence[dict]] = None, sticky: float = 0.0):
         self.metadata_: dict = {}
-        self.set_params(n_phases=n_phases, transitions=transitions, dynamics=dynamics, A=A,
+        self._config = ModelConfiguration(n_phases=n_phases, transitions=transitions, dynamics=dynamics, A=A,
                         features=features, offset=offset, init=init, init_params=init_params,
                         n_restarts=n_restarts, max_iter=max_iter, tol=tol, ridge=ridge,
                         cov_floor=cov_floor, transition_l2=transition_l2,
@@ -190,7 +215,7 @@ class StarModel(ModelConfiguration, FittedModelQueries):
 
     def set_fitted_names(self, n: int, m: int) -> None:
         """Fitted names: the given ones, else the feature spec's / defaults."""
-        given = self.__dict__
+        given = self._config.get_params()
         fs = getattr(self, 'feature_spec_', None)
         self.state_names_ = (list(given['state_names'])
                              if given['state_names'] and len(given['state_names']) == n
@@ -220,7 +245,7 @@ class StarModel(ModelConfiguration, FittedModelQueries):
         if occ is not None:
             self.training_summary_['phase_occupancy'] = [occ[int(k)] for k in order]
         names = self.phase_names_
-        self.phase_names_ = (self._checked_names(phase_names, self.n_phases, 'phase_names')
+        self.phase_names_ = (checked_names(phase_names, self.n_phases, 'phase_names')
                              if phase_names is not None else [names[int(k)] for k in order])
         return self
 
@@ -254,6 +279,138 @@ class StarModel(ModelConfiguration, FittedModelQueries):
         return model.set_fitted(params, ConvergenceMonitor(model.tol, model.max_iter), features,
                                 params.n_state, params.n_action, {})
 
+    # ================================================================= configuration
+    # (constructor arguments and what they build: ``configuration.py``)
+    def get_params(self) -> dict:
+        """Constructor arguments as given (sklearn style)."""
+        return self._config.get_params()
+
+    def set_params(self, **params) -> 'StarModel':
+        """Set constructor arguments (validated); the fitted attributes are left alone."""
+        self._config.set_params(**params)
+        return self
+
+    # the names read the fitted names once fitted (existing callers read model.phase_names)
+    def _names(self, key):
+        fitted = self.__dict__.get(key + '_')
+        return list(fitted) if fitted is not None else getattr(self._config, key)
+
+    state_names = property(lambda self: self._names('state_names'),
+                           lambda self, v: self.set_params(state_names=v))
+    action_names = property(lambda self: self._names('action_names'),
+                            lambda self, v: self.set_params(action_names=v))
+    phase_names = property(lambda self: self._names('phase_names'),
+                           lambda self, v: self._set_phase_names(v))
+
+    def _set_phase_names(self, names):
+        self.set_params(phase_names=names)
+        if names is not None and 'phase_names_' in self.__dict__:
+            self.__dict__['phase_names_'] = checked_names(names, self.n_phases, 'phase_names')
+
+    def resolved_offset(self) -> bool:
+        return self._config.resolved_offset()
+
+    def dynamics_groups_for(self, n: Optional[int] = None):
+        return self._config.dynamics_groups_for(n, self.__dict__.get('state_names_'))
+
+    def components(self, n: Optional[int] = None):
+        return self._config.components(n, self.__dict__.get('state_names_'))
+
+    def feature_spec_for(self, n: int) -> FeatureSpec:
+        return self._config.feature_spec_for(n)
+
+    def em_problem(self, batch) -> EMProblem:
+        return self._config.em_problem(batch, self.__dict__.get('state_names_'))
+
+    def check_init_params(self, p: StarParams, n: int, m: int, spec: FeatureSpec) -> StarParams:
+        return self._config.check_init_params(p, n, m, spec)
+
+    def init_pieces(self, lengths, rng) -> Optional[list]:
+        return self._config.init_pieces(lengths, rng, self.init_max_samples,
+                                        self.init_piece_length)
+
+    def initialize(self, prob: EMProblem, trajs, rng, mean, scale) -> StarParams:
+        return self._config.initialize(prob, trajs, rng, mean, scale, self.init_max_samples,
+                                       self.init_piece_length, self.__dict__.get('state_names_'))
+
+    def initialize_on(self, sub: EMProblem, rng, mean, scale) -> StarParams:
+        return self._config.initialize_on(sub, rng, mean, scale)
+
+    @blas_limited
+    def initial_parameters(self, trajectories, random_state=None) -> StarParams:
+        """The parameters EM would start from (``init``), without running EM."""
+        trajs = as_trajectories(trajectories)
+        prob = self.em_problem(pack(trajs))
+        rng = np.random.default_rng(self.random_state if random_state is None else random_state)
+        mean, scale = feature_scaling(prob.phi_raw, prob.bias_mask)
+        return self.initialize(prob, trajs, rng, mean, scale)
+
+    def arhmm_init_params(self, star_params: StarParams, trajectories) -> StarParams:
+        """ARHMM start equivalent to ``star_params``: same dynamics, data-averaged transitions."""
+        batch = pack(as_trajectories(trajectories))
+        return star_params.arhmm_from_batch(batch)
+
+    # ================================================================= queries
+    # (inference with the fitted parameters: the functions of ``queries.py``)
+    def check_fitted(self) -> StarParams:
+        """The fitted parameters ``params_`` (NotFittedError without them)."""
+        p = getattr(self, 'params_', None)
+        if p is None:
+            raise NotFittedError('this StarModel is not fitted; call fit() or from_params()')
+        return p
+
+    def log_likelihoods(self, trajectories) -> np.ndarray:
+        """(S,) log p(s_1..s_T | s_0, a) per trajectory, input order."""
+        return queries.log_likelihoods(self.check_fitted(), trajectories)
+
+    def score(self, trajectories) -> float:
+        """Total log-likelihood of the trajectories (sum over trajectories)."""
+        return float(self.log_likelihoods(trajectories).sum())
+
+    def filter(self, trajectory):
+        """(T, K) filtered p(rho_t | s_0..s_{t+1}, a_0..a_t) (a list in, a list out)."""
+        return queries.filter(self.check_fitted(), trajectory)
+
+    def predict_proba(self, trajectory):
+        """(T, K) smoothed p(rho_t | s_0..s_T, a) (a list in, a list out)."""
+        return queries.predict_proba(self.check_fitted(), trajectory)
+
+    def posterior(self, trajectories):
+        """Full forward-backward result on the packed batch: (batch, Posterior)."""
+        return queries.posterior(self.check_fitted(), trajectories)
+
+    def predict(self, trajectory):
+        """(T,) Viterbi phase path (a list in, a list out)."""
+        return queries.predict(self.check_fitted(), trajectory)
+
+    def sample(self, s0, actions, n_samples: int = 1, rng=None):
+        """Sample ``n_samples`` trajectories forward from ``s0`` under ``actions`` (T, m).
+
+        Returns (states (n_samples, T+1, n), phases (n_samples, T)).
+        """
+        return queries.sample(self.check_fitted(), s0, actions, n_samples, rng)
+
+    def forecast(self, states, actions, future_actions, n_samples: int = 0, rng=None):
+        """Predict ahead from the middle of an episode: filter the prefix ``states``
+        s_0..s_t (t+1, n) / ``actions`` a_0..a_{t-1} (t, m), then roll the phase mixture (and
+        ``n_samples`` sampled futures) over ``future_actions`` a_t..a_{t+H-1} (H, m).
+
+        Returns a :class:`~star_ros.model.forecast.Forecast`: ``mean`` (H, n) of
+        s_{t+1}..s_{t+H}, ``phase_probs`` (H, K), ``samples`` (S, H, n) or None.
+        """
+        from .forecast import forecast
+        return forecast(self, states, actions, future_actions, n_samples, rng)
+
+    def online_filter(self) -> OnlineFilter:
+        """An :class:`OnlineFilter` of the fitted parameters (for live use)."""
+        return queries.online_filter(self.check_fitted())
+
+    def filter_init(self) -> inf.FilterState:
+        return queries.filter_init(self.check_fitted())
+
+    def filter_step(self, fs: inf.FilterState, s_k, a_k) -> inf.FilterResult:
+        return queries.filter_step(fs, s_k, a_k)
+
     # ================================================================= model size
     def n_free_parameters(self) -> int:
         """Free parameters (for BIC): dynamics coefficients, covariances, transitions."""
@@ -270,3 +427,16 @@ class StarModel(ModelConfiguration, FittedModelQueries):
         from .merge import merge_phases
         return merge_phases(self, i, j, trajectories, max_iter)
 
+
+
+def _argument(name: str) -> property:
+    """A constructor argument read from the model's configuration (set via set_params)."""
+    return property(lambda self: getattr(self._config, name),
+                    lambda self, v: self.set_params(**{name: v}),
+                    doc=f'Constructor argument ``{name}`` (see :class:`StarModel`).')
+
+
+for _name in PARAM_NAMES:
+    if _name not in ('state_names', 'action_names', 'phase_names'):
+        setattr(StarModel, _name, _argument(_name))
+del _name
