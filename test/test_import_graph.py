@@ -63,8 +63,8 @@ def find_circle(graph: dict[str, set[str]]) -> list[str] | None:
 
 def test_the_graph_reads_function_level_and_relative_imports():
     graph = import_graph(PACKAGE)
-    # a function-level import (trainer reads bags only when it runs)
-    assert 'star_ros.bags' in graph['star_ros.nodes.trainer']
+    # a function-level import (the trainer cross-validates K only when asked to)
+    assert 'star_ros.evaluation.choose_k' in graph['star_ros.nodes.trainer']
     # relative imports, two levels up, and `from . import module`
     assert 'star_ros.nodes.runtime' in graph['star_ros.nodes.sim.node']
     assert 'star_ros.sim.dataset' in graph['star_ros.nodes.sim.node']
