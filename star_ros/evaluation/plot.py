@@ -33,7 +33,9 @@ def plot_evaluation(res: dict, paths, labels, out: str | Path, title: str = '') 
         ax.plot(pred['horizon'], pred['rmse'], 'o-', label='model (mixture forecast)')
         ax.plot(pred['horizon'], pred['rmse_hold'], 's--', label='hold the last state')
         ax.set_xlabel('horizon (steps)')
-        ax.set_ylabel(f'RMS error ({", ".join(pred["states"])})')
+        dims = pred['states']
+        ax.set_ylabel('RMS error, state units\n(' + (', '.join(dims) if len(dims) <= 3
+                                                    else f'{len(dims)} state dims') + ')')
         ax.legend()
     seg = res.get('segmentation')
     ax.set_title(title + (f'  segmentation strict {seg["one_to_one"]["strict"]:.3f}, '

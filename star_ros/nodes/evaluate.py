@@ -44,7 +44,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument('--horizon', type=int, default=10, metavar='H',
                     help='prediction horizon in steps (default 10)')
     ap.add_argument('--dims', default=None, metavar='A,B',
-                    help='state dimensions the prediction error is taken over (default all)')
+                    help='state dimensions the prediction error is taken over (default: every '
+                         'predicted one, i.e. all but the transition-only `observed` group)')
     ap.add_argument('--min-transitions', type=int, default=2, metavar='T',
                     help='ignore trajectories shorter than this (default 2)')
     ap.add_argument('--allow-partial', action='store_true',
@@ -92,9 +93,13 @@ def _load(args):
     return model, spec
 
 
-def _dims(args, spec) -> list[int]:
+def _dims(args, spec, model) -> list[int]:
     if not args.dims:
-        return list(range(spec.n_state))
+        # a transition-only (observed) dimension is not predicted: its forecast is its last
+        # value, so it would only add the same number to the model's and hold's errors
+        groups = model.dynamics_groups_for(spec.n_state) or []
+        observed = {int(i) for g in groups if g.across == 'observed' for i in g.rows}
+        return [i for i in range(spec.n_state) if i not in observed]
     names = [d.strip() for d in args.dims.split(',')]
     bad = [d for d in names if d not in spec.state_names]
     if bad:
@@ -113,7 +118,7 @@ def _run(args) -> int:
         if out and not Path(out).resolve().parent.exists():
             raise EvaluateError(f'{Path(out).parent}: no such directory for {out}')
     model, spec = _load(args)
-    dims = _dims(args, spec)
+    dims = _dims(args, spec, model)
     try:
         episodes, _, label_names = read_episodes(expand_bags(args.bags), spec, args, NAME)
     except InputError as exc:

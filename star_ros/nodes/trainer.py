@@ -243,11 +243,12 @@ def _check_size(K: int, n_trans: int, n_trajs: int) -> None:
 
 
 def _model_kw(args, spec, transitions, dynamics) -> dict:
-    """StarModel arguments other than n_phases and the names."""
+    """StarModel arguments other than n_phases and the phase names."""
     kw = {k: v for k, v in (('n_restarts', args.restarts), ('max_iter', args.max_iter),
                             ('tol', args.tol)) if v is not None}
     return dict(transitions=transitions, dynamics=dynamics, features=spec.feature_spec(),
                 random_state=args.seed, n_threads=args.threads,
+                state_names=spec.state_names, action_names=spec.action_names,
                 dynamics_groups=spec.model.get('dynamics_groups'),
                 sticky=float(spec.model.get('sticky', 0.0)), **kw)
 
@@ -266,8 +267,8 @@ def _new_model(args, spec, K=None):
     transitions = 'arhmm' if args.baseline == 'arhmm' else spec.model.get('transitions', 'star')
     names = default_phase_names(K)
     from star_ros.model import StarModel
-    model = StarModel(n_phases=K, state_names=spec.state_names, action_names=spec.action_names,
-                      phase_names=names, **_model_kw(args, spec, transitions, dynamics))
+    model = StarModel(n_phases=K, phase_names=names,
+                      **_model_kw(args, spec, transitions, dynamics))
     return model, K, names, transitions, dynamics
 
 

@@ -150,3 +150,21 @@ def test_implausible_phases():
     assert any('gain' in r for r in flagged[0]['reasons'])
     even = [np.repeat([0, 1, 2], [60, 60, 80])]
     assert implausible_phases(p, even) == []
+
+
+def test_phases_auto_passes_the_specs_dynamics_groups_to_every_fold(unlabelled, tmp_path):
+    """The CV fits of --phases auto get the spec's state names and dynamics groups too (a
+    group naming states must resolve in every candidate model, not only the final one)."""
+    spec = dict(TINY_SPEC, model=dict(TINY_SPEC['model'], dynamics_groups=[
+        {'name': 'x', 'states': ['x'], 'across_phases': 'switching'},
+        {'name': 'y', 'states': ['y'], 'across_phases': 'shared'}]))
+    path = tmp_path / 'grouped.yaml'
+    path.write_text(yaml.safe_dump(spec, sort_keys=False))
+    out = tmp_path / 'grouped.npz'
+    proc = run('star_ros.nodes.trainer', unlabelled['bag'], '--task', path, '--phases', 'auto',
+               '--phases-range', 1, 2, '--cv-folds', 3, '--max-iter', 10, '--out', out,
+               '--quiet')
+    assert proc.returncode == 0, proc.stderr
+    from star_ros.model import load_model
+    groups = load_model(out).dynamics_groups_for(2)
+    assert [g.across for g in groups] == ['switching', 'shared']
