@@ -46,7 +46,8 @@ def test_setpoint_actions_are_the_commands(dataset):
 
 def test_trained_on_the_wrist_wrench(dataset):
     out = dataset['train'].stdout
-    acc = float(re.search(r'segmentation accuracy vs labels: ([\d.]+)%', out).group(1))
+    acc = float(re.search(r'segmentation accuracy vs labels .*: one-to-one ([\d.]+)%',
+                          out).group(1))
     assert acc > 85.0, out
 
 

@@ -3,6 +3,7 @@
 ``skipped_stamp_jump:hand_pose`` and hinted in the estimator's diagnostics."""
 import json
 import subprocess
+import time
 
 import numpy as np
 import pytest
@@ -20,6 +21,7 @@ from geometry_msgs.msg import PoseStamped
 rclpy.init()
 node = rclpy.create_node('stale_tracker')
 pub = node.create_publisher(PoseStamped, 'hand_pose', 100)
+sent_matched = 0
 while rclpy.ok():
     m = PoseStamped()
     now = time.time_ns()
@@ -27,8 +29,25 @@ while rclpy.ok():
     m.pose.position.x = 123.0
     m.pose.orientation.w = 1.0
     pub.publish(m)
+    if pub.get_subscription_count() > 0:
+        sent_matched += 1
+        if sent_matched == 20:        # the estimator has had 20 of them: the test may feed
+            print('matched', flush=True)
     rclpy.spin_once(node, timeout_sec=0.02)
 '''
+
+
+def wait_for_line(proc, text: str, timeout: float) -> bool:
+    """True once ``proc`` printed a line holding ``text`` (False after ``timeout`` s)."""
+    import select
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        ready, _, _ = select.select([proc.stdout], [], [], 0.2)
+        if ready and text in proc.stdout.readline():
+            return True
+        if proc.poll() is not None:
+            return False
+    return False
 
 
 def test_a_second_publisher_on_another_clock_costs_no_posterior(tiny_data, tmp_path):
@@ -49,6 +68,9 @@ def test_a_second_publisher_on_another_clock_costs_no_posterior(tiny_data, tmp_p
     stale = start([PY, '-c', STALE], env)
     out = tmp_path / 'feed.json'
     try:
+        # the second publisher must be matched to the estimator before the bag is fed,
+        # or (on a loaded machine) its messages may come only after the feed has ended
+        assert wait_for_line(stale, 'matched', 60), 'the second publisher never matched'
         feed = subprocess.run([PY, str(REPO / 'test' / 'ros_tool.py'), '--bag',
                                str(tiny_data['bag']), '--out', str(out), '--outputs',
                                'phase,diagnostics', '--rate', '40', '--expect', str(len(ref)),
@@ -65,5 +87,5 @@ def test_a_second_publisher_on_another_clock_costs_no_posterior(tiny_data, tmp_p
     assert got.shape == ref.shape, (got.shape, ref.shape)
     np.testing.assert_allclose(got, ref, rtol=1e-9, atol=1e-12)
     values = outs['diagnostics'][-1]['status'][0]['values']
-    assert int(values['skipped_stamp_jump:hand_pose']) > 10, values
+    assert int(values.get('skipped_stamp_jump:hand_pose', 0)) > 10, values
     assert 'hand_pose stamped negative or more than' in values['hints'], values['hints']
