@@ -26,7 +26,7 @@ def _rosbags(path: Path, n, size, every, crc: bool):
     from rosbags.rosbag2.enums import CompressionMode
     from rosbags.rosbag2.storage_mcap import McapWriter
 
-    from star_ros.bag_mcap_crc import CrcMcapWriter
+    from star_ros.bags.mcap_crc import CrcMcapWriter
     path.mkdir()
     w = (CrcMcapWriter if crc else McapWriter)(path, CompressionMode.NONE)
     conns = [Connection(id=i + 1, topic=f't{i}', msgtype='std_msgs/msg/String',
