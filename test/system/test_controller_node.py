@@ -223,8 +223,15 @@ def test_malformed_states_are_counted_and_no_nan_is_published(push_model, tmp_pa
                 pubs[topic].publish(msg)
             want = k + 1 if k < 3 else k      # step 3 waits, then is dropped at step 4
             assert wait_for(lambda: spin() or len(cmds) >= want, timeout=20), (k, len(cmds))
-        assert wait_for(lambda: spin() or (diags and any(
-            kv.key == 'skipped_non_finite' for kv in diags[-1].status[0].values)), timeout=10)
+        # a status published after the last step: diagnostics come on their own period, so
+        # an earlier one may hold the NaN's count but not yet the dropped step
+        def settled():
+            spin()
+            if not diags:
+                return False
+            v = {kv.key: kv.value for kv in diags[-1].status[0].values}
+            return v.get('steps') == '5' and 'dropped_step_no_match:marker_pose' in v
+        assert wait_for(settled, timeout=10)
     finally:
         rc, _, err = stop(ctl)
         node.destroy_node()
