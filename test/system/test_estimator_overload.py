@@ -139,10 +139,13 @@ def test_two_estimators_of_one_name_are_named_in_an_error(tiny_model, tmp_path):
     g = Graph('duplicate_watch')
     try:
         def named():
+            # the names show up in the graph before the publishers' gids do: wait for both
             return any(st.level == b'\x02' and 'nodes are named /estimator' in st.message
+                       and 'their publishers: ' in values(st).get('duplicate_name', '')
                        for st in g.statuses())
         found = g.spin(60, named)
-        errors = [st for st in g.statuses() if st.level == b'\x02']
+        errors = [st for st in g.statuses() if st.level == b'\x02'
+                  and 'their publishers: ' in values(st).get('duplicate_name', '')]
     finally:
         g.close()
         results = [stop(p) for p in (a, b)]
