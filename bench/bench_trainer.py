@@ -39,6 +39,7 @@ from star_ros.model import StarModel  # noqa: E402
 from star_ros.model.parallel import available_threads  # noqa: E402
 from star_ros.nodes import trainer  # noqa: E402
 from star_ros.evaluation import bag_pool as trainer_bags  # noqa: E402
+from star_ros.evaluation import episodes  # noqa: E402
 from star_ros.evaluation.bag_pool import read_bags  # noqa: E402
 
 
@@ -156,14 +157,15 @@ def main(argv=None):
                 finally:
                     stages[name] = stages.get(name, 0.0) + time.perf_counter() - t0
             return wrapper
-        read_bags_, fit_ = trainer._read_bags, StarModel.fit
-        trainer._read_bags = clocked('read', read_bags_)
+        # the trainer and `evaluate` read bags through evaluation.episodes (the shared reader)
+        read_bags_, fit_ = episodes._read_bags, StarModel.fit
+        episodes._read_bags = clocked('read', read_bags_)
         StarModel.fit = clocked('EM', fit_)
         try:
             rc, tt, tc = timed(lambda: trainer.main(argv))
         finally:
             sys.stdout = stdout
-            trainer._read_bags, StarModel.fit = read_bags_, fit_
+            episodes._read_bags, StarModel.fit = read_bags_, fit_
         how = f'{J} processes' if pooled_read else 'one process'
         print(f'\n[trainer]  whole run (read with {how}, fit with {J} threads, align '
               f'to labels, model file, report): {tt:6.2f} s (CPU {tc:6.2f} s), exit {rc}; '

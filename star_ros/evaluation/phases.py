@@ -16,9 +16,19 @@ from typing import Sequence
 import numpy as np
 
 __all__ = ['NAMING_RULES', 'describe_phases', 'names_by_majority', 'print_confusion',
-           'print_descriptions', 'warn_implausible']
+           'print_descriptions', 'viterbi_paths', 'warn_implausible']
 
 NAMING_RULES = ('labels', 'neutral', 'by-order')
+
+
+def viterbi_paths(model, episodes) -> list[np.ndarray]:
+    """The Viterbi phase path of every episode (objects with ``states`` and ``actions``), in
+    one batched call: a call per episode costs the model terms' set-up each time, which was
+    most of a 1,000-bag trainer run (bench/bench_trainer.py)."""
+    episodes = list(episodes)
+    if not episodes:
+        return []
+    return [np.asarray(p) for p in model.predict([(e.states, e.actions) for e in episodes])]
 
 
 def names_by_majority(C: np.ndarray, label_names: Sequence[str]) -> list[str]:
@@ -64,12 +74,12 @@ def describe_phases(model, episodes, state_names: Sequence[str], top: int = 2) -
     scale = np.ptp(all_states, axis=0) + 1e-300
     net = np.zeros((K, all_states.shape[1]))
     steps, seconds, lengths = np.zeros(K), np.zeros(K), [[] for _ in range(K)]
-    for ep in episodes:
+    for ep, path in zip(episodes, viterbi_paths(model, episodes)):
         states = np.asarray(ep.states)
         stamps = getattr(ep, 'stamps', None)
         t_s = (np.asarray(stamps) - stamps[0]) / 1e9 if stamps is not None \
             else np.arange(len(states), dtype=float)
-        for k, a, b in _runs(np.asarray(model.predict((ep.states, ep.actions)))):
+        for k, a, b in _runs(path):
             net[k] += np.abs(states[b] - states[a])
             steps[k] += b - a
             seconds[k] += t_s[b] - t_s[a]
@@ -122,7 +132,7 @@ def warn_implausible(model, episodes, phase_names: Sequence[str], prog: str,
     episodes' Viterbi paths."""
     from star_ros.model.describe import implausible_phases
     file = file or sys.stderr
-    paths = [np.asarray(model.predict((ep.states, ep.actions))) for ep in episodes]
+    paths = viterbi_paths(model, episodes)
     flagged = implausible_phases(model.params_, paths, model.state_names, model.action_names)
     for f in flagged:
         print(f'{prog}: warning: phase {phase_names[f["phase"]]!r} looks implausible: '

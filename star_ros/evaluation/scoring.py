@@ -12,6 +12,8 @@ import numpy as np
 from star_ros.model.forecast import forecast_every_step
 from star_ros.model.scores import segmentation_scores
 
+from .phases import viterbi_paths
+
 __all__ = ['evaluate_model', 'prediction_errors_by_horizon', 'print_evaluation']
 
 
@@ -46,7 +48,7 @@ def evaluate_model(model, episodes, *, horizon: int = 10, dims: Sequence[int] | 
                    label_names: Sequence[str] = ()) -> dict:
     """Segmentation (episodes with ``labels``; -1 = unlabelled) and prediction errors."""
     dims = list(range(len(state_names))) if dims is None else list(dims)
-    paths = [np.asarray(model.predict((ep.states, ep.actions))) for ep in episodes]
+    paths = viterbi_paths(model, episodes)
     out = {'n_episodes': len(episodes), 'n_transitions': int(sum(len(ep.actions) for ep in episodes)),
            'phase_names': list(phase_names), 'label_names': list(label_names)}
     lab = [(ep.labels, p) for ep, p in zip(episodes, paths) if ep.labels is not None]

@@ -133,12 +133,13 @@ def _run(args) -> int:
         Path(args.json).write_text(json.dumps(res, indent=1, default=_jsonable))
         print(f'wrote {args.json}')
     if args.png:
+        from star_ros.evaluation.phases import viterbi_paths
         from star_ros.evaluation.plot import have_matplotlib, plot_evaluation
         if not have_matplotlib():
             print(f'{NAME}: no PNG written: matplotlib is not installed (pip install '
                   f'\'star_ros[report]\')', file=sys.stderr)
         else:
-            paths = [np.asarray(model.predict((e.states, e.actions))) for e in episodes]
+            paths = viterbi_paths(model, episodes)
             plot_evaluation(res, paths, [e.labels for e in episodes], args.png,
                             title=Path(args.model).name)
             print(f'wrote {args.png}')

@@ -10,7 +10,7 @@ import sys
 import numpy as np
 
 from star_ros.evaluation.phases import (describe_phases, names_by_majority, print_confusion,
-                                        print_descriptions, warn_implausible)
+                                        print_descriptions, viterbi_paths, warn_implausible)
 from star_ros.model.scores import confusion, hungarian_mapping
 
 __all__ = ['PhaseNamingError', 'name_phases', 'print_accuracy', 'print_report']
@@ -22,7 +22,7 @@ class PhaseNamingError(ValueError):
 
 def _label_confusion(model, labelled, n_labels: int) -> np.ndarray:
     true = np.concatenate([np.asarray(t.labels) for t in labelled])
-    pred = np.concatenate([np.asarray(model.predict((t.states, t.actions))) for t in labelled])
+    pred = np.concatenate(viterbi_paths(model, labelled))
     return confusion(true, pred, model.n_phases, max(n_labels, int(true.max()) + 1, 1))
 
 
@@ -139,7 +139,7 @@ def print_accuracy(model, labelled, K, label_names) -> None:
     """One-to-one and many-to-one accuracy on the (labelled) training data."""
     from star_ros.model.scores import segmentation_scores
     res = segmentation_scores([t.labels for t in labelled],
-                              [np.asarray(model.predict((t.states, t.actions))) for t in labelled],
+                              viterbi_paths(model, labelled),
                               K, len(label_names) or None)
     o, m = res['one_to_one'], res['many_to_one']
     print(f'  segmentation accuracy vs labels (training data, {len(labelled)} labelled '
