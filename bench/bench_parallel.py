@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -75,6 +76,67 @@ def serial_fraction(prob, params, n_iter: int = 3) -> float:
     finally:
         del team.map
     return 1.0 - inside[0] / total
+
+
+def half_worker(n_seq: int, length: int, start_at: float, n_iter: int) -> None:
+    """(``--half-worker``) one thread's EM iterations on the first ``n_seq`` sequences,
+    started at the wall time ``start_at``; prints the min iteration in seconds."""
+    trajs = dataset(n_seq, length)
+    model = StarModel(3, random_state=0, max_iter=2, n_threads=1).fit(trajs)
+    prob = StarModel(3, random_state=0, n_threads=1).em_problem(pack(as_trajectories(trajs)))
+    with blas_threads():
+        iterations(prob, model.initial_params_, 1)                 # warm
+        time.sleep(max(0.0, start_at - time.time()))
+        print(min(w for w, _ in iterations(prob, model.initial_params_, n_iter)))
+
+
+def machine_ceiling(n_seq: int, length: int, n_iter: int = 8) -> tuple:
+    """The second core's gain with no parallel overhead at all: the 1-thread iteration on
+    half the sequences, alone and in two processes at the same time (separate interpreters:
+    no GIL, no shared BLAS).  Returns (alone s, together s): one thread does both halves in
+    2 * alone, two cores in together at best, so 2 * alone / together bounds the speedup of
+    any 2-way split of this iteration on this machine."""
+    def run(copies: int) -> float:
+        start_at = time.time() + 6.0                # both warmed and waiting by then
+        cmd = [sys.executable, __file__, '--half-worker', str(n_seq // 2), str(length),
+               str(start_at), str(n_iter)]
+        procs = [subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True) for _ in range(copies)]
+        return max(float(p.communicate()[0].split()[-1]) for p in procs)
+    alone = min(run(1) for _ in range(2))
+    together = min(run(2) for _ in range(2))
+    return alone, together
+
+
+def whole_fits(trajs, rounds: int, n_iter: int = 10) -> dict:
+    """Per thread count, the min over rounds of a whole fit's time per EM iteration: n_iter
+    iterations from the same start (tol 0 so every fit runs them all), monitor, reseeding
+    checks and the Newton steps of later iterations included."""
+    start = StarModel(3, random_state=0, max_iter=1, n_threads=1).fit(trajs).initial_params_
+    out = {1: [], 2: []}
+    for _ in range(rounds):
+        for n in out:
+            m = StarModel(3, random_state=0, max_iter=n_iter, tol=0.0, n_threads=n)
+            t0 = time.perf_counter()
+            m.fit(trajs, init_params=start)
+            out[n].append((time.perf_counter() - t0) / m.monitor_.n_iter)
+    return {n: min(v) for n, v in out.items()}
+
+
+def blas_from_threads(size: int = 200, reps: int = 60) -> float:
+    """Speedup of two caller threads each running single-threaded OpenBLAS dgemms
+    (size x size) over one thread running both shares: 2.0 if BLAS calls ran side by side."""
+    from concurrent.futures import ThreadPoolExecutor
+    rng = np.random.default_rng(0)
+    A, B = rng.standard_normal((2, size, size)), rng.standard_normal((size, size))
+
+    def run(i):
+        for _ in range(reps):
+            A[i] @ B
+    with blas_threads(), ThreadPoolExecutor(1) as pool:
+        run(0)
+        t0 = time.perf_counter(); run(0); run(1); t1 = time.perf_counter()
+        f = pool.submit(run, 1); run(0); f.result(); t2 = time.perf_counter()
+    return (t1 - t0) / (t2 - t1)
 
 
 def amdahl(f: float, n: int, blocks: int) -> float:
@@ -141,7 +203,16 @@ def dynamax_row(trajs, rounds):
     return best
 
 
+def dataset(n_seq: int, length: int):
+    """The bench's STAR data (n=6, m=2, K=3, full dynamics): the first n_seq sequences."""
+    p = synthetic.make_params(n=6, m=2, K=3, dynamics='full', noise=NOISE, rng=0)
+    return synthetic.sample_dataset(p, n_seq, length, rng=1)[0]
+
+
 def main(argv=None):
+    if argv is None and len(sys.argv) > 1 and sys.argv[1] == '--half-worker':
+        n_seq, length, start_at, n_iter = sys.argv[2:6]
+        return half_worker(int(n_seq), int(length), float(start_at), int(n_iter))
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('--quick', action='store_true', help='fewer rounds')
     ap.add_argument('--rounds', type=int, default=None, help='interleaved rounds (default 5)')
@@ -150,10 +221,22 @@ def main(argv=None):
     print(f'EM on several cores  (numpy {np.__version__}, {os.cpu_count()} CPUs, affinity '
           f'{len(os.sched_getaffinity(0))}, default threads {parallel.available_threads()}, '
           f'load {load():.2f}; min over {rounds} rounds)')
-    p = synthetic.make_params(n=6, m=2, K=3, dynamics='full', noise=NOISE, rng=0)
-    t500, _ = synthetic.sample_dataset(p, 500, 200, rng=1)
+    t500 = dataset(500, 200)
     best = bench_set('500 x 200', t500, rounds, 3)
-    big, _ = synthetic.sample_dataset(p, 20000, 50, rng=1)
+    alone, together = machine_ceiling(500, 200)
+    print(f'  the machine\'s ceiling (no parallel overhead): one thread on half the data '
+          f'{alone * 1e3:.1f} ms alone, {together * 1e3:.1f} ms with a second process doing the '
+          f'other half at the same time (x{together / alone:.2f} slower: shared caches and '
+          f'memory bandwidth); so 2 cores can give at most x{2 * alone / together:.2f} '
+          f'here, against x{best[1] / best[2]:.2f} measured; load {load():.1f}')
+    fits = whole_fits(t500, max(1, rounds // 2))
+    print(f'  whole fits (10 iterations from the same start): {fits[1] * 1e3:.1f} ms per '
+          f'iteration at 1 thread, {fits[2] * 1e3:.1f} ms at 2: x{fits[1] / fits[2]:.2f}; '
+          f'load {load():.1f}')
+    print(f'  what holds the threads back: two threads each running 1-thread OpenBLAS '
+          f'200 x 200 dgemms x{blas_from_threads():.2f} (2.0 = side by side); the GIL between '
+          f'the numpy calls of a block; load {load():.1f}')
+    big = dataset(20000, 50)
     bench_set('20,000 x 50', big, max(2, rounds // 2), 2)
     d = dynamax_row(t500, max(1, rounds // 2))
     if d is not None:
