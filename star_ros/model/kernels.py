@@ -21,6 +21,8 @@ from typing import Callable, NamedTuple
 import numpy as np
 from numba import njit
 
+from .kernelcache import cached_kernel
+
 __all__ = ['exp_nonpositive', 'shifted_exp', 'scaled_forward', 'scaled_backward',
            'viterbi_pass', 'Recursions', 'recursions']
 
@@ -278,7 +280,7 @@ def check_phases(log_pi, log_E, trans, K):
 def _compile_recursions(K: int) -> Recursions:
     # The entry points close over K alone (module-level functions are globals): a closure
     # over another dispatcher would not be found in numba's on-disk cache by a new process.
-    @njit(cache=True, nogil=True)
+    # Each is cached under its own name per K (kernelcache.py says why).
     def forward_scaled(batch_sizes, offsets, S, log_pi, log_E, trans, const):
         """The filter: (alpha (N, K), norm (2, N) = the normalizers c_t and the row maxima of
         log_E (log p(s_{t+1} | past) = log c_t + max_t), log-likelihoods (S,), ok)."""
@@ -290,7 +292,6 @@ def _compile_recursions(K: int) -> Recursions:
                                        norm[0], norm[1], K)
         return alpha, norm, ll, ok
 
-    @njit(cache=True, nogil=True)
     def posterior_scaled(batch_sizes, offsets, S, log_pi, log_E, trans, const):
         """The smoother in one call: (gamma (N, K), xi (K, N-S, K) source-major, alpha (N, K),
         log-likelihoods (S,), ok) -- with ok False the marginals are not computed (the caller
@@ -307,10 +308,10 @@ def _compile_recursions(K: int) -> Recursions:
         gamma, xi = scaled_backward(batch_sizes, offsets, S, E, trans, const, alpha, scale, K)
         return gamma, xi, alpha, ll, ok
 
-    @njit(cache=True, nogil=True)
     def viterbi_packed(batch_sizes, offsets, S, log_pi, log_E, log_trans, const):
         """(path (N,), best log-probability (S,) in packed order)."""
         check_phases(log_pi, log_E, log_trans, K)
         return viterbi_pass(batch_sizes, offsets, S, log_pi, log_E, log_trans, const, K)
 
-    return Recursions(forward_scaled, posterior_scaled, viterbi_packed)
+    return Recursions(*(cached_kernel(fn, K, [__file__])
+                        for fn in (forward_scaled, posterior_scaled, viterbi_packed)))

@@ -16,6 +16,8 @@ from typing import Callable
 import numpy as np
 from numba import njit
 
+from . import kernels
+from .kernelcache import cached_kernel
 from .kernels import LOG_RESCALE, RESCALE, check_phases, exp_nonpositive
 
 __all__ = ['shifted_exp_into', 'posterior_range']
@@ -148,7 +150,6 @@ def posterior_range(K: int) -> Callable:
 
 
 def _compile_range(K: int) -> Callable:
-    @njit(cache=True, nogil=True)
     def smoother_range(batch_sizes, offsets, S, log_pi, E, row_max, trans, const, r0, r1,
                        alpha, scale, vsum, beta, ll, gamma, xi):
         check_phases(log_pi, E, trans, K)
@@ -164,4 +165,6 @@ def _compile_range(K: int) -> Callable:
                            xi, r0, r1, K)
         return ok
 
-    return smoother_range
+    # cached per K and per the sources of this file and of kernels.py, whose functions it
+    # calls and inlines (kernelcache.py says why)
+    return cached_kernel(smoother_range, K, [__file__, kernels.__file__])
