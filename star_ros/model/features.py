@@ -1,57 +1,59 @@
-"""Declared transition features phi(s) = M^T s + o (a linear map of the state plus a bias).
+"""Declared transition features phi(s) over named state dimensions.
 
-Terms (as in a task spec's ``features`` list):
+Terms (as in a task spec's ``features`` list; a VECTOR is ``[a1, a2, ...]`` or
+``[[a1, a2, ...], [b1, b2, ...]]`` meaning ``s[A] - s[B]``):
 
 - ``'bias'`` (or ``{'bias': true}``): the constant 1;
 - ``'NAME'`` or ``{'state': NAME}``: one state dimension;
-- ``{'diff': [NAME_A, NAME_B]}``: ``s[NAME_A] - s[NAME_B]``.
+- ``{'diff': [NAME_A, NAME_B]}``: ``s[NAME_A] - s[NAME_B]``;
+- ``{'abs': NAME}``, ``{'abs': {'diff': [A, B]}}``: the absolute value;
+- ``{'norm': VECTOR}``: the Euclidean norm (``[[gripper x, y], [block x, y]]``: a distance);
+- ``{'project': {'vector': VECTOR, 'onto': VECTOR}}``: the component of ``vector`` along the
+  unit direction of ``onto``, 0 when ``onto``'s norm is at most
+  :data:`~.featuremap.ZERO_DIRECTION`;
+- ``{'project': {'vector': VECTOR, 'direction': [u1, u2, ...]}}``: the component along a
+  fixed direction (normalized here; linear, so it is one pre-map column).
 
-Every term is linear in ``s`` (plus a constant), so ``phi(S) = S @ matrix + offset`` for a
-``(N, n)`` batch of states: ``matrix`` has shape ``(n, d)``, ``offset`` shape ``(d,)``.
+A spec is a linear pre-map ``z = s @ matrix + offset`` (``matrix`` (n, p)) and, when any
+term is nonlinear, an operation table ``ops`` (d, 4) (:mod:`.featuremap`).  For an all-linear
+spec ``ops`` is None, p = d and ``phi(S) = S @ matrix + offset``, as it always was.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, Mapping, Sequence
+from typing import Any, Mapping, Optional, Sequence
 
 import numpy as np
+
+from . import featuremap
+from .feature_terms import (FeatureSpecError, canonical_term, term_columns, term_name,
+                            terms_from_arrays)
 
 __all__ = ['FeatureSpec', 'FeatureSpecError']
 
 
-class FeatureSpecError(ValueError):
-    """A feature term is malformed or names an unknown state dimension."""
-
-
-def _canonical_term(term: Any, state_names: Sequence[str], index: int) -> dict:
-    names = list(state_names)
-
-    def check(name: Any) -> str:
-        if not isinstance(name, str) or name not in names:
-            raise FeatureSpecError(
-                f'features[{index}]: unknown state name {name!r} (state names: {names})')
-        return name
-
-    if isinstance(term, str):
-        if term == 'bias':
-            return {'bias': True}
-        return {'state': check(term)}
-    if isinstance(term, Mapping):
-        keys = set(term)
-        if keys == {'bias'}:
-            if term['bias'] is not True:
-                raise FeatureSpecError(f'features[{index}]: bias term must be `bias` or {{bias: true}}')
-            return {'bias': True}
-        if keys == {'state'}:
-            return {'state': check(term['state'])}
-        if keys == {'diff'}:
-            pair = term['diff']
-            if not isinstance(pair, (list, tuple)) or len(pair) != 2:
-                raise FeatureSpecError(f'features[{index}]: diff needs exactly two state names, got {pair!r}')
-            return {'diff': [check(pair[0]), check(pair[1])]}
-    raise FeatureSpecError(
-        f"features[{index}]: cannot parse term {term!r}; expected 'bias', a state name, "
-        "{state: NAME} or {diff: [NAME_A, NAME_B]}")
+def _premap(canon, state_names):
+    """(matrix (n, p), offset (p,), ops (d, 4) or None) of canonical terms."""
+    index = {name: i for i, name in enumerate(state_names)}
+    columns, rows = [], []
+    for term in canon:
+        cols, (code, start, length, other) = term_columns(term, index)
+        base = len(columns)
+        rows.append((code, base + start, length, base + other))
+        columns.extend(cols)
+    matrix = np.zeros((len(state_names), len(columns)))
+    offset = np.zeros(len(columns))
+    for j, (coefficients, constant) in enumerate(columns):
+        for i, c in coefficients.items():
+            matrix[i, j] = c
+        offset[j] = constant
+    ops = None
+    if any(r[0] != featuremap.OP_LINEAR for r in rows):
+        ops = np.array(rows, dtype=np.int64)
+        ops.setflags(write=False)
+    matrix.setflags(write=False)
+    offset.setflags(write=False)
+    return matrix, offset, ops
 
 
 @dataclass(frozen=True)
@@ -60,8 +62,9 @@ class FeatureSpec:
 
     terms: tuple
     state_names: tuple
-    matrix: np.ndarray = field(repr=False, compare=False)   # (n, d)
-    offset: np.ndarray = field(repr=False, compare=False)   # (d,)
+    matrix: np.ndarray = field(repr=False, compare=False)   # (n, p) linear pre-map
+    offset: np.ndarray = field(repr=False, compare=False)   # (p,)
+    ops: Optional[np.ndarray] = field(default=None, repr=False, compare=False)  # (d, 4)
 
     # ----------------------------------------------------------------- constructors
     @classmethod
@@ -69,26 +72,11 @@ class FeatureSpec:
         """Parse task-spec style terms against the state names (errors name the term)."""
         state_names = tuple(str(s) for s in state_names)
         if len(set(state_names)) != len(state_names):
-            raise FeatureSpecError(f'state names are not unique: {list(state_names)}')
+            raise FeatureSpecError('features', f'state names are not unique: {list(state_names)}')
         if terms is None or len(terms) == 0:
-            raise FeatureSpecError('features: at least one term is required')
-        canon = tuple(_canonical_term(t, state_names, i) for i, t in enumerate(terms))
-        n, d = len(state_names), len(canon)
-        matrix = np.zeros((n, d))
-        offset = np.zeros(d)
-        index = {name: i for i, name in enumerate(state_names)}
-        for j, t in enumerate(canon):
-            if 'bias' in t:
-                offset[j] = 1.0
-            elif 'state' in t:
-                matrix[index[t['state']], j] = 1.0
-            else:
-                a, b = t['diff']
-                matrix[index[a], j] += 1.0
-                matrix[index[b], j] -= 1.0
-        matrix.setflags(write=False)
-        offset.setflags(write=False)
-        return cls(canon, state_names, matrix, offset)
+            raise FeatureSpecError('features', 'at least one term is required')
+        canon = tuple(canonical_term(t, state_names, i) for i, t in enumerate(terms))
+        return cls(canon, state_names, *_premap(canon, state_names))
 
     @classmethod
     def all_states(cls, state_names_or_n, bias: bool = True) -> 'FeatureSpec':
@@ -101,27 +89,14 @@ class FeatureSpec:
         return cls.from_terms(terms, names)
 
     @classmethod
-    def from_arrays(cls, matrix, offset, state_names=None) -> 'FeatureSpec':
-        """Recover the terms of a feature map ``phi(s) = s @ matrix + offset``."""
+    def from_arrays(cls, matrix, offset, state_names=None, ops=None) -> 'FeatureSpec':
+        """Recover the terms of a feature map (pre-map ``matrix`` (n, p), ``offset`` (p,),
+        ``ops`` (d, 4) or None for ``phi(s) = s @ matrix + offset``)."""
         matrix = np.asarray(matrix, dtype=float)
         offset = np.asarray(offset, dtype=float)
-        n, d = matrix.shape
+        n = matrix.shape[0]
         names = list(state_names) if state_names is not None else [f's{i}' for i in range(n)]
-        terms = []
-        for j in range(d):
-            col = matrix[:, j]
-            nz = np.flatnonzero(col)
-            if nz.size == 0 and offset[j] == 1.0:
-                terms.append('bias')
-            elif nz.size == 1 and col[nz[0]] == 1.0 and offset[j] == 0:
-                terms.append({'state': names[nz[0]]})
-            elif nz.size == 2 and offset[j] == 0 and sorted(col[nz]) == [-1.0, 1.0]:
-                a = nz[col[nz] > 0][0]
-                b = nz[col[nz] < 0][0]
-                terms.append({'diff': [names[a], names[b]]})
-            else:
-                raise FeatureSpecError(f'feature column {j} is not a state, diff or bias term')
-        return cls.from_terms(terms, names)
+        return cls.from_terms(terms_from_arrays(matrix, offset, ops, names), names)
 
     @classmethod
     def from_dict(cls, d: Mapping) -> 'FeatureSpec':
@@ -137,33 +112,40 @@ class FeatureSpec:
 
     @property
     def dim(self) -> int:
+        """d, the number of features."""
         return len(self.terms)
 
     @property
+    def premap_dim(self) -> int:
+        """p, the number of linear pre-map columns (d when every term is linear)."""
+        return self.matrix.shape[1]
+
+    @property
+    def is_linear(self) -> bool:
+        return self.ops is None
+
+    @property
     def has_bias(self) -> bool:
-        return bool(np.any(self.offset != 0))
+        return bool(np.any(self.bias_mask & (self.constant_values != 0)))
 
     @property
     def bias_mask(self) -> np.ndarray:
         """(d,) bool: which features are constants (never standardized)."""
-        return np.all(self.matrix == 0, axis=0)
+        return featuremap.constant_outputs(self.matrix, self.offset, self.ops)[0]
+
+    @property
+    def constant_values(self) -> np.ndarray:
+        """(d,) the constant features' values (0 elsewhere)."""
+        return featuremap.constant_outputs(self.matrix, self.offset, self.ops)[1]
 
     @property
     def names(self) -> list:
-        out = []
-        for t in self.terms:
-            if 'bias' in t:
-                out.append('bias')
-            elif 'state' in t:
-                out.append(t['state'])
-            else:
-                out.append(f"{t['diff'][0]}-{t['diff'][1]}")
-        return out
+        return [term_name(t) for t in self.terms]
 
     def transform(self, states: np.ndarray) -> np.ndarray:
         """(..., n) states -> (..., d) raw features."""
         states = np.asarray(states, dtype=float)
-        return states @ self.matrix + self.offset
+        return featuremap.evaluate(states, self.matrix, self.offset, self.ops)
 
     def __eq__(self, other) -> bool:  # compare the declaration, not the derived arrays
         return (isinstance(other, FeatureSpec) and self.terms == other.terms

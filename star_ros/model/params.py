@@ -13,8 +13,11 @@ components own the rest (their names come from the components, see ``components/
 ``P``              (K, K)         'arhmm': row-stochastic transition matrix
 ``pi``             (K,)           'arhmm': initial phase probabilities
 ``R``              (K, d)         'recurrent': p(rho_t=j | s_t) = softmax_j(R[j] . phi~(s_t))
-``feature_matrix`` (n, d)         raw features phi(s) = s @ feature_matrix + feature_offset
-``feature_offset`` (d,)
+``feature_matrix`` (n, p)         linear pre-map z = s @ feature_matrix + feature_offset
+``feature_offset`` (p,)           (p = d and phi(s) = z when every feature is linear)
+``feature_ops``    (d, 4) or None nonlinear features: phi_j is an operation on columns of z
+                                  (:mod:`.featuremap`); not an array of the model file (the
+                                  file's feature spec makes it)
 ``feature_mean``   (d,)           standardization: phi~(s) = (phi(s) - feature_mean) / feature_scale
 ``feature_scale``  (d,)           (the bias column has mean 0, scale 1)
 =================  =============  ============================================================
@@ -27,16 +30,21 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
-from typing import NamedTuple
+from typing import NamedTuple, Optional
 
 import numpy as np
 
 from .components import DYNAMICS_ARRAYS, GaussianDynamics, initial_class, transitions_class
 from .components import dynamics_matrix as _dynamics_matrix
+from . import featuremap
 
 __all__ = ['StarParams', 'RawTransitionWeights']
 
 _FEATURE_ARRAYS = ('feature_matrix', 'feature_offset', 'feature_mean', 'feature_scale')
+
+
+def _same_ops(a, b) -> bool:
+    return (a is None) == (b is None) and (a is None or np.array_equal(a, b))
 
 
 def _arr(x):
@@ -64,18 +72,19 @@ class StarParams:
     feature_mean: np.ndarray
     feature_scale: np.ndarray
     component_arrays: dict = field(default_factory=dict)   # transitions' and initial's arrays
+    feature_ops: Optional[np.ndarray] = None   # (d, 4) int64; None: linear features
 
     # ------------------------------------------------------------------ construction
     @classmethod
     def create(cls, *, A, B, Sigma, c=None, feature_matrix=None, feature_offset=None,
                feature_mean=None, feature_scale=None, features=None, kind=None,
-               **component_arrays) -> 'StarParams':
+               feature_ops=None, **component_arrays) -> 'StarParams':
         """Build and validate parameters; missing pieces get neutral defaults.
 
         ``kind`` defaults to 'star' if ``W`` is given, else 'arhmm'.  The component arrays
         (``W``, ``W0``, ``P``, ``pi``, ``R``) are keywords; those of other kinds must be None.
-        ``features`` (a FeatureSpec) supplies ``feature_matrix``/``feature_offset``; without
-        either, phi(s) = [s, 1].  ``feature_mean``/``feature_scale`` default to 0/1.
+        ``features`` (a FeatureSpec) supplies ``feature_matrix``/``feature_offset``/
+        ``feature_ops``; without either, phi(s) = [s, 1].  ``feature_mean``/``feature_scale`` default to 0/1.
         """
         A, B, Sigma = _arr(A), _arr(B), _arr(Sigma)
         if A.ndim != 3:
@@ -89,12 +98,17 @@ class StarParams:
         init = initial_class(trans.initial)()
         if features is not None:
             feature_matrix, feature_offset = features.matrix, features.offset
+            feature_ops = features.ops
         if feature_matrix is None:
             feature_matrix = np.hstack([np.eye(n), np.zeros((n, 1))])
             feature_offset = np.r_[np.zeros(n), 1.0]
         feature_matrix = _arr(feature_matrix)
-        d = feature_matrix.shape[1]
-        feature_offset = np.zeros(d) if feature_offset is None else feature_offset
+        if feature_ops is not None:
+            feature_ops = np.array(feature_ops, dtype=np.int64)
+            feature_ops.setflags(write=False)
+        d = featuremap.n_outputs(feature_matrix, feature_ops)
+        if feature_offset is None:
+            feature_offset = np.zeros(feature_matrix.shape[1])
         feature_mean = np.zeros(d) if feature_mean is None else feature_mean
         feature_scale = np.ones(d) if feature_scale is None else feature_scale
         own = {**trans.shapes(K, d), **init.shapes(K, d)}
@@ -110,7 +124,7 @@ class StarParams:
         for name in own:
             arrays.setdefault(name, defaults[name])
         p = cls(kind, A, B, _arr(c), Sigma, feature_matrix, _arr(feature_offset),
-                _arr(feature_mean), _arr(feature_scale), arrays)
+                _arr(feature_mean), _arr(feature_scale), arrays, feature_ops)
         p.validate()
         return p
 
@@ -124,7 +138,8 @@ class StarParams:
     def copy(self) -> 'StarParams':
         return StarParams(self.kind, **{k: getattr(self, k).copy()
                                         for k in DYNAMICS_ARRAYS + _FEATURE_ARRAYS},
-                          component_arrays={k: v.copy() for k, v in self.component_arrays.items()})
+                          component_arrays={k: v.copy() for k, v in self.component_arrays.items()},
+                          feature_ops=self.feature_ops)
 
     # ------------------------------------------------------------------ components
     @property
@@ -158,14 +173,16 @@ class StarParams:
 
     @property
     def n_features(self) -> int:
-        return self.feature_matrix.shape[1]
+        return featuremap.n_outputs(self.feature_matrix, self.feature_ops)
 
     @staticmethod
-    def shapes_for(kind: str, K: int, n: int, m: int, d: int) -> dict:
-        """Array name -> shape of a ``kind`` model (only the arrays that kind has)."""
+    def shapes_for(kind: str, K: int, n: int, m: int, d: int, p: Optional[int] = None) -> dict:
+        """Array name -> shape of a ``kind`` model (only the arrays that kind has); ``p``:
+        the pre-map width of nonlinear features (default d)."""
         trans = transitions_class(kind)
+        p = d if p is None else p
         shapes = {'A': (K, n, n), 'B': (K, n, m), 'c': (K, n), 'Sigma': (K, n, n),
-                  'feature_matrix': (n, d), 'feature_offset': (d,), 'feature_mean': (d,),
+                  'feature_matrix': (n, p), 'feature_offset': (p,), 'feature_mean': (d,),
                   'feature_scale': (d,)}
         shapes.update(trans.shapes(K, d))
         shapes.update(initial_class(trans.initial).shapes(K, d))
@@ -173,7 +190,7 @@ class StarParams:
 
     def expected_shapes(self) -> dict:
         return self.shapes_for(self.kind, self.n_phases, self.n_state, self.n_action,
-                               self.n_features)
+                               self.n_features, self.feature_matrix.shape[1])
 
     def validate(self) -> None:
         """Raise ValueError on wrong shapes, non-finite values or invalid probabilities."""
@@ -188,6 +205,8 @@ class StarParams:
                 raise ValueError(f'{name} has shape {arr.shape}, expected {shape}')
             if not np.all(np.isfinite(arr)):
                 raise ValueError(f'{name} contains NaN or inf')
+        if self.feature_ops is not None:
+            featuremap.check_ops(self.feature_ops, self.feature_matrix.shape[1])
         if np.any(self.feature_scale <= 0):
             raise ValueError('feature_scale must be positive')
         GaussianDynamics.validate(arrays)
@@ -196,15 +215,27 @@ class StarParams:
 
     # ------------------------------------------------------------------ helpers
     def std_feature_map(self):
-        """(M, o) with phi~(S) = S @ M + o (standardization folded in)."""
+        """(M, o) with phi~(S) = S @ M + o (standardization folded in); linear features
+        only (nonlinear ones: :meth:`std_features`)."""
+        if self.feature_ops is not None:
+            raise ValueError('std_feature_map: the features are nonlinear; use std_features')
         M = self.feature_matrix / self.feature_scale
         o = (self.feature_offset - self.feature_mean) / self.feature_scale
         return M, o
 
     def std_features(self, states: np.ndarray) -> np.ndarray:
-        """(N, d) standardized features phi~(s)."""
-        M, o = self.std_feature_map()
-        return states @ M + o
+        """(N, d) standardized features phi~(s) of states (N, n)."""
+        if self.feature_ops is None:      # one product, standardization folded in
+            M, o = self.std_feature_map()
+            return states @ M + o
+        raw = featuremap.evaluate(states, self.feature_matrix, self.feature_offset,
+                                  self.feature_ops)
+        return (raw - self.feature_mean) / self.feature_scale
+
+    def constant_features(self):
+        """((d,) bool mask, (d,) raw values) of the constant (bias) features."""
+        return featuremap.constant_outputs(self.feature_matrix, self.feature_offset,
+                                           self.feature_ops)
 
     def permuted(self, perm) -> 'StarParams':
         """The same model with phase ``perm[k]`` renamed to phase k."""
@@ -230,14 +261,15 @@ class StarParams:
             raise ValueError(f'raw_transition_weights: a {self.kind} model has no transition '
                              'weights')
         sc, mu = self.feature_scale, self.feature_mean
-        bias = np.flatnonzero(np.all(self.feature_matrix == 0, axis=0) & (self.feature_offset != 0))
+        mask, values = self.constant_features()
+        bias = np.flatnonzero(mask & (values != 0))
         out = []
         for w in (W, W0):
             wr = w / sc
             const = -(wr * mu).sum(-1)
             if bias.size:
                 wr = wr.copy()
-                wr[..., bias[0]] += const / self.feature_offset[bias[0]]
+                wr[..., bias[0]] += const / values[bias[0]]
                 const = np.zeros_like(const)
             out.append((wr, const))
         return RawTransitionWeights(out[0][0], out[1][0], out[0][1], out[1][1])
@@ -255,8 +287,8 @@ class StarParams:
         if trajectories is not None:
             from .data import as_trajectories, pack
             return self.arhmm_from_batch(pack(as_trajectories(trajectories)))
-        M, o = self.std_feature_map()
-        phi = np.where(np.all(self.feature_matrix == 0, axis=0), o, 0.0)[None]
+        mask, values = self.constant_features()
+        phi = np.where(mask, (values - self.feature_mean) / self.feature_scale, 0.0)[None]
         P = self.transitions.probs(self.component_arrays, phi)
         return self._arhmm(P[0] if P.ndim == 3 else P,
                            self.initial.probs(self.component_arrays, phi)[0])
@@ -276,7 +308,7 @@ class StarParams:
         return StarParams.create(kind='arhmm', A=self.A.copy(), B=self.B.copy(), c=self.c.copy(),
                                  Sigma=self.Sigma.copy(), P=P / P.sum(1, keepdims=True),
                                  pi=pi / pi.sum(), feature_matrix=self.feature_matrix,
-                                 feature_offset=self.feature_offset,
+                                 feature_offset=self.feature_offset, feature_ops=self.feature_ops,
                                  feature_mean=self.feature_mean, feature_scale=self.feature_scale)
 
     def dynamics_matrix(self) -> np.ndarray:
@@ -290,7 +322,7 @@ class StarParams:
         return out
 
     def allclose(self, other: 'StarParams', **kw) -> bool:
-        if self.kind != other.kind:
+        if self.kind != other.kind or not _same_ops(self.feature_ops, other.feature_ops):
             return False
         a, b = self.arrays(), other.arrays()
         return a.keys() == b.keys() and all(
