@@ -83,7 +83,9 @@ class OnlineFilter:
     The matrix ``big`` maps x = [s, a, 1] to: rows [0, Kn) predicted means G_k x;
     [Kn, 2Kn) their whitened versions L_k^{-1} G_k x (kept for the next step); [2Kn, 3Kn)
     L_k^{-1} s (the whitened current state); state-dependent transitions only: [3Kn, 3Kn+K^2)
-    transition logits and [3Kn+K^2, 3Kn+K^2+K) initial logits.
+    transition logits and [3Kn+K^2, 3Kn+K^2+K) initial logits -- or, for nonlinear features,
+    [3Kn, 3Kn+p) the features' linear pre-map, from which the kernel computes the features
+    and the logits (``onlinekernel.online_step_features``).
     """
 
     def __init__(self, params):
@@ -97,11 +99,18 @@ class OnlineFilter:
         Hx = np.zeros((K * n, p))
         Hx[:, :n] = Linv.reshape(K * n, n)
         blocks = [G.reshape(K * n, p), Q.reshape(K * n, p), Hx]
-        M, o = params.std_feature_map()                          # phi~ = s @ M + o
         comp = params.component_arrays
         W = params.transitions.logit_weights(comp)
         self.state_dependent = W is not None
-        if self.state_dependent:
+        self._features = None      # nonlinear features: the kernel's extra arguments
+        if self.state_dependent and params.feature_ops is not None:
+            blocks.append(self._premap_rows(params, p))
+            self._features = (params.feature_ops, params.feature_mean.copy(),
+                              params.feature_scale.copy(),
+                              np.ascontiguousarray(np.vstack([W.reshape(K * K, -1), comp['W0']])))
+            self.P = self.pi = None
+        elif self.state_dependent:
+            M, o = params.std_feature_map()                      # phi~ = s @ M + o
             W0 = comp['W0']
             for Wr in (W.reshape(K * K, -1), W0):
                 Bk = np.zeros((Wr.shape[0], p))
@@ -117,16 +126,26 @@ class OnlineFilter:
         self.logc = logc - self.logc_max                        # <= 0: exp never overflows
         self.sigma_rows = params.Sigma.reshape(K, n * n).copy()
         self._s_shape, self._a_shape = (n,), (m,)
-        from .onlinekernel import online_step, row_layout   # numba: compiled once, cached
-        self._kernel = online_step
+        from .onlinekernel import online_step, online_step_features, row_layout   # numba
+        self._kernel = online_step if self._features is None else online_step_features
         self._layout = row_layout(K, n)
         self._stationary = (np.zeros((0, K)) if self.state_dependent
                             else np.ascontiguousarray(np.vstack([self.P, self.pi])))
-        self._work = np.empty(self.big.shape[0] + 2 * K)
+        extra = 0 if self._features is None else self._features[0].shape[0] + K * K + K
+        self._work = np.empty(self.big.shape[0] + 2 * K + extra)
         self._no_prior = np.ones(K) / K
         self._no_whitened = np.zeros(K * n)
         self._new_block()
         self._state = self.initial_state()
+
+    @staticmethod
+    def _premap_rows(params, p: int) -> np.ndarray:
+        """(p_z, n+m+1) rows mapping x = [s, a, 1] to the features' pre-map z."""
+        n, pz = params.n_state, params.feature_matrix.shape[1]
+        rows = np.zeros((pz, p))
+        rows[:, :n] = params.feature_matrix.T
+        rows[:, -1] = params.feature_offset
+        return rows
 
     #: steps per output block: the outputs of a step are views of one row of it, so a step
     #: allocates nothing; a block is allocated every this many steps (rows are never reused:
@@ -178,10 +197,16 @@ class OnlineFilter:
             self._new_block()
             row = 0
         step = fs.step
-        ok, switch, ll = self._kernel(
-            self.big, s, a, fs.prior if step else self._no_prior,
-            fs.whitened if step else self._no_whitened, self.logc, self._stationary,
-            self._work, self._block, row, step)
+        if self._features is None:
+            ok, switch, ll = self._kernel(
+                self.big, s, a, fs.prior if step else self._no_prior,
+                fs.whitened if step else self._no_whitened, self.logc, self._stationary,
+                self._work, self._block, row, step)
+        else:
+            ok, switch, ll = self._kernel(
+                self.big, s, a, fs.prior if step else self._no_prior,
+                fs.whitened if step else self._no_whitened, self.logc, self._stationary,
+                self._work, self._block, row, step, *self._features)
         if not ok:
             raise ValueError(f'filter_step: non-finite state or action at step {step}')
         self._row = row + 1

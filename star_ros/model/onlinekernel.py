@@ -19,7 +19,11 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ['online_step', 'row_layout']
+__all__ = ['online_step', 'online_step_features', 'feature_row', 'row_layout']
+
+#: featuremap.ZERO_DIRECTION (a literal: this module's compiled cache must not depend on
+#: another module's source; test_nonlinear_features checks the two agree)
+ZERO_DIRECTION = 1e-9
 
 
 def row_layout(K: int, n: int) -> dict:
@@ -36,16 +40,87 @@ def online_step(big, s, a, prior, whitened, logc, stationary, work, block, row, 
     ``stationary`` (K+1, K) = [P; pi] of stationary transitions or (0, K) for
     state-dependent ones, ``work`` (R + 2K,) scratch.  Returns (ok: the inputs are finite,
     switch probability, log-likelihood)."""
-    n, m = s.shape[0], a.shape[0]
-    K = logc.shape[0]
-    for i in range(n):
-        if not np.isfinite(s[i]):
-            return False, 0.0, 0.0
-    for i in range(m):
-        if not np.isfinite(a[i]):
-            return False, 0.0, 0.0
-    R, p = big.shape
+    if not _finite(s, a):
+        return False, 0.0, 0.0
+    R = big.shape[0]
     out = work[:R]
+    _affine(big, s, a, out)
+    K, n = logc.shape[0], s.shape[0]
+    # linear features: the logits are rows of ``big`` (standardization and W folded in)
+    switch, ll = _finish(out, out, 3 * K * n, prior, whitened, logc, stationary, work[R:],
+                         block[row], step, K, n)
+    return True, switch, ll
+
+
+@njit(cache=True, nogil=True)
+def online_step_features(big, s, a, prior, whitened, logc, stationary, work, block, row,
+                         step, ops, feature_mean, feature_scale, logit_weights):
+    """:func:`online_step` for nonlinear features.  Rows [3Kn, 3Kn+p) of ``big`` are the
+    features' linear pre-map z; ``ops`` (d, 4) the operations (``featuremap``),
+    ``feature_mean``/``feature_scale`` (d,) the standardization, ``logit_weights``
+    (K*K+K, d) the transition then initial weights; ``work`` (R + 2K + d + K*K + K,)."""
+    if not _finite(s, a):
+        return False, 0.0, 0.0
+    R = big.shape[0]
+    out = work[:R]
+    _affine(big, s, a, out)
+    K, n, d = logc.shape[0], s.shape[0], ops.shape[0]
+    phi = work[R + 2 * K:R + 2 * K + d]
+    logits = work[R + 2 * K + d:]
+    feature_row(out[3 * K * n:], ops, phi)
+    for j in range(d):
+        phi[j] = (phi[j] - feature_mean[j]) / feature_scale[j]
+    for q in range(logit_weights.shape[0]):
+        acc = 0.0
+        for j in range(d):
+            acc += logit_weights[q, j] * phi[j]
+        logits[q] = acc
+    switch, ll = _finish(out, logits, 0, prior, whitened, logc, stationary, work[R:],
+                         block[row], step, K, n)
+    return True, switch, ll
+
+
+@njit(nogil=True)
+def feature_row(z, ops, phi):
+    """phi (d,) <- the features of one pre-mapped state z (p,): the scalar form of
+    ``featuremap.evaluate`` (same operations, same zero-direction rule)."""
+    for j in range(ops.shape[0]):
+        code, start, length, other = ops[j, 0], ops[j, 1], ops[j, 2], ops[j, 3]
+        if code == 0:                                   # OP_LINEAR
+            phi[j] = z[start]
+        elif code == 1:                                 # OP_ABS
+            phi[j] = abs(z[start])
+        elif code == 2:                                 # OP_NORM
+            acc = 0.0
+            for i in range(length):
+                acc += z[start + i] * z[start + i]
+            phi[j] = np.sqrt(acc)
+        else:                                           # OP_PROJECT
+            size = 0.0
+            dot = 0.0
+            for i in range(length):
+                size += z[other + i] * z[other + i]
+                dot += z[start + i] * z[other + i]
+            size = np.sqrt(size)
+            phi[j] = dot / size if size > ZERO_DIRECTION else 0.0
+
+
+@njit(nogil=True, inline='always')
+def _finite(s, a):
+    for i in range(s.shape[0]):
+        if not np.isfinite(s[i]):
+            return False
+    for i in range(a.shape[0]):
+        if not np.isfinite(a[i]):
+            return False
+    return True
+
+
+@njit(nogil=True, inline='always')
+def _affine(big, s, a, out):
+    """out <- big @ [s, a, 1]."""
+    n, m = s.shape[0], a.shape[0]
+    R, p = big.shape
     for r in range(R):
         acc = 0.0
         for c in range(n):
@@ -54,18 +129,23 @@ def online_step(big, s, a, prior, whitened, logc, stationary, work, block, row, 
             acc += big[r, n + c] * a[c]
         acc += big[r, p - 1]
         out[r] = acc
+
+
+@njit(nogil=True, inline='always')
+def _finish(out, logits, base, prior, whitened, logc, stationary, scratch, res, step, K, n):
+    """The posterior, the next prior and the predicted means into ``res`` (one block row)
+    from ``out`` = big @ x and the transition/initial logits at ``logits[base:]``."""
     Kn = K * n
-    res = block[row]
     new_prior = res[K:2 * K]
     state_dependent = stationary.shape[0] == 0
     switch = 0.0
     ll = 0.0
     if step == 0:
-        _initial_prior(out, 3 * Kn + K * K, stationary, state_dependent, new_prior, K)
+        _initial_prior(logits, base + K * K, stationary, state_dependent, new_prior, K)
     else:
-        ll = _posterior(out, whitened, prior, logc, work[R:R + K], res[:K], 2 * Kn, K, n)
-        switch = _propagate(out, res[:K], stationary, state_dependent, work[R + K:R + 2 * K],
-                            new_prior, 3 * Kn, K)
+        ll = _posterior(out, whitened, prior, logc, scratch[:K], res[:K], 2 * Kn, K, n)
+        switch = _propagate(logits, res[:K], stationary, state_dependent, scratch[K:2 * K],
+                            new_prior, base, K)
     mean = res[2 * K + Kn:2 * K + Kn + n]
     mus = res[2 * K + Kn + n:2 * K + 2 * Kn + n]
     for i in range(Kn):
@@ -76,7 +156,7 @@ def online_step(big, s, a, prior, whitened, logc, stationary, work, block, row, 
     for k in range(K):
         for i in range(n):
             mean[i] += new_prior[k] * out[k * n + i]
-    return True, switch, ll
+    return switch, ll
 
 
 @njit(nogil=True, inline='always')
