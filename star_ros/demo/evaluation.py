@@ -9,6 +9,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from star_ros.model import featuremap
 from star_ros.model.describe import action_effects, transition_drivers
 from star_ros.model.scores import tolerant_accuracy
 from star_ros.model.selection import one_standard_error_choice, segmentation_accuracy
@@ -170,7 +171,8 @@ def predicted_phase_paths(model, episodes) -> list[np.ndarray]:
 
 def transition_probabilities(params, states: np.ndarray, source: int) -> np.ndarray:
     """p(rho_t = j | rho_{t-1} = source, s_t) for each row of ``states`` (STAR params)."""
-    phi = np.asarray(states) @ params.feature_matrix + params.feature_offset
+    phi = featuremap.evaluate(np.asarray(states, dtype=float), params.feature_matrix,
+                              params.feature_offset, params.feature_ops)
     phi = (phi - params.feature_mean) / params.feature_scale
     logits = phi @ np.asarray(params.W)[source].T
     logits -= logits.max(axis=1, keepdims=True)

@@ -139,7 +139,8 @@ class ModelConfiguration:
         spec = self.feature_spec_for(batch.states.shape[1])
         dyn, ini, tr = self.components(batch.states.shape[1], state_names)
         return EMProblem(batch, self.n_phases, dyn, ini, tr, spec.matrix, spec.offset,
-                         spec.bias_mask, self.min_phase_weight, n_threads=self.n_threads)
+                         spec.bias_mask, self.min_phase_weight, n_threads=self.n_threads,
+                         feature_ops=spec.ops)
 
     def check_init_params(self, p: StarParams, n: int, m: int, spec: FeatureSpec) -> StarParams:
         """``p`` if it can start EM of these arguments on (n, m)-dimensional data."""

@@ -10,7 +10,7 @@ from typing import Callable, List, Optional
 import numpy as np
 from scipy.cluster.vq import ClusterError
 
-from . import parallel
+from . import featuremap, parallel
 from .blocked import blocked_e_step
 from .components import (DynamicsData, GaussianDynamics, emission_log_likelihoods,
                          emission_regressors)
@@ -179,7 +179,7 @@ class EMProblem:
     def __init__(self, batch: PackedBatch, K: int, dynamics: GaussianDynamics, initial,
                  transitions, feature_matrix, feature_offset, bias_mask,
                  min_phase_weight: float = 1.0, dynamics_scaling=None,
-                 n_threads: Optional[int] = 1):
+                 n_threads: Optional[int] = 1, feature_ops=None):
         self.batch, self.K = batch, K
         # the row blocks and threads of the E- and M-steps (parallel.py); None: one block
         self.parallel = parallel.plan_for(batch, n_threads)
@@ -189,7 +189,10 @@ class EMProblem:
         self.dd: DynamicsData = dynamics.prepare(batch, K, dynamics_scaling)
         self.feature_matrix = np.asarray(feature_matrix, float)
         self.feature_offset = np.asarray(feature_offset, float)
-        self.phi_raw = batch.states @ self.feature_matrix + self.feature_offset
+        self.feature_ops = feature_ops          # (d, 4) or None: linear (featuremap.py)
+        # the features of the observed states: computed once, nonlinear ones too
+        self.phi_raw = featuremap.evaluate(batch.states, self.feature_matrix,
+                                           self.feature_offset, feature_ops)
         self.bias_mask = np.asarray(bias_mask, bool)
         self.min_phase_weight = float(min_phase_weight)
         # [s' - s, s, a, 1]: the emissions of every iteration are one product with it
@@ -326,15 +329,18 @@ class EMProblem:
         """Parameters with dynamics D (internal coefficients) and the components' neutral,
         sticky start (p(stay) = 0.9 through the bias feature where the kind allows)."""
         n, m = self.batch.states.shape[1], self.batch.actions.shape[1]
-        K, d = self.K, self.feature_matrix.shape[1]
+        K, d = self.K, self.phi_raw.shape[1]
         dyn = self.dyn.to_params(D, n, m, self.dd)
-        bias = np.flatnonzero(self.bias_mask & (self.feature_offset != 0))
+        const = featuremap.constant_outputs(self.feature_matrix, self.feature_offset,
+                                            self.feature_ops)[1]
+        bias = np.flatnonzero(self.bias_mask & (const != 0))
         comp = self.trans.default_arrays(K, d, int(bias[0]) if bias.size else None,
-                                         float(self.feature_offset[bias[0]]) if bias.size else 1.0)
+                                         float(const[bias[0]]) if bias.size else 1.0)
         comp.update(self.initial.default_arrays(K, d))
         return StarParams.create(kind=self.kind, A=dyn['A'], B=dyn['B'], c=dyn['c'], Sigma=Sigma,
                                  feature_matrix=self.feature_matrix,
-                                 feature_offset=self.feature_offset, feature_mean=mean,
+                                 feature_offset=self.feature_offset,
+                                 feature_ops=self.feature_ops, feature_mean=mean,
                                  feature_scale=scale, **comp)
 
     def init_random(self, rng, mean, scale) -> StarParams:

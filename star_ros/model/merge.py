@@ -80,7 +80,8 @@ def _merged_start(p, prob, idx):
     comp = {**prob.trans.default_arrays(K, d), **prob.initial.default_arrays(K, d)}
     return StarParams.create(kind=p.kind, A=p.A[idx], B=p.B[idx], c=p.c[idx],
                              Sigma=p.Sigma[idx], feature_matrix=p.feature_matrix,
-                             feature_offset=p.feature_offset, feature_mean=p.feature_mean,
+                             feature_offset=p.feature_offset, feature_ops=p.feature_ops,
+                             feature_mean=p.feature_mean,
                              feature_scale=p.feature_scale, **comp)
 
 

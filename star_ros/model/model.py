@@ -262,10 +262,14 @@ class StarModel:
         if features is None:
             names = kwargs.get('state_names')
             features = FeatureSpec.from_arrays(params.feature_matrix, params.feature_offset,
-                                               names if names and len(names) == params.n_state else None)
+                                               names if names and len(names) == params.n_state
+                                               else None, ops=params.feature_ops)
         if not (np.array_equal(features.matrix, params.feature_matrix)
-                and np.array_equal(features.offset, params.feature_offset)):
-            raise ValueError('features do not match params.feature_matrix/feature_offset')
+                and np.array_equal(features.offset, params.feature_offset)
+                and (features.ops is None) == (params.feature_ops is None)
+                and (features.ops is None or np.array_equal(features.ops, params.feature_ops))):
+            raise ValueError('features do not match params.feature_matrix/feature_offset/'
+                             'feature_ops')
         A = kwargs.pop('A', None)
         if dynamics == 'b_only' and A is None and not kwargs.get('dynamics_groups'):
             A = params.A[0]

@@ -71,7 +71,7 @@ class EMShard:
                 'n_action': b.actions.shape[1], 'sources': self.summaries}
 
     def feature_sums(self, mean=None):
-        phi = self.batch.states @ self.spec.matrix + self.spec.offset
+        phi = self.spec.transform(self.batch.states)
         if mean is None:
             return phi.shape[0], phi.sum(0)
         c = phi - mean
@@ -93,7 +93,8 @@ class EMShard:
     def setup(self, dynamics_scaling):
         self.prob = EMProblem(self.batch, self.model.n_phases, self.dyn, self.init, self.trans,
                               self.spec.matrix, self.spec.offset, self.spec.bias_mask,
-                              self.model.min_phase_weight, dynamics_scaling=dynamics_scaling)
+                              self.model.min_phase_weight, dynamics_scaling=dynamics_scaling,
+                              feature_ops=self.spec.ops)
         return True
 
     # ---------------------------------------------------------------- E-step
