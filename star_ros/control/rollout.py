@@ -6,7 +6,8 @@ model's phase mixture is propagated over H steps for N action sequences at once:
 * ``mixture`` (default): one mean state and one phase distribution per sequence;
   ``s_{t+1} = sum_j b_t[j] (A_j s_t + B_j a_t + c_j)`` and ``b_{t+1} = b_t T(s_{t+1})``, where
   ``T(s)`` is STAR's state-dependent transition matrix at the rollout state (softmax of
-  ``W[i, j] . phi~(s)``) and the ARHMM's stationary ``P``;
+  ``W[i, j] . phi~(s)``) and the ARHMM's stationary ``P``; nonlinear features (distances,
+  abs, projections) are evaluated at that mean state, phi(E[s]);
 * ``sampled``: one phase path per sample, ``rho_{t+1} ~ T(s_{t+1})[rho_t]``, and the state
   follows that phase's mean dynamics (the planner draws several particles per sequence).
 
@@ -44,7 +45,7 @@ class ModelRollout(OneStepPredictor):
             states[:, t + 1] = S
             if t + 1 < H:
                 if self.star:
-                    phi = S @ self.fM + self.fo
+                    phi = self.std_features(S)
                     probs = _softmax_last(np.einsum('nd,njd->nj', phi, self.W[r]))
                 else:
                     probs = self.P[r]
@@ -65,7 +66,8 @@ def rollout_naive(params, s0, b0, actions):
     actions = np.asarray(actions, dtype=float)
     N, H, _ = actions.shape
     K = params.n_phases
-    M, o = params.std_feature_map() if params.kind == 'star' else (None, None)
+    linear = params.kind == 'star' and params.feature_ops is None
+    M, o = params.std_feature_map() if linear else (None, None)
     states = np.empty((N, H + 1, params.n_state))
     phases = np.empty((N, H, K))
     for i in range(N):
@@ -78,7 +80,7 @@ def rollout_naive(params, s0, b0, actions):
             s = sum(b[j] * (params.A[j] @ s + params.B[j] @ a + params.c[j]) for j in range(K))
             states[i, t + 1] = s
             if params.kind == 'star':
-                phi = s @ M + o
+                phi = s @ M + o if linear else params.std_features(s[None])[0]
                 T = np.empty((K, K))
                 for j in range(K):
                     z = params.W[j] @ phi

@@ -10,10 +10,13 @@ the forecast of the H steps s_{t+1}..s_{t+H} under a_t..a_{t+H-1} is
   ``b_{h+1} = b_h T(s_{h+1})`` (T: the transition matrix at the rollout state).  Exact for
   one step; over longer horizons it evaluates the transitions at the mean state (a moment
   approximation, the one the MPC plans with); exact for every horizon when the transitions
-  do not depend on the state and A = I (b_only ARHMM).
+  do not depend on the state and A = I (b_only ARHMM).  With nonlinear features (a
+  distance, an abs, a projection) the features too are those of the mean state,
+  phi(E[s]), not E[phi(s)] (a distance of the mean is at most the mean distance): the
+  samples are the forecast to use where that difference matters.
 * ``samples``: draws from the model's predictive distribution itself: rho_t from the
   filtered prior, ``s_{h+1} ~ N(A s_h + B a_h + c, Sigma)`` in the drawn phase, then
-  ``rho_{h+1} ~ T(s_{h+1})[rho_h]``.
+  ``rho_{h+1} ~ T(s_{h+1})[rho_h]``; the features are evaluated at every sampled state.
 
 :class:`OneStepPredictor` holds the one-step prediction (every phase's mean from one product
 with ``[s, a, 1]``; the transition matrices at a batch of states) and the vectorized mixture
@@ -61,7 +64,9 @@ class OneStepPredictor:
         self.Gflat_T = G.reshape(K * n, n + m + 1).T.copy()
         self.P = None
         if self.star:
-            self.fM, self.fo = params.std_feature_map()
+            # linear features: standardization folded into one product; else featuremap
+            self.fM, self.fo = (params.std_feature_map() if params.feature_ops is None
+                                else (None, None))
             self.W = params.W                                   # (K, K, d)
             self.Wflat_T = params.W.reshape(K * K, -1).T.copy()  # (d, K*K)
         elif params.P is not None:
@@ -71,13 +76,19 @@ class OneStepPredictor:
         """(N, K, K) p(rho_{t+1} = j | rho_t = i, s_{t+1} = S[n]) (ARHMM: P for every n)."""
         N = S.shape[0]
         if self.star:
-            phi = S @ self.fM + self.fo
+            phi = self.std_features(S)
             return softmax_last((phi @ self.Wflat_T).reshape(N, self.K, self.K))
         if self.P is not None:
             return np.broadcast_to(self.P, (N, self.K, self.K))
         p = self.params               # any other registered transitions component
         T = p.transitions.probs(p.component_arrays, p.std_features(S))
         return np.broadcast_to(T, (N, self.K, self.K)) if T.ndim == 2 else T
+
+    def std_features(self, S: np.ndarray) -> np.ndarray:
+        """(N, d) standardized features phi~ of states S (N, n) (STAR parameters)."""
+        if self.fM is not None:
+            return S @ self.fM + self.fo
+        return self.params.std_features(S)
 
     def _design(self, S, a):
         return np.concatenate([S, a, np.ones((S.shape[0], 1))], axis=1)
