@@ -1,6 +1,13 @@
 """Model files: an ``.npz`` of the parameter arrays plus one JSON metadata document.
 
-Format version 2 (written): every component's arrays under ``<component>.<name>``
+Format version 3 (written for models with nonlinear features) is version 2 whose
+``feature_spec`` may hold nonlinear terms (``abs``, ``norm``, ``project``): the feature arrays
+are then the linear pre-map (``feature_matrix`` (n, p), ``feature_offset`` (p,), p >= d) and
+the operations on it come from the spec (``features.py``).  Models with linear features only
+are still written as version 2, so older readers load them; a reader of versions 1-2 refuses
+a version-3 file by its version instead of computing wrong features.
+
+Format version 2 (written for linear features): every component's arrays under ``<component>.<name>``
 (``dynamics.A``, ``features.feature_matrix``, ``transitions.W``, ``initial.W0``, ...) and
 ``__metadata__``, a 0-d unicode array with the JSON document::
 
@@ -42,12 +49,14 @@ from .features import FeatureSpec, FeatureSpecError
 from .components import DYNAMICS_ARRAYS, initial_class, transitions_class
 from .params import StarParams
 
-__all__ = ['FORMAT_NAME', 'FORMAT_VERSION', 'READABLE_VERSIONS', 'ModelFileError', 'save_model', 'load_model',
+__all__ = ['FORMAT_NAME', 'FORMAT_VERSION', 'READABLE_VERSIONS', 'NONLINEAR_FEATURES_VERSION', 'ModelFileError', 'save_model', 'load_model',
            'read_metadata']
 
 FORMAT_NAME = 'star_ros.model'
-FORMAT_VERSION = 2
-READABLE_VERSIONS = (1, 2)
+FORMAT_VERSION = 3               # the newest; linear-feature models are written as 2
+READABLE_VERSIONS = (1, 2, 3)
+#: the version that introduced nonlinear feature terms
+NONLINEAR_FEATURES_VERSION = 3
 _META_KEY = '__metadata__'
 #: StarModel options stored under "hyperparameters" and passed back to it on loading
 _HYPERPARAMETERS = ('n_restarts', 'max_iter', 'tol', 'ridge', 'cov_floor', 'transition_l2',
@@ -123,7 +132,8 @@ def save_model(path, model, metadata: Optional[Mapping] = None) -> Path:
     options = model.get_params()
     hyper = {k: options[k] for k in _HYPERPARAMETERS}
     doc = {
-        'format': FORMAT_NAME, 'format_version': FORMAT_VERSION,
+        'format': FORMAT_NAME,
+        'format_version': 2 if p.feature_ops is None else NONLINEAR_FEATURES_VERSION,
         'n_phases': p.n_phases, 'n_state': p.n_state, 'n_action': p.n_action,
         'n_features': p.n_features,
         'components': {'transitions': p.kind, 'initial': p.initial.name,
@@ -221,7 +231,8 @@ def _check_version(path, doc) -> None:
 
 
 def _upgrade(path, doc, arrays):
-    """(doc, arrays by plain name) in the version-2 layout, from a version-1 or -2 file."""
+    """(doc, arrays by plain name) in the version-2 layout, from a version-1, -2 or -3 file
+    (version 3 is version 2's layout)."""
     _check_version(path, doc)
     manifest = doc.get('arrays') or {}
     if doc['format_version'] == 1:
@@ -251,19 +262,23 @@ def _upgrade(path, doc, arrays):
 
 
 def load_model(path):
-    """Read a model file written by :func:`save_model` (version 2, or version 1) -> a fitted
-    StarModel."""
+    """Read a model file written by :func:`save_model` (version 3 or 2, or version 1) -> a
+    fitted StarModel."""
     from .model import StarModel
     path = Path(path)
     doc, arrays = _read(path)
     doc, arrays, manifest = _upgrade(path, doc, arrays)
     (K, n, m, d), kind, dynamics, offset = _layout(path, doc)
     groups = (doc.get('components') or {}).get('dynamics', {}).get('groups')
-    expected = StarParams.shapes_for(kind, K, n, m, d)
+    spec = _feature_spec(path, doc, n, d)
+    expected = StarParams.shapes_for(kind, K, n, m, d, spec.premap_dim)
     _check_arrays(path, arrays, manifest, expected, (K, n, m, d))
-    spec = _feature_spec(path, doc, arrays, n, d)
+    if not (np.array_equal(spec.matrix, arrays['feature_matrix'])
+            and np.array_equal(spec.offset, arrays['feature_offset'])):
+        raise ModelFileError(path, 'feature_spec does not match feature_matrix/feature_offset')
     try:
-        params = StarParams.create(kind=kind, **{k: arrays[k] for k in expected})
+        params = StarParams.create(kind=kind, feature_ops=spec.ops,
+                                   **{k: arrays[k] for k in expected})
     except ValueError as exc:
         raise ModelFileError(path, f'invalid parameters ({exc})') from None
     for key, size in (('state_names', n), ('action_names', m), ('phase_names', K)):
@@ -320,8 +335,8 @@ def _check_arrays(path, arrays, manifest, expected, dims) -> None:
             raise ModelFileError(path, f'array {name!r} does not match its checksum (corrupt file)')
 
 
-def _feature_spec(path, doc, arrays, n: int, d: int) -> FeatureSpec:
-    """The file's feature spec, checked against its sizes and feature arrays."""
+def _feature_spec(path, doc, n: int, d: int) -> FeatureSpec:
+    """The file's feature spec, checked against its sizes and its version."""
     try:
         spec = FeatureSpec.from_dict(doc['feature_spec'])
     except (KeyError, TypeError, FeatureSpecError) as exc:
@@ -329,7 +344,8 @@ def _feature_spec(path, doc, arrays, n: int, d: int) -> FeatureSpec:
     if spec.dim != d or spec.n_state != n:
         raise ModelFileError(path, f'feature_spec has {spec.dim} features over {spec.n_state} '
                                    f'states, arrays say d={d}, n={n}')
-    if not (np.array_equal(spec.matrix, arrays['feature_matrix'])
-            and np.array_equal(spec.offset, arrays['feature_offset'])):
-        raise ModelFileError(path, 'feature_spec does not match feature_matrix/feature_offset')
+    if not spec.is_linear and doc['format_version'] < NONLINEAR_FEATURES_VERSION:
+        raise ModelFileError(path, f"feature_spec has nonlinear terms, which need format version "
+                                   f"{NONLINEAR_FEATURES_VERSION} (the file says "
+                                   f"{doc['format_version']})")
     return spec

@@ -75,7 +75,8 @@ def test_round_trip_identical_predictions(tmp_path, data, fitted):
                                 'features.feature_matrix'}
         assert {'transitions.W', 'initial.W0'} <= set(z.files) if fitted.transitions == 'star' \
             else {'transitions.P', 'initial.pi'} <= set(z.files)
-    assert doc['format'] == 'star_ros.model' and doc['format_version'] == FORMAT_VERSION
+    # linear features: still written as version 2, so older star_ros reads the file
+    assert doc['format'] == 'star_ros.model' and doc['format_version'] == 2 < FORMAT_VERSION
     assert doc['n_phases'] == 3 and doc['n_state'] == 4 and doc['n_action'] == 2
     assert doc['feature_spec']['terms'][0] == {'diff': ['hand_x', 'desired_x']}
     assert doc['training_summary']['n_transitions'] == 400
@@ -88,9 +89,9 @@ def test_round_trip_identical_predictions(tmp_path, data, fitted):
 def test_refuses_other_version(tmp_path, fitted):
     good = tmp_path / 'good.npz'
     save_model(good, fitted)
-    bad = tmp_path / 'v3.npz'
-    _rewrite(good, bad, meta=lambda d: d.update(format_version=3))
-    with pytest.raises(ModelFileError, match=r'v3\.npz: format version 3 is not supported'):
+    bad = tmp_path / 'v4.npz'
+    _rewrite(good, bad, meta=lambda d: d.update(format_version=FORMAT_VERSION + 1))
+    with pytest.raises(ModelFileError, match=r'v4\.npz: format version 4 is not supported'):
         load_model(bad)
     other = tmp_path / 'other.npz'
     _rewrite(good, other, meta=lambda d: d.update(format='something.else'))
