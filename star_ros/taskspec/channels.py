@@ -128,7 +128,9 @@ def _path_field(src: str, key: str, msgtype: str, fld):
 
 
 def read_features(src: str, data: dict, state_names: list) -> list:
-    """Passed through to FeatureSpec.from_terms; the names are checked here."""
+    """Passed through to FeatureSpec.from_terms; the names of ``state``/``diff`` terms are
+    checked here, the other terms (``abs``, ``norm``, ``project``) by the model package, whose
+    errors name the term the same way (``features[3]: ...``)."""
     features = data['features']
     if not isinstance(features, list) or not features:
         raise spec_error(src, 'features', 'must be a non-empty list of terms')
@@ -158,9 +160,11 @@ def read_features(src: str, data: dict, state_names: list) -> list:
 
 def feature_spec_of(source: str, features: list, state_names: list):
     """The model package is the authority on feature terms."""
-    from star_ros.model import FeatureSpec
+    from star_ros.model import FeatureSpec, FeatureSpecError
     try:
         return FeatureSpec.from_terms(features, state_names)
+    except FeatureSpecError as exc:      # its message starts with the term's key
+        raise spec_error(source, '', str(exc)) from exc
     except ValueError as exc:
         raise spec_error(source, 'features', str(exc)) from exc
 
