@@ -3,7 +3,7 @@ Dask cluster); shards read bags where they run."""
 import numpy as np
 import pytest
 
-from star_ros.model import StarModel
+from star_ros.model import FeatureSpec, StarModel
 from star_ros.training import EMShard, fit_sharded
 from star_ros.training.shard import load_synthetic
 
@@ -38,6 +38,25 @@ def test_sharded_fit_equals_single_process_fit(transitions, dynamics):
     assert single.monitor_.n_iter >= 3 and not sharded.monitor_.decreased
     _assert_same_fit(sharded, single)
     assert sharded.training_summary_['n_transitions'] == single.training_summary_['n_transitions']
+
+
+def test_sharded_fit_with_nonlinear_features_equals_single_process_fit():
+    """The shards compute the distance, abs and projection features of their own states;
+    their sums standardize them as the single process does."""
+    names = [f's{i}' for i in range(6)]
+    spec = FeatureSpec.from_terms(['bias', 's0', {'norm': [names[:3], names[3:]]},
+                                   {'abs': {'diff': ['s1', 's4']}},
+                                   {'project': {'vector': names[:2], 'onto': names[2:4]}}], names)
+    opts = dict(n_phases=3, transitions='star', dynamics='full', random_state=0, max_iter=15,
+                features=spec)
+    trajs = _data()
+    start = StarModel(**opts).initial_parameters(trajs)
+    assert start.feature_ops is not None and np.all(start.feature_scale[1:] != 1.0)
+    single = StarModel(**opts).fit(trajs, init_params=start)
+    shards = [EMShard('synthetic', args, StarModel(**opts).get_params()) for args in SHARDS]
+    sharded = fit_sharded(StarModel(**opts), shards, init_params=start)
+    assert single.monitor_.n_iter >= 3 and not sharded.monitor_.decreased
+    _assert_same_fit(sharded, single)
 
 
 def test_sharded_fit_initializes_itself():
