@@ -164,6 +164,19 @@ def bench_online_filter(p, traj, repeat):
     return med(ts) * 1e6, min(ts) * 1e6, float(np.percentile(ts, 99)) * 1e6
 
 
+def with_norm_feature(p):
+    """``p`` with one more transition feature, the distance |s[0:3] - s[3:6]| (weights 0.5):
+    the online step's cost of a nonlinear feature."""
+    from star_ros.model import FeatureSpec, StarParams
+    names = [f's{i}' for i in range(p.n_state)]
+    spec = FeatureSpec.from_terms(names + [{'norm': [names[:3], names[3:6]]}, 'bias'], names)
+    K, n = p.n_phases, p.n_state
+    W = np.concatenate([p.W[:, :, :n], np.full((K, K, 1), 0.5), p.W[:, :, n:]], axis=2)
+    W0 = np.concatenate([p.W0[:, :n], np.full((K, 1), 0.5), p.W0[:, n:]], axis=1)
+    return StarParams.create(kind='star', A=p.A, B=p.B, c=p.c, Sigma=p.Sigma, W=W, W0=W0,
+                             features=spec)
+
+
 def bench_single_sequence(p, traj, repeat):
     """One 200-step sequence: smoother / filter / Viterbi of the model (terms included), the
     recursions alone on arrays, and hmmlearn's compiled recursions on the same arrays (a
@@ -415,6 +428,8 @@ def main(argv=None):
     of, of_min, of_p99 = bench_online_filter(p, train500[0], 40 * R)
     print(f'\n[online filter]  per message (200-step episode; {40 * R} episodes, load {os.getloadavg()[0]:.2f})')
     print(f'  OnlineFilter.step               {of:8.1f} us   (min {of_min:.1f}, p99 {of_p99:.1f}; target <= {TARGETS["filter_step_us"]:.0f} us)')
+    ofn, ofn_min, _ = bench_online_filter(with_norm_feature(p), train500[0], 40 * R)
+    print(f'  OnlineFilter.step, + a distance {ofn:8.1f} us   (min {ofn_min:.1f}; phi = [s, |s[:3] - s[3:]|, 1])')
     print(f'  filter_step (function wrapper)  {us:8.1f} us   (min {us_min:.1f})')
     print(f'  filter_step + predicted_cov     {us_cov:8.1f} us   (covariance is computed on access)')
     print(f'  naive reference                 {us_naive:8.1f} us   (x{us_naive / of:.0f})')
