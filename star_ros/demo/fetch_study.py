@@ -61,34 +61,20 @@ def forecast_errors(model: StarModel, episodes, dims, rng, horizon: int = HORIZO
                     every: int = FORECAST_EVERY, n_samples: int = FORECAST_SAMPLES) -> np.ndarray:
     """(horizon + 1,) mean Euclidean error of the position ``dims`` over sampled forecasts.
 
-    A forecast starts at step t of an episode from the filtered posterior of the phase at
-    t - 1 (given s_0..s_t), samples the phase of each further step from the transitions
-    at the sampled state and the state from that phase's dynamics under the recorded actions.
-    Transition-only (observed) dimensions are sampled as their model says: a random walk
-    about their last value."""
-    p = model.check_fitted()
-    comp = p.component_arrays
-    L = np.linalg.cholesky(p.Sigma)
-    K, dims = p.n_phases, np.asarray(dims)
+    A forecast starts every ``every`` steps t of an episode (from t = 1, with a full horizon
+    left) through the library call :meth:`StarModel.forecast` (the one ``evaluate`` and the
+    MPC use): the filtered phase prior of the prefix s_0..s_t, then ``n_samples`` futures
+    drawn from the model under the recorded actions (transition-only dimensions as a random
+    walk about their last value).  The error is the mean over the samples, so a model is
+    scored on its predictive distribution, not only on its mean."""
     errs = []
-    for ep, alpha in zip(episodes, model.filter(trajs_of(episodes))):
-        S, A = np.asarray(ep.states), np.asarray(ep.actions)
+    for ep in episodes:
+        S, A = np.asarray(ep.states, dtype=float), np.asarray(ep.actions, dtype=float)
         for t0 in range(1, A.shape[0] - horizon + 1, every):
-            w = alpha[t0 - 1] / alpha[t0 - 1].sum()
-            prev = rng.choice(K, size=n_samples, p=w)
-            s = np.repeat(S[t0][None], n_samples, 0)
-            e = np.zeros(horizon + 1)
-            for h in range(horizon):
-                P = p.transitions.probs(comp, p.std_features(s))
-                rows = P[np.arange(n_samples), prev] if P.ndim == 3 else P[prev]
-                u = rng.random((n_samples, 1))
-                rho = np.minimum((np.cumsum(rows, 1) < u).sum(1), K - 1)
-                mean = (np.einsum('sij,sj->si', p.A[rho], s)
-                        + np.einsum('sij,j->si', p.B[rho], A[t0 + h]) + p.c[rho])
-                s = mean + np.einsum('sij,sj->si', L[rho], rng.standard_normal(s.shape))
-                prev = rho
-                e[h + 1] = np.linalg.norm(s[:, dims] - S[t0 + h + 1, dims], axis=1).mean()
-            errs.append(e)
+            fc = model.forecast(S[:t0 + 1], A[:t0], A[t0:t0 + horizon], n_samples=n_samples,
+                                rng=rng)
+            e = np.linalg.norm(fc.samples[:, :, dims] - S[t0 + 1:t0 + 1 + horizon, dims], axis=2)
+            errs.append(np.concatenate([[0.0], e.mean(0)]))
     return np.mean(errs, axis=0)
 
 
