@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from star_ros.evaluation.k_rules import DEFAULT_RULE
 from star_ros.model import StarModel
 from star_ros.model.selection import phase_order_from_labels
 
@@ -51,6 +52,7 @@ class DemoConfig:
     fetch_train: int = 16
     fetch_test: int = 8
     fetch_restarts: int = 3
+    k_rule: str = DEFAULT_RULE  # the Fetch study's K rule: the trainer's default
 
     @property
     def seed(self) -> int:

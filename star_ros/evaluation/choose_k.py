@@ -1,40 +1,58 @@
-"""``trainer --phases auto``: the number of phases by the one-standard-error rule over
-cross-validation folds (:func:`star_ros.model.selection.one_standard_error_choice`), with
-BIC printed beside it, over a candidate range."""
+"""``trainer --phases auto``: the number of phases by a declared one-standard-error rule
+(``--phases-rule``, :mod:`.k_rules`) over cross-validation of the episodes, every rule's
+choice and BIC printed beside it, over a candidate range."""
 from __future__ import annotations
 
 import sys
 
+from .k_rules import DEFAULT_RULE, RULES, choose, choose_all
+
 __all__ = ['choose_n_phases', 'print_choice']
 
 
-def choose_n_phases(trajs, candidates, n_folds: int, model_kw: dict) -> dict:
-    """CV over the episodes (folds of whole episodes) for each candidate K; the rule's
-    choice.  ``model_kw``: the StarModel arguments other than ``n_phases``."""
-    from star_ros.model.selection import cross_validate_n_phases, one_standard_error_choice
+def choose_n_phases(trajs, candidates, n_folds: int, model_kw: dict, rule: str = DEFAULT_RULE,
+                    horizon: int = 10) -> dict:
+    """CV over the episodes (folds of whole episodes) for each candidate K; ``rule``'s
+    choice, every rule's, and one row per K.  ``model_kw``: the StarModel arguments other
+    than ``n_phases``; ``horizon``: the forecast rules' horizon in steps."""
+    from .k_scores import cross_validate_scores
     if len(trajs) < 2:
         raise ValueError(f'--phases auto cross-validates over episodes and needs at least 2; '
                          f'the bags hold {len(trajs)} (pass --phases K)')
-    cv = cross_validate_n_phases([(t.states, t.actions) for t in trajs], list(candidates),
-                                 n_folds=n_folds, **model_kw)
-    rule = one_standard_error_choice(cv.fold_loglik)
-    rows = [{'n_phases': k, 'cv_loglik': cv.mean_loglik[k],
-             'cv_se': rule['standard_errors'][k], 'shortfall': rule['shortfall'][k],
-             'bic': cv.bic[k]} for k in candidates]
-    return {'chosen': rule['chosen'], 'best_mean': rule['best_mean'],
-            'best_bic': cv.best_bic_n_phases, 'rows': rows,
-            'n_folds': len(next(iter(cv.fold_loglik.values())))}
+    if rule not in RULES:
+        raise ValueError(f'--phases-rule: unknown rule {rule!r}; one of {", ".join(RULES)}')
+    table = cross_validate_scores([(t.states, t.actions) for t in trajs], list(candidates),
+                                  n_folds=n_folds, horizon=horizon, model_kw=model_kw)
+    res = choose(table, rule)
+    ll, fc = choose(table, 'loglik'), choose(table, 'forecast')
+    rows = [{'n_phases': k, 'cv_loglik': ll['means'][k], 'loglik_shortfall': ll['shortfall'][k],
+             'loglik_se': ll['standard_errors'][k], 'forecast_error': fc['means'][k],
+             'forecast_shortfall': fc['shortfall'][k], 'forecast_se': fc['standard_errors'][k],
+             'bic': float(table['bic'][k]),
+             'implausible': [f['phase'] for f in table['implausible'][k]]} for k in candidates]
+    bics = {int(k): float(v) for k, v in table['bic'].items()}
+    return {'rule': rule, 'chosen': res['chosen'], 'best_mean': res['best'],
+            'by_rule': choose_all(table), 'best_bic': min(bics, key=bics.get), 'rows': rows,
+            'n_folds': table['n_folds'], 'horizon': int(horizon)}
 
 
 def print_choice(res: dict, file=None) -> None:
+    """The candidate table: per K the two scores' means, shortfalls from the best and their
+    SE, BIC and the implausible phases of a fit on all episodes; then each rule's choice."""
     file = file or sys.stdout
-    print(f'number of phases: one-SE rule over {res["n_folds"]} CV folds (the smallest K whose '
-          f'held-out log-likelihood per transition is within one standard error of the best)',
-          file=file)
-    print('       K   CV log-lik/transition   shortfall ± SE            BIC', file=file)
+    print(f'number of phases: rule {res["rule"]!r} ({RULES[res["rule"]]}; the smallest K '
+          f'within one standard error of the best), {res["n_folds"]} CV folds, forecasts '
+          f'{res["horizon"]} steps ahead', file=file)
+    print('       K   CV log-lik/tr   shortfall ± SE (folds)   forecast err   shortfall ± SE '
+          '(episodes)            BIC   implausible', file=file)
     for r in res['rows']:
         mark = ' <- chosen' if r['n_phases'] == res['chosen'] else ''
-        print(f'    {r["n_phases"]:>4}   {r["cv_loglik"]:>20.4f}   {r["shortfall"]:>8.4f} ± '
-              f'{r["cv_se"]:<7.4f} {r["bic"]:>14.1f}{mark}', file=file)
-    print(f'  chosen K = {res["chosen"]} (largest mean CV: K = {res["best_mean"]}; smallest '
+        flags = ','.join(map(str, r['implausible'])) or '-'
+        line = (f'    {r["n_phases"]:>4}   {r["cv_loglik"]:>13.4f}   {r["loglik_shortfall"]:>9.4f} ± '
+                f'{r["loglik_se"]:<11.4f}   {r["forecast_error"]:>12.4f}   '
+                f'{r["forecast_shortfall"]:>9.4f} ± {r["forecast_se"]:<14.4f} {r["bic"]:>14.1f}   '
+                f'{flags:<11}{mark}')
+        print(line.rstrip(), file=file)
+    others = ', '.join(f'{k} {v}' for k, v in res['by_rule'].items())
+    print(f'  chosen K = {res["chosen"]} by {res["rule"]!r} (every rule: {others}; smallest '
           f'BIC: K = {res["best_bic"]})', file=file)

@@ -17,6 +17,8 @@ import sys
 import time
 from pathlib import Path
 
+from star_ros.evaluation.k_rules import DEFAULT_RULE, RULES
+
 from . import trainer_checks
 from .runtime import default_phase_names, one_line
 from .trainer_phases import print_accuracy, print_report
@@ -42,9 +44,9 @@ def build_parser() -> argparse.ArgumentParser:
                          'or the name of a shipped spec: push, mill)')
     ap.add_argument('--out', required=True, metavar='MODEL.npz', help='model file to write')
     ap.add_argument('--phases', type=_phases_arg, default=None, metavar='K|auto',
-                    help='number of phases, or auto: the one-SE rule over cross-validation '
-                         'folds of the episodes, BIC printed beside, over --phases-range '
-                         '(default: the spec\'s model.n_phases)')
+                    help='number of phases, or auto: a one-SE rule (--phases-rule) over '
+                         'cross-validation of the episodes, every rule and BIC printed beside, '
+                         'over --phases-range (default: the spec\'s model.n_phases)')
     _add_phase_arguments(ap)
     ap.add_argument('--baseline', choices=['arhmm'], default=None,
                     help='fit the standard ARHMM (state-independent transitions) instead of STAR')
@@ -91,6 +93,15 @@ def _add_phase_arguments(ap) -> None:
     ap.add_argument('--cv-folds', type=int, default=5, metavar='N',
                     help='cross-validation folds of --phases auto (default 5; at most the '
                          'number of episodes)')
+    ap.add_argument('--phases-rule', choices=list(RULES), default=DEFAULT_RULE,
+                    help='what --phases auto compares: forecast = the held-out forecast error '
+                         '(--phases-horizon steps), one SE over the episodes; loglik = the '
+                         'held-out log-likelihood, one SE over the folds (the earlier default); '
+                         'loglik-episodes, forecast-folds, loglik-plausible (docs/trainer.md) '
+                         f'(default {DEFAULT_RULE})')
+    ap.add_argument('--phases-horizon', type=int, default=10, metavar='H',
+                    help='forecast horizon in steps of the forecast rules (default 10, as '
+                         'evaluate)')
     ap.add_argument('--labels-file', default=None, metavar='FILE',
                     help='ground-truth phases keyed by stamp: CSV with header stamp_ns,phase or '
                          'JSON list of {stamp_ns, phase}; phase an integer or a name '
@@ -218,18 +229,21 @@ def _run(args) -> int:
 
 
 def _choose_k(args, spec, trajs) -> dict:
-    """K by the one-SE rule over CV folds (printed with BIC)."""
+    """K by the --phases-rule over CV of the episodes (the table printed with BIC)."""
     from star_ros.evaluation.choose_k import choose_n_phases, print_choice
     lo, hi = args.phases_range
     if not 1 <= lo <= hi:
         raise TrainerError(f'--phases-range {lo} {hi}: need 1 <= LO <= HI')
+    if args.phases_horizon < 1:
+        raise TrainerError(f'--phases-horizon must be >= 1, not {args.phases_horizon}')
     _, _, _, transitions, dynamics = _new_model(args, spec, lo)
     kw = _model_kw(args, spec, transitions, dynamics)
     if not args.quiet:
         print(f'{NAME}: --phases auto: cross-validating K = {lo}..{hi} over {len(trajs)} '
               f'episodes ({args.cv_folds} folds)', file=sys.stderr, flush=True)
     try:
-        choice = choose_n_phases(trajs, range(lo, hi + 1), args.cv_folds, kw)
+        choice = choose_n_phases(trajs, range(lo, hi + 1), args.cv_folds, kw,
+                                 args.phases_rule, args.phases_horizon)
     except ValueError as exc:
         raise TrainerError(str(exc)) from None
     print_choice(choice)

@@ -47,7 +47,9 @@ def test_phases_auto_chooses_two_and_names_neutrally(unlabelled):
                '--phases', 'auto', '--phases-range', 1, 3, '--cv-folds', 3, '--max-iter', 20,
                '--out', out, '--quiet')
     assert proc.returncode == 0, proc.stderr
-    assert 'one-SE rule over 3 CV folds' in proc.stdout and 'BIC' in proc.stdout
+    from star_ros.evaluation.k_rules import DEFAULT_RULE
+    assert f"number of phases: rule '{DEFAULT_RULE}'" in proc.stdout
+    assert '3 CV folds' in proc.stdout and 'BIC' in proc.stdout
     table = [ln.split() for ln in proc.stdout.splitlines() if ln.strip()[:1].isdigit()]
     assert [r[0] for r in table[:3]] == ['1', '2', '3']
     assert 'chosen K = 2' in proc.stdout

@@ -1,0 +1,150 @@
+"""The rules that choose K (star_ros.evaluation.k_rules) on constructed score tables, the
+cross-validated table they read (k_scores), and the trainer choosing by --phases-rule."""
+import subprocess
+
+import numpy as np
+import pytest
+import yaml
+
+from ros_helpers import PY, TINY_SPEC, TINY_TYPES, Factory, tiny_stream, write_bag
+from star_ros.evaluation.k_rules import RULES, choose, choose_all, one_standard_error
+from star_ros.model.selection import one_standard_error_choice
+
+
+def test_one_se_arithmetic_on_a_constructed_table():
+    folds = {1: [1.0, 1.2, 0.8, 1.0], 2: [2.0, 2.1, 1.9, 2.0], 3: [2.1, 2.0, 2.2, 2.1]}
+    res = one_standard_error(folds)
+    d = np.array(folds[3]) - np.array(folds[2])          # K = 3 has the best mean (2.1)
+    assert res['best'] == 3
+    assert res['shortfall'][2] == pytest.approx(d.mean())
+    assert res['standard_errors'][2] == pytest.approx(d.std(ddof=1) / 2)
+    # K = 2 falls short by 0.1 with an SE of 0.0707: more than one SE, so K = 3
+    assert res['chosen'] == 3 and res['shortfall'][3] == 0.0
+    # the trainer's earlier rule (star_ros.model.selection) gives the same numbers
+    old = one_standard_error_choice(folds)
+    assert old['chosen'] == res['chosen']
+    assert old['shortfall'] == pytest.approx(res['shortfall'])
+    assert old['standard_errors'] == pytest.approx(res['standard_errors'])
+    # a noisier gain of the same mean is within one SE: the smaller K
+    noisy = {**folds, 3: [2.4, 1.8, 2.3, 1.9]}
+    assert one_standard_error(noisy)['chosen'] == 2
+
+
+def test_errors_lower_is_better_and_nan_units_are_left_out():
+    err = {1: [5.0, 6.0, 5.5], 2: [1.0, 1.1, 0.9], 3: [0.99, 1.12, 0.86]}
+    res = one_standard_error(err, larger_is_better=False)
+    assert res['best'] == 3 and res['chosen'] == 2
+    assert res['means'][1] == pytest.approx(5.5)           # reported in the score's own sign
+    assert res['shortfall'][1] == pytest.approx(5.5 - np.mean(err[3]))
+    # a unit without a score for one K is dropped for every K (paired differences)
+    gap = {k: v + [np.nan if k == 2 else 0.0] for k, v in err.items()}
+    assert one_standard_error(gap, larger_is_better=False) == res
+    with pytest.raises(ValueError, match='no unit'):
+        one_standard_error({1: [np.nan], 2: [1.0]})
+
+
+def _table(**over):
+    t = {'fold_loglik': {1: [0.0, 0.1, -0.1], 2: [1.0, 1.1, 0.9], 3: [1.5, 1.6, 1.4]},
+         'episode_loglik': {1: [0.0] * 4, 2: [1.0, 1.2, 0.8, 1.0], 3: [1.0, 1.3, 0.7, 1.0]},
+         'fold_forecast': {1: [4.0, 4.2, 3.8], 2: [1.0, 1.1, 0.9], 3: [1.0, 1.1, 0.9]},
+         'episode_forecast': {1: [4.0] * 4, 2: [1.0, 1.1, 0.9, 1.0], 3: [1.0, 1.0, 1.0, 1.0]},
+         'implausible': {1: [], 2: [], 3: []}, 'bic': {1: 3.0, 2: 2.0, 3: 1.0}}
+    t.update(over)
+    return t
+
+
+def test_each_rule_reads_its_own_scores():
+    t = _table()
+    assert choose_all(t) == {'loglik': 3, 'loglik-episodes': 2, 'forecast': 2,
+                             'forecast-folds': 2, 'loglik-plausible': 3}
+    assert choose(t, 'forecast')['candidates'] == [1, 2, 3]
+    # K = 3 flagged implausible: the vetoing rule chooses among 1 and 2 only
+    flagged = _table(implausible={1: [], 2: [], 3: [{'phase': 2, 'reasons': ['x']}]})
+    res = choose(flagged, 'loglik-plausible')
+    assert res['candidates'] == [1, 2] and res['chosen'] == 2
+    # every K flagged: no veto (the rule falls back to all candidates)
+    every = _table(implausible={k: [{'phase': 0, 'reasons': ['x']}] for k in (1, 2, 3)})
+    assert choose(every, 'loglik-plausible')['chosen'] == 3
+    with pytest.raises(ValueError, match='unknown K rule'):
+        choose(t, 'aic')
+    assert set(RULES) == set(choose_all(t))
+
+
+# ------------------------------------------------------------------- scores from real fits
+def noisy_episode(rng, T=40):
+    """Two dynamic regimes (x gains 0.5 below x = 1, 1.5 above) and, inside the first, a
+    stretch (0.5 <= x < 1) where y's noise is ten times larger with the same mean: a third
+    phase buys likelihood there but not a better forecast."""
+    s, a = np.zeros((T + 1, 2)), rng.uniform(0.05, 0.15, size=(T, 1))
+    lab = np.zeros(T, dtype=int)
+    s[0] = [rng.uniform(0.0, 0.3), rng.normal()]
+    for t in range(T):
+        x = s[t, 0]
+        lab[t] = 0 if x < 1.0 else 1
+        s[t + 1, 0] = x + (0.5 if x < 1.0 else 1.5) * a[t, 0] + rng.normal(0, 0.003)
+        s[t + 1, 1] = s[t, 1] + rng.normal(0, 0.03 if 0.5 <= x < 1.0 else 0.003)
+    return s, a, lab
+
+
+@pytest.fixture(scope='module')
+def noisy(tmp_path_factory):
+    rng = np.random.default_rng(3)
+    eps = [noisy_episode(rng) for _ in range(8)]
+    d = tmp_path_factory.mktemp('krules')
+    bag = write_bag(d / 'bag', tiny_stream(eps, Factory('rosbags')), TINY_TYPES)
+    spec = d / 'tiny.yaml'
+    spec.write_text(yaml.safe_dump(TINY_SPEC, sort_keys=False))
+    return {'eps': eps, 'bag': bag, 'spec': spec, 'dir': d}
+
+
+def test_scores_keep_the_loglik_folds_and_use_the_library_forecast(noisy):
+    from star_ros.evaluation.k_scores import (cross_validate_scores, forecast_error_sums,
+                                              forecast_scale)
+    from star_ros.model import StarModel
+    from star_ros.model.selection import cross_validate_n_phases
+    trajs = [(s, a) for s, a, _ in noisy['eps']]
+    kw = dict(max_iter=15, random_state=1)
+    table = cross_validate_scores(trajs, [1, 2], n_folds=3, horizon=5, model_kw=dict(kw))
+    cv = cross_validate_n_phases(trajs, [1, 2], n_folds=3, **dict(kw))
+    for k in (1, 2):
+        assert table['fold_loglik'][k] == pytest.approx(cv.fold_loglik[k], rel=1e-10)
+        assert table['bic'][k] == pytest.approx(cv.bic[k], rel=1e-10)
+    # the forecast error of one episode, by hand through StarModel.forecast from each start
+    m = StarModel(n_phases=2, **kw).fit(trajs[1:])
+    s, a = trajs[0]
+    scale = forecast_scale(trajs, [0, 1])
+    assert scale == pytest.approx(np.concatenate([s for s, _ in trajs]).var(0))
+    total, count = forecast_error_sums(m, s, a, 5, [0, 1], scale)
+    by_hand = [((m.forecast(s[:t + 1], a[:t], a[t:t + 5]).mean - s[t + 1:t + 6]) ** 2 / scale).sum()
+               for t in range(len(a) - 4)]
+    assert count == 2 * 5 * (len(a) - 4) and total == pytest.approx(sum(by_hand), rel=1e-9)
+    # K = 1 cannot follow the change of gain: its held-out forecast error is the larger
+    assert np.nanmean(table['episode_forecast'][1]) > 1.5 * np.nanmean(table['episode_forecast'][2])
+
+
+def _trainer(noisy, rule, out):
+    return subprocess.run([PY, '-m', 'star_ros.nodes.trainer', str(noisy['bag']), '--task',
+                           str(noisy['spec']), '--phases', 'auto', '--phases-range', '1', '3',
+                           '--cv-folds', '4', '--max-iter', '30', '--phases-horizon', '5',
+                           '--phases-rule', rule, '--out', str(out), '--quiet'],
+                          capture_output=True, text=True, timeout=300)
+
+
+def test_trainer_chooses_by_the_rule_it_is_given(noisy):
+    """A noise-only regime: the log-likelihood rule spends a phase on it, the forecast rule
+    does not; the trainer prints the table with both and keeps the rule's K."""
+    from star_ros.model import load_model
+    chosen = {}
+    for rule in ('loglik', 'forecast'):
+        out = noisy['dir'] / f'{rule}.npz'
+        proc = _trainer(noisy, rule, out)
+        assert proc.returncode == 0, proc.stderr
+        assert f"number of phases: rule '{rule}'" in proc.stdout
+        table = [ln.split() for ln in proc.stdout.splitlines() if ln.strip()[:1].isdigit()]
+        assert [r[0] for r in table[:3]] == ['1', '2', '3']
+        meta = load_model(out).metadata_['phase_count_choice']
+        assert meta['rule'] == rule and load_model(out).n_phases == meta['chosen']
+        assert f'chosen K = {meta["chosen"]} by {rule!r}' in proc.stdout
+        chosen[rule] = meta['chosen']
+        assert meta['by_rule'][rule] == meta['chosen']
+    assert chosen == {'loglik': 3, 'forecast': 2}
