@@ -2,7 +2,8 @@
 
 Per seed: record pushes in random directions into rosbag2 bags (``star_ros.robots.fetch``),
 read them back through the assembler with ``config/fetch_push.yaml``, choose K by the
-one-standard-error rule over cross-validation folds (BIC beside it), fit STAR and the ARHMM
+trainer's ``--phases auto`` rule (``star_ros.evaluation.k_rules``; every rule's choice and
+BIC beside it), fit STAR and the ARHMM at the K of every rule and at the true K
 (same options, the spec's dynamics groups: the arm's own tracking shared by all phases, the
 block switching, the contact force transition-only) and score them on held-out bags against
 the physics ground truth (strict and ±1-step segmentation; block-position forecast error by
@@ -18,8 +19,10 @@ from pathlib import Path
 import numpy as np
 
 from star_ros.model import StarModel, save_model
+from star_ros.evaluation.k_rules import DEFAULT_RULE, RULES, choose, choose_all
+from star_ros.evaluation.k_scores import cross_validate_scores
+from star_ros.evaluation.scoring import prediction_errors_by_horizon
 from star_ros.model.describe import implausible_phases
-from star_ros.model.selection import cross_validate_n_phases
 
 from . import evaluation
 from .pipeline import DemoConfig, Progress, jsonable, trajs_of
@@ -91,14 +94,17 @@ def fit(spec, K: int, transitions: str, train, seed: int, restarts: int) -> Star
     return model.fit(trajs_of(train))
 
 
-def choose_K(spec, train, seed: int, folds: int) -> dict:
-    cv = cross_validate_n_phases(trajs_of(train), CANDIDATES, n_folds=folds, transitions='star',
-                                 **model_options(spec, seed, 1))
-    rule = evaluation.one_standard_error_choice(cv.fold_loglik)
-    return {'chosen': rule['chosen'], 'best_mean_cv': rule['best_mean'],
-            'bic_choice': int(cv.best_bic_n_phases), 'bic': {int(k): float(v) for k, v in cv.bic.items()},
-            'cv_loglik': {int(k): float(v) for k, v in rule['means'].items()},
-            'shortfall': rule['shortfall'], 'standard_errors': rule['standard_errors']}
+def choose_K(spec, train, seed: int, folds: int, rule: str = DEFAULT_RULE) -> dict:
+    """K by ``rule`` (the trainer's ``--phases-rule``; every rule's choice and the score
+    table are kept beside it, with BIC)."""
+    table = cross_validate_scores(trajs_of(train), CANDIDATES, n_folds=folds, horizon=HORIZON,
+                                  model_kw=dict(model_options(spec, seed, 1), transitions='star'))
+    res = choose(table, rule)
+    bics = {int(k): float(v) for k, v in table['bic'].items()}
+    return {'rule': rule, 'chosen': res['chosen'], 'best_mean': res['best'],
+            'by_rule': choose_all(table), 'bic_choice': min(bics, key=bics.get), 'bic': bics,
+            'shortfall': res['shortfall'], 'standard_errors': res['standard_errors'],
+            'table': table}
 
 
 def scores(model, train, test, rng) -> dict:
@@ -108,6 +114,9 @@ def scores(model, train, test, rng) -> dict:
     paths = [np.asarray(model.predict((e.states, e.actions))) for e in train]
     return {'strict': seg['strict'], 'tolerant': seg['tolerant'],
             'forecast_mm': (1e3 * forecast_errors(model, test, dims, rng)).tolist(),
+            # evaluate's figure beside it: RMS of the mixture mean from every step
+            'mean_forecast_rms_mm': [0.0] + [1e3 * v for v in prediction_errors_by_horizon(
+                model, test, HORIZON, dims, model.state_names)['rmse']],
             'implausible': implausible_phases(model.params_, paths, model.state_names,
                                               model.action_names)}
 
@@ -122,11 +131,12 @@ def run_seed(out: Path, seed: int, cfg: DemoConfig, progress: Progress) -> dict:
     test = trajectories_from_bags(test_bags, spec)
     t_rec = time.monotonic() - t0
     n_true = len(np.unique(np.concatenate([e.labels for e in train])))
-    choice = choose_K(spec, train, seed, cfg.cv_folds)
+    choice = choose_K(spec, train, seed, cfg.cv_folds, cfg.k_rule)
     res = {'seed': seed, 'n_train': len(train), 'n_test': len(test), 'true_phases': n_true,
            'record_seconds': t_rec, 'k_selection': choice, 'models': {}}
     rng = np.random.default_rng(seed)
-    for K in sorted({choice['chosen'], n_true}):
+    # the models at the K of every rule, so the table shows what each rule's choice costs
+    for K in sorted({n_true, *choice['by_rule'].values()}):
         for kind in ('star', 'arhmm'):
             model = fit(spec, K, kind, train, seed, cfg.fetch_restarts)
             res['models'][f'{kind}_K{K}'] = scores(model, train, test, rng)
@@ -179,10 +189,17 @@ def main(argv=None) -> int:
     ap.add_argument('--out', type=Path, required=True, help='output directory (bags, models, fetch.json)')
     ap.add_argument('--seeds', type=int, nargs='+', default=[0, 1, 2])
     ap.add_argument('--workers', type=int, default=None, help='processes (default: one per core)')
+    ap.add_argument('--phases-rule', choices=list(RULES), default=DEFAULT_RULE,
+                    help=f'the rule choosing K (default {DEFAULT_RULE}; every rule\'s choice is '
+                         'printed beside it)')
+    ap.add_argument('--quick', action='store_true',
+                    help='the test suite\'s sizes (10 + 4 episodes per seed, 3 folds, 2 restarts)')
     args = ap.parse_args(argv)
     if args.out.exists() and any(args.out.iterdir()):
         ap.error(f'{args.out} is not empty: a bag is never overwritten; choose another --out')
-    cfg = DemoConfig(seeds=tuple(args.seeds), **({'workers': args.workers} if args.workers else {}))
+    kw = dict(seeds=tuple(args.seeds), k_rule=args.phases_rule,
+              **({'workers': args.workers} if args.workers else {}))
+    cfg = DemoConfig.quick(**kw) if args.quick else DemoConfig(**kw)
     res = run_fetch_study(args.out, cfg, Progress())
     print('\n'.join(fetch_section(res)))
     return 0 if 'skipped' not in res else 1

@@ -34,11 +34,14 @@ def test_report_section_states_each_target_per_seed():
            'implausible': []}
     worse = {**row, 'strict': 0.8, 'forecast_mm': list(np.linspace(0, 6, 11))}
     seed = {'seed': 0, 'n_train': 16, 'n_test': 8, 'true_phases': 2,
-            'k_selection': {'chosen': 3, 'bic_choice': 4},
+            'k_selection': {'chosen': 3, 'bic_choice': 4, 'rule': 'loglik',
+                            'by_rule': {'loglik': 3, 'forecast': 2}},
             'models': {'star_K3': row, 'arhmm_K3': worse, 'star_K2': row, 'arhmm_K2': worse}}
     text = '\n'.join(fetch_section({'seeds': [seed], 'seconds': 10.0}))
     assert 'K chosen 3 vs 2 true phases (not met)' in text
     assert 'STAR strict segmentation at the chosen K 0.950 (met)' in text
     assert '5.00 mm vs ARHMM 6.00 mm (met)' in text
     assert '| 0 | 3 (4) / 2 | star_K2 | 0.950 / 0.990 |' in text
+    assert '| seed | true K | loglik | forecast | BIC |' in text and '| 0 | 2 | 3 | 2 | 4 |' in text
+    assert "K by the rule 'loglik'" in text
     assert 'Skipped: no mujoco' in '\n'.join(fetch_section({'skipped': 'no mujoco'}))
