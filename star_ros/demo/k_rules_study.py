@@ -76,6 +76,20 @@ def task_seed(task: str, seed: int, out: Path, cfg: DemoConfig, progress: Progre
     return res
 
 
+def retable(saved) -> list[dict]:
+    """Results of an earlier run (this study's list, or a fetch_study result) with every
+    rule applied again to the saved score tables (JSON keys are strings: K again ints)."""
+    rows = saved if isinstance(saved, list) else [
+        dict(s, task='fetch', table=s['k_selection']['table']) for s in saved['seeds']]
+    out = []
+    for r in rows:
+        table = {k: ({int(a): b for a, b in v.items()} if isinstance(v, dict) else v)
+                 for k, v in r['table'].items()}
+        out.append(dict(r, table=table, by_rule=choose_all(table),
+                        bic_choice=int(min(table['bic'], key=table['bic'].get))))
+    return out
+
+
 def summary_table(results: list[dict]) -> list[str]:
     """Markdown: one row per task and seed, the K of every rule (hits in bold)."""
     L = ['| task | seed | true K | ' + ' | '.join(RULES) + ' | BIC |',
@@ -101,11 +115,17 @@ def main(argv=None) -> int:
                     help='the --out of an earlier fetch_study run: its recorded bags are reused')
     ap.add_argument('--sticky', type=float, default=None,
                     help='the sticky prior of every CV fit (default: each spec\'s)')
+    ap.add_argument('--tables', type=Path, default=None,
+                    help='an earlier run\'s k_rules.json (or a fetch_study fetch.json): apply '
+                         'the rules to its score tables again, without fitting')
     args = ap.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
-    cfg, progress = DemoConfig(workers=1), Progress()
-    results = [task_seed(t, s, args.out, cfg, progress, args.fetch_study, args.sticky)
-               for t in args.tasks for s in args.seeds]
+    if args.tables is not None:
+        results = retable(json.loads(args.tables.read_text()))
+    else:
+        cfg, progress = DemoConfig(workers=1), Progress()
+        results = [task_seed(t, s, args.out, cfg, progress, args.fetch_study, args.sticky)
+                   for t in args.tasks for s in args.seeds]
     (args.out / 'k_rules.json').write_text(json.dumps(jsonable(results), indent=1))
     print('\n'.join(summary_table(results)))
     return 0

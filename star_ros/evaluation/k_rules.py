@@ -23,6 +23,13 @@ The rules differ in the score and the units:
 ``loglik-plausible``
     ``loglik`` among the K whose fit on all episodes has no implausible phase
     (:func:`~star_ros.model.describe.implausible_phases`); all K if every one has one.
+``loglik-and-forecast`` (the default)
+    the smaller of the ``loglik`` and the ``forecast`` choice: a phase is kept only if it
+    earns its place on both scores, in the held-out density and in the held-out mean
+    forecast.  A phase that only describes another noise level (or another condition of
+    whole episodes with the same mean motion) passes the first and not the second; a phase
+    that only makes the mean forecast of a misspecified model better passes the second and
+    not the first.  Measured on every robot and seed the project has: docs/your_robot.md.
 """
 from __future__ import annotations
 
@@ -34,8 +41,10 @@ RULES = {
     'forecast': 'held-out multi-step forecast error, one SE over held-out episodes',
     'forecast-folds': 'held-out multi-step forecast error, one SE over the CV folds',
     'loglik-plausible': 'the loglik rule among the K without an implausible phase',
+    'loglik-and-forecast': 'the smaller K of the loglik and the forecast rule: a phase must '
+                           'earn its place on both',
 }
-DEFAULT_RULE = 'forecast'
+DEFAULT_RULE = 'loglik-and-forecast'
 
 _SCORES = {'loglik': ('fold_loglik', True), 'loglik-episodes': ('episode_loglik', True),
            'forecast': ('episode_forecast', False), 'forecast-folds': ('fold_forecast', False),
@@ -95,6 +104,11 @@ def choose(table: dict, rule: str = DEFAULT_RULE) -> dict:
     among)."""
     if rule not in RULES:
         raise ValueError(f'unknown K rule {rule!r}; one of {", ".join(RULES)}')
+    if rule == 'loglik-and-forecast':
+        ll, fc = choose(table, 'loglik'), choose(table, 'forecast')
+        res = dict(ll if ll['chosen'] <= fc['chosen'] else fc)
+        res.update(rule=rule, chosen=min(ll['chosen'], fc['chosen']), loglik=ll, forecast=fc)
+        return res
     key, larger = _SCORES[rule]
     scores = {int(k): v for k, v in table[key].items()}
     if rule == 'loglik-plausible':

@@ -94,9 +94,10 @@ def _add_phase_arguments(ap) -> None:
                     help='cross-validation folds of --phases auto (default 5; at most the '
                          'number of episodes)')
     ap.add_argument('--phases-rule', choices=list(RULES), default=DEFAULT_RULE,
-                    help='what --phases auto compares: forecast = the held-out forecast error '
-                         '(--phases-horizon steps), one SE over the episodes; loglik = the '
-                         'held-out log-likelihood, one SE over the folds (the earlier default); '
+                    help='what --phases auto compares, each by the one-SE rule: loglik = the '
+                         'held-out log-likelihood over the folds (the earlier default); forecast '
+                         '= the held-out forecast error (--phases-horizon steps) over the '
+                         'episodes; loglik-and-forecast = the smaller of the two K; '
                          'loglik-episodes, forecast-folds, loglik-plausible (docs/trainer.md) '
                          f'(default {DEFAULT_RULE})')
     ap.add_argument('--phases-horizon', type=int, default=10, metavar='H',

@@ -56,7 +56,16 @@ def _table(**over):
 def test_each_rule_reads_its_own_scores():
     t = _table()
     assert choose_all(t) == {'loglik': 3, 'loglik-episodes': 2, 'forecast': 2,
-                             'forecast-folds': 2, 'loglik-plausible': 3}
+                             'forecast-folds': 2, 'loglik-plausible': 3,
+                             'loglik-and-forecast': 2}
+    # the combined rule is the smaller K: here the forecast's; where the forecast wants
+    # more phases than the likelihood supports, the likelihood's
+    both = choose(t, 'loglik-and-forecast')
+    assert both['loglik']['chosen'] == 3 and both['forecast']['chosen'] == 2
+    more = _table(episode_forecast={1: [4.0] * 4, 2: [2.0, 2.1, 1.9, 2.0], 3: [1.0] * 4},
+                  fold_loglik={1: [0.0, 0.1, -0.1], 2: [1.0, 1.1, 0.9], 3: [1.0, 1.3, 0.85]})
+    assert [choose(more, r)['chosen'] for r in ('loglik', 'forecast', 'loglik-and-forecast')] \
+        == [2, 3, 2]
     assert choose(t, 'forecast')['candidates'] == [1, 2, 3]
     # K = 3 flagged implausible: the vetoing rule chooses among 1 and 2 only
     flagged = _table(implausible={1: [], 2: [], 3: [{'phase': 2, 'reasons': ['x']}]})
@@ -135,7 +144,7 @@ def test_trainer_chooses_by_the_rule_it_is_given(noisy):
     does not; the trainer prints the table with both and keeps the rule's K."""
     from star_ros.model import load_model
     chosen = {}
-    for rule in ('loglik', 'forecast'):
+    for rule in ('loglik', 'forecast', 'loglik-and-forecast'):
         out = noisy['dir'] / f'{rule}.npz'
         proc = _trainer(noisy, rule, out)
         assert proc.returncode == 0, proc.stderr
@@ -147,4 +156,4 @@ def test_trainer_chooses_by_the_rule_it_is_given(noisy):
         assert f'chosen K = {meta["chosen"]} by {rule!r}' in proc.stdout
         chosen[rule] = meta['chosen']
         assert meta['by_rule'][rule] == meta['chosen']
-    assert chosen == {'loglik': 3, 'forecast': 2}
+    assert chosen == {'loglik': 3, 'forecast': 2, 'loglik-and-forecast': 2}
