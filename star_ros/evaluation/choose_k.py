@@ -48,9 +48,11 @@ def print_choice(res: dict, file=None) -> None:
     for r in res['rows']:
         mark = ' <- chosen' if r['n_phases'] == res['chosen'] else ''
         flags = ','.join(map(str, r['implausible'])) or '-'
+        # the forecast error is relative (units of each dimension's variance): significant
+        # digits, not decimals, or a difference of 1e-5 reads as none
         line = (f'    {r["n_phases"]:>4}   {r["cv_loglik"]:>13.4f}   {r["loglik_shortfall"]:>9.4f} ± '
-                f'{r["loglik_se"]:<11.4f}   {r["forecast_error"]:>12.4f}   '
-                f'{r["forecast_shortfall"]:>9.4f} ± {r["forecast_se"]:<14.4f} {r["bic"]:>14.1f}   '
+                f'{r["loglik_se"]:<11.4f}   {r["forecast_error"]:>12.4g}   '
+                f'{r["forecast_shortfall"]:>9.3g} ± {r["forecast_se"]:<14.3g} {r["bic"]:>14.1f}   '
                 f'{flags:<11}{mark}')
         print(line.rstrip(), file=file)
     others = ', '.join(f'{k} {v}' for k, v in res['by_rule'].items())
