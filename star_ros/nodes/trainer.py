@@ -17,10 +17,9 @@ import sys
 import time
 from pathlib import Path
 
-from star_ros.evaluation.k_rules import DEFAULT_RULE, RULES
-
 from . import trainer_checks
 from .runtime import default_phase_names, one_line
+from .trainer_args import add_phase_arguments, phases_arg
 from .trainer_phases import print_accuracy, print_report
 
 NAME = 'trainer'
@@ -43,11 +42,11 @@ def build_parser() -> argparse.ArgumentParser:
                     help='task spec: which topics/fields make the state and action (a path, '
                          'or the name of a shipped spec: push, mill)')
     ap.add_argument('--out', required=True, metavar='MODEL.npz', help='model file to write')
-    ap.add_argument('--phases', type=_phases_arg, default=None, metavar='K|auto',
+    ap.add_argument('--phases', type=phases_arg, default=None, metavar='K|auto',
                     help='number of phases, or auto: a one-SE rule (--phases-rule) over '
                          'cross-validation of the episodes, every rule and BIC printed beside, '
                          'over --phases-range (default: the spec\'s model.n_phases)')
-    _add_phase_arguments(ap)
+    add_phase_arguments(ap)
     ap.add_argument('--baseline', choices=['arhmm'], default=None,
                     help='fit the standard ARHMM (state-independent transitions) instead of STAR')
     ap.add_argument('--dynamics', choices=['b_only', 'full'], default=None,
@@ -84,49 +83,6 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument('--quiet', action='store_true', help='no progress output')
     trainer_checks.add_arguments(ap)
     return ap
-
-
-def _add_phase_arguments(ap) -> None:
-    """--phases auto's range and folds, labels from a file, the naming rule."""
-    ap.add_argument('--phases-range', type=int, nargs=2, default=(2, 6), metavar=('LO', 'HI'),
-                    help='candidate K of --phases auto, inclusive (default 2 6)')
-    ap.add_argument('--cv-folds', type=int, default=5, metavar='N',
-                    help='cross-validation folds of --phases auto (default 5; at most the '
-                         'number of episodes)')
-    ap.add_argument('--phases-rule', choices=list(RULES), default=DEFAULT_RULE,
-                    help='what --phases auto compares, each by the one-SE rule: loglik = the '
-                         'held-out log-likelihood over the folds (the earlier default); forecast '
-                         '= the held-out forecast error (--phases-horizon steps) over the '
-                         'episodes; loglik-and-forecast = the smaller of the two K; '
-                         'loglik-episodes, forecast-folds, loglik-plausible (docs/trainer.md) '
-                         f'(default {DEFAULT_RULE})')
-    ap.add_argument('--phases-horizon', type=int, default=10, metavar='H',
-                    help='forecast horizon in steps of the forecast rules (default 10, as '
-                         'evaluate)')
-    ap.add_argument('--labels-file', default=None, metavar='FILE',
-                    help='ground-truth phases keyed by stamp: CSV with header stamp_ns,phase or '
-                         'JSON list of {stamp_ns, phase}; phase an integer or a name '
-                         '(docs/trainer.md); instead of the labels topic')
-    ap.add_argument('--labels-match', choices=['nearest', 'in-force'], default='nearest',
-                    help='nearest: the label nearest each step stamp within the tolerance; '
-                         'in-force: the latest label at or before the step (a change-point '
-                         'file) (default nearest)')
-    ap.add_argument('--name-phases', choices=['labels', 'neutral', 'by-order'], default=None,
-                    help='labels: by majority vote of the labels (default when there are '
-                         'labels); neutral: phase_0..; by-order: the spec\'s phase_names in '
-                         'time order (with a warning) (default without labels: neutral)')
-
-
-def _phases_arg(text: str):
-    if text == 'auto':
-        return 'auto'
-    try:
-        k = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f'expected an integer >= 1 or auto, not {text!r}') from None
-    if k < 1:
-        raise argparse.ArgumentTypeError(f'expected an integer >= 1 or auto, not {k}')
-    return k
 
 
 def expand_bags(args_bags) -> list[Path]:

@@ -157,3 +157,17 @@ def test_trainer_chooses_by_the_rule_it_is_given(noisy):
         chosen[rule] = meta['chosen']
         assert meta['by_rule'][rule] == meta['chosen']
     assert chosen == {'loglik': 3, 'forecast': 2, 'loglik-and-forecast': 2}
+
+
+def test_rules_study_tables_count_the_hits_per_rule():
+    """k_rules_study's summary (the table in docs/your_robot.md) from saved score tables:
+    the rules applied again to JSON-keyed tables, hits counted against the true K."""
+    import json
+    from star_ros.demo.k_rules_study import retable, summary_table
+    saved = json.loads(json.dumps([dict(task='push', seed=0, true_phases=2, table=_table()),
+                                   dict(task='mill', seed=1, true_phases=3, table=_table())]))
+    rows = retable(saved)
+    assert rows[0]['by_rule'] == choose_all(_table()) and rows[0]['bic_choice'] == 3
+    text = '\n'.join(summary_table(rows))
+    assert '| push | 0 | 2 | 3 | **2** | **2** | **2** | 3 | **2** | 3 |' in text
+    assert '| hits | | | 1/2 | 1/2 | 1/2 | 1/2 | 1/2 | 1/2 | 1/2 |' in text
