@@ -19,6 +19,7 @@ from pathlib import Path
 
 from . import trainer_checks
 from .runtime import default_phase_names, one_line
+from .trainer_args import add_phase_arguments, phases_arg
 from .trainer_phases import print_accuracy, print_report
 
 NAME = 'trainer'
@@ -41,11 +42,11 @@ def build_parser() -> argparse.ArgumentParser:
                     help='task spec: which topics/fields make the state and action (a path, '
                          'or the name of a shipped spec: push, mill)')
     ap.add_argument('--out', required=True, metavar='MODEL.npz', help='model file to write')
-    ap.add_argument('--phases', type=_phases_arg, default=None, metavar='K|auto',
-                    help='number of phases, or auto: the one-SE rule over cross-validation '
-                         'folds of the episodes, BIC printed beside, over --phases-range '
-                         '(default: the spec\'s model.n_phases)')
-    _add_phase_arguments(ap)
+    ap.add_argument('--phases', type=phases_arg, default=None, metavar='K|auto',
+                    help='number of phases, or auto: a one-SE rule (--phases-rule) over '
+                         'cross-validation of the episodes, every rule and BIC printed beside, '
+                         'over --phases-range (default: the spec\'s model.n_phases)')
+    add_phase_arguments(ap)
     ap.add_argument('--baseline', choices=['arhmm'], default=None,
                     help='fit the standard ARHMM (state-independent transitions) instead of STAR')
     ap.add_argument('--dynamics', choices=['b_only', 'full'], default=None,
@@ -82,39 +83,6 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument('--quiet', action='store_true', help='no progress output')
     trainer_checks.add_arguments(ap)
     return ap
-
-
-def _add_phase_arguments(ap) -> None:
-    """--phases auto's range and folds, labels from a file, the naming rule."""
-    ap.add_argument('--phases-range', type=int, nargs=2, default=(2, 6), metavar=('LO', 'HI'),
-                    help='candidate K of --phases auto, inclusive (default 2 6)')
-    ap.add_argument('--cv-folds', type=int, default=5, metavar='N',
-                    help='cross-validation folds of --phases auto (default 5; at most the '
-                         'number of episodes)')
-    ap.add_argument('--labels-file', default=None, metavar='FILE',
-                    help='ground-truth phases keyed by stamp: CSV with header stamp_ns,phase or '
-                         'JSON list of {stamp_ns, phase}; phase an integer or a name '
-                         '(docs/trainer.md); instead of the labels topic')
-    ap.add_argument('--labels-match', choices=['nearest', 'in-force'], default='nearest',
-                    help='nearest: the label nearest each step stamp within the tolerance; '
-                         'in-force: the latest label at or before the step (a change-point '
-                         'file) (default nearest)')
-    ap.add_argument('--name-phases', choices=['labels', 'neutral', 'by-order'], default=None,
-                    help='labels: by majority vote of the labels (default when there are '
-                         'labels); neutral: phase_0..; by-order: the spec\'s phase_names in '
-                         'time order (with a warning) (default without labels: neutral)')
-
-
-def _phases_arg(text: str):
-    if text == 'auto':
-        return 'auto'
-    try:
-        k = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f'expected an integer >= 1 or auto, not {text!r}') from None
-    if k < 1:
-        raise argparse.ArgumentTypeError(f'expected an integer >= 1 or auto, not {k}')
-    return k
 
 
 def expand_bags(args_bags) -> list[Path]:
@@ -218,18 +186,21 @@ def _run(args) -> int:
 
 
 def _choose_k(args, spec, trajs) -> dict:
-    """K by the one-SE rule over CV folds (printed with BIC)."""
+    """K by the --phases-rule over CV of the episodes (the table printed with BIC)."""
     from star_ros.evaluation.choose_k import choose_n_phases, print_choice
     lo, hi = args.phases_range
     if not 1 <= lo <= hi:
         raise TrainerError(f'--phases-range {lo} {hi}: need 1 <= LO <= HI')
+    if args.phases_horizon < 1:
+        raise TrainerError(f'--phases-horizon must be >= 1, not {args.phases_horizon}')
     _, _, _, transitions, dynamics = _new_model(args, spec, lo)
     kw = _model_kw(args, spec, transitions, dynamics)
     if not args.quiet:
         print(f'{NAME}: --phases auto: cross-validating K = {lo}..{hi} over {len(trajs)} '
               f'episodes ({args.cv_folds} folds)', file=sys.stderr, flush=True)
     try:
-        choice = choose_n_phases(trajs, range(lo, hi + 1), args.cv_folds, kw)
+        choice = choose_n_phases(trajs, range(lo, hi + 1), args.cv_folds, kw,
+                                 args.phases_rule, args.phases_horizon)
     except ValueError as exc:
         raise TrainerError(str(exc)) from None
     print_choice(choice)
