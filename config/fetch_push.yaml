@@ -37,13 +37,15 @@ action:
   - {name: vy, topic: cmd_vel, field: linear.y}
   - {name: vz, topic: cmd_vel, field: linear.z}
 
-# Transition features phi(s): the block relative to the gripper and the gripper's velocity
-# (where it is heading).  The contact force is in the state as a transition-only observation
-# but not in phi: with it, held-out segmentation is the same (0.989 vs 0.988, seed 0) and the
-# 10-step block forecast is twice as far off (8.6 vs 4.1 mm), since a forecast cannot know a
-# future contact force (it holds the last one) -- `python -m star_ros.demo.fetch_study`
-# prints this ablation (star_K2_force) on every seed.
+# Transition features phi(s).  Contact begins when the gripper reaches the block, which
+# is a distance, whatever the direction of the push: `norm` gives it (metres).  The block
+# relative to the gripper (signed, per axis) and the gripper's velocity (where it is heading)
+# stay beside it.  The contact force is in the state as a transition-only observation but
+# not in phi: with it, held-out segmentation is the same and the 10-step block forecast is
+# worse, since a forecast cannot know a future contact force (it holds the last one) --
+# `python -m star_ros.demo.fetch_study` prints this ablation (star_K2_force) on every seed.
 features:
+  - {norm: [[block_x, block_y], [gripper_x, gripper_y]]}
   - {diff: [block_x, gripper_x]}
   - {diff: [block_y, gripper_y]}
   - gripper_vx

@@ -146,6 +146,13 @@ def run_seed(out: Path, seed: int, cfg: DemoConfig, progress: Progress) -> dict:
                            source=f'{SPEC} + force features')
     model = fit(force, n_true, 'star', train, seed, cfg.fetch_restarts)
     res['models'][f'star_K{n_true}_force'] = scores(model, train, test, rng)
+    # ablation: without the distance terms (`norm`), the features linear in the state
+    linear = [f for f in spec.raw['features'] if not (isinstance(f, dict) and 'norm' in f)]
+    if len(linear) < len(spec.raw['features']):
+        plain = load_task_spec({**spec.raw, 'features': linear},
+                               source=f'{SPEC} without the distance features')
+        model = fit(plain, n_true, 'star', train, seed, cfg.fetch_restarts)
+        res['models'][f'star_K{n_true}_no_distance'] = scores(model, train, test, rng)
     res['seconds'] = time.monotonic() - t0
     progress.info(f'fetch seed {seed}: K chosen {choice["chosen"]} (true {n_true}), '
                   f'{res["seconds"]:.0f} s')
