@@ -25,5 +25,9 @@
     diagnostics_period: 1.0
     # Steps that may wait for late messages of other topics before they are resolved with what has arrived. (int; steps; read-only)
     max_pending_steps: 8
+    # Before subscribing to the inputs, wait until phase has at least this many matched subscriptions (at most wait_timeout s), so that a recorder or controller started with the estimator gets its first estimate; 0: subscribe at once. (int; subscriptions; read-only)
+    wait_for_subscribers: 0
+    # Longest wait for wait_for_subscribers; then the inputs are subscribed anyway, with a warning. (double; s; read-only)
+    wait_timeout: 30.0
     # rclpy executor: events (EventsExecutor driven by spin_once, cheapest) or single_threaded. (string; one of events | single_threaded; read-only)
     executor: events

@@ -46,19 +46,6 @@ def _stop(proc: subprocess.Popen, timeout: float = 10.0) -> int:
     return proc.returncode
 
 
-def _wait_for_line(log: Path, text: str, proc: subprocess.Popen, timeout: float) -> None:
-    """Wait until the node writing ``log`` has logged a line containing ``text``."""
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if log.exists() and any(text in line for line in log.read_text().splitlines()):
-            return
-        if proc.poll() is not None:
-            raise RuntimeError(f'live demo: the node exited early (status {proc.returncode}); '
-                               f'see {log}')
-        time.sleep(0.05)
-    raise RuntimeError(f'live demo: no {text!r} in {log} within {timeout:.0f} s')
-
-
 def run_live(out: Path, push: dict, cfg, progress) -> dict:
     spec, star = push['spec'], push['star']
     model_file = out / 'models' / 'push_star.npz'
@@ -70,17 +57,15 @@ def run_live(out: Path, push: dict, cfg, progress) -> dict:
     nodes = {n.executable: n for n in sim_demo(
         str(model_file), task='push', seed=cfg.seed + LIVE_SEED_OFFSET, episodes=1,
         real_time_factor=2.0, bag=str(bag), task_spec=str(Path(spec.source)))}
-    # estimator and recorder first: the sim holds its first step until both have matched its
-    # topics, so no message of the episode is lost to discovery
+    # all three at once, as the launch file starts them: the estimator subscribes to its
+    # inputs once `phase` has matched the recorder, and the sim holds its first step until
+    # its writers have matched the estimator's and the recorder's readers of every input
+    # (graphs.sim_demo), so no message of the episode is lost to discovery
     procs = {name: _node(nodes[name], env, logs / f'{name}.log')
-             for name in ('recorder', 'estimator')}
+             for name in ('recorder', 'estimator', 'sim')}
     try:
-        # the recorder subscribes to a topic when its publisher appears (QoS as offered, like
-        # ros2 bag record): the sim must not start before it has subscribed to `phase`
-        _wait_for_line(logs / 'recorder.log', '/phase [', procs['recorder'], cfg.live_timeout)
-        procs['sim'] = _node(nodes['sim'], env, logs / 'sim.log')
         progress.info('sim, estimator and recorder started; the simulator plays a held-out '
-                      'episode once both subscribers have matched')
+                      'episode once the estimator and the recorder have matched')
         procs['sim'].wait(cfg.live_timeout)
         for name in ('estimator', 'recorder'):
             if procs[name].poll() is not None:

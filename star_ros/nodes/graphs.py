@@ -46,23 +46,35 @@ def sim_demo(model_file: str, task: str = 'push', seed: int = 0, episodes: int =
              real_time_factor: float = 2.0, bag: str = '', task_spec: str = '',
              namespace: str = '') -> list[NodeSpec]:
     """sim + estimator (sim time) + a recorder of the inputs, the ground truth and ``phase``
-    when ``bag`` is set.  The sim holds its first step until every subscriber has matched, so
-    no message of the episode is lost to discovery."""
+    when ``bag`` is set, started in any order: nothing of the episode is lost to discovery.
+    The recorder subscribes at start; the estimator subscribes to its inputs once its
+    ``phase`` writer has matched the recorder (``wait_for_subscribers``: an estimate published
+    before was lost to the bag, 9 of 31 once when the estimator started late); the sim holds
+    its first step until its writer of every topic the estimator reads has matched each
+    reader (``wait_topics``: all of them, not two), and the estimator reads them reliably as
+    the sim publishes them (a reader that matches after the writer did is still sent what it
+    missed)."""
+    from star_ros.taskspec import load_task_spec
+    inputs = list(load_task_spec(task_spec or task).topics)
     record = bool(bag)
     nodes = [NodeSpec('estimator', 'estimator', namespace,
-                      {'model_file': model_file, 'use_sim_time': True})]
+                      {'model_file': model_file, 'use_sim_time': True,
+                       'input_reliability': 'reliable',
+                       'wait_for_subscribers': 1 if record else 0})]
     if record:
         nodes.append(NodeSpec('recorder', 'recorder', namespace,
                               {'task_spec': task_spec or task, 'output': bag,
                                'topics': [f'phase:{PHASE_TYPE}'],
-                               # sim and estimator publish reliable: subscribed at start, the
-                               # recorder reads `phase` before the estimator's first step
-                               'qos_reliability': 'reliable'}))
+                               # subscribed when the publisher appears (auto): a reader made
+                               # after its writer was discovered is matched on its side at
+                               # once, so the writer's match (what the waits count) is the
+                               # second half of the handshake, not the first
+                               'qos_reliability': 'auto'}))
     nodes.append(NodeSpec('sim', 'sim', namespace,
                           {'task': task, 'episodes': episodes, 'seed': seed,
                            'real_time_factor': float(real_time_factor),
                            'wait_for_subscribers': 2 if record else 1,
-                           'wait_timeout': 30.0}))
+                           'wait_topics': inputs, 'wait_timeout': 30.0}))
     return nodes
 
 

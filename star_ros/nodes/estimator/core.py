@@ -12,6 +12,7 @@ from star_ros.estimation.node_status import NodeView, estimator_status
 
 from ..runtime import StartupError, declare_parameters, diagnostic_array, import_msg, one_line
 from .model import LoadedModel, load_for_estimation
+from .startup import end_wait
 
 # seconds after start-up at which the graph is checked for a namesake, then every GRAPH_EVERY
 GRAPH_CHECKS = (0.5, 1.5, 3.0, 6.0)
@@ -46,6 +47,7 @@ class EstimatorCore:
         self._graph_checks = 0
         self._duplicate = ''        # another node of this name, in words ('' if none)
         self._last_clock_ns = 0
+        self._wait = None           # the inputs wait for subscribers of phase (OutputWait)
         from std_srvs.srv import Trigger
         self.create_service(Trigger, '~/reset', self._on_reset)
         self.add_on_set_parameters_callback(self._on_params)
@@ -260,7 +262,9 @@ class EstimatorCore:
     def tick(self, now):
         """Called by the spin loop (run_node) after every event; publishes diagnostics when
         due.  Cheap when nothing is due: at 1 kHz it runs once per input message."""
-        if self.out is None:        # not running
+        if self.out is None:        # not running (or still waiting for subscribers)
+            if self._wait is not None:
+                end_wait(self, now)
             return
         if self.activity != self._idle[0]:      # inputs flow: _flush_idle has nothing to do
             self._idle = (self.activity, now)

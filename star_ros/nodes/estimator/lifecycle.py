@@ -28,6 +28,7 @@ from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
 from ..runtime import StartupError, node_main
 from .node import INTRO, NAME, PARAMS, TOPICS
 from .core import EstimatorCore
+from .startup import install_when_heard
 from .model import load_for_estimation
 
 SUMMARY = __doc__.split('\n\n')[1]
@@ -55,13 +56,13 @@ class LifecycleEstimatorNode(EstimatorCore, LifecycleNode):
 
     def on_activate(self, state):
         result = super().on_activate(state)          # the lifecycle publishers publish
-        self._install(self.lm)
+        install_when_heard(self)
         self.get_logger().info(f'active: inputs {", ".join(self.lm.spec.topics)}')
         return result
 
     def on_deactivate(self, state):
         self._close_inputs()
-        self.out = None                              # no step, no diagnostics while inactive
+        self.out = self._wait = None                 # no step, no diagnostics while inactive
         return super().on_deactivate(state)
 
     def on_cleanup(self, state):

@@ -23,6 +23,7 @@ from rclpy.node import Node
 
 from ..runtime import Param, node_main
 from .core import EstimatorCore
+from .startup import install_when_heard
 from .model import LoadedModel, load_for_estimation
 
 __all__ = ['EstimatorNode', 'INTRO', 'NAME', 'PARAMS', 'SUMMARY', 'TOPICS', 'main']
@@ -58,6 +59,13 @@ PARAMS = (
     Param('max_pending_steps', 'int', 8,
           'Steps that may wait for late messages of other topics before they are resolved '
           'with what has arrived.', 'steps'),
+    Param('wait_for_subscribers', 'int', 0,
+          'Before subscribing to the inputs, wait until phase has at least this many matched '
+          'subscriptions (at most wait_timeout s), so that a recorder or controller started '
+          'with the estimator gets its first estimate; 0: subscribe at once.', 'subscriptions'),
+    Param('wait_timeout', 'double', 30.0,
+          'Longest wait for wait_for_subscribers; then the inputs are subscribed anyway, with '
+          'a warning.', 's', positive=True),
     Param('executor', 'string', 'events',
           'rclpy executor: events (EventsExecutor driven by spin_once, cheapest) or '
           'single_threaded.', choices=('events', 'single_threaded')),
@@ -89,7 +97,8 @@ class EstimatorNode(EstimatorCore, Node):
         lm = load_for_estimation(self.p['model_file'], self.p['task_spec'],
                                  self.p['phase_names'])
         self._open_outputs()
-        self._install(lm)
+        self.lm = lm
+        install_when_heard(self)
         self.get_logger().info(
             f'model {lm.path}: K={lm.K} ({", ".join(lm.phase_names)}), task {lm.spec.task}; '
             f'inputs {", ".join(lm.spec.topics)}')
