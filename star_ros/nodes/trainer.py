@@ -327,6 +327,13 @@ def _run_distributed(args, spec, bags, out) -> int:
         per_bag = [sizes[j % len(sizes)]['sources'][j // len(sizes)] for j in range(n_sources)]
         trainer_checks.check_non_finite(per_bag, None, args.non_finite,
                                         trainer_checks.warner(NAME))
+        # the single-process trainer's trajectory order (bag after bag): the same screen and
+        # the same start
+        order = round_robin_order([[src['episodes'] for src in s['sources']] for s in sizes])
+        shards, order = trainer_checks.screen_shards(
+            shards, order, spec, args.outliers, trainer_checks.warner(NAME),
+            {str(Path(b).resolve()): str(b) for b in bags})
+        sizes = call_all(shards, 'sizes')
         n_trans = sum(s['n_transitions'] for s in sizes)
         n_trajs = sum(s['n_seq'] for s in sizes)
         _check_size(K, n_trans, n_trajs)
@@ -336,8 +343,6 @@ def _run_distributed(args, spec, bags, out) -> int:
                   f'in {len(shards)} shard(s) on {n_workers} Dask worker(s)',
                   file=sys.stderr, flush=True)
         t0 = time.monotonic()
-        # the single-process trainer's trajectory order (bag after bag): the same start
-        order = round_robin_order([[src['episodes'] for src in s['sources']] for s in sizes])
         fit_sharded(model, shards, callback=_progress(args.quiet), order=order)
         fit_s = time.monotonic() - t0
         trainer_checks.check_parameters(model)

@@ -42,9 +42,8 @@ def check_non_finite(per_bag: list[dict], firsts: list[dict], policy: str, warn)
         warn(f'{text}: skipped (--non-finite skip)')
 
 
-def screen(trajs: list, spec, policy: str, warn) -> list:
-    """The trajectories to train on after the outlier screen (``policy``: see OUTLIERS)."""
-    from star_ros.training.screening import OUTLIER_THRESHOLD, screen_outliers
+def _describe(spec):
+    """name -> 'name (topic T, field F)' for the outlier lines."""
     channels = {c.name: c for c in (*spec.state, *spec.action)}
 
     def describe(name):
@@ -52,9 +51,15 @@ def screen(trajs: list, spec, policy: str, warn) -> list:
         if c is None:
             return name
         return f'{name} (topic {c.topic}, field {c.field}{f" {c.joint}" if c.joint else ""})'
-    found = screen_outliers(trajs, spec.state_names, spec.action_names, describe)
+    return describe
+
+
+def _decide(found, n_episodes: int, policy: str, warn) -> set:
+    """The episodes to leave out after the outlier screen (``policy``: see OUTLIERS); a
+    refusal raises DataRefused (one line)."""
+    from star_ros.training.screening import OUTLIER_THRESHOLD
     if not found.count:
-        return trajs
+        return set()
     dims = ', '.join(f'{k} {v}' for k, v in sorted(found.per_dimension.items()))
     text = (f'{found.count} value(s) more than {OUTLIER_THRESHOLD:g} robust spreads from the '
             f'median in {len(found.episodes)} episode(s) ({dims}); first: {found.examples[0]}')
@@ -62,13 +67,35 @@ def screen(trajs: list, spec, policy: str, warn) -> list:
         raise DataRefused(f'{text}; a damaged bag? --outliers drop-episode trains without '
                           f'those episodes, --outliers warn on them')
     if policy == 'drop-episode':
-        kept = [t for i, t in enumerate(trajs) if i not in found.episodes]
-        warn(f'{text}: {len(found.episodes)} episode(s) dropped (--outliers drop-episode)')
-        if not kept:
+        if len(found.episodes) >= n_episodes:
             raise DataRefused(f'{text}: no episode left (--outliers drop-episode)')
-        return kept
+        warn(f'{text}: {len(found.episodes)} episode(s) dropped (--outliers drop-episode)')
+        return set(found.episodes)
     warn(f'{text}: trained on anyway (--outliers warn)')
-    return trajs
+    return set()
+
+
+def screen(trajs: list, spec, policy: str, warn) -> list:
+    """The trajectories to train on after the outlier screen (``policy``: see OUTLIERS)."""
+    from star_ros.training.screening import screen_outliers
+    found = screen_outliers(trajs, spec.state_names, spec.action_names, _describe(spec))
+    dropped = _decide(found, len(trajs), policy, warn)
+    return [t for i, t in enumerate(trajs) if i not in dropped]
+
+
+def screen_shards(shards, order, spec, policy: str, warn, bag_names: dict):
+    """The same screen on the data of a sharded fit, where they are: (shards, order) to
+    train on.  ``order``: the single-process trajectory order ``[(shard, index)]``;
+    ``bag_names``: the workers' bag paths -> the bags as given (for the lines)."""
+    from star_ros.training.sharded_screen import drop_episodes, screen_shards as find
+
+    def rename(source):
+        bag, sep, rest = source.rpartition('#')
+        return bag_names.get(bag, bag) + sep + rest if sep else source
+    found = find(shards, order, spec.state_names, spec.action_names, _describe(spec),
+                 rename=rename)
+    dropped = _decide(found, len(order), policy, warn)
+    return drop_episodes(shards, order, sorted(dropped)) if dropped else (shards, order)
 
 
 def check_motion(trajs: list) -> None:

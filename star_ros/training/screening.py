@@ -23,8 +23,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ['MAX_CONDITION', 'MAX_PARAMETER', 'OUTLIER_THRESHOLD', 'Outliers', 'constant_data',
-           'parameter_problems', 'screen_outliers']
+__all__ = ['MAX_CONDITION', 'MAX_PARAMETER', 'OUTLIER_THRESHOLD', 'Outliers', 'collect_outliers',
+           'constant_data', 'episode_hits', 'parameter_problems', 'robust_spread',
+           'screen_outliers']
 
 OUTLIER_THRESHOLD = 20.0
 MAX_PARAMETER = 1e12
@@ -42,41 +43,78 @@ class Outliers:
     examples: list = field(default_factory=list)
 
 
+def robust_spread(centre, mad, lo, hi) -> np.ndarray:
+    """The spread of the module docstring from the median, the MAD and the 1 % / 99 %
+    sample quantiles (per column)."""
+    return np.maximum.reduce([1.4826 * mad, (hi - lo) / 10.0,
+                              1e-9 * np.maximum(1.0, np.abs(centre))])
+
+
 def _robust(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(centre, spread) per column of ``x (N, d)``."""
     centre = np.median(x, axis=0)
     mad = np.median(np.abs(x - centre), axis=0)
     lo, hi = np.quantile(x, [0.01, 0.99], axis=0, method='inverted_cdf')   # no interpolation
-    spread = np.maximum.reduce([1.4826 * mad, (hi - lo) / 10.0,
-                                1e-9 * np.maximum(1.0, np.abs(centre))])
-    return centre, spread
+    return centre, robust_spread(centre, mad, lo, hi)
+
+
+def episode_hits(x: np.ndarray, stamps, source: str, centre, spread,
+                 threshold: float = OUTLIER_THRESHOLD, n_examples: int = 3) -> dict | None:
+    """The outliers of one episode's ``x (rows, d)`` (states or actions), computed where the
+    data are (in a shard too): None, or their count, the count per column and the first
+    ``n_examples`` as ``(row, column, value, stamp ns)`` in row-major order."""
+    with np.errstate(over='ignore', invalid='ignore'):
+        bad = np.abs(x - centre) > threshold * spread
+    if not bad.any():
+        return None
+    rows, cols = np.nonzero(bad)
+    first = [(int(t), int(j), float(x[t, j]), int(stamps[t]))
+             for t, j in zip(rows[:n_examples], cols[:n_examples])]
+    return {'count': int(rows.size), 'per_column': np.bincount(cols, minlength=x.shape[1]).tolist(),
+            'first': first, 'source': source}
+
+
+def collect_outliers(hits: dict, stats: dict, names: dict, describe=lambda name: name,
+                     n_examples: int = 3) -> Outliers:
+    """:class:`Outliers` from the :func:`episode_hits` of every episode in the training
+    order, ``hits[what]`` for ``what`` in states, actions (``stats[what]``: centre, spread;
+    ``names[what]``: the dimension names): the same result however the data were split."""
+    out = Outliers()
+    for what in ('states', 'actions'):
+        centre, spread = stats.get(what, (None, None))
+        for i, h in enumerate(hits.get(what, ())):
+            if h is None:
+                continue
+            out.episodes.add(i)
+            out.count += h['count']
+            for j, c in enumerate(h['per_column']):
+                if c:
+                    name = names[what][j]
+                    out.per_dimension[name] = out.per_dimension.get(name, 0) + c
+            for _, j, value, stamp in h['first'][:max(0, n_examples - len(out.examples))]:
+                out.examples.append(
+                    f'{describe(names[what][j])} = {value:.6g} at stamp {stamp} ns in '
+                    f'{h["source"]} (median {centre[j]:.6g}, spread {spread[j]:.3g})')
+    return out
 
 
 def screen_outliers(episodes, state_names, action_names, describe=lambda name: name,
                     threshold: float = OUTLIER_THRESHOLD, n_examples: int = 3) -> Outliers:
     """Outliers of ``episodes`` (objects with ``states (T+1, n)``, ``actions (T, m)``,
     ``stamps (T+1,)`` and ``source``); ``describe(name)`` names a dimension's topic and
-    field for the examples."""
-    out = Outliers()
-    for what, names in (('states', state_names), ('actions', action_names)):
+    field for the examples.  The sharded trainer gets the same from its shards
+    (:func:`star_ros.training.sharded_screen.screen_shards`)."""
+    hits, stats = {}, {}
+    names = {'states': list(state_names), 'actions': list(action_names)}
+    for what in ('states', 'actions'):
         arrays = [np.asarray(getattr(e, what), dtype=float) for e in episodes]
-        if not arrays or not names:
+        if not arrays or not names[what]:
             continue
         with np.errstate(over='ignore', invalid='ignore'):
-            centre, spread = _robust(np.concatenate(arrays))
-            for i, (e, x) in enumerate(zip(episodes, arrays)):
-                bad = np.abs(x - centre) > threshold * spread
-                if not bad.any():
-                    continue
-                out.episodes.add(i)
-                for t, j in zip(*np.nonzero(bad)):
-                    out.count += 1
-                    out.per_dimension[names[j]] = out.per_dimension.get(names[j], 0) + 1
-                    if len(out.examples) < n_examples:
-                        out.examples.append(
-                            f'{describe(names[j])} = {x[t, j]:.6g} at stamp {int(e.stamps[t])} '
-                            f'ns in {e.source} (median {centre[j]:.6g}, spread {spread[j]:.3g})')
-    return out
+            stats[what] = _robust(np.concatenate(arrays))
+        hits[what] = [episode_hits(x, e.stamps, e.source, *stats[what], threshold, n_examples)
+                      for e, x in zip(episodes, arrays)]
+    return collect_outliers(hits, stats, names, describe, n_examples)
 
 
 def constant_data(episodes) -> bool:

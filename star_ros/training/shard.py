@@ -20,21 +20,23 @@ __all__ = ['EMShard', 'load_bags', 'load_synthetic']
 
 
 def load_bags(paths, task_spec, min_transitions: int = 2):
-    """(trajectories, per-bag summaries) of rosbag2 bags, read on the worker that runs this
-    (a bag is opened once; a bad bag raises BagError naming it)."""
+    """(trajectories, per-bag summaries, per trajectory its step stamps and source) of
+    rosbag2 bags, read on the worker that runs this (a bag is opened once; a bad bag raises
+    BagError naming it)."""
     from pathlib import Path
     from star_ros.assembler import load_bag
     from star_ros.taskspec import load_task_spec
     spec = load_task_spec(task_spec)
-    out, summaries = [], []
+    out, summaries, meta = [], [], []
     for p in paths:
         res = load_bag(p, spec, min_transitions=min_transitions)
         out.extend((e.states, e.actions) for e in res.episodes)
+        meta.extend((e.stamps, e.source) for e in res.episodes)
         summaries.append({'bag': str(Path(p).resolve()), 'episodes': len(res.episodes),
                           'transitions': int(sum(e.T for e in res.episodes)),
                           'dropped_steps': res.stats['dropped_steps'],
                           'skipped_messages': res.stats['skipped_messages']})
-    return out, summaries
+    return out, summaries, meta
 
 
 def load_synthetic(seed: int, n_seq: int, T: int, noise: float = 1e-2):
@@ -42,7 +44,8 @@ def load_synthetic(seed: int, n_seq: int, T: int, noise: float = 1e-2):
     from star_ros.model import synthetic
     p = synthetic.make_params(n=6, m=2, K=3, dynamics='full', noise=noise, rng=0)
     trajs, _ = synthetic.sample_dataset(p, n_seq, T, rng=seed)
-    return trajs, [{'synthetic': [int(seed), int(n_seq), int(T)]}]
+    meta = [(np.arange(len(s)), f'synthetic {seed}#{i}') for i, (s, _) in enumerate(trajs)]
+    return trajs, [{'synthetic': [int(seed), int(n_seq), int(T)]}], meta
 
 
 class EMShard:
@@ -51,11 +54,10 @@ class EMShard:
 
     def __init__(self, loader, loader_args, options: dict):
         make = {'bags': load_bags, 'synthetic': load_synthetic}[loader]
-        trajs, self.summaries = make(*loader_args)
+        trajs, self.summaries, self.meta = make(*loader_args)
         if not trajs:
             raise ValueError(f'shard {loader_args!r}: no trajectories')
-        self.trajs = as_trajectories(trajs)
-        self.batch = pack(self.trajs)
+        self._use(as_trajectories(trajs))
         self.model = StarModel(**options)
         self.spec = self.model.feature_spec_for(self.batch.states.shape[1])
         dyn, init, trans = self.model.components(self.batch.states.shape[1])
@@ -63,6 +65,35 @@ class EMShard:
         self.prob = None
         self.post = None
         self._terms = {}
+
+    def _use(self, trajs):
+        self.trajs = trajs
+        self.batch = pack(trajs) if trajs else None
+        self._values = None
+
+    # ---------------------------------------------------------------- the value screen
+    def _screen(self):
+        from .sharded_screen import ShardValues
+        if self._values is None:
+            self._values = ShardValues((s, a, *m) for (s, a), m in zip(self.trajs, self.meta))
+        return self._values
+
+    def screen_extent(self, what):
+        return self._screen().extent(what)
+
+    def screen_count(self, what, thresholds, centre=None):
+        return self._screen().count_at_most(what, thresholds, centre)
+
+    def screen_hits(self, what, centre, spread, threshold, n_examples):
+        return self._screen().hits(what, centre, spread, threshold, n_examples)
+
+    def drop_episodes(self, indices) -> int:
+        """Leave out the trajectories at ``indices`` (before the fit); how many are left."""
+        gone = set(indices)
+        keep = [i for i in range(len(self.trajs)) if i not in gone]
+        self.meta = [self.meta[i] for i in keep]
+        self._use([self.trajs[i] for i in keep])
+        return len(keep)
 
     # ---------------------------------------------------------------- sizes and scalings
     def sizes(self):
