@@ -21,6 +21,7 @@ starts it: ``run_node``, the same executor) with its input callback timed.
     .venv/bin/python bench/bench_latency.py [--rate 1000] [--seconds 5] [--executor events]
     .venv/bin/python bench/bench_latency.py --trace                  # where the latency goes
     .venv/bin/python bench/bench_latency.py --rounds 0 --repeat 3    # in-process breakdown only
+    .venv/bin/python bench/bench_latency.py --executors events,single_threaded   # interleaved
 
 Prints figures; asserts nothing.
 """
@@ -350,12 +351,93 @@ def breakdown(model: Path, rate: float, n: int = 2000) -> None:
     node.destroy_node()
 
 
+def node_commands(args, executor: str, model: Path, tmp: Path) -> dict:
+    """label -> the command line of the node under test, on ``executor``."""
+    me = str(Path(__file__).resolve())
+    nodes = {
+        'echo': [sys.executable, me, '--echo', '--executor', executor],
+        'estimator': [sys.executable, '-m', 'star_ros.nodes.estimator', '--ros-args',
+                      '-p', f'model_file:={model}', '-p', f'executor:={executor}',
+                      '-p', 'publish_covariance:=true', *EXTRA],
+    }
+    if args.trace:
+        nodes['echo'] += ['--trace-file', str(tmp / f'echo_{executor}.npz')]
+        nodes['estimator'] = [sys.executable, me, '--executor', executor, '--traced-estimator',
+                              str(model), '--trace-file', str(tmp / f'estimator_{executor}.npz')]
+    return nodes
+
+
+def run_rounds(args, executors, model: Path, tmp: Path, env: dict) -> list:
+    """Every round runs each node on each executor in turn, so that background load hits
+    them all alike."""
+    results = []
+    for rnd in range(args.rounds):
+        for executor in executors:
+            for label, cmd in node_commands(args, executor, model, tmp).items():
+                proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL,
+                                        stderr=(None if os.environ.get('BENCH_VERBOSE')
+                                                else subprocess.DEVNULL),
+                                        start_new_session=True)
+                try:
+                    r = drive(f'{label}', args.rate, args.seconds, pid=proc.pid)
+                    r.update(round=rnd, executor=executor)
+                    results.append(r)
+                finally:
+                    os.killpg(proc.pid, signal.SIGINT)
+                    try:
+                        proc.wait(timeout=5)
+                    except subprocess.TimeoutExpired:
+                        os.killpg(proc.pid, signal.SIGKILL)
+                        proc.wait()
+                if args.trace:
+                    r['trace'] = where_the_time_goes(r, str(tmp / f'{label}_{executor}.npz'))
+    return results
+
+
+def report(args, executors, results: list) -> None:
+    """The table of every run, then the medians per node and executor and the ratios."""
+    print(f'input -> phase latency at {args.rate:.0f} Hz, {args.rounds} rounds x '
+          f'{args.seconds:.0f} s per node over DDS (executors {", ".join(executors)}, '
+          f'interleaved; {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f}):')
+    print(f'{"node":>10} {"executor":>15} {"round":>5} {"sent":>6} {"lost":>5} {"p50 us":>8} '
+          f'{"p99 us":>8} {"max us":>8} {"node CPU":>8} {"late tx":>7} {"in-node p50":>11}')
+    for r in results:
+        print(f'{r["label"]:>10} {r["executor"]:>15} {r["round"]:>5} {r["sent"]:>6} '
+              f'{r["lost"]:>5} {r["p50"]:>8.0f} {r["p99"]:>8.0f} {r["max"]:>8.0f} '
+              f'{r["cpu"]:>7.0%} {r["late_sends"]:>7} {r["in_node"]:>11.0f}')
+        if 'trace' in r:
+            print(f'{"":>16} {r["trace"]}')
+    summary = {}
+    for executor in executors:
+        for label in ('echo', 'estimator'):
+            rs = [r for r in results if r['label'] == label and r['executor'] == executor]
+            m = {k: float(np.median([r[k] for r in rs])) for k in ('p50', 'p99', 'cpu', 'in_node')}
+            m.update(lost=sum(r['lost'] for r in rs), sent=sum(r['sent'] for r in rs))
+            summary[label, executor] = m
+            print(f'{label:>10} {executor:>15} median p50 {m["p50"]:.0f} us, median p99 '
+                  f'{m["p99"]:.0f} us, lost {m["lost"]} of {m["sent"]}, median CPU '
+                  f'{m["cpu"]:.0%}' + (f', median in-node p50 {m["in_node"]:.0f} us'
+                                       if label == 'estimator' else ''))
+        e, x = summary['echo', executor], summary['estimator', executor]
+        print(f'{executor}: estimator/echo p50 {x["p50"] / e["p50"]:.2f}x, p99 '
+              f'{x["p99"] / e["p99"]:.2f}x (target <= 1.1x); estimator loss {x["lost"]} '
+              f'(target 0)')
+    for a, b in zip(executors, executors[1:]):
+        x, y = summary['estimator', b], summary['estimator', a]
+        print(f'estimator {b} / {a}: p50 {x["p50"] / y["p50"]:.2f}x, p99 '
+              f'{x["p99"] / y["p99"]:.2f}x, CPU {x["cpu"] / y["cpu"]:.2f}x, in-node p50 '
+              f'{x["in_node"] / y["in_node"]:.2f}x')
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     ap.add_argument('--rate', type=float, default=1000.0)
     ap.add_argument('--seconds', type=float, default=4.0)
     ap.add_argument('--rounds', type=int, default=3)
     ap.add_argument('--executor', default='events', choices=['events', 'single_threaded'])
+    ap.add_argument('--executors', default='',
+                    help='comma-separated executors measured interleaved in every round '
+                         '(e.g. events,single_threaded); default: --executor')
     ap.add_argument('--echo', action='store_true', help=argparse.SUPPRESS)
     ap.add_argument('--traced-estimator', default='', help=argparse.SUPPRESS)
     ap.add_argument('--trace-file', default='', help=argparse.SUPPRESS)
@@ -371,6 +453,10 @@ def main() -> int:
         return echo_main(args.executor, args.trace_file)
     if args.traced_estimator:
         return estimator_traced_main(args.traced_estimator, args.executor, args.trace_file)
+    executors = [e for e in (args.executors or args.executor).split(',') if e]
+    bad = [e for e in executors if e not in ('events', 'single_threaded')]
+    if bad:
+        ap.error(f'--executors: {", ".join(bad)}: not events or single_threaded')
     tmp = Path(tempfile.mkdtemp(prefix='star_ros_bench_'))
     env = enter_sandbox(tmp / 'ros', pythonpath=[REPO])
     model = tmp / 'bench.npz'
@@ -382,68 +468,11 @@ def main() -> int:
             breakdown(model, args.rate)
         rclpy.try_shutdown()
         return 0
-    results = []
-    nodes = {
-        'echo': [sys.executable, str(Path(__file__).resolve()), '--echo', '--executor', args.executor],
-        'estimator': [sys.executable, '-m', 'star_ros.nodes.estimator', '--ros-args',
-                      '-p', f'model_file:={model}', '-p', f'executor:={args.executor}',
-                      '-p', 'publish_covariance:=true', *EXTRA],
-    }
-    if args.trace:
-        nodes['echo'] += ['--trace-file', str(tmp / 'echo.npz')]
-        nodes['estimator'] = [sys.executable, str(Path(__file__).resolve()), '--executor',
-                              args.executor, '--traced-estimator', str(model),
-                              '--trace-file', str(tmp / 'estimator.npz')]
-    for rnd in range(args.rounds):        # alternate, so that background load hits both alike
-        for label, cmd in nodes.items():
-            proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL,
-                                    stderr=(None if os.environ.get('BENCH_VERBOSE')
-                                            else subprocess.DEVNULL),
-                                    start_new_session=True)
-            try:
-                r = drive(f'{label}', args.rate, args.seconds, pid=proc.pid)
-                r['round'] = rnd
-                results.append(r)
-            finally:
-                os.killpg(proc.pid, signal.SIGINT)
-                try:
-                    proc.wait(timeout=5)
-                except subprocess.TimeoutExpired:
-                    os.killpg(proc.pid, signal.SIGKILL)
-                    proc.wait()
-            if args.trace:
-                r['trace'] = where_the_time_goes(r, str(tmp / f'{label}.npz'))
+    results = run_rounds(args, executors, model, tmp, env)
     if args.breakdown:
         breakdown(model, args.rate)
     rclpy.try_shutdown()
-    print(f'input -> phase latency at {args.rate:.0f} Hz, {args.rounds} rounds x '
-          f'{args.seconds:.0f} s per node over DDS (executor {args.executor}, '
-          f'{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f}):')
-    head = (f'{"node":>10} {"round":>5} {"sent":>6} {"lost":>5} {"p50 us":>8} {"p99 us":>8} '
-            f'{"max us":>8} {"node CPU":>8} {"late tx":>7} '
-            f'{"in-node p50":>11}')
-    print(head)
-    for r in results:
-        print(f'{r["label"]:>10} {r["round"]:>5} {r["sent"]:>6} {r["lost"]:>5} {r["p50"]:>8.0f} '
-              f'{r["p99"]:>8.0f} {r["max"]:>8.0f} '
-              f'{r["cpu"]:>7.0%} {r["late_sends"]:>7} {r["in_node"]:>11.0f}')
-        if 'trace' in r:
-            print(f'{"":>16} {r["trace"]}')
-    summary = {}
-    for label in nodes:
-        rs = [r for r in results if r['label'] == label]
-        summary[label] = {k: float(np.median([r[k] for r in rs]))
-                          for k in ('p50', 'p99', 'cpu', 'in_node')}
-        summary[label]['lost'] = sum(r['lost'] for r in rs)
-        summary[label]['sent'] = sum(r['sent'] for r in rs)
-        print(f'{label:>10} median p50 {summary[label]["p50"]:.0f} us, median p99 '
-              f'{summary[label]["p99"]:.0f} us, lost {summary[label]["lost"]} of '
-              f'{summary[label]["sent"]}, median CPU {summary[label]["cpu"]:.0%}'
-              + (f', median in-node p50 {summary[label]["in_node"]:.0f} us'
-                 if label == 'estimator' else ''))
-    e, x = summary['echo'], summary['estimator']
-    print(f'estimator/echo: p50 {x["p50"] / e["p50"]:.2f}x, p99 {x["p99"] / e["p99"]:.2f}x '
-          f'(target <= 1.1x); estimator loss {x["lost"]} (target 0)')
+    report(args, executors, results)
     return 0
 
 

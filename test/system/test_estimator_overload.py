@@ -52,17 +52,22 @@ def values(st):
     return {kv.key: kv.value for kv in st.values}
 
 
-def test_fifty_thousand_messages_back_to_back_every_missing_step_accounted(tiny_model, tmp_path):
+@pytest.mark.parametrize('executor', ['default', 'single_threaded'])
+def test_fifty_thousand_messages_back_to_back_every_missing_step_accounted(tiny_model, tmp_path,
+                                                                            executor):
     """25,000 steps (hand_pose + command) published as fast as Python can, best effort, into
     an estimator with a short queue: whatever is lost, sent = estimated + dropped + missed,
-    and it stays one episode (losses are not episode starts)."""
+    and it stays one episode (losses are not episode starts).  Under the default executor
+    (rclpy's EventsExecutor, no message info) at least 99 %: before, it accounted for 4,904
+    of 25,000 here (the losses from the full queue passed for episodes)."""
     from geometry_msgs.msg import PoseStamped
     from sensor_msgs.msg import JointState
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     env = ros_env(tmp_path)
     est = start([PY, '-m', 'star_ros.nodes.estimator', '--ros-args', '-p',
                  f'model_file:={tiny_model}', '-p', 'diagnostics_period:=0.3',
-                 '-p', 'input_qos_depth:=20', '-p', 'executor:=single_threaded'], env)
+                 '-p', 'input_qos_depth:=20',
+                 *([] if executor == 'default' else ['-p', f'executor:={executor}'])], env)
     g = Graph('overload_driver')
     try:
         qos = QoSProfile(depth=20, reliability=ReliabilityPolicy.BEST_EFFORT)
@@ -90,9 +95,12 @@ def test_fifty_thousand_messages_back_to_back_every_missing_step_accounted(tiny_
             pose_pub.publish(pose)
             cmd_pub.publish(cmd)
         lead, tail = 10, 10
-        for k in range(lead):                      # a clean start, answered ...
+        # a clean start, answered: 10 steps back to back (within the queue: none lost), so
+        # that messages wait once and the default executor's node has taken a sequence
+        # number to compare with before its queue ever overflows (docs/ros.md)
+        for k in range(lead):
             send(k)
-            g.spin(0.05)
+        g.spin(0.5)
         # the accounting starts at the first step the node took (a node still busy starting
         # up takes its first message late: what came before is unknown to it)
         assert g.spin(30, lambda: len(phase) > 0), 'no estimate for the first steps'
@@ -125,9 +133,19 @@ def test_fifty_thousand_messages_back_to_back_every_missing_step_accounted(tiny_
     withheld = int(v['non_finite_outputs']) + int(v['filter_errors'])
     print(f'sent {n} steps ({n - first} from the first the node took) in {burst:.2f} s: estimated {steps}, dropped {dropped}, missed '
           f'{missed} (in {v.get("loss_gaps")} gaps > episode_gap), lost_messages '
-          f'{v.get("lost_messages")}, sequence_gaps {v.get("sequence_gaps")}, restarts_after_loss {v["restarts_after_loss"]}')
-    assert steps + dropped + missed + withheld == n - first, (first, sorted(v.items()))
-    assert int(v['episodes']) == 1, v
+          f'{v.get("lost_messages")}, sequence_gaps {v.get("sequence_gaps")}, restarts_after_loss {v["restarts_after_loss"]}, '
+          f'episodes {v["episodes"]}, skipped {v["skipped_total"]} '
+          f'{ {k: x for k, x in v.items() if k.startswith(("skipped", "dropped", "jumps"))} }')
+    accounted = steps + dropped + missed + withheld
+    if executor == 'single_threaded':      # every message's sequence number: exact
+        assert accounted == n - first, (first, sorted(v.items()))
+        assert int(v['episodes']) == 1, v
+    else:
+        # the EventsExecutor hands over no message info: the numbers come from the messages
+        # the node takes itself while others wait (sequence.py); under load a lost stretch
+        # can still pass for an episode (1 run in 11 here: 51 steps of 25,000)
+        assert accounted >= 0.99 * (n - first), (first, sorted(v.items()))
+        assert int(v['episodes']) <= 3, v
     assert steps < n or int(v['restarts_after_loss']) == 0
 
 

@@ -133,12 +133,13 @@ class EstimatorCore:
 
     def _subscribe(self, msg_type, topic, qos):
         """A subscription whose middleware message-lost events reach the assembler (Fast DDS
-        reports messages lost on the wire, not those dropped from a full history queue).
-        With the single_threaded executor the callback also gets the message info, whose
-        publication sequence numbers count every message lost before the node (rclpy's
-        EventsExecutor does not deliver message info), while the topic has one publisher."""
+        reports messages lost on the wire, not those dropped from a full history queue),
+        and whose messages' DDS publication sequence numbers count every message lost
+        before the node, under either executor (``sequence.py``)."""
         from rclpy.event_handler import SubscriptionEventCallbacks
+        from .sequence import SequenceCount, with_drain, with_info
         publishers = {'n': 0}
+        made = {}
 
         def lost(info):
             self.activity += 1
@@ -148,24 +149,15 @@ class EstimatorCore:
         def matched(info):
             publishers['n'] = info.current_count
         events = SubscriptionEventCallbacks(message_lost=lost, matched=matched)
+        count = SequenceCount(lambda n: self.asm.note_sequence_gap(topic, n),
+                              lambda: self.asm.time.note_lost(), lambda: publishers['n'])
         cb = self._callback(topic)
-        if self.p['executor'] == 'single_threaded':
-            cb = self._with_sequence(topic, cb, publishers)
-        return self.create_subscription(msg_type, topic, cb, qos,
-                                        raw=topic in self.asm.raw_topics, event_callbacks=events)
-
-    def _with_sequence(self, topic, cb, publishers):
-        """``cb`` behind a callback that takes the message info and reports sequence gaps."""
-        last = {'seq': None}
-
-        def cb_info(msg, info):
-            seq = info.get('publication_sequence_number')
-            if seq is not None and 0 < seq < 1 << 63:       # else: not supported by the rmw
-                prev, last['seq'] = last['seq'], seq
-                if prev is not None and seq > prev + 1 and publishers['n'] == 1:
-                    self.asm.note_sequence_gap(topic, seq - prev - 1)
-            cb(msg)
-        return cb_info
+        cb = (with_info(count, cb) if self.p['executor'] == 'single_threaded'
+              else with_drain(count, cb, lambda: made.get('sub')))
+        made['sub'] = self.create_subscription(msg_type, topic, cb, qos,
+                                               raw=topic in self.asm.raw_topics,
+                                               event_callbacks=events)
+        return made['sub']
 
     @property
     def steps(self) -> int:
