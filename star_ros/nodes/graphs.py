@@ -52,8 +52,7 @@ def sim_demo(model_file: str, task: str = 'push', seed: int = 0, episodes: int =
     before was lost to the bag, 9 of 31 once when the estimator started late); the sim holds
     its first step until its writer of every topic the estimator reads has matched each
     reader (``wait_topics``: all of them, not two), and the estimator reads them reliably as
-    the sim publishes them (a reader that matches after the writer did is still sent what it
-    missed)."""
+    the sim publishes them (what a reader misses to congestion is then sent again)."""
     from star_ros.taskspec import load_task_spec
     inputs = list(load_task_spec(task_spec or task).topics)
     record = bool(bag)

@@ -13,8 +13,7 @@ def test_sim_demo_holds_the_sim_until_every_input_of_the_estimator_is_matched(ta
     has matched the recorder (its first 9 of 31 estimates were lost to the bag once, the
     estimator starting late); the sim waits on its writer of every topic the estimator reads
     (not two of them) for each reader, and the estimator reads them reliably, as the sim
-    publishes them: a reader that matches the writer later than the writer matched it is
-    still sent what it missed."""
+    publishes them."""
     nodes = {n.executable: n for n in sim_demo('m.npz', task=task, bag=bag)}
     inputs = list(load_task_spec(task).topics)
     sim, est = nodes['sim'].parameters, nodes['estimator'].parameters
@@ -23,5 +22,7 @@ def test_sim_demo_holds_the_sim_until_every_input_of_the_estimator_is_matched(ta
     assert est['input_reliability'] == 'reliable'
     assert est['wait_for_subscribers'] == (1 if bag else 0)
     assert ('recorder' in nodes) == bool(bag)
+    if bag:     # subscribed on discovery: its reader is matched on its side when made
+        assert nodes['recorder'].parameters['qos_reliability'] == 'auto'
     cmd = nodes['sim'].command('python')
     assert f"wait_topics:=[{','.join(repr(t) for t in inputs)}]" in cmd

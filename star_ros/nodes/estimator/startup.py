@@ -6,7 +6,8 @@ reader matched the ``phase`` writer is never sent to it.  A recorder started bes
 estimator (``sim_demo.launch.py``) lost the first 9 of 31 estimates of an episode this way
 when the estimator started late (the simulator waits for the estimator's *input* readers,
 which used to open before ``phase`` had matched the recorder).  The count is the writer's
-own matched count, the one that decides what the writer sends.
+own matched count; it says nothing about the reader's side of the match, so the reader
+should be made after its writer was discovered (the recorder's ``auto`` mode does that).
 """
 from __future__ import annotations
 
