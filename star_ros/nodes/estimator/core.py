@@ -12,6 +12,7 @@ from star_ros.estimation.node_status import NodeView, estimator_status
 
 from ..runtime import StartupError, declare_parameters, diagnostic_array, import_msg, one_line
 from .model import LoadedModel, load_for_estimation
+from .startup import end_wait
 
 # seconds after start-up at which the graph is checked for a namesake, then every GRAPH_EVERY
 GRAPH_CHECKS = (0.5, 1.5, 3.0, 6.0)
@@ -46,6 +47,7 @@ class EstimatorCore:
         self._graph_checks = 0
         self._duplicate = ''        # another node of this name, in words ('' if none)
         self._last_clock_ns = 0
+        self._wait = None           # the inputs wait for subscribers of phase (OutputWait)
         from std_srvs.srv import Trigger
         self.create_service(Trigger, '~/reset', self._on_reset)
         self.add_on_set_parameters_callback(self._on_params)
@@ -131,12 +133,13 @@ class EstimatorCore:
 
     def _subscribe(self, msg_type, topic, qos):
         """A subscription whose middleware message-lost events reach the assembler (Fast DDS
-        reports messages lost on the wire, not those dropped from a full history queue).
-        With the single_threaded executor the callback also gets the message info, whose
-        publication sequence numbers count every message lost before the node (rclpy's
-        EventsExecutor does not deliver message info), while the topic has one publisher."""
+        reports messages lost on the wire, not those dropped from a full history queue),
+        and whose messages' DDS publication sequence numbers count every message lost
+        before the node, under either executor (``sequence.py``)."""
         from rclpy.event_handler import SubscriptionEventCallbacks
+        from .sequence import SequenceCount, with_drain, with_info
         publishers = {'n': 0}
+        made = {}
 
         def lost(info):
             self.activity += 1
@@ -146,24 +149,15 @@ class EstimatorCore:
         def matched(info):
             publishers['n'] = info.current_count
         events = SubscriptionEventCallbacks(message_lost=lost, matched=matched)
+        count = SequenceCount(lambda n: self.asm.note_sequence_gap(topic, n),
+                              lambda: self.asm.time.note_lost(), lambda: publishers['n'])
         cb = self._callback(topic)
-        if self.p['executor'] == 'single_threaded':
-            cb = self._with_sequence(topic, cb, publishers)
-        return self.create_subscription(msg_type, topic, cb, qos,
-                                        raw=topic in self.asm.raw_topics, event_callbacks=events)
-
-    def _with_sequence(self, topic, cb, publishers):
-        """``cb`` behind a callback that takes the message info and reports sequence gaps."""
-        last = {'seq': None}
-
-        def cb_info(msg, info):
-            seq = info.get('publication_sequence_number')
-            if seq is not None and 0 < seq < 1 << 63:       # else: not supported by the rmw
-                prev, last['seq'] = last['seq'], seq
-                if prev is not None and seq > prev + 1 and publishers['n'] == 1:
-                    self.asm.note_sequence_gap(topic, seq - prev - 1)
-            cb(msg)
-        return cb_info
+        cb = (with_info(count, cb) if self.p['executor'] == 'single_threaded'
+              else with_drain(count, cb, lambda: made.get('sub')))
+        made['sub'] = self.create_subscription(msg_type, topic, cb, qos,
+                                               raw=topic in self.asm.raw_topics,
+                                               event_callbacks=events)
+        return made['sub']
 
     @property
     def steps(self) -> int:
@@ -260,7 +254,9 @@ class EstimatorCore:
     def tick(self, now):
         """Called by the spin loop (run_node) after every event; publishes diagnostics when
         due.  Cheap when nothing is due: at 1 kHz it runs once per input message."""
-        if self.out is None:        # not running
+        if self.out is None:        # not running (or still waiting for subscribers)
+            if self._wait is not None:
+                end_wait(self, now)
             return
         if self.activity != self._idle[0]:      # inputs flow: _flush_idle has nothing to do
             self._idle = (self.activity, now)
