@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from star_ros.model import StarModel, save_model
-from star_ros.evaluation.k_rules import DEFAULT_RULE, RULES, choose, choose_all
+from star_ros.evaluation.k_rules import CV_RESTARTS, DEFAULT_RULE, RULES, choose, choose_all
 from star_ros.evaluation.k_scores import cross_validate_scores
 from star_ros.evaluation.scoring import prediction_errors_by_horizon
 from star_ros.model.describe import implausible_phases
@@ -94,11 +94,14 @@ def fit(spec, K: int, transitions: str, train, seed: int, restarts: int) -> Star
     return model.fit(trajs_of(train))
 
 
-def choose_K(spec, train, seed: int, folds: int, rule: str = DEFAULT_RULE) -> dict:
-    """K by ``rule`` (the trainer's ``--phases-rule``; every rule's choice and the score
-    table are kept beside it, with BIC)."""
+def choose_K(spec, train, seed: int, folds: int, rule: str = DEFAULT_RULE,
+             restarts: int = CV_RESTARTS) -> dict:
+    """K by ``rule`` (the trainer's ``--phases-rule``, its CV fits of ``restarts`` EM starts as
+    the trainer's ``--phases-restarts``; every rule's choice and the score table are kept
+    beside it, with BIC)."""
     table = cross_validate_scores(trajs_of(train), CANDIDATES, n_folds=folds, horizon=HORIZON,
-                                  model_kw=dict(model_options(spec, seed, 1), transitions='star'))
+                                  model_kw=dict(model_options(spec, seed, restarts),
+                                                transitions='star'))
     res = choose(table, rule)
     bics = {int(k): float(v) for k, v in table['bic'].items()}
     return {'rule': rule, 'chosen': res['chosen'], 'best_mean': res['best'],
@@ -131,7 +134,7 @@ def run_seed(out: Path, seed: int, cfg: DemoConfig, progress: Progress) -> dict:
     test = trajectories_from_bags(test_bags, spec)
     t_rec = time.monotonic() - t0
     n_true = len(np.unique(np.concatenate([e.labels for e in train])))
-    choice = choose_K(spec, train, seed, cfg.cv_folds, cfg.k_rule)
+    choice = choose_K(spec, train, seed, cfg.cv_folds, cfg.k_rule, cfg.k_restarts)
     res = {'seed': seed, 'n_train': len(train), 'n_test': len(test), 'true_phases': n_true,
            'record_seconds': t_rec, 'k_selection': choice, 'models': {}}
     rng = np.random.default_rng(seed)

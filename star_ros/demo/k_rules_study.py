@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from star_ros.evaluation.k_rules import RULES, choose, choose_all
+from star_ros.evaluation.k_rules import CV_RESTARTS, RULES, choose, choose_all
 from star_ros.evaluation.k_scores import cross_validate_scores
 
 from .pipeline import DemoConfig, Progress, jsonable, model_options, simulate, trajs_of
@@ -26,19 +26,21 @@ from .pipeline import DemoConfig, Progress, jsonable, model_options, simulate, t
 CANDIDATES = {'push': (1, 2, 3, 4, 5), 'mill': (1, 2, 3, 4, 5), 'fetch': (1, 2, 3, 4)}
 
 
-def _paper_task(task: str, out: Path, seed: int, cfg: DemoConfig, progress: Progress):
+def _paper_task(task: str, out: Path, seed: int, cfg: DemoConfig, progress: Progress,
+                restarts: int = CV_RESTARTS):
     """(episodes, model options) of the paper study's training data for ``task``."""
     from star_ros.assembler import trajectories_from_bags
     from star_ros.taskspec import load_task_spec
     spec = load_task_spec(task)
     n, data_seed = (cfg.push_train, seed) if task == 'push' else (cfg.mill_episodes, seed + 2000)
     bags = simulate(out / f'{task}_{seed}', task, n, data_seed, cfg, progress)
-    kw = dict(model_options(spec, cfg, seed, n_restarts=1), transitions='star',
+    kw = dict(model_options(spec, cfg, seed, n_restarts=restarts), transitions='star',
               state_names=spec.state_names, action_names=spec.action_names)
     return trajectories_from_bags(bags, spec), kw
 
 
-def _fetch(out: Path, seed: int, cfg: DemoConfig, fetch_study: Path | None):
+def _fetch(out: Path, seed: int, cfg: DemoConfig, fetch_study: Path | None,
+           restarts: int = CV_RESTARTS):
     from star_ros.assembler import trajectories_from_bags
     from star_ros.taskspec import load_task_spec
 
@@ -49,18 +51,19 @@ def _fetch(out: Path, seed: int, cfg: DemoConfig, fetch_study: Path | None):
     else:
         from star_ros.robots.fetch.bag import record_dataset
         bags = record_dataset(out / f'fetch_{seed}', cfg.fetch_train, seed=seed)
-    return trajectories_from_bags(bags, spec), dict(fs.model_options(spec, seed, 1),
+    return trajectories_from_bags(bags, spec), dict(fs.model_options(spec, seed, restarts),
                                                    transitions='star')
 
 
 def task_seed(task: str, seed: int, out: Path, cfg: DemoConfig, progress: Progress,
-              fetch_study: Path | None = None, sticky: float | None = None) -> dict:
+              fetch_study: Path | None = None, sticky: float | None = None,
+              restarts: int = CV_RESTARTS) -> dict:
     """The score table, every rule's K and the true K of one task and seed."""
     t0 = time.monotonic()
     if task == 'fetch':
-        episodes, kw = _fetch(out, seed, cfg, fetch_study)
+        episodes, kw = _fetch(out, seed, cfg, fetch_study, restarts)
     else:
-        episodes, kw = _paper_task(task, out, seed, cfg, progress)
+        episodes, kw = _paper_task(task, out, seed, cfg, progress, restarts)
     if sticky is not None:
         kw['sticky'] = float(sticky)
     n_true = len(np.unique(np.concatenate([np.asarray(e.labels) for e in episodes])))
@@ -115,6 +118,9 @@ def main(argv=None) -> int:
                     help='the --out of an earlier fetch_study run: its recorded bags are reused')
     ap.add_argument('--sticky', type=float, default=None,
                     help='the sticky prior of every CV fit (default: each spec\'s)')
+    ap.add_argument('--restarts', type=int, default=CV_RESTARTS,
+                    help='EM starts of every CV fit, the best kept (default %(default)s, the '
+                         'trainer\'s --phases-restarts)')
     ap.add_argument('--tables', type=Path, default=None,
                     help='an earlier run\'s k_rules.json (or a fetch_study fetch.json): apply '
                          'the rules to its score tables again, without fitting')
@@ -124,7 +130,8 @@ def main(argv=None) -> int:
         results = retable(json.loads(args.tables.read_text()))
     else:
         cfg, progress = DemoConfig(workers=1), Progress()
-        results = [task_seed(t, s, args.out, cfg, progress, args.fetch_study, args.sticky)
+        results = [task_seed(t, s, args.out, cfg, progress, args.fetch_study, args.sticky,
+                             args.restarts)
                    for t in args.tasks for s in args.seeds]
     (args.out / 'k_rules.json').write_text(json.dumps(jsonable(results), indent=1))
     print('\n'.join(summary_table(results)))

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from star_ros.evaluation.k_rules import DEFAULT_RULE
+from star_ros.evaluation.k_rules import CV_RESTARTS, DEFAULT_RULE
 from star_ros.model import StarModel
 from star_ros.model.selection import phase_order_from_labels
 
@@ -53,6 +53,7 @@ class DemoConfig:
     fetch_test: int = 8
     fetch_restarts: int = 3
     k_rule: str = DEFAULT_RULE  # the Fetch study's K rule: the trainer's default
+    k_restarts: int = CV_RESTARTS   # EM starts of its CV fits: the trainer's --phases-restarts
 
     @property
     def seed(self) -> int:

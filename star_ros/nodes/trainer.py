@@ -194,10 +194,13 @@ def _choose_k(args, spec, trajs) -> dict:
     if args.phases_horizon < 1:
         raise TrainerError(f'--phases-horizon must be >= 1, not {args.phases_horizon}')
     _, _, _, transitions, dynamics = _new_model(args, spec, lo)
-    kw = _model_kw(args, spec, transitions, dynamics)
+    if args.phases_restarts < 1:
+        raise TrainerError(f'--phases-restarts must be >= 1, not {args.phases_restarts}')
+    kw = dict(_model_kw(args, spec, transitions, dynamics), n_restarts=args.phases_restarts)
     if not args.quiet:
         print(f'{NAME}: --phases auto: cross-validating K = {lo}..{hi} over {len(trajs)} '
-              f'episodes ({args.cv_folds} folds)', file=sys.stderr, flush=True)
+              f'episodes ({args.cv_folds} folds, {args.phases_restarts} EM starts each)',
+              file=sys.stderr, flush=True)
     try:
         choice = choose_n_phases(trajs, range(lo, hi + 1), args.cv_folds, kw,
                                  args.phases_rule, args.phases_horizon)

@@ -4,15 +4,20 @@ from __future__ import annotations
 
 import argparse
 
-from star_ros.evaluation.k_rules import DEFAULT_RULE, RULES
+from star_ros.evaluation.k_rules import CV_RESTARTS, DEFAULT_RULE, RULES
 
 __all__ = ['add_phase_arguments', 'phases_arg']
 
 
 def add_phase_arguments(ap) -> None:
     """--phases auto's range and folds, labels from a file, the naming rule."""
-    ap.add_argument('--phases-range', type=int, nargs=2, default=(2, 6), metavar=('LO', 'HI'),
-                    help='candidate K of --phases auto, inclusive (default 2 6)')
+    ap.add_argument('--phases-range', type=int, nargs=2, default=(1, 6), metavar=('LO', 'HI'),
+                    help='candidate K of --phases auto, inclusive (default 1 6: one phase, '
+                         'i.e. none worth modelling, is an answer too)')
+    ap.add_argument('--phases-restarts', type=int, default=CV_RESTARTS, metavar='N',
+                    help='EM starts of every cross-validation fit of --phases auto, the best '
+                         'kept (default %(default)s: one start leaves larger K in worse local '
+                         'optima, and their held-out scores noisier)')
     ap.add_argument('--cv-folds', type=int, default=5, metavar='N',
                     help='cross-validation folds of --phases auto (default 5; at most the '
                          'number of episodes)')
@@ -20,8 +25,10 @@ def add_phase_arguments(ap) -> None:
                     help='what --phases auto compares, each by the one-SE rule: loglik = the '
                          'held-out log-likelihood over the folds (the earlier default); forecast '
                          '= the held-out forecast error (--phases-horizon steps) over the '
-                         'episodes; loglik-and-forecast = the smaller of the two K; '
-                         'loglik-episodes, forecast-folds, loglik-plausible (docs/trainer.md) '
+                         'episodes; loglik-and-forecast = the smaller of the two K; loglik-gain '
+                         '= loglik, a shortfall under 10 %% of the best K\'s gain over K = 1 '
+                         'counting as none; loglik-episodes, forecast-folds, loglik-plausible '
+                         '(docs/trainer.md) '
                          f'(default {DEFAULT_RULE})')
     ap.add_argument('--phases-horizon', type=int, default=10, metavar='H',
                     help='forecast horizon in steps of the forecast rules (default 10, as '

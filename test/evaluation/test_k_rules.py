@@ -7,7 +7,8 @@ import pytest
 import yaml
 
 from ros_helpers import PY, TINY_SPEC, TINY_TYPES, Factory, tiny_stream, write_bag
-from star_ros.evaluation.k_rules import RULES, choose, choose_all, one_standard_error
+from star_ros.evaluation.k_rules import (GAIN_FRACTION, RULES, choose, choose_all,
+                                        one_standard_error)
 from star_ros.model.selection import one_standard_error_choice
 
 
@@ -57,7 +58,7 @@ def test_each_rule_reads_its_own_scores():
     t = _table()
     assert choose_all(t) == {'loglik': 3, 'loglik-episodes': 2, 'forecast': 2,
                              'forecast-folds': 2, 'loglik-plausible': 3,
-                             'loglik-and-forecast': 2}
+                             'loglik-and-forecast': 2, 'loglik-gain': 3}
     # the combined rule is the smaller K: here the forecast's; where the forecast wants
     # more phases than the likelihood supports, the likelihood's
     both = choose(t, 'loglik-and-forecast')
@@ -77,6 +78,43 @@ def test_each_rule_reads_its_own_scores():
     with pytest.raises(ValueError, match='unknown K rule'):
         choose(t, 'aic')
     assert set(RULES) == set(choose_all(t))
+
+
+def test_the_gain_floor_ignores_a_consistent_but_small_gain():
+    """K = 3 gains 0.05 nats on every fold: over one SE (0.0058), so the plain rule takes it;
+    but 0.05 is 3 % of what K = 2 gains over K = 1 (1.6), under the 10 % floor."""
+    folds = {1: [0.0, 0.2, -0.2, 0.1], 2: [1.6, 1.8, 1.4, 1.7], 3: [1.64, 1.86, 1.45, 1.76]}
+    plain, floored = one_standard_error(folds), one_standard_error(folds, gain_fraction=GAIN_FRACTION)
+    assert plain['chosen'] == 3 and floored['chosen'] == 2
+    gain = np.mean(folds[3]) - np.mean(folds[1])
+    assert floored['tolerance'][2] == pytest.approx(GAIN_FRACTION * gain)
+    assert plain['tolerance'][2] == pytest.approx(plain['standard_errors'][2])
+    # the floor is a fraction of the robot's own gain: the same in any unit or offset
+    scaled = {k: [10 * v + 7 for v in f] for k, f in folds.items()}
+    assert one_standard_error(scaled, gain_fraction=GAIN_FRACTION)['chosen'] == 2
+    # a gain of 20 % of it is kept
+    big = {**folds, 3: [v + 0.32 for v in folds[2]]}
+    assert one_standard_error(big, gain_fraction=GAIN_FRACTION)['chosen'] == 3
+    # the rule by name reads the fold log-likelihoods with the floor
+    t = _table(fold_loglik=folds)
+    assert choose(t, 'loglik')['chosen'] == 3 and choose(t, 'loglik-gain')['chosen'] == 2
+
+
+def test_a_reference_k_counts_for_the_gain_but_is_not_chosen():
+    """The trainer scores K = 1 when the user's range starts at 2: the floor is measured
+    from it, and the choice stays in the range."""
+    folds = {1: [0.0, 0.2, -0.2, 0.1], 2: [1.6, 1.8, 1.4, 1.7], 3: [1.64, 1.86, 1.45, 1.76]}
+    t = _table(fold_loglik=folds, choose_from=[2, 3])
+    res = choose(t, 'loglik-gain')
+    assert res['chosen'] == 2 and res['candidates'] == [2, 3]
+    # K = 1 would be chosen if allowed (within one SE of the best on a flat curve) ...
+    flat = {1: [1.0, 1.1, 0.9, 1.0], 2: [1.02, 1.08, 0.93, 1.0], 3: [1.0, 1.09, 0.92, 0.99]}
+    assert one_standard_error(flat, gain_fraction=GAIN_FRACTION)['chosen'] == 1
+    # ... but outside the allowed K, the smallest allowed K within the tolerance
+    assert one_standard_error(flat, gain_fraction=GAIN_FRACTION, allowed=[2, 3])['chosen'] == 2
+    # no allowed K within its tolerance: the allowed K nearest the best
+    steep = {1: [0.0, 0.1, -0.1], 2: [1.0, 1.1, 0.9], 3: [3.0, 3.1, 2.9]}
+    assert one_standard_error(steep, allowed=[1, 2])['chosen'] == 2
 
 
 # ------------------------------------------------------------------- scores from real fits
@@ -131,9 +169,9 @@ def test_scores_keep_the_loglik_folds_and_use_the_library_forecast(noisy):
     assert np.nanmean(table['episode_forecast'][1]) > 1.5 * np.nanmean(table['episode_forecast'][2])
 
 
-def _trainer(noisy, rule, out):
+def _trainer(noisy, rule, out, lo='1'):
     return subprocess.run([PY, '-m', 'star_ros.nodes.trainer', str(noisy['bag']), '--task',
-                           str(noisy['spec']), '--phases', 'auto', '--phases-range', '1', '3',
+                           str(noisy['spec']), '--phases', 'auto', '--phases-range', lo, '3',
                            '--cv-folds', '4', '--max-iter', '30', '--phases-horizon', '5',
                            '--phases-rule', rule, '--out', str(out), '--quiet'],
                           capture_output=True, text=True, timeout=300)
@@ -144,7 +182,7 @@ def test_trainer_chooses_by_the_rule_it_is_given(noisy):
     does not; the trainer prints the table with both and keeps the rule's K."""
     from star_ros.model import load_model
     chosen = {}
-    for rule in ('loglik', 'forecast', 'loglik-and-forecast'):
+    for rule in ('loglik', 'forecast', 'loglik-and-forecast', 'loglik-gain'):
         out = noisy['dir'] / f'{rule}.npz'
         proc = _trainer(noisy, rule, out)
         assert proc.returncode == 0, proc.stderr
@@ -156,7 +194,21 @@ def test_trainer_chooses_by_the_rule_it_is_given(noisy):
         assert f'chosen K = {meta["chosen"]} by {rule!r}' in proc.stdout
         chosen[rule] = meta['chosen']
         assert meta['by_rule'][rule] == meta['chosen']
-    assert chosen == {'loglik': 3, 'forecast': 2, 'loglik-and-forecast': 2}
+    # the noise-only phase gains 0.15 nats of the 3.9 that phases gain over K = 1: under the
+    # gain floor, so the default drops it as the forecast does
+    assert chosen == {'loglik': 3, 'forecast': 2, 'loglik-and-forecast': 2, 'loglik-gain': 2}
+
+
+def test_the_trainer_scores_k1_as_the_reference_of_a_range_above_it(noisy):
+    from star_ros.model import load_model
+    out = noisy['dir'] / 'range23.npz'
+    proc = _trainer(noisy, 'loglik-gain', out, lo='2')
+    assert proc.returncode == 0, proc.stderr
+    rows = [ln for ln in proc.stdout.splitlines() if ln.strip()[:1].isdigit()]
+    assert rows[0].split()[0] == '1' and 'reference of the gain, not a candidate' in rows[0]
+    meta = load_model(out).metadata_['phase_count_choice']
+    assert meta['chosen'] == 2 and load_model(out).n_phases == 2
+    assert [r['n_phases'] for r in meta['rows'] if not r['reference_only']] == [2, 3]
 
 
 def test_rules_study_tables_count_the_hits_per_rule():
@@ -169,5 +221,5 @@ def test_rules_study_tables_count_the_hits_per_rule():
     rows = retable(saved)
     assert rows[0]['by_rule'] == choose_all(_table()) and rows[0]['bic_choice'] == 3
     text = '\n'.join(summary_table(rows))
-    assert '| push | 0 | 2 | 3 | **2** | **2** | **2** | 3 | **2** | 3 |' in text
-    assert '| hits | | | 1/2 | 1/2 | 1/2 | 1/2 | 1/2 | 1/2 | 1/2 |' in text
+    assert '| push | 0 | 2 | 3 | **2** | **2** | **2** | 3 | **2** | 3 | 3 |' in text
+    assert '| hits | | | 1/2 | 1/2 | 1/2 | 1/2 | 1/2 | 1/2 | 1/2 | 1/2 |' in text
