@@ -69,8 +69,10 @@ setup(
         ],
         'report': ['matplotlib>=3.6'],
         # a robot written by others for the demo's Fetch study (star_ros/robots/fetch/):
-        # gymnasium-robotics' Fetch tasks break on mujoco 4.x, so mujoco is pinned
-        'robots': ['mujoco==3.2.7', 'gymnasium-robotics==1.4.2', 'gymnasium>=1.0'],
+        # gymnasium-robotics' Fetch tasks break on mujoco 4.x, so mujoco is pinned; and
+        # panda-gym's Panda (PyBullet) for examples/panda_push, a recorder written without star_ros
+        'robots': ['mujoco==3.2.7', 'gymnasium-robotics==1.4.2', 'gymnasium>=1.0',
+                   'panda-gym==3.0.7'],
         # trainer --scheduler / --workers (sharded EM on a Dask cluster)
         'distributed': ['dask[distributed]>=2024.1'],
         # bench/bench_dynamax.py and bench_model.py's baselines (benchmarks only, not CI)
