@@ -108,6 +108,21 @@ def summary_table(results: list[dict]) -> list[str]:
     return L
 
 
+def gain_sweep(results: list[dict], fractions) -> list[str]:
+    """Markdown: hits of the ``loglik-gain`` rule at other floors (fraction of the best K's
+    gain over K = 1; 0 is the plain ``loglik`` rule), in all and per task."""
+    from star_ros.evaluation.k_rules import one_standard_error
+    tasks = list(dict.fromkeys(r['task'] for r in results))
+    L = ['| floor | hits | ' + ' | '.join(tasks) + ' |', '|---|---|' + '---|' * len(tasks)]
+    for f in fractions:
+        hit = [one_standard_error(r['table']['fold_loglik'], True, float(f))['chosen']
+               == r['true_phases'] for r in results]
+        per = [f'{sum(h for h, r in zip(hit, results) if r["task"] == t)}/'
+               f'{sum(r["task"] == t for r in results)}' for t in tasks]
+        L.append(f'| {float(f):.0%} | {sum(hit)}/{len(hit)} | ' + ' | '.join(per) + ' |')
+    return L
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog='python -m star_ros.demo.k_rules_study',
                                  description=__doc__.split('\n\n')[2])
@@ -124,6 +139,9 @@ def main(argv=None) -> int:
     ap.add_argument('--tables', type=Path, default=None,
                     help='an earlier run\'s k_rules.json (or a fetch_study fetch.json): apply '
                          'the rules to its score tables again, without fitting')
+    ap.add_argument('--sweep', type=float, nargs='+', default=None, metavar='F',
+                    help='also print the loglik-gain rule\'s hits at these floors (e.g. 0 0.05 '
+                         '0.1 0.15 0.2)')
     args = ap.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     if args.tables is not None:
@@ -135,6 +153,8 @@ def main(argv=None) -> int:
                    for t in args.tasks for s in args.seeds]
     (args.out / 'k_rules.json').write_text(json.dumps(jsonable(results), indent=1))
     print('\n'.join(summary_table(results)))
+    if args.sweep:
+        print('\n'.join(['', *gain_sweep(results, args.sweep)]))
     return 0
 
 

@@ -223,3 +223,14 @@ def test_rules_study_tables_count_the_hits_per_rule():
     text = '\n'.join(summary_table(rows))
     assert '| push | 0 | 2 | 3 | **2** | **2** | **2** | 3 | **2** | 3 | 3 |' in text
     assert '| hits | | | 1/2 | 1/2 | 1/2 | 1/2 | 1/2 | 1/2 | 1/2 | 1/2 |' in text
+
+
+def test_rules_study_sweeps_the_gain_floor():
+    """--sweep: the loglik-gain rule's hits at other floors (0 = the plain loglik rule)."""
+    from star_ros.demo.k_rules_study import gain_sweep
+    folds = {1: [0.0, 0.2, -0.2, 0.1], 2: [1.6, 1.8, 1.4, 1.7], 3: [1.64, 1.86, 1.45, 1.76]}
+    rows = [dict(task='fetch', seed=0, true_phases=2, table=_table(fold_loglik=folds)),
+            dict(task='push', seed=0, true_phases=3, table=_table(fold_loglik=folds))]
+    text = '\n'.join(gain_sweep(rows, [0.0, 0.1]))
+    assert '| 0% | 1/2 | 0/1 | 1/1 |' in text        # the plain rule takes 3
+    assert '| 10% | 1/2 | 1/1 | 0/1 |' in text       # the floor takes 2
