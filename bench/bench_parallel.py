@@ -209,6 +209,53 @@ def dataset(n_seq: int, length: int):
     return synthetic.sample_dataset(p, n_seq, length, rng=1)[0]
 
 
+def where_the_time_goes(trajs, rounds: int) -> dict:
+    """Per thread count: the E-step, the M-step and the M-step's parts (the dynamics moments,
+    the softmax regressions' value-and-gradient and Hessian evaluations over the row blocks,
+    their set-up), mean ms over ``rounds`` iterations from the same start."""
+    from star_ros.model.components import dynamics, softmax_regression as sr
+    model = StarModel(3, random_state=0, max_iter=2, n_threads=1).fit(trajs)
+    batch = pack(as_trajectories(trajs))
+    probs = {n: StarModel(3, random_state=0, n_threads=n).em_problem(batch) for n in (1, 2)}
+    acc: dict = {}
+
+    def timed(fn, label):
+        def run(*a, **k):
+            t = time.perf_counter()
+            try:
+                return fn(*a, **k)
+            finally:
+                acc[label] = acc.get(label, 0.0) + time.perf_counter() - t
+        return run
+    patches = [(sr.BlockedSoftmaxTerms, 'value', 'softmax value+gradient'),
+               (sr.BlockedSoftmaxTerms, 'hessian', 'softmax Hessian'),
+               (sr.BlockedSoftmaxTerms, '__init__', 'softmax set-up'),
+               (dynamics, 'blocked_moments', 'dynamics moments')]
+    saved = [(owner, name, getattr(owner, name)) for owner, name, _ in patches]
+    out = {}
+    try:
+        for owner, name, label in patches:
+            setattr(owner, name, timed(getattr(owner, name), label))
+        with blas_threads():
+            for n, prob in probs.items():
+                start = model.initial_params_
+                post, _ = prob.e_step(start)
+                prob.m_step(start, post)                          # warm
+                acc.clear()
+                for _ in range(rounds):
+                    t0 = time.perf_counter()
+                    post, _ = prob.e_step(start)
+                    t1 = time.perf_counter()
+                    prob.m_step(start, post)
+                    acc['E-step'] = acc.get('E-step', 0.0) + t1 - t0
+                    acc['M-step'] = acc.get('M-step', 0.0) + time.perf_counter() - t1
+                out[n] = {k: 1e3 * v / rounds for k, v in acc.items()}
+    finally:
+        for owner, name, fn in saved:
+            setattr(owner, name, fn)
+    return out
+
+
 def main(argv=None):
     if argv is None and len(sys.argv) > 1 and sys.argv[1] == '--half-worker':
         n_seq, length, start_at, n_iter = sys.argv[2:6]
@@ -236,6 +283,10 @@ def main(argv=None):
     print(f'  what holds the threads back: two threads each running 1-thread OpenBLAS '
           f'200 x 200 dgemms x{blas_from_threads():.2f} (2.0 = side by side); the GIL between '
           f'the numpy calls of a block; load {load():.1f}')
+    parts = where_the_time_goes(t500, max(3, rounds))
+    print('  where the time goes (ms per iteration, 1 thread -> 2 threads, speedup): ' + '; '.join(
+        f'{k} {parts[1][k]:.1f} -> {parts[2][k]:.1f} x{parts[1][k] / parts[2][k]:.2f}'
+        for k in parts[1]) + f'; load {load():.1f}')
     big = dataset(20000, 50)
     bench_set('20,000 x 50', big, max(2, rounds // 2), 2)
     d = dynamax_row(t500, max(1, rounds // 2))
