@@ -260,8 +260,9 @@ class EMProblem:
             upd = self.dyn.m_step(params, self.dd, post.gamma)
             upd.update(self.initial.m_step(comp, phi[:S], post.gamma[:S]))
             if self.batch.n_samples > S:
-                upd.update(self.trans.m_step(comp, phi[S:], post.xi,
-                                             phi2=self.std_phi2(params)))
+                # the blocked path forms the feature products per chunk (softmaxkernels)
+                phi2 = None if self.parallel is not None else self.std_phi2(params)
+                upd.update(self.trans.m_step(comp, phi[S:], post.xi, phi2=phi2))
         return params.replace(**upd)
 
     def reseed(self, post: Posterior, log_E: np.ndarray):

@@ -42,6 +42,9 @@ BLOCK_ROWS = 8192
 MIN_BLOCK_ROWS = 2048
 BLOCK_MULTIPLE = 16
 
+#: feature-major copies an EMPlan keeps (the initial-state and the transition regressions)
+FEATURE_MAJOR_KEPT = 4
+
 #: environment variables that cap the default thread count (OpenMP / numba style limits)
 THREAD_LIMIT_VARS = ('OMP_NUM_THREADS', 'NUMBA_NUM_THREADS')
 
@@ -216,6 +219,8 @@ class EMPlan:
         self.rows = row_blocks(batch.n_samples)
         self.sequences = sequence_ranges(batch, self.n_threads)
         self._work = None
+        self._feature_major: dict = {}
+        self._buffers: dict = {}
 
     @property
     def team(self) -> ThreadTeam:
@@ -228,6 +233,41 @@ class EMPlan:
     def map_rows(self, fn: Callable, n_rows: int) -> list:
         """[fn(start, stop)] over the fixed row blocks of ``n_rows`` rows, in block order."""
         return self.team.map(lambda ab: fn(*ab), self.blocks(n_rows))
+
+    def map_block_runs(self, fn: Callable, bounds: np.ndarray) -> None:
+        """fn(b0, b1) once per thread, on contiguous runs of the blocks whose first rows are
+        ``bounds`` (B+1,), the runs of about equal rows: for a kernel that loops over its
+        blocks in one call and writes a result per block (the caller adds them in order)."""
+        B = len(bounds) - 1
+        n = max(1, min(self.n_threads, B))
+        rows = np.asarray(bounds[1:]) - bounds[0]
+        cuts = np.searchsorted(rows, rows[-1] * np.arange(1, n) / n, side='left') + 1
+        edges = np.unique(np.r_[0, np.minimum(cuts, B), B])
+        self.team.map(lambda run: fn(*run), [(int(a), int(b)) for a, b in
+                                             zip(edges[:-1], edges[1:])])
+
+    def buffer(self, name: str, shape: tuple, dtype=np.float64) -> np.ndarray:
+        """A work array of ``shape`` kept between calls under ``name`` (its contents are
+        the last user's): the M-step's regressions run one after another, and reusing their
+        arrays spares the page faults of fresh ones (~0.3 ms per M-step on 500 x 200)."""
+        size = int(np.prod(shape))
+        buf = self._buffers.get(name)
+        if buf is None or buf.size < size or buf.dtype != dtype:
+            buf = self._buffers[name] = np.empty(max(size, 1), dtype=dtype)
+        return buf[:size].reshape(shape)
+
+    def feature_major(self, X: np.ndarray) -> np.ndarray:
+        """(d, N) C-contiguous copy of the rows ``X`` (N, d), kept while the same memory is
+        asked for again (the K regressions of an M-step, the M-steps of a fit): the caller
+        does not change ``X`` in place.  An entry holds its ``X``, so that memory cannot be
+        another array's while the entry is kept (the last FEATURE_MAJOR_KEPT of them)."""
+        key = (X.__array_interface__['data'][0], X.shape, X.strides)
+        cache = self._feature_major
+        if key not in cache:
+            if len(cache) >= FEATURE_MAJOR_KEPT:
+                del cache[next(iter(cache))]
+            cache[key] = (X, np.ascontiguousarray(X.T))
+        return cache[key][1]
 
 
 def plan_for(batch, n_threads: Optional[int]) -> Optional[EMPlan]:

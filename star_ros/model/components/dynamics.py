@@ -401,19 +401,23 @@ class GaussianDynamics:
 
 
 def blocked_moments(plan, dd, gamma: np.ndarray):
-    """``GaussianDynamics.moments`` by row blocks: (M (K, q, q), wsum (K,))."""
+    """``GaussianDynamics.moments`` by row blocks: (M (K, q, q), wsum (K,)); the weighted
+    moments of a thread's run of blocks in one GIL-free call (:mod:`..momentkernels`), on
+    all rows (skipping negligible ones would cost a copy per block and phase)."""
+    from .. import momentkernels     # numba: imported (and compiled) on first use
     K = gamma.shape[1]
     q = dd.XY.shape[1]
     wsum = ordered_sum(plan.map_rows(lambda a, z: gamma[a:z].sum(0), gamma.shape[0]))
     rest = int(np.argmax(wsum)) if K > 1 else -1
-    phases = [k for k in range(K) if k != rest]
-
-    def block(a, z):
-        return np.array([GaussianDynamics.weighted_moment(dd.XY[a:z], gamma[a:z, k])
-                         for k in phases]).reshape(len(phases), q, q)
-    parts = ordered_sum(plan.map_rows(block, gamma.shape[0]))
+    phases = np.array([k for k in range(K) if k != rest], dtype=np.int64)
+    bounds = np.array([a for a, _ in plan.rows] + [gamma.shape[0]])
+    XYT = np.ascontiguousarray(dd.XY.T)        # free: XY is stored column-major
+    parts = np.empty((len(bounds) - 1, len(phases), q, q))
+    plan.map_block_runs(lambda b0, b1: momentkernels.weighted_moments_blocks(
+        XYT, gamma, phases, bounds, b0, b1, parts), bounds)
+    summed = ordered_sum(list(parts))
     M = np.empty((K, q, q))
-    M[phases] = parts
+    M[phases] = summed
     if rest >= 0:
-        M[rest] = dd.XY_moment - parts.sum(0)
+        M[rest] = dd.XY_moment - summed.sum(0)
     return M, wsum

@@ -1,6 +1,7 @@
 """Weighted multinomial logistic regression: the M-step of every softmax component."""
 from __future__ import annotations
 
+import functools
 from typing import Optional
 
 import numpy as np
@@ -10,7 +11,8 @@ from ..parallel import current, ordered_sum
 
 __all__ = ['softmax_regression_objective', 'softmax_regression_hessian',
            'fit_softmax_regression', 'feature_products', 'newton_minimize',
-           'SoftmaxRegressionTerms', 'hessian_moments', 'assemble_hessian']
+           'SoftmaxRegressionTerms', 'BlockedSoftmaxTerms', 'hessian_moments',
+           'assemble_hessian', 'shared_products']
 
 
 def softmax_regression_objective(w: np.ndarray, Phi: np.ndarray, L: np.ndarray, l2: float,
@@ -69,18 +71,26 @@ def hessian_moments(P: np.ndarray, r: np.ndarray, Phi2: np.ndarray) -> np.ndarra
 
 def assemble_hessian(T: np.ndarray, K: int, d: int, l2: float) -> np.ndarray:
     """(K*d, K*d) the Hessian from :func:`hessian_moments` (block (l, j) = block (j, l)),
-    plus l2 I."""
-    pj, pl = np.triu_indices(K)
-    TK = np.empty((T.shape[0], K, K))
-    TK[:, pj, pl] = T
-    TK[:, pl, pj] = T
-    iu = np.triu_indices(d)
-    blocks = np.empty((d, d, K, K))
-    blocks[iu] = TK
-    blocks[iu[1], iu[0]] = TK
-    H = blocks.transpose(2, 0, 3, 1).reshape(K * d, K * d)
+    plus l2 I: one gather from T."""
+    H = np.take(T, _hessian_layout(K, d)).reshape(K * d, K * d)
     H[np.diag_indices_from(H)] += l2
     return H
+
+
+@functools.lru_cache(maxsize=None)
+def _hessian_layout(K: int, d: int) -> np.ndarray:
+    """(K*d, K*d) flat indices into T (d(d+1)/2, K(K+1)/2) of every Hessian entry: entry
+    (j d + a, l d + b) is T[pair (a, b), pair (j, l)], pairs unordered (triu_indices order)."""
+    def pair_index(n):
+        index = np.empty((n, n), dtype=np.intp)
+        iu = np.triu_indices(n)
+        index[iu] = index[iu[1], iu[0]] = np.arange(iu[0].size)
+        return index
+    ab, jl = pair_index(d), pair_index(K)
+    Q = K * (K + 1) // 2
+    layout = ab[None, :, None, :] * Q + jl[:, None, :, None]       # (j, a, l, b)
+    layout.setflags(write=False)
+    return layout.reshape(K * d, K * d)
 
 
 class SoftmaxRegressionTerms:
@@ -195,9 +205,9 @@ def fit_softmax_regression(Phi: np.ndarray, L: np.ndarray, W_init: np.ndarray, l
     """Maximize the weighted softmax log-likelihood (minus the L2 penalty) -> W (K, d), by
     :func:`newton_minimize` on :class:`SoftmaxRegressionTerms` of the rows.  ``Phi2``
     (:func:`feature_products` of all rows) may be passed in to share it between calls."""
-    plan = current()
-    if plan is not None and len(plan.blocks(Phi.shape[0])) > 1:
-        terms = BlockedSoftmaxTerms(plan, Phi, L, prune, Phi2)   # the row blocks in threads
+    plan = _blocked(Phi.shape[0])
+    if plan is not None:
+        terms = BlockedSoftmaxTerms(plan, Phi, L, prune)   # the row blocks in threads
     else:
         terms = SoftmaxRegressionTerms(Phi, L, prune, Phi2)
     if terms.n_rows == 0:
@@ -229,30 +239,79 @@ def _objective_and_probs(w, Phi, L, l2, r):
 
 
 class BlockedSoftmaxTerms:
-    """:class:`SoftmaxRegressionTerms` of all rows as the ordered sum of one per row block
-    (each pruned on its own): the same ``value``/``hessian`` interface for
-    ``newton_minimize``, the blocks evaluated by the plan's threads."""
+    """:class:`SoftmaxRegressionTerms` of all rows as the ordered sum of one per row block,
+    on feature-major rows (:mod:`star_ros.model.softmaxkernels`: one GIL-free call per
+    thread and evaluation, each block's terms in one pass): the same ``value``/``hessian``
+    interface for ``newton_minimize``.  Rows of negligible weight are dropped as there (when
+    they are at least ``PRUNE_SHARE`` of all rows), each block keeping its own rows, so the
+    blocks and every sum are the same for any thread count.  The arrays are the plan's work
+    arrays (``EMPlan.buffer``): one instance per plan is in use at a time (the M-step's
+    regressions run one after another)."""
 
-    def __init__(self, plan, Phi, L, prune: float = 1e-12, Phi2=None):
+    PRUNE_SHARE = SoftmaxRegressionTerms.PRUNE_SHARE
+
+    def __init__(self, plan, Phi, L, prune: float = 1e-12):
         self.plan = plan
-        self.K, self.d = L.shape[1], Phi.shape[1]
-
-        def block(a, z):
-            return SoftmaxRegressionTerms(Phi[a:z], L[a:z], prune,
-                                          None if Phi2 is None else Phi2[a:z])
-        self.parts = plan.map_rows(block, Phi.shape[0])
-        self.n_rows = sum(t.n_rows for t in self.parts)
-        self.weight = float(ordered_sum([t.weight for t in self.parts]))
-
-    def _map(self, fn):
-        return self.plan.team.map(fn, self.parts)
+        N, K, d = Phi.shape[0], L.shape[1], Phi.shape[1]
+        self.K, self.d = K, d
+        k = _block_kernels()
+        bounds = np.array([a for a, _ in plan.blocks(N)] + [N])
+        PhiT = plan.feature_major(Phi)
+        L = np.ascontiguousarray(L)
+        buf = plan.buffer     # one regression at a time: the plan's work arrays are its own
+        LT, r = buf('softmax LT', (K, N)), buf('softmax r', (N,))
+        kept = buf('softmax kept', (len(bounds) - 1,), np.int64)
+        plan.map_block_runs(lambda b0, b1: k.targets_blocks(L, bounds, b0, b1, prune, LT, r,
+                                                            kept), bounds)
+        if kept.sum() <= (1.0 - self.PRUNE_SHARE) * N:
+            new = np.r_[0, np.cumsum(kept)]
+            out = (buf('softmax PhiT kept', (d, new[-1])), buf('softmax LT kept', (K, new[-1])),
+                   buf('softmax r kept', (new[-1],)))
+            plan.map_block_runs(lambda b0, b1: k.compact_blocks(
+                PhiT, LT, r, prune, bounds, new, b0, b1, *out), bounds)
+            (PhiT, LT, r), bounds = out, new
+        self.PhiT, self.LT, self.r, self.bounds = PhiT, LT, r, bounds
+        self.n_rows = int(bounds[-1])
+        self.weight = float(r.sum())
+        B = len(bounds) - 1
+        self.PT = buf('softmax PT', (K, self.n_rows))
+        self._f, self._g = buf('softmax f', (B,)), buf('softmax g', (B, K, d))
+        self._T = buf('softmax T', (B, d * (d + 1) // 2, K * (K + 1) // 2))
 
     def value(self, w):
-        parts = self._map(lambda t: t.value(w))
-        return ordered_sum([f for f, _ in parts]), ordered_sum([g for _, g in parts])
+        if self.n_rows == 0:
+            return 0.0, np.zeros_like(w)
+        W = np.ascontiguousarray(w.reshape(self.K, self.d))
+        k = _block_kernels()
+        self.plan.map_block_runs(lambda b0, b1: k.value_blocks(
+            self.PhiT, self.LT, self.r, W, self.bounds, b0, b1, self.PT, self._f, self._g),
+            self.bounds)
+        return ordered_sum(list(self._f)), ordered_sum(list(self._g)).ravel()
 
     def hessian(self, w):
-        T = [m for m in self._map(lambda t: t.hessian_moments(w)) if m is not None]
-        if not T:
+        if self.n_rows == 0:
             return np.zeros((w.size, w.size))
-        return assemble_hessian(ordered_sum(T), self.K, self.d, 0.0)
+        k = _block_kernels()
+        self.plan.map_block_runs(lambda b0, b1: k.hessian_blocks(
+            self.PhiT, self.PT, self.r, self.bounds, b0, b1, self._T), self.bounds)
+        return assemble_hessian(ordered_sum(list(self._T)), self.K, self.d, 0.0)
+
+
+def _block_kernels():
+    from .. import softmaxkernels     # numba: imported (and compiled) on first use
+    return softmaxkernels
+
+
+def _blocked(n_rows: int):
+    """The plan whose threads evaluate a regression on ``n_rows`` rows by blocks, or None."""
+    plan = current()
+    return plan if plan is not None and len(plan.blocks(n_rows)) > 1 else None
+
+
+def shared_products(Phi: np.ndarray, Phi2: Optional[np.ndarray] = None):
+    """What the regressions of one M-step on the rows ``Phi`` share: their pairwise feature
+    products (:func:`feature_products`, ``Phi2`` when already computed) on the one-piece
+    path; None on the blocked path, whose kernels form them per chunk."""
+    if _blocked(Phi.shape[0]) is not None:
+        return None
+    return feature_products(Phi) if Phi2 is None else Phi2

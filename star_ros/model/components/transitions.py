@@ -13,7 +13,7 @@ import numpy as np
 
 from ..numerics import log_softmax, softmax
 from .base import Transitions, register_transitions, sticky_point
-from .softmax_regression import feature_products, fit_softmax_regression
+from .softmax_regression import fit_softmax_regression, shared_products
 
 __all__ = ['StarTransitions', 'StationaryTransitions', 'RecurrentTransitions']
 
@@ -77,8 +77,7 @@ class StarTransitions(Transitions):
             phi2 = None
             targets = [(name, i, np.vstack([L, self.sticky * np.eye(K)[i][None]]))
                        for name, i, L in targets]
-        if phi2 is None:
-            phi2 = feature_products(phi)       # shared by the K regressions' Hessians
+        phi2 = shared_products(phi, phi2)      # shared by the K regressions' Hessians
         for name, i, L in targets:
             W[i] = fit_softmax_regression(phi, L, arrays[name][i], self.l2, self.maxiter,
                                           Phi2=phi2)
