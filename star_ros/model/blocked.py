@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .components.dynamics import emission_whitening, whitened_emissions
+from .components.dynamics import emission_whitening
 from .hmm import Posterior, posterior
 from .parallel import EMPlan
 
@@ -17,8 +17,7 @@ __all__ = ['blocked_e_step']
 class _Scratch:
     """Work arrays of the E-step, kept between iterations (the outputs are new each time)."""
 
-    def __init__(self, N: int, K: int, n: int):
-        self.Z = np.empty((N, K * n))
+    def __init__(self, N: int, K: int):
         self.E = np.empty((N, K))
         self.row_max = np.empty(N)
         self.scale = np.empty(N)
@@ -26,46 +25,48 @@ class _Scratch:
         self.beta = np.empty((N, K))
 
 
-def _scratch(plan: EMPlan, N: int, K: int, n: int) -> _Scratch:
+def _scratch(plan: EMPlan, N: int, K: int) -> _Scratch:
     s = plan._work
-    if s is None or s.E.shape != (N, K) or s.Z.shape[1] != K * n:
-        s = plan._work = _Scratch(N, K, n)
+    if s is None or s.E.shape != (N, K):
+        s = plan._work = _Scratch(N, K)
     return s
 
 
 def _transition_probs(plan: EMPlan, prob, params) -> np.ndarray:
-    """(N-S, K, K) transition probabilities by row blocks; the (K, K) matrix of a stationary
-    component."""
+    """(N-S, K, K) transition probabilities, the rows of a thread in one compiled call on the
+    features stored feature-major (those of the M-step's regressions); the (K, K) matrix of
+    a stationary component."""
     if not prob.trans.state_dependent:
         return prob.transition(params)
+    from .softmaxkernels import transition_probs_rows
     b, K = prob.batch, prob.K
     S = b.n_seq
-    phi = prob.std_phi(params)
-    comp = params.component_arrays
+    PhiT = plan.feature_major(prob.std_phi(params)[S:])
+    W = np.ascontiguousarray(prob.trans.logit_weights(params.component_arrays),
+                             dtype=float).reshape(K * K, -1)
     out = np.empty((b.n_samples - S, K, K))
-
-    def block(a, z):
-        out[a:z] = prob.trans.probs(comp, phi[S + a:S + z])
-    plan.map_rows(block, b.n_samples - S)
+    plan.map_row_runs(lambda a, z: transition_probs_rows(PhiT, W, K, a, z, out),
+                      b.n_samples - S)
     return out
 
 
 def blocked_e_step(plan: EMPlan, prob, params):
     """(Posterior, log_E (N, K)) of ``prob`` (an EMProblem) at ``params``: the E-step of
-    ``EMProblem.e_step`` with every stage split over the plan's blocks."""
+    ``EMProblem.e_step`` with every stage split over the plan's threads."""
+    from .dynamicskernels import emission_log_density_rows
     from .rangekernels import posterior_range, shifted_exp_into
     b, K = prob.batch, prob.K
     N, S, n = b.n_samples, b.n_seq, b.states.shape[1]
-    w = _scratch(plan, N, K, n)
+    w = _scratch(plan, N, K)
     G, logc = emission_whitening(params)
-    joint = prob.emission_regressors
+    JT = plan.feature_major(prob.emission_regressors)
     log_E = np.empty((N, K))
 
     def emissions(a, z):
-        log_E[a:z] = whitened_emissions(joint[a:z], G, logc, n, w.Z[a:z])
+        emission_log_density_rows(JT, G, logc, n, a, z, log_E)
         shifted_exp_into(log_E[a:z], w.E[a:z], w.row_max[a:z])
         w.beta[a:z] = 1.0
-    plan.map_rows(emissions, N)
+    plan.map_row_runs(emissions, N)
     log_pi = np.ascontiguousarray(prob.initial_log(params), dtype=float)
     trans = np.ascontiguousarray(_transition_probs(plan, prob, params), dtype=float)
     const = trans.ndim == 2

@@ -190,6 +190,18 @@ def sequence_ranges(batch, n: int) -> List[tuple]:
     return [(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:])]
 
 
+def block_runs(bounds, n: int) -> List[tuple]:
+    """[(b0, b1)] at most n contiguous runs of the blocks whose first rows are ``bounds``
+    (B+1,), of about equal rows."""
+    bounds = np.asarray(bounds)
+    B = len(bounds) - 1
+    n = max(1, min(n, B))
+    rows = bounds[1:] - bounds[0]
+    cuts = np.searchsorted(rows, rows[-1] * np.arange(1, n) / n, side='left') + 1
+    edges = np.unique(np.r_[0, np.minimum(cuts, B), B])
+    return [(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:])]
+
+
 _ACTIVE: contextvars.ContextVar = contextvars.ContextVar('star_ros_em_plan', default=None)
 
 
@@ -221,6 +233,7 @@ class EMPlan:
         self._work = None
         self._feature_major: dict = {}
         self._buffers: dict = {}
+        self._runs: dict = {}
 
     @property
     def team(self) -> ThreadTeam:
@@ -238,13 +251,21 @@ class EMPlan:
         """fn(b0, b1) once per thread, on contiguous runs of the blocks whose first rows are
         ``bounds`` (B+1,), the runs of about equal rows: for a kernel that loops over its
         blocks in one call and writes a result per block (the caller adds them in order)."""
-        B = len(bounds) - 1
-        n = max(1, min(self.n_threads, B))
-        rows = np.asarray(bounds[1:]) - bounds[0]
-        cuts = np.searchsorted(rows, rows[-1] * np.arange(1, n) / n, side='left') + 1
-        edges = np.unique(np.r_[0, np.minimum(cuts, B), B])
-        self.team.map(lambda run: fn(*run), [(int(a), int(b)) for a, b in
-                                             zip(edges[:-1], edges[1:])])
+        key = (tuple(bounds.tolist()), self.n_threads)
+        runs = self._runs.get(key)
+        if runs is None:
+            if len(self._runs) >= 64:            # pruned regressions: bounds of their own
+                self._runs.clear()
+            runs = self._runs[key] = block_runs(bounds, self.n_threads)
+        self.team.map(lambda run: fn(*run), runs)
+
+    def map_row_runs(self, fn: Callable, n_rows: int) -> None:
+        """fn(a, z) once per thread, on contiguous runs of the fixed row blocks of ``n_rows``
+        rows: for per-row work (no sums over rows), whose results do not depend on the
+        split."""
+        blocks = self.blocks(n_rows)
+        bounds = np.array([a for a, _ in blocks] + [n_rows])
+        self.map_block_runs(lambda b0, b1: fn(int(bounds[b0]), int(bounds[b1])), bounds)
 
     def buffer(self, name: str, shape: tuple, dtype=np.float64) -> np.ndarray:
         """A work array of ``shape`` kept between calls under ``name`` (its contents are

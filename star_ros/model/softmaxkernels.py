@@ -1,5 +1,6 @@
-"""Compiled (numba) passes of the M-step's weighted softmax regressions over row blocks of
-*feature-major* data: what the threads of :mod:`star_ros.model.parallel` run side by side.
+"""Compiled (numba) passes of EM's softmaxes over rows of *feature-major* data: the M-step's
+weighted softmax regressions by row blocks and the E-step's transition probabilities by rows,
+what the threads of :mod:`star_ros.model.parallel` run side by side.
 
 Why feature-major.  A row block's value, gradient and Hessian are products of the features
 (N rows by d) with per-row weights.  Stored as (d, N) every one of them is an axpy or a
@@ -25,7 +26,8 @@ from llvmlite import ir
 from numba import njit, types
 from numba.extending import intrinsic
 
-__all__ = ['exp_into', 'log_into', 'value_blocks', 'hessian_blocks', 'CHUNK']
+__all__ = ['exp_into', 'log_into', 'value_blocks', 'hessian_blocks', 'targets_blocks',
+           'compact_blocks', 'transition_probs_rows', 'CHUNK']
 
 #: rows per pass inside a block: the per-row work arrays stay in the L1/L2 cache
 CHUNK = 512
@@ -298,3 +300,27 @@ def compact_blocks(PhiT, LT, r, prune, bounds, new_bounds, b0, b1, PhiT_out, LT_
                     LT_out[j, o] = LT[j, t]
                 r_out[o] = r[t]
                 o += 1
+
+
+@njit(**_JIT)
+def transition_probs_rows(PhiT, W, K, a, z, out):
+    """``out[t, i, :] = softmax_j(W[i K + j] . phi_t)`` for the rows a .. z-1 (the E-step's
+    state-dependent transition probabilities): ``PhiT`` (d, N) features, ``W`` (K*K, d) the
+    components' logit weights (``Transitions.logit_weights``, source-major), ``out``
+    (N, K, K)."""
+    Z = np.empty((K * K, CHUNK))
+    E = np.empty((K, CHUNK))
+    s = np.empty(CHUNK)
+    mx = np.empty(CHUNK)
+    for c0 in range(a, z, CHUNK):
+        c1 = min(c0 + CHUNK, z)
+        m = c1 - c0
+        _logits(PhiT, W, c0, c1, Z)
+        for i in range(K):
+            _shifted_softmax(Z[i * K:(i + 1) * K], E, 0, m, s, mx)
+            for i_ in range(m):
+                s[i_] = 1.0 / s[i_]
+            for j in range(K):
+                e, o = E[j], out[c0:c1, i, j]
+                for t in range(m):
+                    o[t] = e[t] * s[t]

@@ -92,3 +92,20 @@ def test_blocked_terms_without_rows_of_weight():
     assert terms.n_rows == 0 and terms.weight == 0.0
     f, g = terms.value(w)
     assert f == 0.0 and not g.any() and not terms.hessian(w).any()
+
+
+@pytest.mark.parametrize('transitions', ['star', 'recurrent'])
+def test_transition_probs_equal_the_components_probs(transitions):
+    """The E-step's kernel on feature-major features against the component's own ``probs``
+    (rows over several chunks and a ragged last one, logits spread over tens of nats)."""
+    from star_ros.model.components.base import transitions_class
+    rng = np.random.default_rng(5)
+    K, d, N = 4, 6, 3 * softmaxkernels.CHUNK + 37
+    comp = transitions_class(transitions)()
+    arrays = {name: rng.normal(size=shape) * 4.0 for name, shape in comp.shapes(K, d).items()}
+    phi = np.c_[rng.normal(size=(N, d - 1)), np.ones(N)]
+    W = np.ascontiguousarray(comp.logit_weights(arrays), dtype=float).reshape(K * K, d)
+    out = np.full((N, K, K), np.nan)
+    softmaxkernels.transition_probs_rows(np.ascontiguousarray(phi.T), W, K, 0, N, out)
+    np.testing.assert_allclose(out, comp.probs(arrays, phi), rtol=1e-13, atol=1e-300)
+    np.testing.assert_allclose(out.sum(-1), 1.0, rtol=1e-14)

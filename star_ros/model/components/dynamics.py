@@ -402,9 +402,9 @@ class GaussianDynamics:
 
 def blocked_moments(plan, dd, gamma: np.ndarray):
     """``GaussianDynamics.moments`` by row blocks: (M (K, q, q), wsum (K,)); the weighted
-    moments of a thread's run of blocks in one GIL-free call (:mod:`..momentkernels`), on
+    moments of a thread's run of blocks in one GIL-free call (:mod:`..dynamicskernels`), on
     all rows (skipping negligible ones would cost a copy per block and phase)."""
-    from .. import momentkernels     # numba: imported (and compiled) on first use
+    from .. import dynamicskernels   # numba: imported (and compiled) on first use
     K = gamma.shape[1]
     q = dd.XY.shape[1]
     wsum = ordered_sum(plan.map_rows(lambda a, z: gamma[a:z].sum(0), gamma.shape[0]))
@@ -413,7 +413,7 @@ def blocked_moments(plan, dd, gamma: np.ndarray):
     bounds = np.array([a for a, _ in plan.rows] + [gamma.shape[0]])
     XYT = np.ascontiguousarray(dd.XY.T)        # free: XY is stored column-major
     parts = np.empty((len(bounds) - 1, len(phases), q, q))
-    plan.map_block_runs(lambda b0, b1: momentkernels.weighted_moments_blocks(
+    plan.map_block_runs(lambda b0, b1: dynamicskernels.weighted_moments_blocks(
         XYT, gamma, phases, bounds, b0, b1, parts), bounds)
     summed = ordered_sum(list(parts))
     M = np.empty((K, q, q))

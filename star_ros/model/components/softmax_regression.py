@@ -170,11 +170,11 @@ def newton_minimize(value, hessian, w0: np.ndarray, l2: float, weight: float,
             H = hessian(w)
             H[np.diag_indices_from(H)] += l2 + jitter   # l2 = 0: the softmax's flat direction
             try:
-                factor = cho_factor(H)
+                factor = cho_factor(H, check_finite=False)
             except np.linalg.LinAlgError:
                 break
             fresh = True
-        step = cho_solve(factor, g)
+        step = cho_solve(factor, g, check_finite=False)
         decrement = float(g @ step)
         if not decrement > 1e-9 * max(1.0, abs(f)):
             break                  # converged (the Hessian changes little near the optimum)
