@@ -26,7 +26,6 @@ import contextvars
 import functools
 import os
 import threading
-from concurrent.futures import ThreadPoolExecutor, wait
 from typing import Callable, List, Optional, Sequence
 
 import numpy as np
@@ -90,33 +89,86 @@ def ordered_sum(items: Sequence):
 
 
 class ThreadTeam:
-    """``n`` threads (the caller's and n - 1 pooled ones) that map a function over items:
-    the items are split into n contiguous runs, one per thread; results in item order."""
+    """``n`` threads (the caller's and n - 1 workers) that map a function over items: the
+    items are split into n contiguous runs, one per thread; results in item order.
+
+    A worker is handed its run through a lock (~15 us on this 2-vCPU VM, against ~60 us
+    for a ThreadPoolExecutor's future; an EM iteration makes ~15 maps).  One map at a time
+    uses the workers: a map that finds them busy (another fit's map, or a map inside a map)
+    runs its items in its own thread, with the same results."""
 
     def __init__(self, n: int):
         self.n = int(n)
-        self._pool = ThreadPoolExecutor(self.n - 1, 'star_ros_em') if self.n > 1 else None
+        self._workers = [_Worker() for _ in range(self.n - 1)]
+        self._busy = threading.Lock()
 
     def map(self, fn: Callable, items: Sequence) -> list:
         n = min(self.n, len(items))
-        pool = self._pool
-        if n <= 1 or pool is None:            # closed: the same results, in one thread
-            return [fn(x) for x in items]
-        cuts = np.linspace(0, len(items), n + 1).round().astype(int)
-        runs = [items[cuts[i]:cuts[i + 1]] for i in range(n)]
-        futures = [pool.submit(_run, fn, run) for run in runs[1:]]
+        if n <= 1 or not self._workers or not self._busy.acquire(blocking=False):
+            return [fn(x) for x in items]     # closed or busy: the same results, one thread
         try:
-            out = _run(fn, runs[0])
+            m = len(items)
+            cuts = [(m * i + n // 2) // n for i in range(n + 1)]      # equal runs, rounded
+            runs = [items[cuts[i]:cuts[i + 1]] for i in range(n)]
+            workers = self._workers[:n - 1]
+            for worker, run in zip(workers, runs[1:]):
+                worker.start(fn, run)
+            try:
+                out = _run(fn, runs[0])
+            finally:
+                done = [worker.finish() for worker in workers]
+            for ok, value in done:
+                if not ok:
+                    raise value
+                out.extend(value)
+            return out
         finally:
-            wait(futures)
-        for f in futures:
-            out.extend(f.result())
-        return out
+            self._busy.release()
 
     def close(self):
-        pool, self._pool = self._pool, None
-        if pool is not None:
-            pool.shutdown()
+        with self._busy:                      # not while a map uses the workers
+            workers, self._workers = self._workers, []
+        for worker in workers:
+            worker.stop()
+
+
+class _Worker:
+    """A thread that runs ``_run(fn, run)`` each time it is started; ``finish`` waits for
+    it and returns (True, results) or (False, the exception)."""
+
+    def __init__(self):
+        self._go, self._done = threading.Lock(), threading.Lock()
+        self._go.acquire()
+        self._done.acquire()
+        self._task = self._result = None
+        self._thread = threading.Thread(target=self._loop, name='star_ros_em', daemon=True)
+        self._thread.start()
+
+    def _loop(self):
+        while True:
+            self._go.acquire()
+            task = self._task
+            if task is None:
+                return
+            try:
+                self._result = (True, _run(*task))
+            except BaseException as exc:      # handed to the mapping thread, raised there
+                self._result = (False, exc)
+            self._done.release()
+
+    def start(self, fn, run):
+        self._task = (fn, run)
+        self._go.release()
+
+    def finish(self):
+        self._done.acquire()
+        result, self._result, self._task = self._result, None, None
+        return result
+
+    def stop(self):
+        self._task = None
+        self._go.release()
+        self._thread.join()
 
 
 def _run(fn, items) -> list:
