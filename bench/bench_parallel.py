@@ -4,13 +4,16 @@ Data as bench_model.py (n=6, m=2, K=3, full STAR, noise 1e-2): 500 x 200 steps a
 20,000-trajectory set (20,000 x 50).  For each: one EM iteration (E-step + M-step, from the
 fit's start) at 1 and at 2 threads, interleaved rounds, the min over rounds with the load
 beside it; the process CPU time (os.times: user + system) beside the wall time, which shows
-the split of the work when other processes hold the cores; the floor of bench_model.py (the
-iteration's arithmetic as a few large numpy calls, one thread) and the floor per core; the
-speedup and the parallel efficiency.  The serial fraction is measured at 1 thread (thread
+the split of the work when other processes hold the cores; the numpy floor of bench_model.py
+(the iteration's arithmetic as a few large numpy calls, one thread; the blocked path's
+feature-major kernels go below it) and that floor per core; the speedup and the parallel
+efficiency.  The serial fraction is measured at 1 thread (thread
 CPU time outside the parallel regions over the whole iteration) and the scaling to 16 cores
 is written down from it as a model (Amdahl's law with the block granularity), not a
 measurement.  With dynamax installed (the ``compare`` extra), its EM iteration on 500 x 200
-runs in the same process (bench_dynamax.py's ARHMM set-up) for the ratio.
+runs in the same process (bench_dynamax.py's ARHMM set-up) for the ratio: its jitted step,
+and its ``fit_em`` as called (which traces and compiles on every call, what the issue's
+figure measured).
 
 Usage: .venv/bin/python bench/bench_parallel.py [--quick] [--rounds N]
 """
@@ -181,7 +184,7 @@ def bench_set(name, trajs, rounds, n_iter):
         best[n] = wall
         print(f'  {n} thread{"s" if n > 1 else " "}: iteration min {wall * 1e3:7.1f} ms '
               f'(median {med_wall * 1e3:7.1f}), CPU {cpu * 1e3:7.1f} ms (CPU/wall '
-              f'{cpu / med_wall:4.2f}); floor per core {floor / n * 1e3:6.1f} ms '
+              f'{cpu / med_wall:4.2f}); numpy floor per core {floor / n * 1e3:6.1f} ms '
               f'(x{wall / (floor / n):.1f})')
     s = best[1] / best[2]
     print(f'  speedup 1 -> 2 threads x{s:.2f} (efficiency {s / 2:.0%}; target x1.7)')
@@ -192,15 +195,22 @@ def bench_set(name, trajs, rounds, n_iter):
 
 
 def dynamax_row(trajs, rounds):
-    """dynamax's EM iteration (min wall, median CPU) on ``trajs`` or None (not installed)."""
-    from bench_dynamax import dynamax_em, import_dynamax
+    """dynamax's EM iteration on ``trajs``: (its jitted EM step, min wall; its ``fit_em`` as
+    called with FIT_EM_ITERATIONS iterations, wall per iteration with the tracing and
+    compiling it does per call) or None (not installed)."""
+    from bench_dynamax import dynamax_em, dynamax_fit_em, import_dynamax
     jx, why = import_dynamax()
     if jx is None:
         print(f'\n[dynamax]  skipped: {why}')
         return None
     arhmm = StarModel(3, transitions='arhmm', random_state=0, max_iter=2).fit(trajs)
-    best = min(dynamax_em(jx, trajs, arhmm.initial_params_, 4)[1] for _ in range(rounds))
-    return best
+    step = min(dynamax_em(jx, trajs, arhmm.initial_params_, 4)[1] for _ in range(rounds))
+    fit_em = dynamax_fit_em(jx, trajs, arhmm.initial_params_, FIT_EM_ITERATIONS)[1]
+    return step, fit_em / FIT_EM_ITERATIONS
+
+
+#: dynamax's fit_em as called: the number of iterations of one call
+FIT_EM_ITERATIONS = 11
 
 
 def dataset(n_seq: int, length: int):
@@ -280,9 +290,9 @@ def main(argv=None):
     print(f'  whole fits (10 iterations from the same start): {fits[1] * 1e3:.1f} ms per '
           f'iteration at 1 thread, {fits[2] * 1e3:.1f} ms at 2: x{fits[1] / fits[2]:.2f}; '
           f'load {load():.1f}')
-    print(f'  what holds the threads back: two threads each running 1-thread OpenBLAS '
-          f'200 x 200 dgemms x{blas_from_threads():.2f} (2.0 = side by side); the GIL between '
-          f'the numpy calls of a block; load {load():.1f}')
+    print(f'  compute-bound reference of the moment: two threads each running 1-thread '
+          f'OpenBLAS 200 x 200 dgemms x{blas_from_threads():.2f} (2.0 = side by side); '
+          f'load {load():.1f}')
     parts = where_the_time_goes(t500, max(3, rounds))
     print('  where the time goes (ms per iteration, 1 thread -> 2 threads, speedup): ' + '; '.join(
         f'{k} {parts[1][k]:.1f} -> {parts[2][k]:.1f} x{parts[1][k] / parts[2][k]:.2f}'
@@ -291,10 +301,14 @@ def main(argv=None):
     bench_set('20,000 x 50', big, max(2, rounds // 2), 2)
     d = dynamax_row(t500, max(1, rounds // 2))
     if d is not None:
-        print(f'\n[dynamax]  LinearRegressionHMM (= ARHMM) EM iteration on 500 x 200: '
-              f'{d * 1e3:.1f} ms (XLA on every core; load {load():.1f})')
-        print(f'  ratio dynamax / star_ros STAR: x{d / best[1]:.1f} at 1 thread, '
-              f'x{d / best[2]:.1f} at 2 threads   (target x18)')
+        step, fit_em = d
+        print(f'\n[dynamax]  LinearRegressionHMM (= ARHMM) EM iteration on 500 x 200: its jitted '
+              f'step {step * 1e3:.1f} ms (XLA on every core); its fit_em as called, '
+              f'{FIT_EM_ITERATIONS} iterations: {fit_em * 1e3:.1f} ms per iteration (it traces '
+              f'and compiles per call); load {load():.1f}')
+        print(f'  ratio dynamax / star_ros STAR (1 thread, 2 threads): against the jitted step '
+              f'x{step / best[1]:.1f}, x{step / best[2]:.1f}; against fit_em as called '
+              f'x{fit_em / best[1]:.1f}, x{fit_em / best[2]:.1f}   (target x18)')
 
 
 if __name__ == '__main__':

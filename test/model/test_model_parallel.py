@@ -45,6 +45,17 @@ def test_thread_counts_give_bit_identical_fits(small_blocks, transitions):
         assert _same(one, _fit(trajs, transitions, n_threads=n)), n
 
 
+def test_many_sequences_give_bit_identical_fits(small_blocks):
+    """160 sequences: the initial-phase regression has rows enough for blocks of its own, and
+    it runs beside the dynamics solve (in a worker thread at 2 and 3 threads)."""
+    trajs = _ragged(n_seq=160, T=30)
+    assert len(parallel.row_blocks(len(trajs))) > 1
+    one = _fit(trajs, n_threads=1)
+    assert one.monitor_.n_iter >= 3
+    for n in (2, 3):
+        assert _same(one, _fit(trajs, n_threads=n)), n
+
+
 @pytest.mark.parametrize('transitions', ['star', 'arhmm'])
 def test_blocked_fit_equals_single_block_fit_to_1e12(small_blocks, monkeypatch, transitions):
     trajs = _ragged()
