@@ -1,10 +1,13 @@
 """EM on the machine's cores: the E-step and the M-step's sums over rows in threads.
 
-Every kernel of an EM iteration releases the GIL (numba ``nogil`` kernels, BLAS products,
-numpy's elementwise loops), so plain threads run them side by side.  One mechanism covers the
-whole iteration, which is why it is threads and not numba's ``prange``: two thirds of an
-iteration are the M-step's BLAS products (dynamics moments, the softmax regressions'
-gradients and Hessians), which a parallel numba loop cannot reach.
+Each stage of an EM iteration is one GIL-free compiled call per thread on rows stored
+feature-major (``softmaxkernels.py``, ``dynamicskernels.py``; the smoother of
+``rangekernels.py`` per range of sequences), so plain threads (:mod:`.threadteam`) run them
+side by side.  Threads and not numba's ``prange``: one team covers every stage and the glue
+between, and numba's default threading layer (workqueue) is not thread-safe, while two fits
+may run in one process.  Short numpy/BLAS calls per block, as before, do not scale: each
+gives up and retakes the GIL, and OpenBLAS's tall-skinny products do not run side by side
+(``bench/bench_tall_products.py``).
 
 Determinism.  The rows are cut into fixed blocks (:func:`row_blocks`: a function of the
 number of rows, not of the thread count); every per-row quantity is computed block by block
@@ -20,15 +23,14 @@ BLAS stays single-threaded inside (``threads.blas_threads``, which ``StarModel.f
 """
 from __future__ import annotations
 
-import atexit
 import contextlib
 import contextvars
-import functools
 import os
-import threading
 from typing import Callable, List, Optional, Sequence
 
 import numpy as np
+
+from .threadteam import ThreadTeam, releases_threads, team
 
 __all__ = ['BLOCK_ROWS', 'available_threads', 'resolve_threads', 'ThreadTeam', 'EMPlan',
            'plan_for', 'active', 'current', 'ordered_sum', 'releases_threads']
@@ -86,141 +88,6 @@ def ordered_sum(items: Sequence):
     for x in items[1:]:
         total = total + x
     return total
-
-
-class ThreadTeam:
-    """``n`` threads (the caller's and n - 1 workers) that map a function over items: the
-    items are split into n contiguous runs, one per thread; results in item order.
-
-    A worker is handed its run through a lock (~15 us on this 2-vCPU VM, against ~60 us
-    for a ThreadPoolExecutor's future; an EM iteration makes ~15 maps).  One map at a time
-    uses the workers: a map that finds them busy (another fit's map, or a map inside a map)
-    runs its items in its own thread, with the same results."""
-
-    def __init__(self, n: int):
-        self.n = int(n)
-        self._workers = [_Worker() for _ in range(self.n - 1)]
-        self._busy = threading.Lock()
-
-    def map(self, fn: Callable, items: Sequence) -> list:
-        n = min(self.n, len(items))
-        if n <= 1 or not self._workers or not self._busy.acquire(blocking=False):
-            return [fn(x) for x in items]     # closed or busy: the same results, one thread
-        try:
-            m = len(items)
-            cuts = [(m * i + n // 2) // n for i in range(n + 1)]      # equal runs, rounded
-            runs = [items[cuts[i]:cuts[i + 1]] for i in range(n)]
-            workers = self._workers[:n - 1]
-            for worker, run in zip(workers, runs[1:]):
-                worker.start(fn, run)
-            try:
-                out = _run(fn, runs[0])
-            finally:
-                done = [worker.finish() for worker in workers]
-            for ok, value in done:
-                if not ok:
-                    raise value
-                out.extend(value)
-            return out
-        finally:
-            self._busy.release()
-
-    def close(self):
-        with self._busy:                      # not while a map uses the workers
-            workers, self._workers = self._workers, []
-        for worker in workers:
-            worker.stop()
-
-
-class _Worker:
-    """A thread that runs ``_run(fn, run)`` each time it is started; ``finish`` waits for
-    it and returns (True, results) or (False, the exception)."""
-
-    def __init__(self):
-        self._go, self._done = threading.Lock(), threading.Lock()
-        self._go.acquire()
-        self._done.acquire()
-        self._task = self._result = None
-        self._thread = threading.Thread(target=self._loop, name='star_ros_em', daemon=True)
-        self._thread.start()
-
-    def _loop(self):
-        while True:
-            self._go.acquire()
-            task = self._task
-            if task is None:
-                return
-            try:
-                self._result = (True, _run(*task))
-            except BaseException as exc:      # handed to the mapping thread, raised there
-                self._result = (False, exc)
-            self._done.release()
-
-    def start(self, fn, run):
-        self._task = (fn, run)
-        self._go.release()
-
-    def finish(self):
-        self._done.acquire()
-        result, self._result, self._task = self._result, None, None
-        return result
-
-    def stop(self):
-        self._task = None
-        self._go.release()
-        self._thread.join()
-
-
-def _run(fn, items) -> list:
-    return [fn(x) for x in items]
-
-
-_TEAMS: dict = {}
-_LOCK = threading.Lock()
-_USERS = [0]
-
-
-def team(n: int) -> ThreadTeam:
-    """The process's team of ``n`` threads (shared by the fits running at the time)."""
-    with _LOCK:
-        t = _TEAMS.get(n)
-        if t is None:
-            t = _TEAMS[n] = ThreadTeam(n)
-        return t
-
-
-@atexit.register
-def _close_teams():
-    with _LOCK:
-        teams = list(_TEAMS.values())
-        _TEAMS.clear()
-    for t in teams:
-        t.close()
-
-
-def releases_threads(fn):
-    """Decorate a batch method (``StarModel.fit``): when the last such call running in the
-    process returns, the teams' threads are stopped.  A process between fits then has one
-    thread again, so code that forks only a single-threaded process (the simulator's
-    dataset, the demo's seeds) still forks, and a forked child never inherits a pool
-    whose threads it does not have."""
-    @functools.wraps(fn)
-    def wrapper(*args, **kwargs):
-        with _LOCK:
-            _USERS[0] += 1
-        try:
-            return fn(*args, **kwargs)
-        finally:
-            with _LOCK:
-                _USERS[0] -= 1
-                last = _USERS[0] == 0
-            if last:
-                _close_teams()
-    return wrapper
-
-
-if hasattr(os, 'register_at_fork'):       # a child has none of its parent's threads
-    os.register_at_fork(after_in_child=_TEAMS.clear)
 
 
 def row_blocks(n_rows: int) -> List[tuple]:

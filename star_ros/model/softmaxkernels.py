@@ -11,7 +11,9 @@ two threads on short blocks (``bench/bench_parallel.py``'s "where the time goes"
 
 The exponentials and logarithms are scalar functions written out for the vectorizer (numba
 has no vector exp/log without Intel's SVML): the exp is ``kernels.exp_nonpositive``'s
-polynomial, in one pass by a bit cast; the log is the atanh series on the mantissa.  Both
+polynomial, in one pass by a bit cast (written out again here, not imported: numba's on-disk
+cache of these kernels would not see an edit of kernels.py); the log is the atanh series on
+the mantissa.  Both
 are within 1 and 3 ulp of numpy's (``test/model/test_softmaxkernels.py``).
 
 Every kernel works on the rows ``bounds[b] .. bounds[b+1]`` of blocks ``b0 .. b1-1`` and
