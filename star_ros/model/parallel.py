@@ -33,7 +33,7 @@ import numpy as np
 from .threadteam import ThreadTeam, releases_threads, team
 
 __all__ = ['BLOCK_ROWS', 'available_threads', 'resolve_threads', 'ThreadTeam', 'EMPlan',
-           'plan_for', 'active', 'current', 'ordered_sum', 'releases_threads']
+           'plan_for', 'active', 'current', 'ordered_sum', 'releases_threads', 'sum_rows']
 
 #: the row blocks: a multiple of BLOCK_MULTIPLE of them (so that 2, 4, 8 or 16 threads get
 #: equal shares), each of at most BLOCK_ROWS rows and, on small batches, at least
@@ -137,6 +137,23 @@ def active(plan: Optional['EMPlan']):
 
 def current() -> Optional['EMPlan']:
     return _ACTIVE.get()
+
+
+def sum_rows(X: np.ndarray) -> np.ndarray:
+    """``X.sum(0)`` for X (N,), (N, a) or (N, a, b); under an active plan with several blocks
+    of N rows, the blocks' products with ones in threads, added in block order (numpy's sum
+    over rows strides through them: ~20x slower on the E-step's (N, K, K) pair marginals).
+    Without a plan it is ``X.sum(0)`` itself (the single-block path's arithmetic)."""
+    plan = current()
+    if plan is None or len(plan.blocks(X.shape[0])) <= 1 or X.ndim > 3:
+        return X.sum(0)
+
+    def block(a, z):
+        ones, part = np.ones(z - a), X[a:z]
+        if part.ndim < 3:
+            return ones @ part
+        return np.stack([ones @ part[:, i] for i in range(part.shape[1])])
+    return ordered_sum(plan.map_rows(block, X.shape[0]))
 
 
 class EMPlan:

@@ -154,3 +154,24 @@ def test_a_process_between_fits_has_one_thread_again(small_blocks):
     model.fit(_ragged(), callback=lambda it, ll: seen.append(threading.active_count()))
     assert max(seen) > before                  # the team's thread ran during the fit
     assert threading.active_count() == before
+
+
+def test_sums_over_rows_by_blocks_equal_numpys():
+    """parallel.sum_rows: X.sum(0) itself without a plan; under one, the blocks' products
+    with ones, the same for any thread count and equal to X.sum(0) to 1e-12 (the E-step's
+    pair marginals as a view of their source-major array, occupancies, a column)."""
+    from types import SimpleNamespace
+    rng = np.random.default_rng(4)
+    N = 30_000
+    xs = rng.random((3, N, 3))
+    arrays = [xs.transpose(1, 0, 2), rng.random((N, 4)), rng.random(N)]
+    for X in arrays:
+        assert np.array_equal(parallel.sum_rows(X), X.sum(0))
+    batch = SimpleNamespace(n_samples=N, n_seq=1, lengths=np.array([N]), order=np.array([0]))
+    sums = []
+    for n in (1, 2, 3):
+        with parallel.active(parallel.EMPlan(batch, n)):
+            sums.append([parallel.sum_rows(X) for X in arrays])
+    for X, one, two, three in zip(arrays, *sums):
+        np.testing.assert_allclose(one, X.sum(0), rtol=1e-12)
+        assert np.array_equal(one, two) and np.array_equal(one, three)

@@ -4,6 +4,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..numerics import log_softmax, softmax
+from ..parallel import sum_rows
 from .base import InitialModel, register_initial
 from .softmax_regression import fit_softmax_regression
 
@@ -82,7 +83,7 @@ class VectorInitial(InitialModel):
 
     @staticmethod
     def count_statistic(gamma0):
-        return gamma0.sum(0)
+        return sum_rows(gamma0)
 
     def m_step_from_counts(self, arrays, counts):
         cnt = counts + self.pseudocount

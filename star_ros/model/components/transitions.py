@@ -12,6 +12,7 @@ import math
 import numpy as np
 
 from ..numerics import log_softmax, softmax
+from ..parallel import sum_rows
 from .base import Transitions, register_transitions, sticky_point
 from .softmax_regression import fit_softmax_regression, shared_products
 
@@ -129,7 +130,7 @@ class StationaryTransitions(Transitions):
     @staticmethod
     def count_statistic(xi):
         """The M-step's sufficient statistic: expected transition counts (sums add up)."""
-        return xi.sum(0)
+        return sum_rows(xi)
 
     def m_step_from_counts(self, arrays, counts):
         cnt = counts + self.pseudocount + self.sticky * np.eye(counts.shape[0])
