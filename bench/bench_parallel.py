@@ -12,8 +12,8 @@ CPU time outside the parallel regions over the whole iteration) and the scaling 
 is written down from it as a model (Amdahl's law with the block granularity), not a
 measurement.  With dynamax installed (the ``compare`` extra), its EM iteration on 500 x 200
 runs in the same process (bench_dynamax.py's ARHMM set-up) for the ratio: its jitted step,
-and its ``fit_em`` as called (which traces and compiles on every call, what the issue's
-figure measured).
+and its ``fit_em`` as called (which traces and compiles on every call: what a caller of
+``fit_em`` sees).
 
 Usage: .venv/bin/python bench/bench_parallel.py [--quick] [--rounds N]
 """
