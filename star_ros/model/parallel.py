@@ -217,14 +217,16 @@ class EMPlan:
         """(d, N) C-contiguous copy of the rows ``X`` (N, d), kept while the same memory is
         asked for again (the K regressions of an M-step, the M-steps of a fit): the caller
         does not change ``X`` in place.  An entry holds its ``X``, so that memory cannot be
-        another array's while the entry is kept (the last FEATURE_MAJOR_KEPT of them)."""
+        another array's while the entry is kept (the FEATURE_MAJOR_KEPT used last)."""
         key = (X.__array_interface__['data'][0], X.shape, X.strides)
         cache = self._feature_major
-        if key not in cache:
+        entry = cache.pop(key, None)          # re-inserted last: the least recent goes first
+        if entry is None:
             if len(cache) >= FEATURE_MAJOR_KEPT:
                 del cache[next(iter(cache))]
-            cache[key] = (X, np.ascontiguousarray(X.T))
-        return cache[key][1]
+            entry = (X, np.ascontiguousarray(X.T))
+        cache[key] = entry
+        return entry[1]
 
 
 def plan_for(batch, n_threads: Optional[int]) -> Optional[EMPlan]:

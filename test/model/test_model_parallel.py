@@ -175,3 +175,25 @@ def test_sums_over_rows_by_blocks_equal_numpys():
     for X, one, two, three in zip(arrays, *sums):
         np.testing.assert_allclose(one, X.sum(0), rtol=1e-12)
         assert np.array_equal(one, two) and np.array_equal(one, three)
+
+
+def test_feature_major_copies_are_kept_for_the_arrays_used_last():
+    """EMPlan.feature_major: the same memory gives the same copy (the K regressions of an
+    M-step, the M-steps of a fit); the least recently used of more arrays than it keeps is
+    dropped, one used every iteration stays (the sticky prior's new rows each M-step)."""
+    from types import SimpleNamespace
+    batch = SimpleNamespace(n_samples=10_000, n_seq=1, lengths=np.array([10_000]),
+                            order=np.array([0]))
+    plan = parallel.EMPlan(batch, 2)
+    rng = np.random.default_rng(0)
+    phi, joint = rng.random((5000, 4)), rng.random((5000, 7))
+    first = plan.feature_major(phi[10:])
+    assert np.array_equal(first, phi[10:].T) and first.flags.c_contiguous
+    assert plan.feature_major(phi[10:]) is first              # a new view of the same rows
+    assert plan.feature_major(phi[:10]) is not first
+    kept_joint = plan.feature_major(joint)
+    for _ in range(3 * parallel.FEATURE_MAJOR_KEPT):          # iterations: new rows each time
+        assert plan.feature_major(joint) is kept_joint
+        assert plan.feature_major(phi[10:]) is first
+        fresh = rng.random((5000, 4))
+        assert np.array_equal(plan.feature_major(fresh), fresh.T)
