@@ -2,8 +2,10 @@
 
 The M-step's sums over rows are products A.T @ B of tall, narrow blocks: a block of ~6,250
 rows (500 x 200 data: 16 blocks) against 6-28 columns (the dynamics moments of [s, a, 1],
-the softmax regressions' gradients and Hessians).  bench_parallel.py finds the iteration
-scaling far below the machine's ceiling; this bench isolates why, on those shapes:
+the softmax regressions' gradients and Hessians).  When they were BLAS calls per block, the
+iteration scaled far below the machine's ceiling; this bench isolated why, on those shapes,
+and is why the blocked path now runs them as feature-major numba kernels
+(``star_ros/model/softmaxkernels.py``, ``dynamicskernels.py``):
 
 - OpenBLAS (numpy's, one thread per call as ``StarModel.fit`` holds it) called from one and
   from two Python threads at once;
