@@ -125,6 +125,22 @@ def whole_fits(trajs, rounds: int, n_iter: int = 10) -> dict:
     return {n: min(v) for n, v in out.items()}
 
 
+def inside_fits(trajs, rounds: int, n_iter: int = 20) -> dict:
+    """Per thread count, the median and min wall time between two E-steps of a fit of n_iter
+    iterations (the fit's own callback; the set-up and the first iteration left out): what
+    an iteration costs where a user meets it, back to back on one problem."""
+    start = StarModel(3, random_state=0, max_iter=1, n_threads=1).fit(trajs).initial_params_
+    out = {1: [], 2: []}
+    for _ in range(rounds):
+        for n in out:
+            stamps = []
+            StarModel(3, random_state=0, max_iter=n_iter, tol=0.0, n_threads=n).fit(
+                trajs, init_params=start, callback=lambda it, ll: stamps.append(
+                    time.perf_counter()))
+            out[n].extend(np.diff(stamps)[1:])
+    return {n: (float(np.median(v)), float(np.min(v))) for n, v in out.items()}
+
+
 def blas_from_threads(size: int = 200, reps: int = 60) -> float:
     """Speedup of two caller threads each running single-threaded OpenBLAS dgemms
     (size x size) over one thread running both shares: 2.0 if BLAS calls ran side by side."""
@@ -290,6 +306,11 @@ def main(argv=None):
     print(f'  whole fits (10 iterations from the same start): {fits[1] * 1e3:.1f} ms per '
           f'iteration at 1 thread, {fits[2] * 1e3:.1f} ms at 2: x{fits[1] / fits[2]:.2f}; '
           f'load {load():.1f}')
+    inside = inside_fits(t500, max(1, rounds // 2))
+    print(f'  inside fits (20 iterations back to back, the first left out): median '
+          f'{inside[1][0] * 1e3:.1f} ms at 1 thread, {inside[2][0] * 1e3:.1f} ms at 2: '
+          f'x{inside[1][0] / inside[2][0]:.2f} (min {inside[1][1] * 1e3:.1f} and '
+          f'{inside[2][1] * 1e3:.1f} ms); load {load():.1f}')
     print(f'  compute-bound reference of the moment: two threads each running 1-thread '
           f'OpenBLAS 200 x 200 dgemms x{blas_from_threads():.2f} (2.0 = side by side); '
           f'load {load():.1f}')
