@@ -37,6 +37,7 @@ from bench_model import NOISE, em_floor  # noqa: E402
 from star_ros.model import StarModel, parallel, synthetic  # noqa: E402
 from star_ros.model.data import as_trajectories, pack  # noqa: E402
 from star_ros.model.threads import blas_threads  # noqa: E402
+from star_ros.model.threadteam import polling_allowed  # noqa: E402
 
 
 def load() -> float:
@@ -156,6 +157,27 @@ def blas_from_threads(size: int = 200, reps: int = 60) -> float:
         t0 = time.perf_counter(); run(0); run(1); t1 = time.perf_counter()
         f = pool.submit(run, 1); run(0); f.result(); t2 = time.perf_counter()
     return (t1 - t0) / (t2 - t1)
+
+
+def map_overhead(reps: int = 2000) -> dict:
+    """Per hand-off of ``ThreadTeam`` (sleeping on locks, polling first): the wall
+    time of a 2-thread map of two empty items, us (the median of 5 rounds)."""
+    from star_ros.model.threadteam import ThreadTeam
+    out = {}
+    for label, poll in (('sleeping', False), ('polling', True)):
+        t = ThreadTeam(2, poll=poll)
+        try:
+            t.map(lambda x: x, [0, 1])
+            rounds = []
+            for _ in range(5):
+                t0 = time.perf_counter()
+                for _ in range(reps // 5):
+                    t.map(lambda x: x, [0, 1])
+                rounds.append((time.perf_counter() - t0) / (reps // 5))
+            out[label] = 1e6 * float(np.median(rounds))
+        finally:
+            t.close()
+    return out
 
 
 def amdahl(f: float, n: int, blocks: int) -> float:
@@ -294,6 +316,10 @@ def main(argv=None):
     print(f'EM on several cores  (numpy {np.__version__}, {os.cpu_count()} CPUs, affinity '
           f'{len(os.sched_getaffinity(0))}, default threads {parallel.available_threads()}, '
           f'load {load():.2f}; min over {rounds} rounds)')
+    cost = map_overhead()
+    print(f'handing the threads their runs (a 2-thread map of two empty items): '
+          f'{cost["sleeping"]:.1f} us sleeping on locks, {cost["polling"]:.1f} us polling '
+          f'first (polling by default here: {polling_allowed(2)}); load {load():.1f}')
     t500 = dataset(500, 200)
     best = bench_set('500 x 200', t500, rounds, 3)
     alone, together = machine_ceiling(500, 200)

@@ -256,24 +256,12 @@ class EMProblem:
         S = self.batch.n_seq
         phi = self.std_phi(params)
         comp = params.component_arrays
-        plan = self.parallel
-        with parallel.active(plan):               # the sums over rows by blocks, in threads
-            if plan is None:
-                upd = self.dyn.m_step(params, self.dd, post.gamma)
-                upd.update(self.initial.m_step(comp, phi[:S], post.gamma[:S]))
-            else:
-                M, wsum = self.dyn.moments(self.dd, post.gamma)
-
-                def dynamics():
-                    return self.dyn.m_step_from_moments(M, wsum, params.n_state,
-                                                        params.n_action, self.dd)
-
-                def initial():
-                    with parallel.active(plan):   # a worker thread has no context of its own
-                        return self.initial.m_step(comp, phi[:S], post.gamma[:S])
-                # two small serial solves side by side (a map inside runs in its own thread)
-                upd, init = plan.team.map(lambda task: task(), [dynamics, initial])
-                upd.update(init)
+        with parallel.active(self.parallel):      # the sums over rows by blocks, in threads
+            # (the dynamics solve and the initial-phase regression after the moments are
+            # small and run in this thread: side by side in two they took longer, as both
+            # are mostly Python holding the GIL)
+            upd = self.dyn.m_step(params, self.dd, post.gamma)
+            upd.update(self.initial.m_step(comp, phi[:S], post.gamma[:S]))
             if self.batch.n_samples > S:
                 # the blocked path forms the feature products per chunk (softmaxkernels)
                 phi2 = None if self.parallel is not None else self.std_phi2(params)

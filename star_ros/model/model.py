@@ -82,6 +82,8 @@ class StarModel:
         capped by OMP_NUM_THREADS / NUMBA_NUM_THREADS and an OpenMP threadpoolctl limit).
         The result does not depend on it: the rows are split into fixed blocks whose sums
         are added in a fixed order, so every thread count gives the same fit to the bit.
+        The threads poll for ~1 ms before sleeping between the stages of an iteration
+        (``threadteam.py``); ``OMP_WAIT_POLICY=passive`` makes them sleep at once.
 
     Constructor arguments are stored as given and never changed by :meth:`fit`
     (:meth:`get_params` / :meth:`set_params`, sklearn style); what fitting decides ends in

@@ -46,8 +46,7 @@ def test_thread_counts_give_bit_identical_fits(small_blocks, transitions):
 
 
 def test_many_sequences_give_bit_identical_fits(small_blocks):
-    """160 sequences: the initial-phase regression has rows enough for blocks of its own, and
-    it runs beside the dynamics solve (in a worker thread at 2 and 3 threads)."""
+    """160 sequences: the initial-phase regression has rows enough for blocks of its own."""
     trajs = _ragged(n_seq=160, T=30)
     assert len(parallel.row_blocks(len(trajs))) > 1
     one = _fit(trajs, n_threads=1)
