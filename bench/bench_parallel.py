@@ -13,7 +13,8 @@ is written down from it as a model (Amdahl's law with the block granularity), no
 measurement.  With dynamax installed (the ``compare`` extra), its EM iteration on 500 x 200
 runs in the same process (bench_dynamax.py's ARHMM set-up) for the ratio: its jitted step,
 and its ``fit_em`` as called (which traces and compiles on every call: what a caller of
-``fit_em`` sees).
+``fit_em`` sees); and on 200 x 200, the issue's set-up, its ``fit_em`` timed as the issue
+timed it (calls of 2 iterations, per iteration: that reproduces the issue's 532 ms).
 
 Usage: .venv/bin/python bench/bench_parallel.py [--quick] [--rounds N]
 """
@@ -249,6 +250,29 @@ def dynamax_row(trajs, rounds):
 
 #: dynamax's fit_em as called: the number of iterations of one call
 FIT_EM_ITERATIONS = 11
+#: the issue's figure (532 ms per iteration on 200 x 200) is reproduced by fit_em calls of
+#: this many iterations, timed whole and divided by it (each call traces and compiles)
+ISSUE_FIT_EM_ITERATIONS = 2
+
+
+def dynamax_issue_protocol(trajs, calls: int = 2):
+    """dynamax on ``trajs`` as the issue timed it: (its jitted step s, the min over ``calls``
+    fit_em calls of ISSUE_FIT_EM_ITERATIONS iterations, per iteration s), or None."""
+    from bench_dynamax import dynamax_em, dynamax_problem, import_dynamax
+    jx, why = import_dynamax()
+    if jx is None:
+        return None
+    jax = jx[0]
+    arhmm = StarModel(3, transitions='arhmm', random_state=0, max_iter=2).fit(trajs)
+    step = dynamax_em(jx, trajs, arhmm.initial_params_, 4)[1]
+    model, props, carry, emissions, inputs = dynamax_problem(jx, trajs, arhmm.initial_params_)
+    per_iteration = []
+    for _ in range(calls):
+        t0 = time.perf_counter()
+        jax.block_until_ready(model.fit_em(carry[0], props, emissions, inputs,
+                                           num_iters=ISSUE_FIT_EM_ITERATIONS, verbose=False))
+        per_iteration.append((time.perf_counter() - t0) / ISSUE_FIT_EM_ITERATIONS)
+    return step, min(per_iteration)
 
 
 def dataset(n_seq: int, length: int):
@@ -356,6 +380,15 @@ def main(argv=None):
         print(f'  ratio dynamax / star_ros STAR (1 thread, 2 threads): against the jitted step '
               f'x{step / best[1]:.1f}, x{step / best[2]:.1f}; against fit_em as called '
               f'x{fit_em / best[1]:.1f}, x{fit_em / best[2]:.1f}   (target x18)')
+        t200 = dataset(200, 200)
+        ours = bench_set('200 x 200, the issue\'s set-up', t200, max(2, rounds // 2), 3)
+        step200, issue = dynamax_issue_protocol(t200)
+        print(f'  dynamax on 200 x 200: its jitted step {step200 * 1e3:.1f} ms; fit_em called '
+              f'for {ISSUE_FIT_EM_ITERATIONS} iterations, per iteration {issue * 1e3:.0f} ms '
+              f'(the issue\'s 532 ms: its protocol, mostly tracing and compiling); load {load():.1f}')
+        print(f'  ratio dynamax / star_ros STAR on 200 x 200 (1 thread, 2 threads): against its '
+              f'jitted step x{step200 / ours[1]:.1f}, x{step200 / ours[2]:.1f}; as the issue '
+              f'timed it x{issue / ours[1]:.0f}, x{issue / ours[2]:.0f}   (target x18)')
 
 
 if __name__ == '__main__':
