@@ -7,7 +7,8 @@ beside it; the process CPU time (os.times: user + system) beside the wall time, 
 the split of the work when other processes hold the cores; the numpy floor of bench_model.py
 (the iteration's arithmetic as a few large numpy calls, one thread; the blocked path's
 feature-major kernels go below it) and that floor per core; the speedup and the parallel
-efficiency.  The serial fraction is measured at 1 thread (thread
+efficiency.  On 500 x 200 also: whole fits from one start, default fits (their set-up and
+initialization included) and the iteration inside a fit.  The serial fraction is measured at 1 thread (thread
 CPU time outside the parallel regions over the whole iteration) and the scaling to 16 cores
 is written down from it as a model (Amdahl's law with the block granularity), not a
 measurement.  With dynamax installed (the ``compare`` extra), its EM iteration on 500 x 200
@@ -125,6 +126,20 @@ def whole_fits(trajs, rounds: int, n_iter: int = 10) -> dict:
             m.fit(trajs, init_params=start)
             out[n].append((time.perf_counter() - t0) / m.monitor_.n_iter)
     return {n: min(v) for n, v in out.items()}
+
+
+def default_fits(trajs, rounds: int) -> dict:
+    """Per thread count, the min over rounds of (a default fit's wall time, its time until
+    the first E-step returns: the set-up and the initialization, k-means and hard EM)."""
+    out = {1: [], 2: []}
+    for _ in range(rounds):
+        for n in out:
+            stamps = []
+            t0 = time.perf_counter()
+            StarModel(3, random_state=0, n_threads=n).fit(
+                trajs, callback=lambda it, ll: stamps.append(time.perf_counter()))
+            out[n].append((time.perf_counter() - t0, stamps[0] - t0))
+    return {n: (min(w for w, _ in v), min(i for _, i in v)) for n, v in out.items()}
 
 
 def inside_fits(trajs, rounds: int, n_iter: int = 20) -> dict:
@@ -355,6 +370,11 @@ def main(argv=None):
     fits = whole_fits(t500, max(1, rounds // 2))
     print(f'  whole fits (10 iterations from the same start): {fits[1] * 1e3:.1f} ms per '
           f'iteration at 1 thread, {fits[2] * 1e3:.1f} ms at 2: x{fits[1] / fits[2]:.2f}; '
+          f'load {load():.1f}')
+    whole = default_fits(t500, max(1, rounds // 2))
+    print(f'  default fits (initialization included): {whole[1][0] * 1e3:.0f} ms at 1 thread, '
+          f'{whole[2][0] * 1e3:.0f} ms at 2: x{whole[1][0] / whole[2][0]:.2f}; of which set-up '
+          f'and initialization {whole[1][1] * 1e3:.0f} and {whole[2][1] * 1e3:.0f} ms; '
           f'load {load():.1f}')
     inside = inside_fits(t500, max(1, rounds // 2))
     print(f'  inside fits (20 iterations back to back, the first left out): median '

@@ -389,29 +389,66 @@ class EMProblem:
             else np.zeros((1, 1))    # the sticky chain of the segmentation
         log_pi = np.full((S, K), -math.log(K))
         score = -np.inf
+        rows = self.dyn.switching_rows(dd.Y.shape[1])       # the rows that tell phases apart
         for _ in range(n_refine):
             gamma = np.eye(K)[labels]
-            occ = gamma.sum(0)
+            occ = np.bincount(labels, minlength=K).astype(float)   # gamma.sum(0), exactly
             for k in np.flatnonzero(occ < 2):
                 idx = rng.choice(N, size=min(N, 4 * dd.X.shape[1]), replace=False)
                 gamma[idx] = 0.0
                 gamma[idx, k] = 1.0
-            logE = np.empty((N, K))
-            rows = self.dyn.switching_rows(dd.Y.shape[1])   # the rows that tell phases apart
-            for k in range(K):
-                Dk, Sk = self.dyn.fit_phase(dd, gamma[:, k])
-                Dk, Sk = Dk[rows], Sk[np.ix_(rows, rows)]
-                r = dd.Y[:, rows] - dd.X @ Dk.T
-                Lc = np.linalg.cholesky(Sk)
-                z = r @ np.linalg.inv(Lc).T
-                z *= z
-                logE[:, k] = z @ np.full(z.shape[1], -0.5) - np.log(np.diag(Lc)).sum()
+            if self.parallel is None:
+                logE = self._segment_log_densities(gamma, rows)
+            else:
+                logE = self._blocked_segment_log_densities(gamma, rows)
             vit = viterbi(b, log_pi, logP, logE)
             changed = np.count_nonzero(vit.path != labels)
             labels, score = vit.path, float(vit.log_prob.sum())
             if changed <= 1e-3 * N:
                 break
         return labels, score
+
+    def _segment_log_densities(self, gamma: np.ndarray, rows: np.ndarray) -> np.ndarray:
+        """(N, K) log-densities of every row's switching ``rows`` under each phase's
+        regression fitted to the hard assignment ``gamma`` (N, K) (the segmentation's
+        emissions), one phase at a time."""
+        dd, K = self.dd, self.K
+        logE = np.empty((dd.X.shape[0], K))
+        for k in range(K):
+            Dk, Sk = self.dyn.fit_phase(dd, gamma[:, k])
+            Dk, Sk = Dk[rows], Sk[np.ix_(rows, rows)]
+            r = dd.Y[:, rows] - dd.X @ Dk.T
+            Lc = np.linalg.cholesky(Sk)
+            z = r @ np.linalg.inv(Lc).T
+            z *= z
+            logE[:, k] = z @ np.full(z.shape[1], -0.5) - np.log(np.diag(Lc)).sum()
+        return logE
+
+    def _blocked_segment_log_densities(self, gamma: np.ndarray, rows: np.ndarray):
+        """:meth:`_segment_log_densities` on the plan's threads: the phases' moments in one
+        blocked pass (``GaussianDynamics.moments``), and the log-densities by row runs as
+        the E-step's emissions are (``dynamicskernels.emission_log_density_rows`` on
+        [X, Y] feature-major, with G_k = L_k^-1 [-D_k, the rows of Y])."""
+        from .dynamicskernels import emission_log_density_rows
+        dd, K, plan = self.dd, self.K, self.parallel
+        p = dd.X.shape[1]
+        nr = rows.shape[0]
+        with parallel.active(plan):
+            M, wsum = self.dyn.moments(dd, gamma)
+        G = np.zeros((K * nr, dd.XY.shape[1]))
+        logc = np.empty(K)
+        for k in range(K):
+            Dk, Sk = self.dyn.solve_moments(M[k], float(wsum[k]), dd)
+            Lc = np.linalg.cholesky(Sk[np.ix_(rows, rows)])
+            Li = np.linalg.inv(Lc)
+            G[k * nr:(k + 1) * nr, :p] = -Li @ Dk[rows]
+            G[k * nr:(k + 1) * nr, p + rows] = Li
+            logc[k] = -np.log(np.diag(Lc)).sum()
+        XYT = dd.XY.T                                       # free: XY is column-major
+        logE = np.empty((dd.X.shape[0], K))
+        plan.map_row_runs(lambda a, z: emission_log_density_rows(XYT, G, logc, nr, a, z, logE),
+                          logE.shape[0])
+        return logE
 
     def _random_blocks(self, rng, mean_len: float = 10.0) -> np.ndarray:
         """Random piecewise-constant labels (blocks of geometric length) in packed order."""

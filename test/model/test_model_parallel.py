@@ -196,3 +196,32 @@ def test_feature_major_copies_are_kept_for_the_arrays_used_last():
         assert plan.feature_major(phi[10:]) is first
         fresh = rng.random((5000, 4))
         assert np.array_equal(plan.feature_major(fresh), fresh.T)
+
+
+#: dynamics groups on the 4 states of ``_ragged``: one switching row among shared and
+#: observed ones (the segmentation looks at the switching rows alone)
+GROUPS = [{'name': 'robot', 'states': [0, 1], 'across_phases': 'shared'},
+          {'name': 'object', 'states': [2], 'across_phases': 'switching', 'dynamics': 'full'},
+          {'name': 'sensor', 'states': [3], 'across_phases': 'observed'}]
+
+
+@pytest.mark.parametrize('groups', [None, GROUPS], ids=['every row switches', 'groups'])
+def test_the_initial_segmentations_densities_by_blocks_equal_the_one_piece_ones(small_blocks,
+                                                                                groups):
+    """The hard EM of the initialization scores a segmentation with each phase's regression:
+    by row blocks in threads on a blocked problem (the phases' moments in one pass, the
+    densities by the emission kernel), one phase at a time otherwise: the same to 1e-12,
+    and the same bits for any thread count."""
+    kw = {} if groups is None else dict(dynamics='b_only', dynamics_groups=groups)
+    batch = pack(as_trajectories(_ragged()))
+    probs = {n: StarModel(3, random_state=0, n_threads=n, **kw).em_problem(batch)
+             for n in (1, 2)}
+    assert probs[1].parallel is not None
+    labels = np.random.default_rng(0).integers(0, 3, batch.n_samples)
+    gamma = np.eye(3)[labels]
+    rows = probs[1].dyn.switching_rows(probs[1].dd.Y.shape[1])
+    assert rows.size == (4 if groups is None else 1)
+    one_piece = probs[1]._segment_log_densities(gamma, rows)
+    blocked = {n: p._blocked_segment_log_densities(gamma, rows) for n, p in probs.items()}
+    assert np.array_equal(blocked[1], blocked[2])
+    np.testing.assert_allclose(blocked[1], one_piece, rtol=1e-12, atol=1e-12)
